@@ -1,0 +1,47 @@
+"""Error types raised by osimlite.
+
+Every error that comes from bad input names the file and, where known, the line
+and the element path, and says what was expected.
+"""
+from __future__ import annotations
+
+from os import PathLike
+
+
+class OsimliteError(Exception):
+    """Base class of every error osimlite raises on purpose."""
+
+
+class ReadError(OsimliteError, ValueError):
+    """A file could not be read: malformed, unsupported, or inconsistent.
+
+    Attributes
+    ----------
+    path: the file (or None for in-memory input)
+    line: 1-based line number, when known
+    element: element path inside an XML document (e.g. ``/jointset/knee_r``), when known
+    """
+
+    def __init__(self, message: str, path: str | PathLike | None = None,
+                 line: int | None = None, element: str | None = None):
+        self.reason = message
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.element = element
+        where = []
+        if self.path is not None:
+            where.append(self.path + (f":{line}" if line is not None else ""))
+        elif line is not None:
+            where.append(f"line {line}")
+        if element:
+            where.append(element)
+        prefix = ", ".join(where)
+        super().__init__(f"{prefix}: {message}" if prefix else message)
+
+
+class WriteError(OsimliteError, OSError):
+    """A file could not be written (or writing it would overwrite an input)."""
+
+
+class ModelError(OsimliteError, ValueError):
+    """An operation on a model named something the model does not have, or is inconsistent."""
