@@ -1,0 +1,382 @@
+"""Read and write .trc marker files (OpenSim ``TRCFileAdapter`` layout).
+
+Positions are held in **metres** in memory whatever the file's ``Units``; times in
+seconds. See ``docs/formats.md`` for what is accepted beyond OpenSim 4.6 and what is
+rejected.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from ..errors import ReadError
+from ..fileio import atomic_write
+
+__all__ = ["TRCData", "TRCWarning", "read_trc", "write_trc", "TRC_UNITS", "HEADER_KEYS"]
+
+#: The 8 keys of line 2, in the order OpenSim requires.
+HEADER_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units",
+               "OrigDataRate", "OrigDataStartFrame", "OrigNumFrames")
+
+#: Unit strings OpenSim 4.6 accepts (case-sensitive) -> factor to metres.
+TRC_UNITS: dict[str, float] = {
+    "mm": 0.001, "millimeters": 0.001, "MM": 0.001, "MILLIMETERS": 0.001,
+    "cm": 0.01, "centimeters": 0.01, "CM": 0.01, "CENTIMETERS": 0.01,
+    "m": 1.0, "meters": 1.0, "M": 1.0, "METERS": 1.0,
+}
+
+_XYZ = re.compile(r"^([XYZ])(\d+)$", re.IGNORECASE)
+
+
+class TRCWarning(UserWarning):
+    """A .trc file was read although it deviates from OpenSim's layout (see docs/formats.md)."""
+
+
+@dataclass
+class TRCData:
+    """Marker trajectories.
+
+    Attributes
+    ----------
+    times: (T,) seconds
+    marker_names: M names, file order
+    positions: (T, M, 3) metres; a missing marker is a whole-NaN Vec3
+    frame_numbers: (T,) int, the file's ``Frame#`` column
+    rate: DataRate (Hz, informational; times need not be uniform)
+    units: the unit string of the file (or the one to write), e.g. ``"mm"``
+    metadata: the 8 header keys (strings, as in the file) plus ``header`` (line 1)
+    path: the file this was read from, if any
+    """
+
+    times: np.ndarray
+    marker_names: list[str]
+    positions: np.ndarray
+    frame_numbers: np.ndarray
+    rate: float
+    units: str = "mm"
+    metadata: dict[str, str] = field(default_factory=dict)
+    path: Path | None = None
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_arrays(cls, times: Sequence[float] | np.ndarray, marker_names: Sequence[str],
+                    positions: np.ndarray, *, rate: float | None = None, units: str = "mm",
+                    frame_numbers: Sequence[int] | np.ndarray | None = None,
+                    metadata: Mapping[str, str] | None = None) -> "TRCData":
+        """Build from arrays. ``positions`` (T, M, 3) in **metres**; ``units`` is what
+        :func:`write_trc` will write. ``rate`` defaults to (T-1)/(t_last-t_first)
+        (NaN for fewer than two frames or zero duration); frame numbers default to 1..T.
+        Any NaN component makes the whole Vec3 NaN. Raises ValueError on bad shapes,
+        duplicate or unwritable names, or unknown units."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        names = [str(n) for n in marker_names]
+        pos = np.array(positions, dtype=np.float64, copy=True)
+        if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[0] != t.size or pos.shape[1] != len(names):
+            raise ValueError(f"positions must have shape (T, M, 3) = ({t.size}, {len(names)}, 3), "
+                             f"got {pos.shape}")
+        _check_names(names)
+        if units not in TRC_UNITS:
+            raise ValueError(f"units {units!r} is not one of {', '.join(TRC_UNITS)}")
+        pos[np.isnan(pos).any(axis=2)] = np.nan
+        if frame_numbers is None:
+            fn = np.arange(1, t.size + 1, dtype=np.int64)
+        else:
+            fn = np.asarray(frame_numbers, dtype=np.int64).reshape(-1)
+            if fn.size != t.size:
+                raise ValueError(f"frame_numbers has {fn.size} entries, times has {t.size}")
+        if rate is None:
+            span = float(t[-1] - t[0]) if t.size >= 2 else 0.0
+            rate = (t.size - 1) / span if span > 0 else math.nan
+        return cls(times=t, marker_names=names, positions=pos, frame_numbers=fn,
+                   rate=float(rate), units=units, metadata=dict(metadata or {}), path=None)
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def n_frames(self) -> int:
+        """Number of frames (rows), T."""
+        return int(self.times.shape[0])
+
+    @property
+    def n_markers(self) -> int:
+        """Number of markers, M."""
+        return len(self.marker_names)
+
+    def marker_index(self, name: str) -> int:
+        """Column index of marker ``name``; KeyError if the file has no such marker."""
+        try:
+            return self.marker_names.index(name)
+        except ValueError:
+            raise KeyError(f"no marker {name!r} (markers: {', '.join(self.marker_names)})") from None
+
+    def select(self, names: Iterable[str]) -> "TRCData":
+        """A copy with only the markers ``names``, in that order (KeyError if one is absent)."""
+        names = list(names)
+        idx = [self.marker_index(n) for n in names]
+        return replace(self, marker_names=names, positions=self.positions[:, idx, :].copy(),
+                       times=self.times.copy(), frame_numbers=self.frame_numbers.copy(),
+                       metadata=dict(self.metadata))
+
+    def to_dataframe(self):
+        """A pandas DataFrame with columns ``time`` (s) then ``<name>_x``, ``<name>_y``,
+        ``<name>_z`` for each marker in file order, positions in **metres** (NaN = missing).
+        The index is the frame number (named ``frame``); ``attrs`` holds ``rate``,
+        ``units`` (``"m"``), ``file_units`` and ``path``."""
+        import pandas as pd
+
+        cols = {"time": self.times}
+        for j, n in enumerate(self.marker_names):
+            for k, ax in enumerate("xyz"):
+                cols[f"{n}_{ax}"] = self.positions[:, j, k]
+        df = pd.DataFrame(cols, index=pd.Index(self.frame_numbers, name="frame"))
+        df.attrs.update(rate=self.rate, units="m", file_units=self.units,
+                        path=None if self.path is None else str(self.path))
+        return df
+
+
+def _check_names(names: list[str]) -> None:
+    seen: set[str] = set()
+    for n in names:
+        if n != n.strip() or not n or any(c in n for c in "\t\r\n"):
+            raise ValueError(f"marker name {n!r} cannot be written to a .trc file "
+                             "(empty, tab/newline, or leading/trailing whitespace)")
+        if n in seen:
+            raise ValueError(f"duplicate marker name {n!r}")
+        seen.add(n)
+
+
+# ====================================================================== reading
+def _decode(raw: bytes) -> str:
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
+
+
+def _fields(line: str) -> list[str]:
+    """Header tokens: tab-separated (empties dropped), or whitespace-separated if no tab."""
+    if "\t" in line:
+        return [t.strip() for t in line.split("\t") if t.strip()]
+    return line.split()
+
+
+def read_trc(path: str | os.PathLike) -> TRCData:
+    """Read a .trc file; positions are converted to **metres** (see :data:`TRC_UNITS`).
+
+    Raises :class:`ReadError` (file and line) on malformed input; emits
+    :class:`TRCWarning` for tolerated deviations from OpenSim's layout.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise ReadError(f"cannot read file: {e.strerror or e}", path=path) from None
+    lines = _decode(raw).split("\n")
+    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+    if len(lines) < 5 or not any(ln.strip() for ln in lines[:5]):
+        raise ReadError("not a .trc file: fewer than 5 header lines", path=path, line=min(len(lines), 5))
+
+    def err(msg: str, line: int) -> ReadError:
+        return ReadError(msg, path=path, line=line)
+
+    # line 1: PathFileType ...
+    first = lines[0].split()
+    if not first or first[0] != "PathFileType":
+        raise err(f"line 1 must start with 'PathFileType', found {lines[0][:40]!r}", 1)
+    metadata: dict[str, str] = {}
+
+    # line 2 & 3: the 8 keys and their values
+    keys = _fields(lines[1])
+    if tuple(keys) != HEADER_KEYS:
+        raise err(f"line 2 must hold the 8 keys {' '.join(HEADER_KEYS)} (tab-separated), "
+                  f"found {keys}", 2)
+    values = _fields(lines[2])
+    if len(values) != len(HEADER_KEYS):
+        raise err(f"line 3 must hold 8 values for {' '.join(HEADER_KEYS)}, found {len(values)}: {values}", 3)
+    metadata.update(zip(HEADER_KEYS, values))
+    metadata["header"] = lines[0].strip()
+    units = metadata["Units"]
+    if units not in TRC_UNITS:
+        raise err(f"Units {units!r} is not one of the values OpenSim accepts: "
+                  f"{', '.join(TRC_UNITS)} (case-sensitive)", 3)
+    try:
+        n_markers = int(metadata["NumMarkers"])
+        if n_markers < 0:
+            raise ValueError
+    except ValueError:
+        raise err(f"NumMarkers must be a non-negative integer, found {metadata['NumMarkers']!r}", 3) from None
+    try:
+        rate = float(metadata["DataRate"])
+    except ValueError:
+        warnings.warn(f"{path}:3: DataRate {metadata['DataRate']!r} is not a number; rate set to NaN",
+                      TRCWarning, stacklevel=2)
+        rate = math.nan
+
+    # line 4: Frame# Time names...
+    names_line = _fields(lines[3])
+    if len(names_line) < 2 or names_line[0] != "Frame#" or names_line[1] != "Time":
+        raise err(f"line 4 must start with 'Frame#' and 'Time', found {names_line[:2]}", 4)
+    names = names_line[2:]
+    if len(names) != n_markers:
+        raise err(f"line 4 names {len(names)} markers but NumMarkers is {n_markers}", 4)
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise err(f"duplicate marker names: {', '.join(dup)}", 4)
+
+    # line 5: X1 Y1 Z1 ...
+    xyz = lines[4].split()
+    expected_xyz = [f"{a}{i}" for i in range(1, n_markers + 1) for a in "XYZ"]
+    if [t.upper() for t in xyz] != expected_xyz:
+        bad = next((k for k, (a, b) in enumerate(zip([t.upper() for t in xyz], expected_xyz)) if a != b),
+                   min(len(xyz), len(expected_xyz)))
+        raise err(f"line 5 must be X1 Y1 Z1 ... X{n_markers} Y{n_markers} Z{n_markers} "
+                  f"({3 * n_markers} labels); found {len(xyz)} labels, first mismatch at label {bad + 1}", 5)
+
+    # data rows: skip blank lines, read until EOF or the first blank line
+    i = 5
+    while i < len(lines) and not lines[i].strip():
+        i += 1
+    start = i
+    while i < len(lines) and lines[i].strip():
+        i += 1
+    stop = i
+    rest = next((k for k in range(stop, len(lines)) if lines[k].strip()), None)
+    if rest is not None:
+        warnings.warn(f"{path}:{stop + 1}: blank line inside the data; rows from line {rest + 1} on are "
+                      "ignored (OpenSim stops here too)", TRCWarning, stacklevel=2)
+
+    n_fields = 2 + 3 * n_markers
+    data_lines = lines[start:stop]
+    tokens: list[str] = []
+    space_rows = 0
+    for k, ln in enumerate(data_lines):
+        if "\t" in ln:
+            row = ln.split("\t")
+            if len(row) > n_fields and not any(t.strip() for t in row[n_fields:]):
+                row = row[:n_fields]
+        else:
+            row = ln.split()
+            space_rows += 1
+        if len(row) != n_fields:
+            raise err(f"expected 2+3*{n_markers} = {n_fields} fields, got {len(row)}", start + k + 1)
+        tokens.extend(row)
+    if space_rows:
+        warnings.warn(f"{path}: {space_rows} data row(s) are space-separated; OpenSim needs tabs",
+                      TRCWarning, stacklevel=2)
+    n_rows = len(data_lines)
+    declared = metadata["NumFrames"]
+    if declared.strip() != str(n_rows):
+        warnings.warn(f"{path}:3: NumFrames is {declared!r} but the file has {n_rows} data rows; "
+                      f"read {n_rows} (OpenSim ignores NumFrames)", TRCWarning, stacklevel=2)
+
+    table = _parse_tokens(tokens, n_rows, n_fields)
+    # time must be numeric
+    times = table[:, 1] if n_rows else np.zeros(0)
+    bad_t = np.flatnonzero(~np.isfinite(times)) if n_rows else []
+    if len(bad_t):
+        r = int(bad_t[0])
+        tok = tokens[r * n_fields + 1].strip()
+        raise err(f"Time {tok!r} is not a finite number", start + r + 1)
+    frames = table[:, 0] if n_rows else np.zeros(0)
+    ok = np.isfinite(frames) & (frames == np.round(frames))
+    if not ok.all():
+        r = int(np.flatnonzero(~ok)[0])
+        warnings.warn(f"{path}:{start + r + 1}: Frame# {tokens[r * n_fields].strip()!r} is not an integer; "
+                      "using the 1-based row number (OpenSim ignores Frame#)", TRCWarning, stacklevel=2)
+        frames = np.where(ok, frames, np.arange(1, n_rows + 1))
+    pos = table[:, 2:].reshape(n_rows, n_markers, 3) * TRC_UNITS[units]
+    pos[np.isnan(pos).any(axis=2)] = np.nan
+    return TRCData(times=np.ascontiguousarray(times), marker_names=names, positions=pos,
+                   frame_numbers=frames.astype(np.int64), rate=rate, units=units,
+                   metadata=metadata, path=path)
+
+
+def _to_float(tok: str) -> float:
+    try:
+        return float(tok)
+    except ValueError:
+        return math.nan
+
+
+def _parse_tokens(tokens: list[str], n_rows: int, n_fields: int) -> np.ndarray:
+    """Tokens -> (n_rows, n_fields) floats; empty or non-numeric tokens -> NaN."""
+    if not tokens:
+        return np.zeros((n_rows, n_fields))
+    try:
+        flat = np.fromiter(map(float, tokens), dtype=np.float64, count=len(tokens))
+    except ValueError:
+        try:
+            flat = np.array([t if t.strip() else "nan" for t in tokens], dtype=np.float64)
+        except ValueError:
+            flat = np.array([_to_float(t) for t in tokens], dtype=np.float64)
+    return flat.reshape(n_rows, n_fields)
+
+
+# ====================================================================== writing
+def _g(x: float) -> str:
+    return "%.16g" % x
+
+
+def write_trc(path: str | os.PathLike, trc: TRCData, *, units: str | None = None,
+              protect: tuple = ()) -> None:
+    """Write ``trc`` in OpenSim's .trc layout, atomically.
+
+    Positions (metres in memory) are converted to ``units`` (default ``trc.units``, or
+    ``"mm"`` if that is empty). Numbers are printed with 16 significant digits, missing
+    values as ``nan``; tabs, trailing tab on the X/Y/Z line and on every row, ``\\n``
+    newlines, exactly as ``TRCFileAdapter.write``. Line 1 names the output file. Header
+    values not derived from the data (CameraRate, OrigDataRate, OrigDataStartFrame,
+    OrigNumFrames) come from ``trc.metadata`` when present, else from the data.
+    """
+    units = units or trc.units or "mm"
+    if units not in TRC_UNITS:
+        raise ValueError(f"units {units!r} is not one of {', '.join(TRC_UNITS)}")
+    names = list(trc.marker_names)
+    _check_names(names)
+    t = np.asarray(trc.times, dtype=np.float64)
+    pos = np.asarray(trc.positions, dtype=np.float64)
+    T, M = t.shape[0], len(names)
+    if pos.shape != (T, M, 3):
+        raise ValueError(f"positions must have shape ({T}, {M}, 3), got {pos.shape}")
+    fn = np.asarray(trc.frame_numbers).reshape(-1)
+    if fn.size != T:
+        raise ValueError(f"frame_numbers has {fn.size} entries, times has {T}")
+    raw = pos / TRC_UNITS[units]
+    raw[np.isnan(pos).any(axis=2)] = np.nan
+
+    md = trc.metadata or {}
+    rate = _g(trc.rate) if trc.rate is not None else md.get("DataRate", "nan")
+    header_values = {
+        "DataRate": rate,
+        "CameraRate": md.get("CameraRate", rate),
+        "NumFrames": str(T),
+        "NumMarkers": str(M),
+        "Units": units,
+        "OrigDataRate": md.get("OrigDataRate", rate),
+        "OrigDataStartFrame": md.get("OrigDataStartFrame", str(int(fn[0]) if T else 1)),
+        "OrigNumFrames": md.get("OrigNumFrames", str(T)),
+    }
+    for k, v in header_values.items():
+        if not v or any(c in v for c in " \t\r\n"):
+            raise ValueError(f"header value {k}={v!r} cannot be written (empty or contains whitespace)")
+    out = [
+        f"PathFileType\t4\t(X/Y/Z)\t{Path(path).name}\n",
+        "\t".join(HEADER_KEYS) + "\n",
+        "\t".join(header_values[k] for k in HEADER_KEYS) + "\n",
+        "Frame#\tTime\t" + "".join(f"{n}\t\t\t" for n in names) + "\n",
+        "\t\t" + "".join(f"X{i}\tY{i}\tZ{i}\t" for i in range(1, M + 1)) + "\n",
+        "\n",
+    ]
+    row_fmt = "%d\t%.16g\t" + "%.16g\t" * (3 * M) + "\n"
+    flat = raw.reshape(T, 3 * M)
+    out.extend(row_fmt % (int(f), ti, *vals) for f, ti, vals in zip(fn.tolist(), t.tolist(), flat.tolist()))
+    with atomic_write(path, protect=(*protect, trc.path)) as fh:
+        fh.write("".join(out))
