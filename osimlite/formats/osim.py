@@ -1,0 +1,799 @@
+"""Read ``.osim`` models (OpenSim 3.x ``Version="30000"`` and 4.x) into :class:`osimlite.Model`,
+and write them back with minimal changes.
+
+3.x files are converted exactly as OpenSim 4.6 converts them on load
+(``opensim-semantics.md`` §1.4): each joint gets two PhysicalOffsetFrames named
+``<parent>_offset`` and ``<child>_offset`` whose numbers are rounded to 6 significant
+digits, ``reverse`` swaps the sockets, markers' ``<body>`` becomes a frame path.
+
+Writing (:func:`write_model`) patches the original text: only the values changed
+through the API (marker locations and parents, offset-frame translations and
+orientations) are rewritten; every other byte of the input is kept.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ModelError, ReadError, WriteError
+from ..fileio import atomic_write
+from ..model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, Coordinate, CoordinateCoupler,
+                     Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
+from ..xmlsafe import child, children, read_xml, text
+
+JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
+               "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint")
+
+# Axes of the non-Custom joint types: (kind, axis, index of the joint coordinate), see §2.4.
+_EX, _EY, _EZ = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+_STANDARD_AXES = {
+    "WeldJoint": [],
+    "PinJoint": [("r", _EZ, 0)],
+    "SliderJoint": [("t", _EX, 0)],
+    "UniversalJoint": [("r", _EX, 0), ("r", _EY, 1)],
+    "BallJoint": [("r", _EX, 0), ("r", _EY, 1), ("r", _EZ, 2)],
+    "GimbalJoint": [("r", _EX, 0), ("r", _EY, 1), ("r", _EZ, 2)],
+    "EllipsoidJoint": [("r", _EX, 0), ("r", _EY, 1), ("r", _EZ, 2)],
+    "FreeJoint": [("r", _EX, 0), ("r", _EY, 1), ("r", _EZ, 2), ("t", _EX, 3), ("t", _EY, 4), ("t", _EZ, 5)],
+    "PlanarJoint": [("r", _EZ, 0), ("t", _EX, 1), ("t", _EY, 2)],
+}
+_STANDARD_MOTION = {"SliderJoint": [TRANSLATIONAL], "FreeJoint": [ROTATIONAL] * 3 + [TRANSLATIONAL] * 3,
+                    "PlanarJoint": [ROTATIONAL, TRANSLATIONAL, TRANSLATIONAL]}
+_AXIS_NAMES = ("rotation1", "rotation2", "rotation3", "translation1", "translation2", "translation3")
+
+
+
+class Identity:
+    """f(q) = q: the function of every non-Custom joint axis."""
+    kind = "Identity"
+    linear_slope = 1.0
+
+    @staticmethod
+    def value(x):
+        return np.asarray(x, dtype=float)
+
+    @staticmethod
+    def derivative(x):
+        return np.ones_like(np.asarray(x, dtype=float))
+
+
+IDENTITY = Identity()
+
+
+def _g6(v: float) -> float:
+    """Round like a default C++ stream (6 significant digits), as OpenSim's 3.x converter does."""
+    return float("%g" % v)
+
+
+@dataclass
+class Document:
+    """The source of a model, kept for write-back."""
+    path: str | None
+    data: bytes
+    tree: Any
+    markers: dict = field(default_factory=dict)   # name -> (element, location, parent_frame)
+    frames: dict = field(default_factory=dict)    # frame path -> (t_elem, o_elem, translation, orientation)
+
+
+class _Reader:
+    def __init__(self, path, data, tree):
+        self.path = str(path) if path is not None else None
+        self.data = data
+        self.tree = tree
+        self.root = tree.getroot()
+        self.unsupported: list[UnsupportedComponent] = []
+        self.doc = Document(self.path, data, tree)
+
+    # ---------------------------------------------------------------- helpers
+    def err(self, msg, elem=None, element=None):
+        return ReadError(msg, path=self.path, line=None if elem is None else elem.sourceline, element=element)
+
+    def floats(self, elem, tag, n=None, default=None, where=""):
+        c = child(elem, tag)
+        if c is None:
+            if default is None:
+                raise self.err(f"missing <{tag}>", elem, where)
+            return np.array(default, dtype=float)
+        try:
+            vals = np.array([float(t) for t in (c.text or "").split()], dtype=float)
+        except ValueError:
+            raise self.err(f"<{tag}> must hold numbers, got {(c.text or '').strip()!r}", c, where) from None
+        if n is not None and vals.size != n:
+            raise self.err(f"<{tag}> must hold {n} numbers, got {vals.size}", c, where)
+        return vals
+
+    def number(self, elem, tag, default, where=""):
+        c = child(elem, tag)
+        if c is None or not (c.text or "").strip():
+            return float(default)
+        s = c.text.strip()
+        try:
+            return float(s)
+        except ValueError:
+            raise self.err(f"<{tag}> must be a number, got {s!r}", c, where) from None
+
+    def boolean(self, elem, tag, default, where=""):
+        c = child(elem, tag)
+        if c is None or not (c.text or "").strip():
+            return default
+        s = c.text.strip().lower()
+        if s in ("true", "1"):
+            return True
+        if s in ("false", "0"):
+            return False
+        raise self.err(f"<{tag}> must be true or false, got {c.text.strip()!r}", c, where)
+
+    def function(self, elem, where):
+        from ..functions import read_function
+        try:
+            return read_function(elem, path=self.path)
+        except ReadError as e:
+            if e.element is None:
+                e.element = where
+                e.args = (f"{e.path}:{e.line}, {where}: {e.reason}" if e.path else f"{where}: {e.reason}",)
+            raise
+
+    # ---------------------------------------------------------------- top level
+    def read(self) -> Model:
+        root = self.root
+        if root.tag != "OpenSimDocument":
+            raise self.err(f"not an OpenSim document: root element is <{root.tag}>, expected <OpenSimDocument>", root)
+        try:
+            version = int(root.get("Version", "0"))
+        except ValueError:
+            raise self.err(f"Version attribute must be an integer, got {root.get('Version')!r}", root) from None
+        model_el = child(root, "Model")
+        if model_el is None:
+            raise self.err("no <Model> element inside <OpenSimDocument>", root)
+        if version < 30000:
+            raise self.err(f"unsupported OpenSim document version {version}: osimlite reads 3.x (30000+) and 4.x",
+                           root)
+        self.version = version
+        self.model_el = model_el
+        self.name = model_el.get("name", "")
+        self.length_units = text(model_el, "length_units", "meters") or "meters"
+        if version < 30505 or child(model_el, "JointSet") is None and self._has_nested_joints(model_el):
+            model = self.read_3x(model_el)
+        else:
+            model = self.read_4x(model_el)
+        try:
+            model.kinematics  # checks the tree: every body reached from ground, no loops
+        except ModelError as exc:
+            raise self.err(str(exc), model_el, "/jointset") from None
+        return model
+
+    @staticmethod
+    def _has_nested_joints(model_el) -> bool:
+        bs = child(model_el, "BodySet")
+        if bs is None:
+            return False
+        objs = child(bs, "objects")
+        for b in children(objs) if objs is not None else []:
+            j = child(b, "Joint")
+            if j is not None and children(j):
+                return True
+        return False
+
+    def _set_objects(self, model_el, set_tag):
+        s = child(model_el, set_tag)
+        if s is None:
+            return []
+        objs = child(s, "objects")
+        return children(objs) if objs is not None else []
+
+    def _check_unique(self, kind, items):
+        seen = {}
+        for name, elem, where in items:
+            if name in seen:
+                raise self.err(f"duplicate {kind} name {name!r} (first defined at line {seen[name]})", elem, where)
+            seen[name] = elem.sourceline
+
+    # ---------------------------------------------------------------- coordinates
+    def coordinate(self, el, joint_name, where) -> Coordinate:
+        name = el.get("name") or ""
+        if not name:
+            raise self.err("a Coordinate has no name", el, where)
+        w = f"{where}/{name}"
+        rng = self.floats(el, "range", 2, default=(-10.0, 10.0), where=w)
+        return Coordinate(name=name, joint=joint_name,
+                          default_value=self.number(el, "default_value", 0.0, w),
+                          range=(float(rng[0]), float(rng[1])),
+                          clamped=self.boolean(el, "clamped", False, w),
+                          locked=self.boolean(el, "locked", False, w),
+                          prescribed=self.boolean(el, "prescribed", False, w) and self._has_function(el, "prescribed_function"),
+                          line=el.sourceline)
+
+    @staticmethod
+    def _has_function(el, tag):
+        c = child(el, tag)
+        return c is not None and (len(children(c)) > 0 or c.get("name") is not None and len(children(c)) > 0)
+
+    def joint_coordinates(self, jel, where):
+        coords_el = child(jel, "coordinates")
+        if coords_el is None:
+            cs = child(jel, "CoordinateSet")
+            coords_el = child(cs, "objects") if cs is not None else None
+        return [] if coords_el is None else children(coords_el, "Coordinate")
+
+    # ---------------------------------------------------------------- joints
+    def joint(self, jel, parent_frame, child_frame, where) -> tuple[Joint, list[Coordinate]]:
+        kind = jel.tag
+        name = jel.get("name") or ""
+        if kind not in JOINT_TYPES:
+            raise self.err(f"unknown joint type <{kind}>; supported: {', '.join(JOINT_TYPES)}", jel, where)
+        coord_els = self.joint_coordinates(jel, where)
+        coords = {}
+        order = []
+        for cel in coord_els:
+            c = self.coordinate(cel, name, where)
+            if c.name in coords:
+                raise self.err(f"duplicate coordinate {c.name!r} in joint {name!r}", cel, where)
+            coords[c.name] = c
+            order.append(c.name)
+        axes: list[TransformAxis] = []
+        radii = None
+        if kind == "CustomJoint":
+            st = child(jel, "SpatialTransform")
+            if st is None:
+                raise self.err("CustomJoint has no <SpatialTransform>", jel, where)
+            tas = {ta.get("name"): ta for ta in children(st, "TransformAxis")}
+            coord_order = []
+            for i, an in enumerate(_AXIS_NAMES):
+                ta = tas.get(an)
+                w = f"{where}/SpatialTransform/{an}"
+                if ta is None:
+                    axes.append(TransformAxis(an, np.array(_EX if i in (0, 3) else _EY if i in (1, 4) else _EZ),
+                                              None, None, None))
+                    continue
+                cnames = (text(ta, "coordinates", "") or "").split()
+                if len(cnames) > 1:
+                    raise self.err(f"TransformAxis {an} names {len(cnames)} coordinates {cnames}; osimlite supports "
+                                   "at most one coordinate per axis", ta, w)
+                cname = cnames[0] if cnames else None
+                if cname is not None and cname not in coords:
+                    raise self.err(f"TransformAxis {an} names coordinate {cname!r}, which joint {name!r} does not "
+                                   f"define (its coordinates: {order})", ta, w)
+                axis = self.floats(ta, "axis", 3, default=_EX if i in (0, 3) else _EY if i in (1, 4) else _EZ,
+                                   where=w)
+                norm = float(np.linalg.norm(axis))
+                if not norm > 0:
+                    raise self.err(f"TransformAxis {an} has a zero-length axis", ta, w)
+                fn_el = child(ta, "function")
+                if fn_el is None:
+                    # 4.x unwrapped form: a function element named "function"
+                    for c in children(ta):
+                        if c.get("name") == "function":
+                            fn_el = c
+                            break
+                fn = None if fn_el is None else self.function(fn_el, w)
+                axes.append(TransformAxis(an, axis / norm, cname, fn, ta.sourceline))
+                if cname is not None and cname not in coord_order:
+                    coord_order.append(cname)
+            # collinear axes make OpenSim refuse the model
+            for trip in ((0, 1, 2), (3, 4, 5)):
+                for a in range(3):
+                    for b in range(a + 1, 3):
+                        ia, ib = trip[a], trip[b]
+                        if np.linalg.norm(np.cross(axes[ia].axis, axes[ib].axis)) < 1e-5:
+                            raise self.err(f"CustomJoint {name!r} has collinear axes {_AXIS_NAMES[ia]} and "
+                                           f"{_AXIS_NAMES[ib]} (OpenSim refuses to load it)", jel, where)
+            for cn in order:  # coordinates listed but used by no axis come last
+                if cn not in coord_order:
+                    coord_order.append(cn)
+            for c in coord_order:
+                coords[c].motion_type = self._custom_motion_type(c, axes)
+        else:
+            spec = _STANDARD_AXES[kind]
+            n = 0 if not spec else max(s[2] for s in spec) + 1
+            if len(order) > n:
+                raise self.err(f"{kind} {name!r} has {len(order)} coordinates, expected {n}", jel, where)
+            for k in range(len(order), n):  # OpenSim's default names
+                cn = f"{name}_coord_{k}"
+                coords[cn] = Coordinate(name=cn, joint=name, line=jel.sourceline)
+                order.append(cn)
+            motion = _STANDARD_MOTION.get(kind, [ROTATIONAL] * n)
+            for k, cn in enumerate(order):
+                coords[cn].motion_type = motion[k]
+            for i, (typ, ax, k) in enumerate(spec):
+                axes.append(TransformAxis(("rotation" if typ == "r" else "translation") + str(i + 1),
+                                          np.array(ax), order[k], IDENTITY))
+            if kind == "EllipsoidJoint":
+                radii = self.floats(jel, "radii_x_y_z", 3, default=(0.0, 0.0, 0.0), where=where)
+            coord_order = order
+        j = Joint(name=name, kind=kind, path=f"/jointset/{name}", parent_frame=parent_frame,
+                  child_frame=child_frame, coordinates=list(coord_order), axes=axes, radii=radii,
+                  line=jel.sourceline)
+        return j, [coords[c] for c in coord_order]
+
+    @staticmethod
+    def _custom_motion_type(cname, axes) -> int:
+        found = None
+        for i, ax in enumerate(axes):
+            if ax.coordinate != cname:
+                continue
+            slope = getattr(ax.function, "linear_slope", None) if ax.function is not None else None
+            if slope is not None and abs(slope) == 1.0:
+                found = ROTATIONAL if i < 3 else TRANSLATIONAL
+            elif found is None:
+                found = COUPLED
+        return ROTATIONAL if found is None else found
+
+    # ---------------------------------------------------------------- markers & constraints
+    def markers(self, model_el, resolve) -> list[Marker]:
+        out = []
+        items = []
+        for mel in self._set_objects(model_el, "MarkerSet"):
+            if mel.tag != "Marker":
+                self.unsupported.append(UnsupportedComponent(mel.tag, mel.get("name", ""), "/markerset", mel.sourceline,
+                                                             False))
+                continue
+            name = mel.get("name") or ""
+            where = f"/markerset/{name}"
+            items.append((name, mel, where))
+            if self.version < 30501 or child(mel, "body") is not None and child(mel, "socket_parent_frame") is None:
+                body = text(mel, "body", "") or ""
+                ref = "/ground" if body in ("ground", self.ground_name) else f"/bodyset/{body}"
+                elem_parent = child(mel, "body")
+            else:
+                ref_el = None
+                for tag in ("socket_parent_frame", "socket_parent_frame_connectee_name",
+                            "connector_parent_frame_connectee_name"):
+                    ref_el = child(mel, tag)
+                    if ref_el is not None:
+                        break
+                if ref_el is None:
+                    raise self.err("marker has no <socket_parent_frame>", mel, where)
+                ref = resolve(where, (ref_el.text or "").strip(), mel, where)
+                elem_parent = ref_el
+            if not ref or ref not in self.frame_paths:
+                raise self.err(f"marker {name!r} is attached to {ref!r}, which is not a body or frame of the model",
+                               mel, where)
+            loc = self.floats(mel, "location", 3, default=(0.0, 0.0, 0.0), where=where)
+            m = Marker(name=name, parent_frame=ref, location=loc, fixed=self.boolean(mel, "fixed", False, where),
+                       line=mel.sourceline)
+            self.doc.markers[name] = (mel, loc.copy(), ref, elem_parent)
+            out.append(m)
+        self._check_unique("marker", items)
+        return out
+
+    def constraints(self, model_el, coord_names) -> list[CoordinateCoupler]:
+        out = []
+        for cel in self._set_objects(model_el, "ConstraintSet"):
+            name = cel.get("name") or ""
+            where = f"/constraintset/{name}"
+            if cel.tag != "CoordinateCouplerConstraint":
+                enforced = not self.boolean(cel, "isDisabled", False, where) if child(cel, "isDisabled") is not None \
+                    else self.boolean(cel, "isEnforced", True, where)
+                self.unsupported.append(UnsupportedComponent(cel.tag, name, where, cel.sourceline, enforced))
+                continue
+            if child(cel, "isDisabled") is not None:
+                enforced = not self.boolean(cel, "isDisabled", False, where)
+            else:
+                enforced = self.boolean(cel, "isEnforced", True, where)
+            fel = child(cel, "coupled_coordinates_function")
+            if fel is None:
+                raise self.err("CoordinateCouplerConstraint has no <coupled_coordinates_function>", cel, where)
+            fn = self.function(fel, where + "/coupled_coordinates_function")
+            indep = (text(cel, "independent_coordinate_names", "") or "").split()
+            dep = (text(cel, "dependent_coordinate_name", "") or "").strip()
+            for cn in indep + [dep]:
+                if cn not in coord_names:
+                    raise self.err(f"CoordinateCouplerConstraint {name!r} names coordinate {cn!r}, which is not in "
+                                   "the model", cel, where)
+            if fn is None:
+                raise self.err("CoordinateCouplerConstraint's coupled_coordinates_function is empty", fel, where)
+            out.append(CoordinateCoupler(name=name, dependent=dep, independent=indep, function=fn,
+                                         scale_factor=self.number(cel, "scale_factor", 1.0, where),
+                                         enforced=enforced, line=cel.sourceline))
+        return out
+
+    def bodies_basic(self, bel, where) -> Body:
+        name = bel.get("name") or ""
+        mass = self.number(bel, "mass", 0.0, where)
+        com = self.floats(bel, "mass_center", 3, default=(0, 0, 0), where=where)
+        if child(bel, "inertia") is not None:
+            inertia = self.floats(bel, "inertia", 6, where=where)
+        else:
+            inertia = np.array([self.number(bel, f"inertia_{k}", 0.0, where)
+                                for k in ("xx", "yy", "zz", "xy", "xz", "yz")])
+        return Body(name=name, path=f"/bodyset/{name}", mass=mass, mass_center=com, inertia=inertia,
+                    line=bel.sourceline)
+
+    # ---------------------------------------------------------------- 3.x
+    def read_3x(self, model_el) -> Model:
+        self.ground_name = "ground"
+        body_els = self._set_objects(model_el, "BodySet")
+        ground = [b for b in body_els if b.get("name") == "ground"]
+        if not ground:
+            raise self.err("3.x model has no Body named 'ground'", model_el, "/bodyset")
+        self._check_unique("body", [(b.get("name") or "", b, f"/bodyset/{b.get('name')}") for b in body_els])
+        bodies, frames, joints, coords = [], {}, [], []
+        for bel in body_els:
+            if bel.get("name") == "ground":
+                continue
+            where = f"/bodyset/{bel.get('name')}"
+            bodies.append(self.bodies_basic(bel, where))
+        self.frame_paths = {"/ground"} | {b.path for b in bodies}
+        for bel in body_els:
+            bname = bel.get("name")
+            if bname == "ground":
+                continue
+            jwrap = child(bel, "Joint")
+            jels = children(jwrap) if jwrap is not None else []
+            if not jels:
+                continue  # a body without a joint (reported by the kinematic check)
+            jel = jels[0]
+            jname = jel.get("name") or ""
+            where = f"/jointset/{jname}"
+            pname = text(jel, "parent_body", "") or ""
+            if pname != "ground" and f"/bodyset/{pname}" not in self.frame_paths:
+                raise self.err(f"joint {jname!r} names parent body {pname!r}, which is not in the BodySet", jel, where)
+            ppath = "/ground" if pname == "ground" else f"/bodyset/{pname}"
+            fr = {}
+            for side, bpath, tl, to in (("parent", ppath, "location_in_parent", "orientation_in_parent"),
+                                        ("child", f"/bodyset/{bname}", "location", "orientation")):
+                fname = f"{pname}_offset" if side == "parent" else f"{bname}_offset"
+                t = np.array([_g6(v) for v in self.floats(jel, tl, 3, default=(0, 0, 0), where=where)])
+                o = np.array([_g6(v) for v in self.floats(jel, to, 3, default=(0, 0, 0), where=where)])
+                fpath = f"{where}/{fname}"
+                frames[fpath] = OffsetFrame(fname, fpath, bpath, t, o, jel.sourceline, source=(tl, to))
+                self.doc.frames[fpath] = (child(jel, tl), child(jel, to), t.copy(), o.copy(), jel, tl, to)
+                fr[side] = fpath
+            self.frame_paths |= set(frames)
+            pf, cf = fr["parent"], fr["child"]
+            if self.boolean(jel, "reverse", False, where):
+                pf, cf = cf, pf
+            j, jc = self.joint(jel, pf, cf, where)
+            joints.append(j)
+            coords.extend(jc)
+        self._finish_names(joints, coords)
+        markers = self.markers(model_el, self._resolver_3x)
+        couplers = self.constraints(model_el, {c.name for c in coords})
+        return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
+                     path=self.path, document=self.doc, unsupported=self.unsupported, ground_name="ground",
+                     length_units=self.length_units)
+
+    def _resolver_3x(self, owner, ref, elem, where):
+        return ref
+
+    def _finish_names(self, joints, coords):
+        seen = {}
+        for j in joints:
+            if j.name in seen:
+                raise ReadError(f"duplicate joint name {j.name!r} (first defined at line {seen[j.name]})",
+                                path=self.path, line=j.line, element=j.path)
+            seen[j.name] = j.line
+        seen = {}
+        for c in coords:
+            if c.name in seen:
+                raise ReadError(f"duplicate coordinate name {c.name!r} (first defined at line {seen[c.name]})",
+                                path=self.path, line=c.line, element=f"/jointset/{c.joint}/{c.name}")
+            seen[c.name] = c.line
+
+    # ---------------------------------------------------------------- 4.x
+    def read_4x(self, model_el) -> Model:
+        ground_el = child(model_el, "Ground")
+        self.ground_name = ground_el.get("name", "ground") if ground_el is not None else "ground"
+        body_els = [b for b in self._set_objects(model_el, "BodySet")]
+        self._check_unique("body", [(b.get("name") or "", b, f"/bodyset/{b.get('name')}") for b in body_els])
+        bodies = []
+        for bel in body_els:
+            if bel.tag != "Body":
+                raise self.err(f"unsupported body type <{bel.tag}>", bel, "/bodyset")
+            bodies.append(self.bodies_basic(bel, f"/bodyset/{bel.get('name')}"))
+        frames: dict[str, OffsetFrame] = {}
+        pending = []  # (frame path, element)
+
+        def collect(container, owner_path):
+            if container is None:
+                return
+            for el in children(container):
+                if el.tag == "PhysicalOffsetFrame":
+                    p = f"{owner_path}/{el.get('name')}"
+                    if p in dict(pending):
+                        raise self.err(f"duplicate frame {p}", el, p)
+                    pending.append((p, el))
+                    collect(child(el, "components"), p)
+                elif isinstance(el.tag, str) and el.tag.endswith("Frame") and el.tag != "FrameGeometry":
+                    self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path,
+                                                                 el.sourceline, True))
+
+        if ground_el is not None:
+            collect(child(ground_el, "components"), "/ground")
+        for bel in body_els:
+            collect(child(bel, "components"), f"/bodyset/{bel.get('name')}")
+        joint_els = self._set_objects(model_el, "JointSet")
+        for jel in joint_els:
+            collect(child(jel, "frames"), f"/jointset/{jel.get('name')}")
+        collect(child(model_el, "components"), "")
+        self.frame_paths = {"/ground"} | {b.path for b in bodies} | {p for p, _ in pending}
+        for p, el in pending:
+            w = p
+            ref_el = child(el, "socket_parent")
+            if ref_el is None:
+                ref_el = child(el, "socket_parent_connectee_name") or child(el, "connector_parent_connectee_name")
+            if ref_el is None:
+                raise self.err("PhysicalOffsetFrame has no <socket_parent>", el, w)
+            parent = self.resolve(p, (ref_el.text or "").strip(), el, w)
+            t = self.floats(el, "translation", 3, default=(0, 0, 0), where=w)
+            o = self.floats(el, "orientation", 3, default=(0, 0, 0), where=w)
+            frames[p] = OffsetFrame(el.get("name"), p, parent, t, o, el.sourceline, source=("translation", "orientation"))
+            self.doc.frames[p] = (child(el, "translation"), child(el, "orientation"), t.copy(), o.copy(), el,
+                                  "translation", "orientation")
+        joints, coords = [], []
+        for jel in joint_els:
+            jname = jel.get("name") or ""
+            where = f"/jointset/{jname}"
+            if jel.tag not in JOINT_TYPES:
+                raise self.err(f"unknown joint type <{jel.tag}>; supported: {', '.join(JOINT_TYPES)}", jel, where)
+            refs = []
+            for side in ("parent_frame", "child_frame"):
+                ref_el = None
+                for tag in (f"socket_{side}", f"socket_{side}_connectee_name", f"connector_{side}_connectee_name"):
+                    ref_el = child(jel, tag)
+                    if ref_el is not None:
+                        break
+                if ref_el is None:
+                    raise self.err(f"joint has no <socket_{side}>", jel, where)
+                refs.append(self.resolve(where, (ref_el.text or "").strip(), ref_el, where))
+            pf, cf = refs
+            if self.boolean(jel, "reverse", False, where):
+                pf, cf = cf, pf
+            j, jc = self.joint(jel, pf, cf, where)
+            joints.append(j)
+            coords.extend(jc)
+        self._finish_names(joints, coords)
+        markers = self.markers(model_el, self.resolve)
+        couplers = self.constraints(model_el, {c.name for c in coords})
+        return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
+                     path=self.path, document=self.doc, unsupported=self.unsupported,
+                     ground_name=self.ground_name, length_units=self.length_units)
+
+    def resolve(self, owner: str, ref: str, elem, where) -> str:
+        """Resolve a socket path ``ref`` owned by component ``owner`` to an absolute frame path."""
+        if not ref:
+            raise self.err("empty socket path", elem, where)
+        candidates = []
+        if ref.startswith("/"):
+            candidates.append(_normpath(ref))
+        else:
+            candidates.append(_normpath(owner + "/" + ref))
+            stripped = ref
+            while stripped.startswith("../"):
+                stripped = stripped[3:]
+            candidates.append(_normpath("/" + stripped))
+        if ref in ("ground", self.ground_name):
+            candidates.append("/ground")
+        for c in candidates:
+            if c == f"/{self.ground_name}":
+                c = "/ground"
+            if c in self.frame_paths:
+                return c
+        name = ref.rstrip("/").split("/")[-1]
+        matches = [p for p in self.frame_paths if p.split("/")[-1] == name]
+        if len(matches) == 1:
+            return matches[0]
+        raise self.err(f"socket path {ref!r} does not name a body or frame of the model "
+                       f"(tried {', '.join(dict.fromkeys(candidates))})", elem, where)
+
+
+def _normpath(p: str) -> str:
+    out = []
+    for part in p.split("/"):
+        if part in ("", "."):
+            continue
+        if part == "..":
+            if out:
+                out.pop()
+            continue
+        out.append(part)
+    return "/" + "/".join(out)
+
+
+def read_model(path) -> Model:
+    """Read an OpenSim model file (3.x or 4.x) into an :class:`osimlite.Model`.
+
+    Raises :class:`osimlite.ReadError` naming the file, line and element for malformed
+    XML, unknown joint or function types, dangling references and duplicate names.
+    """
+    data, tree = read_xml(path)
+    return _Reader(path, data, tree).read()
+
+
+def read_model_bytes(data: bytes, path=None) -> Model:
+    """Like :func:`read_model` for an in-memory document."""
+    from ..xmlsafe import parse_xml_bytes
+    return _Reader(path, data, parse_xml_bytes(data, path)).read()
+
+
+# ====================================================================== write-back
+
+def _fmt(v: float) -> str:
+    v = float(v)
+    if v == 0:
+        return "0"
+    r = repr(v)
+    return r[:-2] if r.endswith(".0") else r
+
+
+def _fmt_vec(vals, old_text: str) -> str:
+    lead = old_text[: len(old_text) - len(old_text.lstrip())] if old_text.strip() else " "
+    return lead + " ".join(_fmt(v) for v in vals)
+
+
+class _TextMap:
+    """Maps lxml elements to character offsets of their start tags in the source text."""
+    _TAG = re.compile(r"<")
+
+    def __init__(self, text: str, root):
+        self.text = text
+        self.offsets: dict[int, int] = {}
+        elements = [e for e in root.iter() if isinstance(e.tag, str)]
+        starts = list(self._start_tags(text))
+        if len(starts) != len(elements):
+            raise WriteError("cannot map the model's elements onto its source text (unexpected markup)")
+        for e, (off, name) in zip(elements, starts):
+            local = e.tag.split("}")[-1]
+            if local != name.split(":")[-1]:
+                raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
+            self.offsets[id(e)] = off
+
+    @staticmethod
+    def _start_tags(t: str):
+        i, n = 0, len(t)
+        while True:
+            i = t.find("<", i)
+            if i < 0 or i >= n - 1:
+                return
+            if t.startswith("<!--", i):
+                j = t.find("-->", i + 4)
+                i = n if j < 0 else j + 3
+            elif t.startswith("<![CDATA[", i):
+                j = t.find("]]>", i)
+                i = n if j < 0 else j + 3
+            elif t.startswith("<?", i):
+                j = t.find("?>", i)
+                i = n if j < 0 else j + 2
+            elif t.startswith("<!", i):
+                depth, j = 0, i
+                while j < n:
+                    if t[j] == "[":
+                        depth += 1
+                    elif t[j] == "]":
+                        depth -= 1
+                    elif t[j] == ">" and depth <= 0:
+                        break
+                    j += 1
+                i = j + 1
+            elif t.startswith("</", i):
+                i = t.find(">", i) + 1
+            else:
+                m = re.match(r"<([A-Za-z_][\w.\-:]*)", t[i:i + 200])
+                if m is None:
+                    i += 1
+                    continue
+                yield i, m.group(1)
+                i += 1
+
+    def tag_end(self, off: int) -> tuple[int, bool]:
+        """Offset just after the start tag at ``off``, and whether it is self-closing."""
+        t, i, q = self.text, off + 1, None
+        while i < len(t):
+            ch = t[i]
+            if q:
+                if ch == q:
+                    q = None
+            elif ch in "\"'":
+                q = ch
+            elif ch == ">":
+                return i + 1, t[i - 1] == "/"
+            i += 1
+        raise WriteError("unterminated start tag in the source text")
+
+    def leaf_span(self, elem) -> tuple[int, int, bool]:
+        """(start, end, self_closing) of a leaf element's text content."""
+        off = self.offsets[id(elem)]
+        end, selfclosing = self.tag_end(off)
+        if selfclosing:
+            return off, end, True
+        close = self.text.find("</", end)
+        return end, close, False
+
+
+def _edits_for(model: Model, doc: Document, tmap: _TextMap) -> list[tuple[int, int, str]]:
+    edits = []
+
+    def set_leaf(elem, new_text, parent_elem=None, tag=None):
+        if elem is None:
+            # insert a new property right after the parent's start tag
+            off = tmap.offsets[id(parent_elem)]
+            end, selfclosing = tmap.tag_end(off)
+            if selfclosing:
+                raise WriteError(f"cannot add <{tag}> to an empty element at offset {off}")
+            indent = _indent_after(tmap.text, end)
+            edits.append((end, end, f"{indent}<{tag}>{new_text}</{tag}>"))
+            return
+        s, e, selfclosing = tmap.leaf_span(elem)
+        if selfclosing:
+            edits.append((s, e, f"<{elem.tag}>{new_text}</{elem.tag}>"))
+        else:
+            edits.append((s, e, new_text))
+
+    for m in model.markers:
+        rec = doc.markers.get(m.name)
+        if rec is None:
+            raise WriteError(f"marker {m.name!r} was added through the API; adding markers is not supported")
+        mel, loc0, parent0, parent_el = rec
+        if not np.array_equal(m.location, loc0):
+            loc_el = child(mel, "location")
+            old = "" if loc_el is None else (loc_el.text or "")
+            set_leaf(loc_el, _fmt_vec(m.location, old), mel, "location")
+        if m.parent_frame != parent0:
+            if parent_el is not None and parent_el.tag == "body":
+                if m.parent_frame == "/ground":
+                    val = "ground"
+                elif m.parent_frame.startswith("/bodyset/") and m.parent_frame.count("/") == 2:
+                    val = m.parent_frame.split("/")[-1]
+                else:
+                    raise WriteError(f"marker {m.name!r}: a {model.version} (3.x) file can only attach markers to "
+                                     f"bodies, not to {m.parent_frame}")
+            else:
+                val = m.parent_frame
+            set_leaf(parent_el, val, mel, "socket_parent_frame")
+    for path, f in model.frames.items():
+        rec = doc.frames.get(path)
+        if rec is None:
+            continue
+        t_el, o_el, t0, o0, owner, t_tag, o_tag = rec
+        for el, val, val0, tag in ((t_el, f.translation, t0, t_tag), (o_el, f.orientation, o0, o_tag)):
+            if not np.array_equal(val, val0):
+                old = "" if el is None else (el.text or "")
+                set_leaf(el, _fmt_vec(val, old), owner, tag)
+    return edits
+
+
+def _indent_after(t: str, pos: int) -> str:
+    nl = t.find("\n", pos)
+    if nl < 0:
+        return ""
+    j = nl + 1
+    while j < len(t) and t[j] in " \t":
+        j += 1
+    return t[nl:j]
+
+
+def model_to_bytes(model: Model) -> bytes:
+    """The model's document with the API's edits applied (the input bytes if unedited)."""
+    doc: Document = model.document
+    if doc is None:
+        raise WriteError("this model was not read from a file; osimlite writes models by editing their source")
+    encoding = doc.tree.docinfo.encoding or "UTF-8"
+    try:
+        src = doc.data.decode(encoding)
+    except (LookupError, UnicodeDecodeError) as exc:
+        raise WriteError(f"cannot decode the source document as {encoding}: {exc}") from None
+    tmap = _TextMap(src, doc.tree.getroot())
+    edits = _edits_for(model, doc, tmap)
+    if not edits:
+        return doc.data
+    edits.sort()
+    out, pos = [], 0
+    for s, e, new in edits:
+        out.append(src[pos:s])
+        out.append(new)
+        pos = e
+    out.append(src[pos:])
+    return "".join(out).encode(encoding)
+
+
+def write_model(model: Model, path, overwrite_input: bool = False) -> None:
+    """Write ``model`` to ``path`` atomically; refuses to overwrite the file it was read from."""
+    data = model_to_bytes(model)
+    protect = () if overwrite_input or model.path is None else (model.path,)
+    with atomic_write(path, "wb", protect=protect) as fh:
+        fh.write(data)

@@ -1,0 +1,71 @@
+"""Safe XML parsing shared by every XML reader (models, setup files).
+
+External entities are never resolved and no network or DTD is loaded; documents that
+declare entities are rejected (billion-laughs and XXE).
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from lxml import etree
+
+from .errors import ReadError
+
+_ENTITY_DECL = re.compile(rb"<!ENTITY", re.IGNORECASE)
+
+
+def parse_xml_bytes(data: bytes, path: str | Path | None = None) -> etree._ElementTree:
+    """Parse ``data`` with entity expansion, DTD loading and network access disabled.
+
+    Raises :class:`ReadError` naming ``path`` and the line for malformed XML or for a
+    document that declares entities.
+    """
+    m = _ENTITY_DECL.search(data)
+    if m is not None:
+        line = data.count(b"\n", 0, m.start()) + 1
+        raise ReadError("the document declares XML entities (<!ENTITY>); osimlite refuses to expand "
+                        "entities (external or internal) for safety; remove the DOCTYPE",
+                        path=path, line=line)
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
+                             dtd_validation=False, huge_tree=False, remove_comments=False)
+    try:
+        return etree.ElementTree(etree.fromstring(data, parser))
+    except etree.XMLSyntaxError as exc:
+        line = getattr(exc, "lineno", None)
+        msg = str(exc.msg) if getattr(exc, "msg", None) else str(exc)
+        raise ReadError(f"not well-formed XML: {msg}", path=path, line=line) from None
+    except ValueError as exc:  # e.g. unicode strings with encoding declaration
+        raise ReadError(f"cannot parse XML: {exc}", path=path) from None
+
+
+def read_xml(path: str | Path) -> tuple[bytes, etree._ElementTree]:
+    """Read and safely parse an XML file; returns (raw bytes, tree)."""
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise ReadError("file not found", path=path) from None
+    except OSError as exc:
+        raise ReadError(f"cannot read file: {exc.strerror or exc}", path=path) from None
+    return data, parse_xml_bytes(data, path)
+
+
+def child(elem, tag: str):
+    """The first direct child element named ``tag`` (or None)."""
+    for c in elem:
+        if c.tag == tag:
+            return c
+    return None
+
+
+def children(elem, tag: str | None = None) -> list:
+    """Direct child elements (comments skipped), optionally only those named ``tag``."""
+    return [c for c in elem if isinstance(c.tag, str) and (tag is None or c.tag == tag)]
+
+
+def text(elem, tag: str, default: str | None = None) -> str | None:
+    """Stripped text of direct child ``tag``, or ``default`` if absent."""
+    c = child(elem, tag)
+    if c is None:
+        return default
+    return (c.text or "").strip()
