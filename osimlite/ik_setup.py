@@ -1,0 +1,204 @@
+"""InverseKinematicsTool setup files (OpenSim 3.x and 4.x use the same tags).
+
+Defaults follow OpenSim 4.6 (``opensim-semantics.md`` §8.1): a missing ``time_range``
+means OpenSim's ``(-inf, 2)``, which we record as ``None`` so callers can warn; a task's
+``weight`` defaults to 0 and ``apply`` to true. Paths are resolved relative to the setup
+file's folder, then the working directory.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ReadError
+from .xmlsafe import child, children, read_xml, text
+
+OPENSIM_DEFAULT_TIME_RANGE = (-math.inf, 2.0)
+UNASSIGNED = ("", "Unassigned", "unassigned")
+VALUE_TYPES = ("default_value", "manual_value", "from_file")
+
+
+@dataclass
+class IKMarkerTask:
+    """Weight of one marker in the IK objective (``apply=False`` drops the marker)."""
+    name: str
+    apply: bool = True
+    weight: float = 0.0
+    line: int | None = None
+
+
+@dataclass
+class IKCoordinateTask:
+    """A coordinate target: the model default, a manual value (rad / m) or a file column."""
+    name: str
+    apply: bool = True
+    weight: float = 0.0
+    value_type: str = "default_value"
+    value: float = 0.0
+    line: int | None = None
+
+
+@dataclass
+class IKSetup:
+    """The contents of an InverseKinematicsTool setup file.
+
+    File properties hold the raw strings of the file (None when absent or Unassigned);
+    use :meth:`resolve_path` to turn one into a path.
+    """
+    path: Path | None = None
+    name: str = ""
+    model_file: str | None = None
+    marker_file: str | None = None
+    coordinate_file: str | None = None
+    output_motion_file: str | None = None
+    results_directory: str = "./"
+    time_range: tuple[float, float] | None = None
+    accuracy: float = 1e-5
+    constraint_weight: float = math.inf
+    report_errors: bool = True
+    report_marker_locations: bool = False
+    marker_tasks: list[IKMarkerTask] = field(default_factory=list)
+    coordinate_tasks: list[IKCoordinateTask] = field(default_factory=list)
+    lines: dict[str, int] = field(default_factory=dict)
+    version: int | None = None
+
+    @property
+    def directory(self) -> Path:
+        return Path(self.path).parent if self.path is not None else Path(".")
+
+    @property
+    def effective_time_range(self) -> tuple[float, float]:
+        """The time range OpenSim would use (its default is (-inf, 2) s)."""
+        return self.time_range if self.time_range is not None else OPENSIM_DEFAULT_TIME_RANGE
+
+    def candidates(self, raw: str) -> list[Path]:
+        """Places a relative path may refer to: the setup's folder, then the working directory."""
+        p = Path(raw)
+        if p.is_absolute():
+            return [p]
+        out = [self.directory / p, Path(os.getcwd()) / p]
+        return list(dict.fromkeys(out))
+
+    def resolve_path(self, raw: str | None, what: str = "file", must_exist: bool = True) -> Path | None:
+        """Resolve ``raw`` (a property value); ReadError listing every place tried if missing."""
+        if raw is None or raw.strip() in UNASSIGNED:
+            return None
+        cands = self.candidates(raw.strip())
+        for c in cands:
+            if c.exists():
+                return c
+        if not must_exist:
+            return cands[0]
+        tried = "; ".join(str(c) for c in cands)
+        raise ReadError(f"{what} {raw!r} not found (tried: {tried})", path=self.path,
+                        line=self.lines.get(what), element=f"/InverseKinematicsTool/{what}")
+
+    def output_path(self, raw: str | None) -> Path | None:
+        """Where an output property points (relative to the setup folder)."""
+        if raw is None or raw.strip() in UNASSIGNED:
+            return None
+        p = Path(raw.strip())
+        return p if p.is_absolute() else self.directory / p
+
+    def marker_weights(self) -> dict[str, float]:
+        """Applied marker tasks: name -> weight, in task order."""
+        return {t.name: t.weight for t in self.marker_tasks if t.apply}
+
+
+def _float(s: str, what: str, elem, path) -> float:
+    s = s.strip()
+    low = s.lower()
+    if low in ("inf", "infinity", "+inf"):
+        return math.inf
+    if low in ("-inf", "-infinity"):
+        return -math.inf
+    try:
+        return float(s)
+    except ValueError:
+        raise ReadError(f"<{what}> must be a number, got {s!r}", path=path, line=elem.sourceline,
+                        element=f"/InverseKinematicsTool/{what}") from None
+
+
+def _bool(s: str, what: str, elem, path) -> bool:
+    low = s.strip().lower()
+    if low in ("true", "1"):
+        return True
+    if low in ("false", "0"):
+        return False
+    raise ReadError(f"<{what}> must be true or false, got {s.strip()!r}", path=path, line=elem.sourceline,
+                    element=f"/InverseKinematicsTool/{what}")
+
+
+def _tasks(taskset, setup: IKSetup, path) -> None:
+    if taskset is None:
+        return
+    if taskset.get("file"):
+        # OpenSim lets a set live in its own file: <IKTaskSet file="tasks.xml"/>
+        sub = setup.resolve_path(taskset.get("file"), "IKTaskSet")
+        _, tree = read_xml(sub)
+        root = tree.getroot()
+        taskset = root if root.tag == "IKTaskSet" else child(root, "IKTaskSet")
+        if taskset is None:
+            raise ReadError("expected an <IKTaskSet>", path=sub)
+        path = sub
+    objs = child(taskset, "objects")
+    for el in children(objs) if objs is not None else []:
+        name = (el.get("name") or "").strip()
+        where = f"/InverseKinematicsTool/IKTaskSet/{name}"
+        apply_ = _bool(text(el, "apply", "true") or "true", "apply", el, path)
+        weight = _float(text(el, "weight", "0") or "0", "weight", el, path)
+        if el.tag == "IKMarkerTask":
+            setup.marker_tasks.append(IKMarkerTask(name, apply_, weight, el.sourceline))
+        elif el.tag == "IKCoordinateTask":
+            vt = (text(el, "value_type", "default_value") or "default_value").strip().lower()
+            if vt not in VALUE_TYPES:
+                raise ReadError(f"IKCoordinateTask value_type must be one of {', '.join(VALUE_TYPES)}, got {vt!r}",
+                                path=path, line=el.sourceline, element=where)
+            value = _float(text(el, "value", "0") or "0", "value", el, path)
+            setup.coordinate_tasks.append(IKCoordinateTask(name, apply_, weight, vt, value, el.sourceline))
+        else:
+            raise ReadError(f"unknown task type <{el.tag}>; expected IKMarkerTask or IKCoordinateTask",
+                            path=path, line=el.sourceline, element=where)
+
+
+def read_ik_setup(path) -> IKSetup:
+    """Read an InverseKinematicsTool setup file (3.x or 4.x)."""
+    path = Path(path)
+    _, tree = read_xml(path)
+    root = tree.getroot()
+    tool = root if root.tag == "InverseKinematicsTool" else child(root, "InverseKinematicsTool")
+    if tool is None:
+        raise ReadError(f"not an InverseKinematicsTool setup: expected <InverseKinematicsTool> inside "
+                        f"<{root.tag}>", path=path, line=root.sourceline)
+    version = None
+    if root.tag == "OpenSimDocument":
+        try:
+            version = int(root.get("Version", "0"))
+        except ValueError:
+            version = None
+    setup = IKSetup(path=path, name=tool.get("name", "") or "", version=version)
+    for el in children(tool):
+        setup.lines[el.tag] = el.sourceline
+        val = (el.text or "").strip()
+        tag = el.tag
+        if tag in ("model_file", "marker_file", "coordinate_file", "output_motion_file"):
+            setattr(setup, tag, None if val in UNASSIGNED else val)
+        elif tag == "results_directory":
+            setup.results_directory = val or "./"
+        elif tag == "time_range":
+            parts = val.split()
+            if len(parts) != 2:
+                raise ReadError(f"<time_range> must hold two numbers (start end), got {val!r}", path=path,
+                                line=el.sourceline, element="/InverseKinematicsTool/time_range")
+            setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
+        elif tag in ("accuracy", "constraint_weight"):
+            if val:
+                setattr(setup, tag, _float(val, tag, el, path))
+        elif tag in ("report_errors", "report_marker_locations"):
+            if val:
+                setattr(setup, tag, _bool(val, tag, el, path))
+        elif tag == "IKTaskSet":
+            _tasks(el, setup, path)
+    return setup
