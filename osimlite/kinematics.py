@@ -81,6 +81,8 @@ class _Step:
     axes: list
     coords: list            # coordinate indices driven by this joint (unique)
     radii: np.ndarray | None
+    R_PF_is_I: bool = False
+    R_BM_is_I: bool = False
 
 
 class Kinematics:
@@ -135,6 +137,17 @@ class Kinematics:
                 names = ", ".join(repr(r[0].name) for r in remaining)
                 raise ModelError(f"joints {names} are not connected to ground")
         self.steps = steps
+        for st in steps:
+            st.R_PF_is_I = bool(np.array_equal(st.R_PF, np.eye(3)))
+            st.R_BM_is_I = bool(np.array_equal(st.R_BM, np.eye(3)))
+        # which coordinates move each body: those of the joints on its path to ground
+        self.body_coord_mask = np.zeros((self.nb, self.n_coords), dtype=bool)
+        self.step_of_body = {}
+        for k, st in enumerate(steps):
+            if st.known != GROUND:
+                self.body_coord_mask[st.moving] = self.body_coord_mask[st.known]
+            self.body_coord_mask[st.moving, st.coords] = True
+            self.step_of_body[st.moving] = k
         missing = [b.name for i, b in enumerate(model.bodies) if i not in placed]
         if missing:
             raise ModelError(f"bodies {missing} have no joint connecting them to ground")
@@ -176,13 +189,34 @@ class Kinematics:
         b, R, p = self.frame_in_base(m.parent_frame)
         self.marker_body[i] = b
         self.marker_offset[i] = p + R @ np.asarray(m.location, float)
+        self._layout = None
 
     # ----------------------------------------------------------------- evaluation
+    @staticmethod
+    def _rotation(ax: _Axis, f: np.ndarray) -> np.ndarray:
+        """(T, 3, 3) rotation by angles ``f`` about unit axis ``ax.axis`` (Rodrigues)."""
+        s, c = np.sin(f), np.cos(f)
+        T = f.shape[0]
+        a = ax.axis
+        nz = np.flatnonzero(a)
+        if nz.size == 1 and abs(a[nz[0]]) == 1.0:  # a coordinate axis: fill five entries
+            i = nz[0]
+            j, k = (i + 1) % 3, (i + 2) % 3
+            s = s * a[i]
+            R = np.zeros((T, 3, 3))
+            R[:, i, i] = 1.0
+            R[:, j, j] = c
+            R[:, k, k] = c
+            R[:, k, j] = s
+            R[:, j, k] = -s
+            return R
+        return np.eye(3) + s[:, None, None] * ax.K + (1.0 - c)[:, None, None] * ax.K2
+
     def _joint_transform(self, st: _Step, Q: np.ndarray, jac: bool):
-        """R_FM (T,3,3), p_FM (T,3) and, with ``jac``, {coord: (ω_F (T,3), dp_F (T,3))}."""
+        """R_FM (T,3,3), p_FM (T,3) and, with ``jac``, {coord: (ω_F (T,3), dp_F (T,3))} in F."""
         T = Q.shape[0]
         R = None
-        p = np.zeros((T, 3))
+        p = None
         vals = []
         for ax in st.axes:
             if ax.coord < 0:
@@ -190,18 +224,20 @@ class Kinematics:
                 df = None
             else:
                 q = Q[:, ax.coord]
-                f = np.asarray(ax.function.value(q), float)
-                df = np.asarray(ax.function.derivative(q), float) if jac else None
+                f = ax.function.value(q)
+                df = ax.function.derivative(q) if jac else None
             if ax.kind == "r":
-                s, c = np.sin(f), np.cos(f)
-                Ri = np.eye(3) + s[:, None, None] * ax.K + (1.0 - c)[:, None, None] * ax.K2
                 vals.append((ax, df, R))
+                Ri = self._rotation(ax, f)
                 R = Ri if R is None else R @ Ri
             else:
-                p += f[:, None] * ax.axis
+                term = f[:, None] * ax.axis
+                p = term if p is None else p + term
                 vals.append((ax, df, None))
         if R is None:
             R = np.broadcast_to(np.eye(3), (T, 3, 3))
+        if p is None:
+            p = np.zeros((T, 3))
         derivs: dict[int, list] = {}
         if st.radii is not None:  # EllipsoidJoint: p = radii * (M's z axis in F)
             p = st.radii * R[:, :, 2]
@@ -209,23 +245,25 @@ class Kinematics:
             for ax, df, Rprev in vals:
                 if ax.coord < 0:
                     continue
-                w, dp = derivs.setdefault(ax.coord, [np.zeros((T, 3)), np.zeros((T, 3))])
+                d = derivs.get(ax.coord)
+                if d is None:
+                    d = derivs[ax.coord] = [np.zeros((T, 3)), np.zeros((T, 3))]
                 if ax.kind == "r":
                     a = ax.axis if Rprev is None else Rprev @ ax.axis
-                    w += df[:, None] * a
+                    d[0] += df[:, None] * a
                 else:
-                    dp += df[:, None] * ax.axis
+                    d[1] += df[:, None] * ax.axis
             if st.radii is not None:
                 for c, (w, dp) in derivs.items():
                     dp += st.radii * np.cross(w, R[:, :, 2])
         return R, p, derivs
 
-    def evaluate(self, Q, jacobian: bool = False):
+    def evaluate(self, Q, twists: bool = False):
         """Body poses in ground for coordinates ``Q`` (T, n_coords).
 
-        Returns R (T, nb, 3, 3), p (T, nb, 3) and, with ``jacobian``, W (T, nb, 3, nc)
-        and V (T, nb, 3, nc): body angular velocities and origin velocities in ground per
-        unit rate of each coordinate.
+        Returns R (T, nb, 3, 3) and p (T, nb, 3) (X_GB of each body) and, with ``twists``,
+        Xi (T, 6, nc): for each coordinate c the ground-frame twist (ω_c; v0_c) such that a
+        point x fixed in any body moved by c has ∂x/∂q_c = v0_c + ω_c × x.
         """
         Q = np.asarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.n_coords:
@@ -233,48 +271,45 @@ class Kinematics:
         T, nc = Q.shape
         Rb = np.empty((T, self.nb, 3, 3))
         pb = np.empty((T, self.nb, 3))
-        if jacobian:
-            W = np.zeros((T, self.nb, 3, nc))
-            V = np.zeros((T, self.nb, 3, nc))
-        eye = np.broadcast_to(np.eye(3), (T, 3, 3))
-        zero = np.zeros((T, 3))
+        Xi = np.zeros((T, 6, nc)) if twists else None
         for st in self.steps:
+            R_FM, p_FM, derivs = self._joint_transform(st, Q, twists)
             if st.known == GROUND:
-                Rk, pk = eye, zero
+                if not st.reversed:
+                    R_GF = np.broadcast_to(st.R_PF, (T, 3, 3))
+                    p_GF = np.broadcast_to(st.p_PF, (T, 3))
+                else:
+                    R_GM = np.broadcast_to(st.R_BM, (T, 3, 3))
+                    p_GM = np.broadcast_to(st.p_BM, (T, 3))
             else:
                 Rk, pk = Rb[:, st.known], pb[:, st.known]
-            R_FM, p_FM, derivs = self._joint_transform(st, Q, jacobian)
+                if not st.reversed:
+                    R_GF = Rk if st.R_PF_is_I else Rk @ st.R_PF
+                    p_GF = pk + Rk @ st.p_PF
+                else:
+                    R_GM = Rk if st.R_BM_is_I else Rk @ st.R_BM
+                    p_GM = pk + Rk @ st.p_BM
             if not st.reversed:
-                R_GF = Rk @ st.R_PF
-                p_GF = pk + Rk @ st.p_PF
                 R_GM = R_GF @ R_FM
-                p_GM = p_GF + np.einsum("tij,tj->ti", R_GF, p_FM)
-                R = R_GM @ st.R_BM.T
+                p_GM = p_GF + (R_GF @ p_FM[:, :, None])[:, :, 0]
+                R = R_GM if st.R_BM_is_I else R_GM @ st.R_BM.T
                 p = p_GM - R @ st.p_BM
                 sign = 1.0
             else:
-                R_GM = Rk @ st.R_BM
-                p_GM = pk + Rk @ st.p_BM
                 R_GF = R_GM @ np.swapaxes(R_FM, -1, -2)
-                p_GF = p_GM - np.einsum("tij,tj->ti", R_GF, p_FM)
-                R = R_GF @ st.R_PF.T
+                p_GF = p_GM - (R_GF @ p_FM[:, :, None])[:, :, 0]
+                R = R_GF if st.R_PF_is_I else R_GF @ st.R_PF.T
                 p = p_GF - R @ st.p_PF
                 sign = -1.0
             Rb[:, st.moving] = R
             pb[:, st.moving] = p
-            if jacobian:
-                if st.known != GROUND:
-                    W[:, st.moving] = W[:, st.known]
-                    V[:, st.moving] = V[:, st.known] + _cross(W[:, st.known], p - pk)
-                r = p - p_GM
+            if twists:
                 for c, (w_F, dp_F) in derivs.items():
-                    w = np.einsum("tij,tj->ti", R_GF, w_F)
-                    v = np.einsum("tij,tj->ti", R_GF, dp_F) + np.cross(w, r)
-                    W[:, st.moving, :, c] += sign * w
-                    V[:, st.moving, :, c] += sign * v
-        if jacobian:
-            return Rb, pb, W, V
-        return Rb, pb
+                    w = (R_GF @ w_F[:, :, None])[:, :, 0]
+                    v = (R_GF @ dp_F[:, :, None])[:, :, 0] - np.cross(w, p_GM)
+                    Xi[:, :3, c] += sign * w
+                    Xi[:, 3:, c] += sign * v
+        return (Rb, pb, Xi) if twists else (Rb, pb)
 
     @staticmethod
     def _as2d(Q):
@@ -307,18 +342,37 @@ class Kinematics:
             X[:, :3, 3] = p[:, b] + R[:, b] @ pf
         return X[0] if single else X
 
+    def _marker_layout(self):
+        """Markers grouped by body, padded: offsets (nb, 3, K) and each marker's slot."""
+        if getattr(self, "_layout", None) is None:
+            counts = np.zeros(self.nb, dtype=int)
+            slot = np.zeros(len(self.marker_body), dtype=int)
+            for i, b in enumerate(self.marker_body):
+                if b != GROUND:
+                    slot[i] = counts[b]
+                    counts[b] += 1
+            K = max(1, int(counts.max()) if self.nb else 1)
+            offs = np.zeros((self.nb, 3, K))
+            for i, b in enumerate(self.marker_body):
+                if b != GROUND:
+                    offs[b, :, slot[i]] = self.marker_offset[i]
+            self._layout = (offs, slot)
+        return self._layout
+
     def _marker_points(self, R, p, idx=None):
+        """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses."""
+        offs, slot = self._marker_layout()
         bodies = self.marker_body if idx is None else self.marker_body[idx]
-        offs = self.marker_offset if idx is None else self.marker_offset[idx]
+        slots = slot if idx is None else slot[idx]
+        # every body's markers at once: (T, nb, 3, K), viewed as (T, nb, K, 3)
+        allp = np.swapaxes(R @ offs + p[..., None], -1, -2)
+        ng = bodies != GROUND
+        if ng.all():
+            return allp[:, bodies, slots]
         T = R.shape[0]
         out = np.empty((T, len(bodies), 3))
-        g = bodies == GROUND
-        if g.any():
-            out[:, g] = offs[g]
-        ng = ~g
-        if ng.any():
-            bi = bodies[ng]
-            out[:, ng] = p[:, bi] + np.einsum("tmij,mj->tmi", R[:, bi], offs[ng])
+        out[:, ~ng] = (self.marker_offset if idx is None else self.marker_offset[idx])[~ng]
+        out[:, ng] = allp[:, bodies[ng], slots[ng]]
         return out
 
     def marker_positions(self, Q, markers=None) -> np.ndarray:
@@ -331,16 +385,14 @@ class Kinematics:
     def marker_positions_and_jacobian(self, Q, markers=None):
         """Positions (T, m, 3) and Jacobian (T, m, 3, nc) in ground for 2-D ``Q``."""
         Q = np.asarray(Q, dtype=float)
-        R, p, W, V = self.evaluate(Q, jacobian=True)
+        R, p, Xi = self.evaluate(Q, twists=True)
         X = self._marker_points(R, p, markers)
         bodies = self.marker_body if markers is None else self.marker_body[markers]
-        T = Q.shape[0]
-        J = np.zeros((T, len(bodies), 3, self.n_coords))
+        mask = np.zeros((len(bodies), self.n_coords))
         ng = bodies != GROUND
-        if ng.any():
-            bi = bodies[ng]
-            r = X[:, ng] - p[:, bi]
-            J[:, ng] = V[:, bi] + _cross(W[:, bi], r)
+        mask[ng] = self.body_coord_mask[bodies[ng]]
+        W, V = Xi[:, None, :3, :], Xi[:, None, 3:, :]
+        J = (V + _cross(W, X)) * mask[None, :, None, :]
         return X, J
 
     def marker_jacobian(self, Q) -> np.ndarray:
