@@ -41,8 +41,11 @@ _STORAGE_KEYS = {"name", "nr", "nRows", "datarows", "nc", "nColumns", "datacolum
 _ROWS_KEYS = ("nRows", "nr", "datarows")
 _COLS_KEYS = ("nColumns", "nc", "datacolumns", "nColums")
 _ENDHEADER = re.compile(r"^[ \t]*endheader[ \t]*$")
-_VEC_SIZES = {"double": 1, "Vec2": 2, "Vec3": 3, "UnitVec3": 3, "Vec4": 4, "Quaternion": 4,
-              "Vec5": 5, "Vec6": 6, "SpatialVec": 6}
+# DataType -> column-name suffixes, as OpenSim's Storage flattens them (convertTableToStorage).
+_VEC_SUFFIXES = {"double": ("",), "Vec3": ("_x", "_y", "_z"), "UnitVec3": ("_x", "_y", "_z"),
+                 "SpatialVec": ("_rx", "_ry", "_rz", "_tx", "_ty", "_tz"),
+                 "Quaternion": ("_1", "_2", "_3", "_4")}
+_VEC_SUFFIXES.update({f"Vec{n}": tuple(f"_{k}" for k in range(1, n + 1)) for n in (2, 4, 5, 6, 7, 8, 9)})
 
 
 class StorageWarning(UserWarning):
@@ -109,7 +112,8 @@ def read_mot(path: str | os.PathLike, labels: Sequence[str] | None = None) -> pd
     not keys), ``metadata`` (every raw key/value of the header, strings), ``format``
     (one of :data:`STORAGE_FORMATS`), ``DataType`` and ``path``. TimeSeriesTable
     columns of a Vec type (``DataType=Vec3``: cells ``x,y,z``) are split into
-    ``<label>_1``, ``<label>_2``, ``<label>_3`` (as OpenSim's ``flatten()``).
+    ``<label>_x``, ``<label>_y``, ``<label>_z`` (``_rx.._tz`` for SpatialVec, ``_1.._n``
+    otherwise), the names OpenSim's ``Storage`` gives them.
 
     ``labels`` names the columns of a headerless file (default ``time``, ``column_1``, ...).
     Raises :class:`ReadError` (file, line) on malformed input.
@@ -209,17 +213,18 @@ def read_mot(path: str | os.PathLike, labels: Sequence[str] | None = None) -> pd
                       f"{len(names)} labels; using the labels", StorageWarning, stacklevel=2)
 
     # ---------------------------------------------------------------- data
-    width = _VEC_SIZES.get(data_type or "double")
-    if width is None:
-        raise ReadError(f"DataType={data_type!r} is not supported (supported: {', '.join(_VEC_SIZES)})",
+    suffixes = _VEC_SUFFIXES.get(data_type or "double")
+    if suffixes is None:
+        raise ReadError(f"DataType={data_type!r} is not supported (supported: {', '.join(_VEC_SUFFIXES)})",
                         path=path, line=key_lines.get("DataType"))
+    width = len(suffixes)
     values, first_row = _read_rows(path, lines, li + 1, len(names), tab, width,
                                    stop_at_blank=(fmt == "timeseries"))
     if n_rows is not None and n_rows != values.shape[0]:
         warnings.warn(f"{path}:{key_lines[rows_key]}: {rows_key}={n_rows} but the file has "
                       f"{values.shape[0]} data rows; read them all", StorageWarning, stacklevel=2)
     if width > 1:
-        columns = ["time"] + [f"{n}_{k}" for n in names[1:] for k in range(1, width + 1)]
+        columns = ["time"] + [n + sfx for n in names[1:] for sfx in suffixes]
     else:
         columns = names
     df = pd.DataFrame(values, columns=columns)
@@ -284,7 +289,7 @@ def _read_rows(path: Path, lines: list[str], start: int, n_labels: int, tab: boo
             cells = row[1:]
             row = [row[0]]
             for c in cells:
-                parts = c.split(",")
+                parts = c.strip().removeprefix("~").strip("[]").split(",")
                 if len(parts) != width:
                     raise ReadError(f"expected {width} comma-separated components per cell, got {c!r}",
                                     path=path, line=j + 1)

@@ -256,11 +256,13 @@ def read_trc(path: str | os.PathLike) -> TRCData:
     n_fields = 2 + 3 * n_markers
     data_lines = lines[start:stop]
     tokens: list[str] = []
-    space_rows = 0
+    space_rows = extra_tabs = 0
     for k, ln in enumerate(data_lines):
         if "\t" in ln:
             row = ln.split("\t")
             if len(row) > n_fields and not any(t.strip() for t in row[n_fields:]):
+                if len(row) > n_fields + 1:
+                    extra_tabs += 1
                 row = row[:n_fields]
         else:
             row = ln.split()
@@ -271,6 +273,9 @@ def read_trc(path: str | os.PathLike) -> TRCData:
     if space_rows:
         warnings.warn(f"{path}: {space_rows} data row(s) are space-separated; OpenSim needs tabs",
                       TRCWarning, stacklevel=2)
+    if extra_tabs:
+        warnings.warn(f"{path}: {extra_tabs} data row(s) end in more than one tab; the extra empty "
+                      "fields are ignored (OpenSim rejects such rows)", TRCWarning, stacklevel=2)
     n_rows = len(data_lines)
     declared = metadata["NumFrames"]
     if declared.strip() != str(n_rows):
@@ -325,13 +330,31 @@ def _g(x: float) -> str:
     return "%.16g" % x
 
 
+def _format_numbers(values: np.ndarray, target: np.ndarray, factor: float) -> list[str]:
+    """Print ``values`` with 16 significant digits (OpenSim's precision), or 15 when that
+    reads back (x ``factor``) to exactly ``target``: a number read from a file is then
+    written as it was (``64.192``, not ``64.19199999999999``)."""
+    flat = values.ravel().tolist()
+    if not flat:
+        return []
+    out = ("\t".join(["%.15g"] * len(flat)) % tuple(flat)).split("\t")
+    back = np.fromiter(map(float, out), dtype=np.float64, count=len(out)) * factor
+    t = target.ravel()
+    with np.errstate(invalid="ignore"):
+        ok = (back == t) | (np.isnan(back) & np.isnan(t))
+    for i in np.flatnonzero(~ok).tolist():
+        out[i] = "%.16g" % flat[i]
+    return out
+
+
 def write_trc(path: str | os.PathLike, trc: TRCData, *, units: str | None = None,
               protect: tuple = ()) -> None:
     """Write ``trc`` in OpenSim's .trc layout, atomically.
 
     Positions (metres in memory) are converted to ``units`` (default ``trc.units``, or
-    ``"mm"`` if that is empty). Numbers are printed with 16 significant digits, missing
-    values as ``nan``; tabs, trailing tab on the X/Y/Z line and on every row, ``\\n``
+    ``"mm"`` if that is empty). Numbers are printed with 16 significant digits (15 when
+    those read back to exactly the same value, so numbers read from a file are written
+    unchanged), missing values as ``nan``; tabs, trailing tab on the X/Y/Z line and on every row, ``\\n``
     newlines, exactly as ``TRCFileAdapter.write``. Line 1 names the output file. Header
     values not derived from the data (CameraRate, OrigDataRate, OrigDataStartFrame,
     OrigNumFrames) come from ``trc.metadata`` when present, else from the data.
@@ -375,8 +398,10 @@ def write_trc(path: str | os.PathLike, trc: TRCData, *, units: str | None = None
         "\t\t" + "".join(f"X{i}\tY{i}\tZ{i}\t" for i in range(1, M + 1)) + "\n",
         "\n",
     ]
-    row_fmt = "%d\t%.16g\t" + "%.16g\t" * (3 * M) + "\n"
-    flat = raw.reshape(T, 3 * M)
-    out.extend(row_fmt % (int(f), ti, *vals) for f, ti, vals in zip(fn.tolist(), t.tolist(), flat.tolist()))
+    cells = _format_numbers(raw, pos, TRC_UNITS[units])
+    tcells = _format_numbers(t, t, 1.0)
+    n = 3 * M
+    out.extend(f"{int(f)}\t{tcells[i]}\t" + "".join(c + "\t" for c in cells[i * n:(i + 1) * n]) + "\n"
+               for i, f in enumerate(fn.tolist()))
     with atomic_write(path, protect=(*protect, trc.path)) as fh:
         fh.write("".join(out))
