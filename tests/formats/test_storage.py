@@ -173,6 +173,13 @@ def test_empty_and_missing_file(tmp_path):
         read_mot(_write(tmp_path, "m\nversion=1\nendheader\n\n"))
 
 
+def test_bom_and_case_of_time_label(tmp_path):
+    p = tmp_path / "b.mot"
+    p.write_bytes(b"\xef\xbb\xbfm\nversion=1\nnRows=1\nnColumns=2\nendheader\nTime\tq\n0\t1\n")
+    df = read_mot(p)
+    assert list(df.columns) == ["time", "q"] and df.attrs["name"] == "m"
+
+
 def test_ncolumns_mismatch_warns(tmp_path):
     p = _write(tmp_path, "m\nversion=1\nnRows=1\nnColumns=3\nendheader\ntime\tq\n0\t1\n")
     with pytest.warns(StorageWarning, match="nColumns=3 but the label line has 2 labels"):

@@ -158,6 +158,22 @@ def test_space_separated_header_lines_accepted(tmp_path):
     same_trc(read_trc(DIR / "mm_basic.trc"), read_trc(tmp_path / "s.trc"))
 
 
+def test_lower_case_xyz_labels_and_bom_accepted(tmp_path):
+    lines = (DIR / "mm_basic.trc").read_text().split("\n")
+    lines[4] = lines[4].lower()
+    (tmp_path / "l.trc").write_bytes(b"\xef\xbb\xbf" + "\n".join(lines).encode())
+    same_trc(read_trc(DIR / "mm_basic.trc"), read_trc(tmp_path / "l.trc"))
+
+
+def test_numbers_read_are_written_unchanged(tmp_path):
+    """%.16g alone would print 64.192 mm (read as 0.064192 m) as 64.19199999999999."""
+    text = (DIR / "mm_basic.trc").read_text().replace("\t1000\t", "\t64.192\t").replace("\t-10.5\t", "\t501.57\t")
+    (tmp_path / "in.trc").write_text(text)
+    write_trc(tmp_path / "out.trc", read_trc(tmp_path / "in.trc"))
+    row = (tmp_path / "out.trc").read_text().split("\n")[6].split("\t")
+    assert row[2] == "64.192" and row[5] == "501.57"
+
+
 def test_wrong_column_count_message(tmp_path):
     lines = (DIR / "mm_basic.trc").read_text().split("\n")
     lines[7] = lines[7] + "5\t6"        # 10 fields: two extra non-empty ones
