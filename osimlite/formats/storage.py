@@ -5,7 +5,6 @@ Numbers are returned exactly as in the file: angles are **not** converted; the
 """
 from __future__ import annotations
 
-import math
 import os
 import re
 import warnings

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,8 +30,6 @@ TRC_UNITS: dict[str, float] = {
     "cm": 0.01, "centimeters": 0.01, "CM": 0.01, "CENTIMETERS": 0.01,
     "m": 1.0, "meters": 1.0, "M": 1.0, "METERS": 1.0,
 }
-
-_XYZ = re.compile(r"^([XYZ])(\d+)$", re.IGNORECASE)
 
 
 class TRCWarning(UserWarning):
