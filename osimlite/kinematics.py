@@ -50,6 +50,17 @@ def _skew(a: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over the last axis (length 3), broadcasting; much faster than np.cross for small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over axis -2 of ``a`` (..., 3, n) with ``b`` (..., 3) broadcast to (..., 3, n)."""
     ax, ay, az = a[..., 0, :], a[..., 1, :], a[..., 2, :]
@@ -238,25 +249,26 @@ class Kinematics:
             R = np.broadcast_to(np.eye(3), (T, 3, 3))
         if p is None:
             p = np.zeros((T, 3))
-        derivs: dict[int, list] = {}
         if st.radii is not None:  # EllipsoidJoint: p = radii * (M's z axis in F)
             p = st.radii * R[:, :, 2]
-        if jac:
-            for ax, df, Rprev in vals:
-                if ax.coord < 0:
-                    continue
-                d = derivs.get(ax.coord)
-                if d is None:
-                    d = derivs[ax.coord] = [np.zeros((T, 3)), np.zeros((T, 3))]
-                if ax.kind == "r":
-                    a = ax.axis if Rprev is None else Rprev @ ax.axis
-                    d[0] += df[:, None] * a
-                else:
-                    d[1] += df[:, None] * ax.axis
-            if st.radii is not None:
-                for c, (w, dp) in derivs.items():
-                    dp += st.radii * np.cross(w, R[:, :, 2])
-        return R, p, derivs
+        if not jac:
+            return R, p, None
+        k = len(st.coords)
+        col = {c: i for i, c in enumerate(st.coords)}
+        W = np.zeros((T, 3, k))   # ω_F per coordinate, in F
+        P = np.zeros((T, 3, k))   # ∂p_FM/∂q per coordinate, in F
+        for ax, df, Rprev in vals:
+            if ax.coord < 0:
+                continue
+            i = col[ax.coord]
+            if ax.kind == "r":
+                a = ax.axis if Rprev is None else Rprev @ ax.axis
+                W[:, :, i] += df[:, None] * a
+            else:
+                P[:, :, i] += df[:, None] * ax.axis
+        if st.radii is not None:
+            P += st.radii[None, :, None] * _cross(W, R[:, :, 2])
+        return R, p, (W, P)
 
     def evaluate(self, Q, twists: bool = False):
         """Body poses in ground for coordinates ``Q`` (T, n_coords).
@@ -303,12 +315,13 @@ class Kinematics:
                 sign = -1.0
             Rb[:, st.moving] = R
             pb[:, st.moving] = p
-            if twists:
-                for c, (w_F, dp_F) in derivs.items():
-                    w = (R_GF @ w_F[:, :, None])[:, :, 0]
-                    v = (R_GF @ dp_F[:, :, None])[:, :, 0] - np.cross(w, p_GM)
-                    Xi[:, :3, c] += sign * w
-                    Xi[:, 3:, c] += sign * v
+            if twists and st.coords:
+                W_F, P_F = derivs
+                w = R_GF @ W_F                        # (T, 3, k) in ground
+                v = R_GF @ P_F + _cross(w, -p_GM)     # velocity of the point at the ground origin
+                cj = st.coords
+                Xi[:, :3, cj] += sign * w
+                Xi[:, 3:, cj] += sign * v
         return (Rb, pb, Xi) if twists else (Rb, pb)
 
     @staticmethod
@@ -400,3 +413,78 @@ class Kinematics:
         Q2, single = self._as2d(Q)
         _, J = self.marker_positions_and_jacobian(Q2)
         return J[0] if single else J
+
+    # ----------------------------------------------------------------- least squares
+    def _tree_index(self):
+        """Per step: its coordinates and the coordinates of the steps from ground to it."""
+        if getattr(self, "_tree", None) is None:
+            anc = []
+            for k, st in enumerate(self.steps):
+                prev = [] if st.known == GROUND else anc[self.step_of_body[st.known]]
+                anc.append(prev + list(st.coords))
+            self._tree = [(np.array(st.coords, dtype=int), np.array(a, dtype=int))
+                          for st, a in zip(self.steps, anc)]
+        return self._tree
+
+    def marker_normal_equations(self, Q, markers, observed, weights, hessian: bool = True):
+        """Gauss-Newton normal equations of the weighted marker fit, for every frame.
+
+        Cost per frame: c(q) = ½ Σ_m w_m ‖x_m(q) − o_m‖² over the markers ``markers``
+        (indices into the model's markers) with ``observed`` o (T, m, 3) in ground and
+        ``weights`` w (T, m) (0 for a missing marker, whose o may be NaN).
+        Returns cost (T,), gradient g = ∂c/∂q (T, nc), Gauss-Newton Hessian
+        H = Σ w JᵀJ (T, nc, nc) (if ``hessian``) and the positions x (T, m, 3).
+
+        Computed without forming J: a marker's Jacobian column is Aₘξ_c with
+        Aₘ = [−[xₘ]×, I] and ξ_c the coordinate's ground twist, so
+        g_c = ξ_cᵀ Σₘ wₘ(xₘ × eₘ; eₘ) and H_ac = ξ_aᵀ (Σₘ wₘ AₘᵀAₘ) ξ_c, the sums running
+        over the markers moved by both coordinates (the subtree of the deeper joint).
+        """
+        R, p, Xi = self.evaluate(Q, twists=True)
+        X = self._marker_points(R, p, markers)
+        T, nc = Q.shape[0], self.n_coords
+        e = np.where(weights[..., None] > 0, X - np.nan_to_num(observed), 0.0)
+        we = weights[..., None] * e
+        cost = 0.5 * np.einsum("tmi,tmi->t", we, e)
+        bodies = self.marker_body[markers]
+        onehot = np.zeros((self.nb, len(bodies)))
+        ng = bodies != GROUND
+        onehot[bodies[ng], np.flatnonzero(ng)] = 1.0
+        # per-body wrench of the weighted errors about the ground origin: (Σ w x×e ; Σ w e)
+        F = np.empty((T, self.nb, 6))
+        F[:, :, :3] = onehot @ _cross3(X, we)
+        F[:, :, 3:] = onehot @ we
+        if hessian:
+            wX = weights[..., None] * X
+            S0 = weights @ onehot.T                                   # (T, nb)
+            S1 = onehot @ wX                                          # (T, nb, 3)
+            S2 = (onehot @ (wX[..., :, None] * X[..., None, :]).reshape(T, -1, 9)).reshape(T, self.nb, 3, 3)
+            M = np.zeros((T, self.nb, 6, 6))
+            tr = np.trace(S2, axis1=-2, axis2=-1)
+            M[..., :3, :3] = tr[..., None, None] * np.eye(3) - S2
+            sx, sy, sz = S1[..., 0], S1[..., 1], S1[..., 2]
+            K = np.zeros((T, self.nb, 3, 3))
+            K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -sz, sy, -sx
+            K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = sz, -sy, sx
+            M[..., :3, 3:] = K
+            M[..., 3:, :3] = -K
+            M[..., 3:, 3:] = S0[..., None, None] * np.eye(3)
+        # composite sums over subtrees, leaves first
+        for st in reversed(self.steps):
+            if st.known != GROUND:
+                F[:, st.known] += F[:, st.moving]
+                if hessian:
+                    M[:, st.known] += M[:, st.moving]
+        g = np.zeros((T, nc))
+        H = np.zeros((T, nc, nc)) if hessian else None
+        for st, (cj, anc) in zip(self.steps, self._tree_index()):
+            if cj.size == 0:
+                continue
+            Xj = Xi[:, :, cj]                                          # (T, 6, k)
+            g[:, cj] = np.einsum("tik,ti->tk", Xj, F[:, st.moving])
+            if hessian:
+                B = M[:, st.moving] @ Xj                               # (T, 6, k)
+                blk = np.swapaxes(Xi[:, :, anc], 1, 2) @ B             # (T, n_anc, k)
+                H[:, anc[:, None], cj[None, :]] = blk
+                H[:, cj[:, None], anc[None, :]] = np.swapaxes(blk, 1, 2)
+        return cost, g, H, X
