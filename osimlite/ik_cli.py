@@ -1,0 +1,41 @@
+"""Command line of ``python -m osimlite.ik``."""
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+
+from .errors import OsimliteError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m osimlite.ik",
+        description="Run OpenSim's InverseKinematicsTool problem from a setup file, solved to the optimum, "
+                    "and write the files OpenSim writes (plus per-marker errors).")
+    p.add_argument("setup", help="InverseKinematicsTool setup file (.xml)")
+    p.add_argument("--model", help="model file (overrides model_file)")
+    p.add_argument("--markers", help="marker file .trc (overrides marker_file)")
+    p.add_argument("--time-range", nargs=2, type=float, metavar=("T0", "T1"), help="seconds (overrides time_range)")
+    p.add_argument("--output", help="motion file to write (overrides output_motion_file)")
+    p.add_argument("--results-dir", help="directory for the .sto files (overrides results_directory)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress and no summary")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from .ik import run_ik_setup
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = run_ik_setup(args.setup, output=args.output, results_dir=args.results_dir, model=args.model,
+                                  markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None)
+    except (OsimliteError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    if not args.quiet:
+        print(result.summary())
+    return 0
