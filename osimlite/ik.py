@@ -406,6 +406,40 @@ class BatchSolver:
             active = active[~done]
         return Z
 
+    def exact_hessian(self, Z: np.ndarray, frames: np.ndarray, h: float = 1e-6) -> np.ndarray:
+        """(n, nz, nz) Hessian ∂²J/∂z² by central differences of the analytic gradient, all
+        frames and directions in one batched evaluation (error ~h², i.e. ~1e-10 relative)."""
+        n, nz = Z.shape
+        Zp = np.repeat(Z[None], 2 * nz, axis=0)
+        idx = np.arange(nz)
+        Zp[idx, :, idx] += h
+        Zp[nz + idx, :, idx] -= h
+        _, g, _ = self.normal_equations(Zp.reshape(-1, nz), np.tile(frames, 2 * nz), hessian=False)
+        g = g.reshape(2 * nz, n, nz)
+        H = np.transpose((g[:nz] - g[nz:]) / (2 * h), (1, 2, 0))
+        return 0.5 * (H + np.swapaxes(H, 1, 2))
+
+    def newton_resolve(self, Hinv: np.ndarray, Z0: np.ndarray, frames: np.ndarray, max_iterations: int = 6):
+        """Chord-Newton iterations z ← z − H₀⁻¹∇J(z) with a fixed inverse Hessian ``Hinv``
+        (n, nz, nz) from a nearby point: the cheap warm re-solve after a small model change.
+        Returns (Z, converged mask, iterations)."""
+        opt = self.options
+        pr = self.problem
+        Z = Z0.copy()
+        conv = np.zeros(len(Z), dtype=bool)
+        active = np.arange(len(Z))
+        it = 0
+        for it in range(1, max_iterations + 1):
+            _, g, _ = self.normal_equations(Z[active], frames[active], hessian=False)
+            step = -np.einsum("tij,tj->ti", Hinv[active], g)
+            Z[active] = np.clip(Z[active] + step, pr.lower, pr.upper)
+            small = np.abs(step).max(axis=1) <= opt.xtol
+            conv[active[small]] = True
+            active = active[~small]
+            if active.size == 0:
+                break
+        return Z, conv, it
+
     def solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
         """Solve every frame. Without ``Z0``: frame 1 from the default pose, the rest from
         frame 1's solution, then any frame whose solution breaks continuity is re-solved from

@@ -1,0 +1,257 @@
+"""The marker-refinement objective of one trial, and its derivatives through IK.
+
+The upper-level variables u are marker locations (m, each in its marker's parent frame).
+For each trial, IK gives per-frame coordinates z*(u) that minimise OpenSim's IK
+objective J_t(z, u). The refinement objective is a sum of squared residuals:
+
+* ``objective="toolbox"`` (Price et al.'s code): ρ_t = 1000·TSE_t for the frames
+  t = 3 … N−3 (0-based; the toolbox's parser dropped the first 3 and last 2 IK frames),
+  TSE_t the unweighted total squared marker error in m² (so Σ ρ_t² = Σ (1000·TSE)²);
+* ``objective="least_squares"``: ρ_t = 1000·√(2·J_t), i.e. Σ ρ_t² is the IK objective summed
+  over all frames in mm² (Σ_t Σ_i wᵢ/W_t ‖eᵢ‖²);
+
+plus coordinate penalties σ_t = √(k/|frames|)·s·(q_t − target) (s = 180/π for rotational
+coordinates — degrees — and 1000 for translational — mm): k·mean(q²) for the pelvis tilt.
+
+Derivatives (implicit differentiation): at the IK optimum ∇_z J_t = 0, so
+dz*/du = −H_t⁻¹ ∂(∇_z J_t)/∂u with H_t the exact Hessian of J_t. For a residual r_t of
+frame t, dr_t/du = ∂r_t/∂u − λ_tᵀ ∂(∇_z J_t)/∂u with the adjoint λ_t = H_t⁻¹ ∂r_t/∂z. The
+adjoint systems are solved by iterative refinement preconditioned with the Gauss-Newton
+Hessian, the exact Hessian-vector products coming from finite differences of the
+analytic gradient (one batched evaluation per refinement step).
+
+For a marker i at x = o_b + R_b·(p_f + R_f·u_i) (R_b, o_b its body's pose in ground,
+(R_f, p_f) its frame in the body), ∂x/∂u_i = A_i = R_b·R_f and, with e_i = x_i − o_i,
+ω_c the ground angular velocity of coordinate c and ŵ_i = w_i/W:
+∂(∂J/∂q_c)/∂u_i = ŵ_i (J_i[:, c] + e_i × ω_c)ᵀ A_i.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .ik import BatchSolver, IKProblem
+from .kinematics import GROUND, _cross3
+from .model import ROTATIONAL, TRANSLATIONAL
+
+
+@dataclass
+class Penalty:
+    """k·mean over ``frames`` of (s·(q − target))², s = deg/rad or mm/m; ``target`` in those
+    display units (degrees or mm). ``frames``: IK frame indices (0-based), None = all."""
+    coordinate: str
+    weight: float
+    frames: Sequence[int] | None = None
+    target: float = 0.0
+
+
+@dataclass
+class TermValue:
+    """One evaluation of a trial's objective."""
+    total: float
+    marker_cost: float
+    penalty_cost: float
+    avg_rms_mm: float
+    residuals: np.ndarray = field(repr=False, default=None)
+
+
+class TrialTerm:
+    """A trial's IK problem and its share of the refinement objective."""
+
+    def __init__(self, problem: IKProblem, objective: str = "toolbox", penalties: Sequence[Penalty] = (),
+                 trim: tuple[int, int] = (3, 2), name: str = ""):
+        if objective not in ("toolbox", "least_squares"):
+            raise ValueError(f"objective must be 'toolbox' or 'least_squares', got {objective!r}")
+        self.problem = problem
+        self.solver = BatchSolver(problem)
+        self.objective = objective
+        self.name = name
+        model = problem.model
+        N = problem.n_frames
+        if objective == "toolbox":
+            lo, hi = trim
+            self.marker_frames = np.arange(lo, max(lo, N - hi))
+        else:
+            self.marker_frames = np.arange(N)
+        self.penalties = []
+        for p in penalties:
+            ci = model.coordinate_index(p.coordinate)
+            mt = model.coordinates[ci].motion_type
+            scale = 1000.0 if mt == TRANSLATIONAL else (180.0 / np.pi)
+            frames = np.arange(N) if p.frames is None else np.asarray(p.frames, dtype=int)
+            if frames.size and (frames.min() < -N or frames.max() >= N):
+                raise ValueError(f"penalty on {p.coordinate!r}: frames {frames.min()}..{frames.max()} outside the "
+                                 f"trial's {N} IK frames")
+            frames = np.mod(frames, N)
+            self.penalties.append((ci, float(p.weight), frames, float(p.target) / scale, scale))
+        self.Z: np.ndarray | None = None
+        self.H0inv: np.ndarray | None = None   # inverse GN Hessian at the last full solve
+
+    # ------------------------------------------------------------ IK
+    def solve(self, cold: bool = False) -> np.ndarray:
+        """IK over the trial (warm from the last solution unless ``cold``)."""
+        if cold or self.Z is None:
+            self.solver.Z = None
+            self.Z = self.solver.solve()
+        else:
+            self.solver.refresh()
+            self.Z = self.solver.solve(self.Z)
+        self.H0inv = None
+        return self.Z
+
+    def quick_solve(self, Z_base: np.ndarray) -> np.ndarray:
+        """Warm re-solve from ``Z_base`` after a small model change: chord-Newton with the
+        Gauss-Newton Hessian of the base point, then LM for any frame that did not converge."""
+        s = self.solver
+        s.refresh()
+        frames = np.arange(len(Z_base))
+        if self.H0inv is None:
+            _, _, H = s.normal_equations(Z_base, frames)
+            self.H0inv = np.linalg.inv(H + 1e-14 * np.eye(H.shape[-1]))
+        Z, conv, _ = s.newton_resolve(self.H0inv, Z_base, frames, max_iterations=12)
+        if not conv.all():
+            bad = np.flatnonzero(~conv)
+            Z[bad] = s._lm(Z_base[bad], bad, warm=True)
+        s.Z = Z
+        return Z
+
+    # ------------------------------------------------------------ objective
+    def _errors(self, Z):
+        pr = self.problem
+        Q, _ = pr.expand(Z)
+        X = pr.model.kinematics.marker_positions(Q, pr.marker_index)
+        e = X - pr.observed
+        e2 = np.where(np.isfinite(e).all(axis=2), (e * e).sum(axis=2), 0.0)
+        return Q, X, e2
+
+    def residuals(self, Z: np.ndarray | None = None) -> np.ndarray:
+        """The residual vector (marker term, then each penalty)."""
+        return self.evaluate(Z).residuals
+
+    def evaluate(self, Z: np.ndarray | None = None) -> TermValue:
+        Z = self.Z if Z is None else Z
+        pr = self.problem
+        Q, _, e2 = self._errors(Z)
+        tse = e2.sum(axis=1)
+        mf = self.marker_frames
+        if self.objective == "toolbox":
+            rho = 1000.0 * tse[mf]
+        else:
+            J = self.solver.objective(Z, np.arange(len(Z)))
+            rho = 1000.0 * np.sqrt(np.maximum(2.0 * J[mf], 0.0))
+        parts = [rho]
+        pen = 0.0
+        for ci, k, frames, target, scale in self.penalties:
+            sig = np.sqrt(k / len(frames)) * scale * (Q[frames, ci] - target)
+            parts.append(sig)
+            pen += float(sig @ sig)
+        r = np.concatenate(parts)
+        mc = float(rho @ rho)
+        rms = np.sqrt(tse / max(1, len(pr.marker_names))) * 1000.0
+        return TermValue(mc + pen, mc, pen, float(rms[mf].mean()) if mf.size else 0.0, r)
+
+    # ------------------------------------------------------------ derivatives
+    def jacobian(self, params: Sequence[tuple[int, int]], Z: np.ndarray | None = None,
+                 tol: float = 1e-6, max_refine: int = 30) -> np.ndarray:
+        """d(residuals)/du (n_r, n_params) at the IK optimum ``Z`` (default: the last solve).
+
+        ``params``: (model marker index, axis 0..2) of each upper-level variable."""
+        Z = self.Z if Z is None else Z
+        pr = self.problem
+        kin = pr.model.kinematics
+        T, nz = Z.shape
+        frames = np.arange(T)
+        Q, D = pr.expand(Z, derivative=True)
+        Dm = D if D is not None else np.broadcast_to(np.eye(pr.model.n_coordinates)[:, pr.free], (T,) + (pr.model.n_coordinates, nz))
+        R, p, Xi = kin.evaluate(Q, twists=True)
+        X, Jq = kin.marker_positions_and_jacobian(Q, pr.marker_index)       # (T,m,3), (T,m,3,nc)
+        present = np.all(np.isfinite(pr.observed), axis=2)
+        e = np.where(present[..., None], X - np.nan_to_num(pr.observed), 0.0)
+        w = self.solver._w                                                 # (T, m) ŵ
+        Jz = Jq @ Dm[:, None]                                              # (T, m, 3, nz)
+        # A_i = R_b R_f: derivative of the marker position w.r.t. its location
+        bodies = kin.marker_body[pr.marker_index]
+        A = np.empty((T, len(bodies), 3, 3))
+        for k, mi in enumerate(pr.marker_index):
+            _, Rf, _ = kin.frame_in_base(pr.model.markers[mi].parent_frame)
+            b = bodies[k]
+            A[:, k] = Rf if b == GROUND else R[:, b] @ Rf
+        # ∂(∇_q J)/∂u_i = ŵ (J_i + C_i)ᵀ A_i with C_i[:, c] = e_i × ω_c (coordinates moving the body)
+        omega = np.swapaxes(Xi[:, :3, :], 1, 2)                            # (T, nc, 3)
+        mask = np.zeros((len(bodies), pr.model.n_coordinates))
+        ng = bodies != GROUND
+        mask[ng] = kin.body_coord_mask[bodies[ng]]
+        C = _cross3(e[:, :, None, :], omega[:, None, :, :]) * mask[None, :, :, None]   # (T, m, nc, 3)
+        G = np.swapaxes(Jq, 2, 3) + C                                      # (T, m, nc, 3)
+        G = w[..., None, None] * (G @ A)                                   # (T, m, nc, 3)
+        Gz = np.swapaxes(Dm, 1, 2)[:, None] @ G                            # (T, m, nz, 3)
+        # residual gradients w.r.t. z (and explicit w.r.t. u) per frame
+        mf = self.marker_frames
+        K = 1 + len(self.penalties)
+        bz = np.zeros((T, nz, K))
+        du_explicit = np.zeros((T, len(bodies), 3))                        # for the marker residual
+        if self.objective == "toolbox":
+            bz[:, :, 0] = 2.0 * np.einsum("tmi,tmiz->tz", e, Jz) * 1000.0
+            du_explicit = 2.0 * 1000.0 * np.einsum("tmi,tmij->tmj", e, A)
+        else:
+            J = self.solver.objective(Z, frames)
+            rho = 1000.0 * np.sqrt(np.maximum(2.0 * J, 1e-300))
+            # dρ/dJ = 1e6 / ρ; ∂J/∂z = 0 at the optimum (envelope), ∂J/∂u_i = ŵ eᵀA
+            fac = (1e6 / rho)
+            bz[:, :, 0] = 0.0
+            du_explicit = fac[:, None, None] * w[..., None] * np.einsum("tmi,tmij->tmj", e, A)
+        for k, (ci, wk, pf, target, scale) in enumerate(self.penalties, start=1):
+            bz[pf, :, k] = np.sqrt(wk / len(pf)) * scale * Dm[pf, ci, :]
+        lam = self._adjoint(Z, frames, bz, tol, max_refine)                # (T, nz, K)
+        # assemble rows
+        pidx = {int(mi): k for k, mi in enumerate(pr.marker_index)}
+        n_p = len(params)
+        rows = []  # marker-term rows, then each penalty's
+        cols_m = np.array([pidx.get(int(mi), -1) for mi, _ in params])
+        axes = np.array([a for _, a in params])
+        use = cols_m >= 0
+        # ∂g_z/∂u for every parameter: (T, nz, n_p)
+        dg = np.zeros((T, nz, n_p))
+        if use.any():
+            dg[:, :, use] = np.stack([Gz[:, cols_m[j], :, axes[j]] for j in np.flatnonzero(use)], axis=2)
+        total0 = np.zeros((T, n_p))
+        if use.any():
+            total0[:, use] = np.stack([du_explicit[:, cols_m[j], axes[j]] for j in np.flatnonzero(use)], axis=1)
+        total0 -= np.einsum("tz,tzp->tp", lam[:, :, 0], dg)
+        rows.append(total0[mf])
+        for k, (ci, wk, pf, target, scale) in enumerate(self.penalties, start=1):
+            rows.append(-np.einsum("tz,tzp->tp", lam[pf, :, k], dg[pf]))
+        return np.concatenate(rows, axis=0)
+
+    def _adjoint(self, Z, frames, B, tol, max_refine):
+        """Solve H_t λ_t = B_t (T, nz, K) with the exact Hessian H_t, by iterative refinement
+        x ← x + H_GN⁻¹ (B − H x); H x by central differences of the analytic gradient."""
+        s = self.solver
+        _, g0, Hgn = s.normal_equations(Z, frames)
+        T, nz, K = B.shape
+        Hinv = np.linalg.inv(Hgn + 1e-14 * np.eye(nz))
+        x = Hinv @ B
+        bn = np.abs(B).max() + 1e-300
+        last = np.inf
+        for _ in range(max_refine):
+            r = B - self._hvp(Z, frames, x)
+            rn = np.abs(r).max()
+            if rn <= tol * bn or rn > 0.5 * last:   # converged, or at the finite-difference noise floor
+                break
+            last = rn
+            x = x + Hinv @ r
+        return x
+
+    def _hvp(self, Z, frames, V, h: float = 1e-6):
+        """H_t·V_t (T, nz, K) by central differences of ∇J along each column."""
+        T, nz, K = V.shape
+        scale = np.abs(V).max(axis=1, keepdims=True)                      # (T, 1, K)
+        scale = np.where(scale > 0, scale, 1.0)
+        U = V / scale
+        Zp = np.concatenate([Z[None] + h * np.moveaxis(U, 2, 0), Z[None] - h * np.moveaxis(U, 2, 0)])  # (2K, T, nz)
+        _, g, _ = self.solver.normal_equations(Zp.reshape(-1, nz), np.tile(frames, 2 * K), hessian=False)
+        g = g.reshape(2 * K, T, nz)
+        Hu = (g[:K] - g[K:]) / (2 * h)                                     # (K, T, nz)
+        return np.moveaxis(Hu, 0, 2) * scale
