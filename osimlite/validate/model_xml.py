@@ -1,0 +1,307 @@
+"""An index of a model document built from the XML alone (3.x or 4.x), tolerant of errors.
+
+It registers every named component under its OpenSim path (3.x joints as ``/jointset/J``,
+the 3.x ground body as ``/ground``), resolves socket paths and name references, and
+builds the joint graph. Rules in :mod:`rules_model` walk this index, so one broken
+element never hides the others.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass, field
+from typing import Any
+
+from .xmldoc import _LIST_PROPS, XmlDoc, kids, leaf_text
+
+FRAME_KINDS = frozenset({"ground", "body", "frame"})
+UNIQUE_KINDS = frozenset({"body", "joint", "coordinate", "marker", "frame", "member", "wrap", "ground"})
+
+
+@dataclass
+class Comp:
+    """A named component of the document."""
+    tag: str
+    name: str
+    path: str
+    el: Any
+    kind: str
+    set_tag: str | None = None       # the model-level set holding it (BodySet, ForceSet, ...)
+
+
+@dataclass
+class Ref:
+    """A reference-bearing leaf element (socket, body name, coordinate name, ...)."""
+    el: Any
+    owner: str          # path of the owning component
+    owner_el: Any
+    tag: str
+    text: str
+
+
+@dataclass
+class JointInfo:
+    comp: Comp
+    parent_ref: Any = None          # element holding the parent reference
+    child_ref: Any = None
+    parent: str | None = None       # resolved frame path
+    child: str | None = None
+    coords: list = field(default_factory=list)   # Coordinate elements
+    reverse: bool = False
+
+
+def _is_3x(doc: XmlDoc) -> bool:
+    model = doc.top
+    version = doc.version or 0
+    if version < 30505:
+        return True
+    if any(c.tag == "JointSet" for c in model):
+        return False
+    for bs in kids(model, "BodySet"):
+        for objs in kids(bs, "objects"):
+            for b in kids(objs):
+                for jw in kids(b, "Joint"):
+                    if kids(jw):
+                        return True
+    return False
+
+
+def _norm(p: str) -> str:
+    out: list[str] = []
+    for part in p.split("/"):
+        if part in ("", "."):
+            continue
+        if part == "..":
+            if out:
+                out.pop()
+            continue
+        out.append(part)
+    return "/" + "/".join(out)
+
+
+class ModelXml:
+    """Components, references and joints of a model document."""
+
+    def __init__(self, doc: XmlDoc):
+        self.doc = doc
+        self.model_el = doc.top
+        self.is3x = _is_3x(doc)
+        self.comps: dict[str, Comp] = {}
+        self.by_name: dict[str, list[str]] = defaultdict(list)
+        self.duplicates: list[tuple[Comp, Comp]] = []        # (new, first)
+        self.refs: list[Ref] = []
+        self.bodies: list[Comp] = []
+        self.joints: list[JointInfo] = []
+        self.coordinates: list[Comp] = []
+        self.markers: list[Comp] = []
+        self.frames: list[Comp] = []
+        self.members: dict[str, list[Comp]] = defaultdict(list)    # set tag -> members
+        self.ground_name = "ground"
+        self._frame_parent: dict[str, str | None] = {}
+        self._walk()
+        self._collect_joints()
+
+    # ------------------------------------------------------------------ walk
+    def _walk(self) -> None:
+        stack: list[tuple[Any, str, Any, str | None]] = [(self.model_el, "", self.model_el, None)]
+        while stack:
+            el, base, owner_el, set_tag = stack.pop()
+            todo = []
+            for c in el:
+                tag = c.tag
+                if not isinstance(tag, str):
+                    continue
+                has_kids = any(isinstance(g.tag, str) for g in c)
+                name = c.get("name")
+                path, comp_kind, cset = self._segment(c, el, base, name, set_tag)
+                if not has_kids:
+                    self._leaf(c, base, owner_el)
+                if comp_kind is not None:
+                    comp = Comp(tag, name or tag.lower(), path, c, comp_kind, cset)
+                    self._register(comp)
+                    todo.append((c, path, c, cset))
+                elif has_kids:
+                    todo.append((c, path, owner_el, cset))
+            stack.extend(reversed(todo))
+
+    def _segment(self, c, parent, base: str, name: str | None, set_tag: str | None):
+        """(path, component kind or None, set tag) of child ``c`` of ``parent``."""
+        tag = c.tag
+        gp = parent.getparent()
+        if parent.tag == "Joint" and gp is not None and gp.tag == "Body":      # 3.x joint in its body
+            return f"/jointset/{name or tag}", "joint", "JointSet"
+        if tag == "Ground":
+            self.ground_name = name or "ground"
+            return "/ground", "ground", None
+        if tag == "Body" and name == "ground" and self.is3x and parent.tag == "objects":
+            return "/ground", "ground", "BodySet"
+        if parent is self.model_el and tag.endswith("Set"):
+            return f"/{name or tag.lower()}", None, tag
+        if name is not None and tag[:1].isupper():
+            kind = self._kind(tag, parent, set_tag)
+            return f"{base}/{name}", kind, set_tag
+        if tag in _LIST_PROPS and len(c):
+            return base, None, set_tag
+        return f"{base}/{tag}", None, set_tag
+
+    def _kind(self, tag: str, parent, set_tag: str | None) -> str:
+        if tag == "Body":
+            return "body"
+        if tag.endswith("Joint") and tag != "Joint":
+            return "joint"
+        if tag == "Coordinate":
+            return "coordinate"
+        if tag == "Marker":
+            return "marker"
+        if tag.endswith("Frame") and tag != "FrameGeometry":
+            return "frame"
+        if tag.startswith("Wrap") and not tag.endswith("Set"):
+            return "wrap"
+        gp = parent.getparent()
+        if parent.tag == "objects" and gp is not None and gp.getparent() is self.model_el:
+            return "member"
+        return "other"
+
+    def _register(self, comp: Comp) -> None:
+        first = self.comps.get(comp.path)
+        if first is not None:
+            if comp.kind in UNIQUE_KINDS and first.kind in UNIQUE_KINDS:
+                self.duplicates.append((comp, first))
+            return
+        self.comps[comp.path] = comp
+        self.by_name[comp.name].append(comp.path)
+        if comp.kind == "body":
+            self.bodies.append(comp)
+        elif comp.kind == "coordinate":
+            self.coordinates.append(comp)
+        elif comp.kind == "marker":
+            self.markers.append(comp)
+        elif comp.kind == "frame":
+            self.frames.append(comp)
+        parent = comp.el.getparent()
+        if comp.kind == "joint":
+            self.members["JointSet"].append(comp)
+        elif parent is not None and parent.tag == "objects" and parent.getparent() is not None \
+                and parent.getparent().getparent() is self.model_el:
+            self.members[parent.getparent().tag].append(comp)
+
+    _REF_TAGS = frozenset({"parent_body", "body", "body_name", "body_1", "body_2", "coordinate",
+                           "independent_coordinate_names", "dependent_coordinate_name", "x_coordinate",
+                           "y_coordinate", "z_coordinate", "coordinate_name", "wrap_object", "actuator_list"})
+
+    def _leaf(self, c, base: str, owner_el) -> None:
+        tag = c.tag
+        if tag.startswith("socket_") or tag.startswith("connector_") or tag in self._REF_TAGS:
+            self.refs.append(Ref(c, base, c.getparent(), tag, (c.text or "").strip()))
+
+    # ------------------------------------------------------------------ resolution
+    def resolve(self, owner: str, ref: str, want: frozenset | None = None) -> tuple[str | None, bool]:
+        """(path, exact) of socket path ``ref`` owned by ``owner``; exact is False when only a
+        search by name found it (what osimlite's reader falls back to)."""
+        if not ref:
+            return None, False
+        cands = []
+        if ref.startswith("/"):
+            cands.append(_norm(ref))
+        else:
+            cands.append(_norm(owner + "/" + ref))
+        if ref in ("ground", self.ground_name, "/" + self.ground_name):
+            cands.append("/ground")
+
+        def ok(p: str) -> bool:
+            c = self.comps.get(p)
+            return c is not None and (want is None or c.kind in want)
+
+        for c in cands:
+            if c == "/" + self.ground_name:
+                c = "/ground"
+            if ok(c):
+                return c, True
+        stripped = ref
+        while stripped.startswith("../"):
+            stripped = stripped[3:]
+        alt = _norm("/" + stripped)
+        if ok(alt):
+            return alt, True
+        name = ref.rstrip("/").split("/")[-1]
+        matches = [p for p in self.by_name.get(name, ()) if ok(p)]
+        if len(matches) == 1:
+            return matches[0], False
+        return None, False
+
+    def frame_base(self, path: str | None, _depth: int = 0) -> str | None:
+        """The body (or /ground) a frame path is ultimately attached to."""
+        if path is None or _depth > 64:
+            return None
+        c = self.comps.get(path)
+        if c is None:
+            return None
+        if c.kind in ("ground", "body"):
+            return path
+        if c.kind != "frame":
+            return None
+        if path not in self._frame_parent:
+            parent = None
+            for tag in ("socket_parent", "socket_parent_connectee_name", "connector_parent_connectee_name"):
+                el, txt = leaf_text(c.el, tag)
+                if el is not None:
+                    parent, _ = self.resolve(path, txt or "", FRAME_KINDS)
+                    break
+            self._frame_parent[path] = parent
+        return self.frame_base(self._frame_parent[path], _depth + 1)
+
+    def body_names(self) -> set[str]:
+        return {b.name for b in self.bodies} | {"ground", self.ground_name}
+
+    def coordinate_names(self) -> set[str]:
+        names = {c.name for c in self.coordinates}
+        for j in self.joints:                              # OpenSim's default names for missing ones
+            n = STANDARD_DOF.get(j.comp.tag)
+            if n is not None:
+                names |= {f"{j.comp.name}_coord_{k}" for k in range(len(j.coords), n)}
+        return names
+
+    # ------------------------------------------------------------------ joints
+    def _collect_joints(self) -> None:
+        for comp in self.comps.values():
+            if comp.kind != "joint":
+                continue
+            el = comp.el
+            j = JointInfo(comp)
+            ce = leaf_text(el, "coordinates")[0]
+            if ce is None:
+                cs = leaf_text(el, "CoordinateSet")[0]
+                ce = leaf_text(cs, "objects")[0] if cs is not None else None
+            j.coords = kids(ce, "Coordinate") if ce is not None else []
+            rev_el, rev = leaf_text(el, "reverse")
+            j.reverse = (rev or "").lower() == "true"
+            if self.is3x and el.getparent() is not None and el.getparent().tag == "Joint":
+                body = el.getparent().getparent()
+                j.child = f"/bodyset/{body.get('name')}"
+                pel, pname = leaf_text(el, "parent_body")
+                j.parent_ref = pel
+                if pname is not None:
+                    if pname in ("ground", self.ground_name):
+                        j.parent = "/ground"
+                    elif f"/bodyset/{pname}" in self.comps and self.comps[f"/bodyset/{pname}"].kind == "body":
+                        j.parent = f"/bodyset/{pname}"
+                if j.reverse:
+                    j.parent, j.child = j.child, j.parent
+            else:
+                for side in ("parent", "child"):
+                    ref_el = None
+                    for tag in (f"socket_{side}_frame", f"socket_{side}_frame_connectee_name",
+                                f"connector_{side}_frame_connectee_name", f"socket_{side}_body"):
+                        ref_el = leaf_text(el, tag)[0]
+                        if ref_el is not None:
+                            break
+                    path = None
+                    if ref_el is not None:
+                        path, _ = self.resolve(comp.path, (ref_el.text or "").strip(), FRAME_KINDS)
+                    setattr(j, f"{side}_ref", ref_el)
+                    setattr(j, side, path)
+            self.joints.append(j)
+        self.joints.sort(key=lambda j: j.comp.el.sourceline or 0)
+
+
+STANDARD_DOF = {"WeldJoint": 0, "PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "BallJoint": 3,
+                "GimbalJoint": 3, "EllipsoidJoint": 3, "FreeJoint": 6, "PlanarJoint": 3}

@@ -1,0 +1,864 @@
+"""Rules for model documents (.osim).
+
+XML-level rules walk :class:`ModelXml` so every problem is reported; only the marker
+distance and model-scale rules need the model loaded with :func:`osimlite.read_model`.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import ReadError
+from ..formats.osim import JOINT_TYPES
+from ..functions import FUNCTION_TAGS
+from .findings import Reporter
+from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelXml
+from .xmldoc import SQRT_EPS, XmlDoc, boolean, element_path, kids, leaf_text, numbers
+
+LATEST_VERSION = 40600
+_AXIS_NAMES = ("rotation1", "rotation2", "rotation3", "translation1", "translation2", "translation3")
+_DEFAULT_AXES = ((1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 0, 0), (0, 1, 0), (0, 0, 1))
+_SPLINES = ("SimmSpline", "NaturalCubicSpline", "natCubicSpline")
+_XY_FUNCS = {"SimmSpline": 2, "NaturalCubicSpline": 2, "natCubicSpline": 2, "PiecewiseLinearFunction": 2,
+             "PiecewiseConstantFunction": 1, "GCVSpline": None}
+_FUNC_WRAPPERS = ("function", "coupled_coordinates_function", "prescribed_function")
+
+# numeric properties of kinematic components: tag -> count (None: any count >= 1)
+_NUM_PROPS = {"location": 3, "location_in_parent": 3, "orientation_in_parent": 3, "orientation": 3,
+              "translation": 3, "mass_center": 3, "gravity": 3, "radii_x_y_z": 3, "mass": 1, "default_value": 1,
+              "default_speed_value": 1, "scale_factor": 1, "inertia": 6, "range": 2,
+              **{f"inertia_{k}": 1 for k in ("xx", "yy", "zz", "xy", "xz", "yz")}}
+_BOOL_PROPS = ("clamped", "locked", "prescribed", "fixed", "reverse", "isDisabled", "isEnforced",
+               "is_free_to_satisfy_constraints")
+_PROP_OWNERS = frozenset({"body", "joint", "frame", "coordinate", "marker", "ground"})
+
+
+@dataclass
+class ModelResult:
+    """What the session keeps about a checked model."""
+    file: str
+    doc: XmlDoc | None
+    mx: ModelXml | None
+    model: Any = None          # osimlite.Model when it loads
+
+
+def _close(name: str, options) -> str:
+    m = difflib.get_close_matches(name, list(options), n=1, cutoff=0.6)
+    return f" (did you mean {m[0]!r}?)" if m else ""
+
+
+def _list(names, n: int = 8) -> str:
+    names = sorted(names)
+    s = ", ".join(names[:n])
+    return s + (f", ... ({len(names)} in all)" if len(names) > n else "")
+
+
+def _desc(c: Comp | None) -> str:
+    if c is None:
+        return "the model"
+    return f"{c.tag} {c.name!r}"
+
+
+# ====================================================================== document level
+def check_version(doc: XmlDoc, rep: Reporter) -> bool:
+    """OSL104/OSL105; False when the version makes the document unreadable."""
+    raw = doc.root.get("Version")
+    line = doc.root.sourceline
+    if raw is None:
+        rep.add("OSL104", "<OpenSimDocument> has no Version attribute; expected e.g. Version=\"40000\"",
+                doc.file, line, "/")
+        return True
+    if doc.version is None:
+        rep.add("OSL104", f"Version attribute must be an integer such as 40000, got {raw!r}", doc.file, line, "/")
+        return True
+    if doc.version < 30000:
+        rep.add("OSL104", f"document version {doc.version} is older than OpenSim 3.0; expected 30000 or "
+                "newer (osimlite reads 3.x and 4.x models)", doc.file, line, "/")
+        return False
+    if doc.version > LATEST_VERSION:
+        rep.add("OSL105", f"document version {doc.version} is newer than OpenSim 4.6 ({LATEST_VERSION}); "
+                "properties added since may be ignored", doc.file, line, "/")
+    return True
+
+
+# ====================================================================== XML-level rules
+def check_duplicates(mx: ModelXml, rep: Reporter) -> None:
+    f = mx.doc.file
+    for new, first in mx.duplicates:
+        rep.add("OSL301", f"duplicate {new.tag} name {new.name!r}: already defined at line {first.el.sourceline} "
+                f"({first.path}); expected unique names", f, new.el.sourceline, new.path)
+    seen: dict[str, Comp] = {}
+    for c in mx.coordinates:
+        first = seen.get(c.name)
+        if first is not None and first.path != c.path:
+            rep.add("OSL301", f"duplicate coordinate name {c.name!r}: also defined at line {first.el.sourceline} "
+                    f"({first.path}); coordinate names must be unique across the model", f, c.el.sourceline, c.path)
+        seen.setdefault(c.name, c)
+
+
+def check_properties(mx: ModelXml, rep: Reporter) -> None:
+    """OSL106 for numeric / boolean properties of kinematic components."""
+    f = mx.doc.file
+    owners = [c for c in mx.comps.values() if c.kind in _PROP_OWNERS]
+    owners += [c for c in mx.members.get("ConstraintSet", [])]
+    for c in [None] + owners:
+        el = mx.model_el if c is None else c.el
+        base = "" if c is None else c.path
+        for p in kids(el):
+            if p.tag in _NUM_PROPS:
+                n = _NUM_PROPS[p.tag]
+                if c is None and p.tag != "gravity":
+                    continue
+                txt = (p.text or "").strip()
+                vals = numbers(txt)
+                where = f"{base}/{p.tag}"
+                if vals is None:
+                    rep.add("OSL106", f"{_desc(c)}: <{p.tag}> must hold {n} number(s), got {txt[:60]!r}", f,
+                            p.sourceline, where)
+                elif len(vals) != n:
+                    rep.add("OSL106", f"{_desc(c)}: <{p.tag}> must hold {n} number(s), got {len(vals)}", f,
+                            p.sourceline, where)
+                elif p.tag != "range" and not all(math.isfinite(v) for v in vals):
+                    rep.add("OSL106", f"{_desc(c)}: <{p.tag}> must hold finite numbers, got {txt[:60]!r}", f,
+                            p.sourceline, where)
+                elif p.tag == "range" and any(math.isnan(v) for v in vals):
+                    rep.add("OSL106", f"{_desc(c)}: <range> must hold numbers, got {txt!r}", f, p.sourceline, where)
+            elif p.tag in _BOOL_PROPS and c is not None:
+                txt = (p.text or "").strip()
+                if txt and boolean(txt) is None:
+                    rep.add("OSL106", f"{_desc(c)}: <{p.tag}> must be true or false, got {txt[:40]!r}", f,
+                            p.sourceline, f"{base}/{p.tag}")
+
+
+def _socket_kind(tag: str) -> tuple[str, str]:
+    """(socket name, 'frame' | 'coordinate' | 'other') of a socket/connector element tag."""
+    name = tag.split("_", 1)[1] if "_" in tag else tag
+    for suffix in ("_connectee_name", "_connectee_names"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+    if name in ("parent", "child") or name.endswith("frame") or name.endswith("body"):
+        return name, "frame"
+    if "coordinate" in name:
+        return name, "coordinate"
+    return name, "other"
+
+
+def check_references(mx: ModelXml, rep: Reporter) -> None:
+    """OSL201/OSL202/OSL205 over every socket, body name and coordinate name in the document."""
+    f = mx.doc.file
+    bodies = mx.body_names()
+    coords = mx.coordinate_names()
+    wraps = {c.name for c in mx.comps.values() if c.kind == "wrap"}
+    forces = {c.name for c in mx.members.get("ForceSet", [])}
+    frame_paths = sorted(p for p, c in mx.comps.items() if c.kind in FRAME_KINDS)
+    for r in mx.refs:
+        owner = mx.comps.get(r.owner)
+        where = f"{r.owner}/{r.tag}"
+        line = r.el.sourceline
+        who = _desc(owner)
+        if r.tag.startswith(("socket_", "connector_")):
+            sname, skind = _socket_kind(r.tag)
+            if not r.text:
+                if skind == "frame" and owner is not None and owner.kind in ("joint", "frame", "marker"):
+                    rule = "OSL201"
+                    rep.add(rule, f"{who}: <{r.tag}> is empty; expected the path of a body or frame "
+                            "(e.g. /bodyset/pelvis)", f, line, where)
+                continue
+            for tok in r.text.split():
+                if "|" in tok:
+                    continue
+                want = FRAME_KINDS if skind == "frame" else frozenset({"coordinate"}) if skind == "coordinate" \
+                    else None
+                rule = "OSL201" if skind == "frame" else "OSL202" if skind == "coordinate" else "OSL205"
+                path, exact = mx.resolve(r.owner, tok, want)
+                if path is None:
+                    other, _ = mx.resolve(r.owner, tok, None)
+                    what = "body or frame" if skind == "frame" else "coordinate" if skind == "coordinate" \
+                        else "component"
+                    if other is not None and want is not None:
+                        rep.add(rule, f"{who}: <{r.tag}> names {tok!r}, which is a {mx.comps[other].tag}, not a "
+                                f"{what}", f, line, where)
+                    else:
+                        options = frame_paths if skind == "frame" else \
+                            [c.path for c in mx.coordinates] if skind == "coordinate" else list(mx.comps)
+                        rep.add(rule, f"{who}: <{r.tag}> names {tok!r}, which is not a {what} of the model; "
+                                f"expected one of {_list(options)}{_close(tok, options)}", f, line, where)
+                elif not exact:
+                    rep.add(rule, f"{who}: <{r.tag}> {tok!r} is not a valid path from {r.owner} and was only "
+                            f"found by searching for the name ({path}); expected the path {path}", f, line,
+                            where, severity="warning")
+        elif r.tag in ("parent_body", "body", "body_name", "body_1", "body_2"):
+            if not r.text:
+                if r.tag == "parent_body" or (r.tag == "body" and owner is not None and owner.kind == "marker"):
+                    rep.add("OSL201", f"{who}: <{r.tag}> is empty; expected the name of a body or ground", f, line,
+                            where)
+                continue
+            if r.text not in bodies:
+                rep.add("OSL201", f"{who}: <{r.tag}> names {r.text!r}, which is not a body of the model; expected "
+                        f"one of {_list(bodies)}{_close(r.text, bodies)}", f, line, where)
+        elif r.tag == "wrap_object":
+            if r.text and r.text not in wraps:
+                rep.add("OSL205", f"{who}: <wrap_object> names {r.text!r}, which is not a wrap object of the model"
+                        f"{_close(r.text, wraps)}", f, line, where)
+        elif r.tag == "actuator_list":
+            for tok in r.text.split():
+                if tok.upper() != "ALL" and tok not in forces:
+                    rep.add("OSL205", f"{who}: <actuator_list> names {tok!r}, which is not a force/actuator of the "
+                            f"model{_close(tok, forces)}", f, line, where)
+        else:   # coordinate names
+            toks = r.text.split()
+            if not toks:
+                if r.tag in ("independent_coordinate_names", "dependent_coordinate_name"):
+                    rep.add("OSL202", f"{who}: <{r.tag}> is empty; expected coordinate name(s)", f, line, where)
+                continue
+            for tok in toks:
+                if tok not in coords:
+                    rep.add("OSL202", f"{who}: <{r.tag}> names {tok!r}, which is not a coordinate of the model; "
+                            f"expected one of {_list(coords)}{_close(tok, coords)}", f, line, where)
+    for c in mx.frames:
+        for tag in ("socket_parent", "socket_parent_connectee_name", "connector_parent_connectee_name"):
+            el, txt = leaf_text(c.el, tag)
+            if el is not None:
+                p, _ = mx.resolve(c.path, txt or "", FRAME_KINDS)
+                if p is not None and mx.frame_base(c.path) is None:
+                    rep.add("OSL201", f"frame {c.name!r}: its chain of socket_parent frames never reaches a body "
+                            "(circular reference); expected a chain ending at a body or ground", f,
+                            el.sourceline, f"{c.path}/{tag}")
+                break
+        else:
+            if c.tag == "PhysicalOffsetFrame":
+                rep.add("OSL201", f"frame {c.name!r} has no <socket_parent>; expected the path of the frame it is "
+                        "attached to", f, c.el.sourceline, c.path)
+
+
+def _graph(mx: ModelXml):
+    """(edges accepted into the tree, parent of each body, children of each node); cached."""
+    if getattr(mx, "_graph_cache", None) is not None:
+        return mx._graph_cache
+    nodes = ["/ground"] + [b.path for b in mx.bodies]
+    uf = {n: n for n in nodes}
+
+    def find(n):
+        while uf[n] != n:
+            uf[n] = uf[uf[n]]
+            n = uf[n]
+        return n
+    tree, loops, self_loops = [], [], []
+    for j in mx.joints:
+        a, b = mx.frame_base(j.parent), mx.frame_base(j.child)
+        if a is None or b is None or a not in uf or b not in uf:
+            continue
+        if a == b:
+            self_loops.append((j, a))
+        elif find(a) == find(b):
+            loops.append((j, a, b))
+        else:
+            uf[find(a)] = find(b)
+            tree.append((j, a, b))
+    adj: dict[str, list] = {n: [] for n in nodes}
+    for j, a, b in tree:
+        adj[a].append((b, j))
+        adj[b].append((a, j))
+    inboard: dict[str, Any] = {}
+    children: dict[str, list[str]] = {n: [] for n in nodes}
+    seen = {"/ground"}
+    queue = ["/ground"]
+    while queue:
+        n = queue.pop()
+        for m, j in adj[n]:
+            if m not in seen:
+                seen.add(m)
+                inboard[m] = j
+                children[n].append(m)
+                queue.append(m)
+    used = {x for _, a, b in tree for x in (a, b)} | {x for _, a, b in loops for x in (a, b)} | \
+        {a for _, a in self_loops}
+    mx._graph_cache = (tree, loops, self_loops, inboard, children, seen, used)
+    return mx._graph_cache
+
+
+def check_graph(mx: ModelXml, rep: Reporter) -> None:
+    """OSL302 bodies not reached from ground, OSL303 kinematic loops."""
+    f = mx.doc.file
+    tree, loops, self_loops, inboard, children, reached, used = _graph(mx)
+    for j, a in self_loops:
+        rep.add("OSL303", f"joint {j.comp.name!r} connects {a} to itself (parent and child frames are both on it); "
+                "expected frames on two different bodies", f, j.comp.el.sourceline, j.comp.path)
+    for j, a, b in loops:
+        rep.add("OSL303", f"joint {j.comp.name!r} ({a} -> {b}) closes a kinematic loop: both bodies are already "
+                "connected through other joints; expected a tree (each body the child of one joint)", f,
+                j.comp.el.sourceline, j.comp.path)
+    unresolved = any(mx.frame_base(j.parent) is None or mx.frame_base(j.child) is None for j in mx.joints)
+    for b in mx.bodies:
+        if b.path in reached:
+            continue
+        if b.path not in used:
+            if unresolved:
+                continue   # its joint probably has a dangling frame, reported by OSL201
+            rep.add("OSL302", f"body {b.name!r} has no joint; expected one joint whose child (or parent) frame is "
+                    "on this body, connecting it towards ground", f, b.el.sourceline, b.path)
+        else:
+            rep.add("OSL302", f"body {b.name!r} is connected by joints only to bodies that do not reach ground; "
+                    "expected a chain of joints from ground", f, b.el.sourceline, b.path)
+
+
+def _fn_children(ta) -> list:
+    out = []
+    for c in kids(ta):
+        if c.tag in ("coordinates", "axis"):
+            continue
+        if c.tag == "function":
+            inner = kids(c)
+            if inner:
+                out.append(inner[0])
+            continue
+        if c.get("name") == "function" or c.tag in FUNCTION_TAGS:
+            out.append(c)
+    return out
+
+
+def check_joints(mx: ModelXml, rep: Reporter) -> None:
+    """Joint types, coordinate counts, CustomJoint axes and their coordinates/functions."""
+    f = mx.doc.file
+    for j in mx.joints:
+        c = j.comp
+        names = [ce.get("name") or "" for ce in j.coords]
+        if c.tag not in JOINT_TYPES:
+            rep.add("OSL305", f"joint {c.name!r} is a <{c.tag}>, which osimlite cannot evaluate (it affects "
+                    f"kinematics); supported types: {', '.join(JOINT_TYPES)}", f, c.el.sourceline, c.path,
+                    severity="error")
+            continue
+        if c.tag != "CustomJoint":
+            n = STANDARD_DOF[c.tag]
+            if len(names) > n:
+                rep.add("OSL307", f"{c.tag} {c.name!r} lists {len(names)} coordinates {names}; expected at most {n}",
+                        f, c.el.sourceline, c.path)
+            continue
+        st = leaf_text(c.el, "SpatialTransform")[0]
+        if st is None:
+            rep.add("OSL106", f"CustomJoint {c.name!r} has no <SpatialTransform>; expected six TransformAxis "
+                    "elements (without them the joint does not move)", f, c.el.sourceline, c.path)
+            continue
+        axes: dict[str, Any] = {}
+        for ta in kids(st, "TransformAxis"):
+            an = ta.get("name") or ""
+            w = f"{c.path}/SpatialTransform/{an}"
+            if an not in _AXIS_NAMES:
+                rep.add("OSL106", f"CustomJoint {c.name!r}: TransformAxis name {an!r} is not one of "
+                        f"{', '.join(_AXIS_NAMES)}", f, ta.sourceline, w)
+                continue
+            if an in axes:
+                rep.add("OSL301", f"CustomJoint {c.name!r}: TransformAxis {an!r} appears twice (first at line "
+                        f"{axes[an].sourceline}); expected each axis once", f, ta.sourceline, w)
+                continue
+            axes[an] = ta
+        used: set[str] = set()
+        vecs: dict[str, np.ndarray] = {}
+        for i, an in enumerate(_AXIS_NAMES):
+            ta = axes.get(an)
+            w = f"{c.path}/SpatialTransform/{an}"
+            if ta is None:
+                vecs[an] = np.array(_DEFAULT_AXES[i], float)
+                continue
+            ael, atxt = leaf_text(ta, "axis")
+            if ael is None:
+                vecs[an] = np.array(_DEFAULT_AXES[i], float)
+            else:
+                v = numbers(atxt)
+                if v is None or len(v) != 3 or not all(math.isfinite(x) for x in v):
+                    rep.add("OSL106", f"CustomJoint {c.name!r}: <axis> of {an} must hold 3 finite numbers, got "
+                            f"{atxt!r}", f, ael.sourceline, w + "/axis")
+                else:
+                    vec = np.array(v, float)
+                    if not np.linalg.norm(vec) > 0:
+                        rep.add("OSL304", f"CustomJoint {c.name!r}: {an} has a zero-length axis; expected a "
+                                "non-zero direction", f, ael.sourceline, w + "/axis")
+                    else:
+                        vecs[an] = vec / np.linalg.norm(vec)
+            cel, ctxt = leaf_text(ta, "coordinates")
+            cn = (ctxt or "").split()
+            if len(cn) > 1:
+                rep.add("OSL305", f"CustomJoint {c.name!r}: {an} names {len(cn)} coordinates {cn}; osimlite "
+                        "evaluates at most one coordinate per TransformAxis (kinematics affected)", f,
+                        ta.sourceline, w, severity="error")
+            for name in cn:
+                used.add(name)
+                if name not in names:
+                    rep.add("OSL202", f"CustomJoint {c.name!r}: {an} names coordinate {name!r}, which the joint "
+                            f"does not define; expected one of {names}{_close(name, names)}", f,
+                            (cel if cel is not None else ta).sourceline, w + "/coordinates")
+            if cn and not _fn_children(ta):
+                rep.add("OSL401", f"CustomJoint {c.name!r}: {an} names coordinate {cn[0]!r} but has no function; "
+                        "expected a <function> (OpenSim uses Constant(0) and the coordinate silently has no effect)",
+                        f, ta.sourceline, w)
+        for trip in (_AXIS_NAMES[:3], _AXIS_NAMES[3:]):
+            for a in range(3):
+                for b in range(a + 1, 3):
+                    va, vb = vecs.get(trip[a]), vecs.get(trip[b])
+                    if va is None or vb is None:
+                        continue
+                    if np.linalg.norm(np.cross(va, vb)) < 1e-5:
+                        line = (axes.get(trip[b]) if axes.get(trip[b]) is not None else st).sourceline
+                        rep.add("OSL304", f"CustomJoint {c.name!r}: axes {trip[a]} {np.round(va, 6).tolist()} and "
+                                f"{trip[b]} {np.round(vb, 6).tolist()} are collinear; expected non-parallel axes "
+                                "(OpenSim refuses to load the model)", f, line,
+                                f"{c.path}/SpatialTransform/{trip[b]}")
+        for ce, name in zip(j.coords, names):
+            if name and name not in used:
+                rep.add("OSL504", f"CustomJoint {c.name!r}: coordinate {name!r} is named by no TransformAxis; "
+                        "expected it in the <coordinates> of at least one axis (as is it moves nothing)", f,
+                        ce.sourceline, f"{c.path}/{name}")
+
+
+def _fn_desc(el) -> str:
+    return f"<{el.tag}>"
+
+
+def check_functions(mx: ModelXml, rep: Reporter) -> None:
+    """OSL402-OSL406 (and OSL305 for unsupported function features) on every function element."""
+    f = mx.doc.file
+    root = mx.model_el
+    for wrapper in root.iter(*_FUNC_WRAPPERS):
+        inner = kids(wrapper)
+        w = element_path(wrapper)
+        if not inner:
+            txt = (wrapper.text or "").strip()
+            if txt:
+                rep.add("OSL406", f"<{wrapper.tag}> holds text {txt[:40]!r}; expected a function element", f,
+                        wrapper.sourceline, w)
+            continue
+        if wrapper.tag == "function" and wrapper.get("name") is not None:
+            continue
+        if len(inner) > 1:
+            rep.add("OSL406", f"<{wrapper.tag}> holds {len(inner)} elements "
+                    f"({', '.join(k.tag for k in inner)}); expected exactly one function", f, wrapper.sourceline, w)
+        if inner[0].tag not in FUNCTION_TAGS:
+            rep.add("OSL405", f"<{wrapper.tag}> holds <{inner[0].tag}>, which is not a known function type; "
+                    f"expected one of {', '.join(FUNCTION_TAGS)}", f, inner[0].sourceline, w)
+    for ta in root.iter("TransformAxis"):
+        for c in kids(ta):
+            if c.tag in ("coordinates", "axis", "function"):
+                continue
+            if (c.get("name") == "function" or c.tag[:1].isupper()) and c.tag not in FUNCTION_TAGS:
+                rep.add("OSL405", f"TransformAxis {ta.get('name')!r} holds <{c.tag}>, which is not a known function "
+                        f"type; expected one of {', '.join(FUNCTION_TAGS)}", f, c.sourceline, element_path(ta))
+    for fel in root.iter(*FUNCTION_TAGS):
+        _check_function(fel, f, rep)
+
+
+def _fnums(fel, tag, f, rep, w, default=None) -> list[float] | None:
+    el, txt = leaf_text(fel, tag)
+    if el is None:
+        return default
+    v = numbers(txt)
+    if v is None:
+        rep.add("OSL406", f"<{fel.tag}>: <{tag}> must hold numbers, got {txt[:60]!r}", f, el.sourceline, w)
+        return None
+    if not all(math.isfinite(x) for x in v):
+        rep.add("OSL406", f"<{fel.tag}>: <{tag}> must hold finite numbers, got {txt[:60]!r}", f, el.sourceline, w)
+        return None
+    return v
+
+
+def _scalar(fel, tag, f, rep, w, default: float) -> float | None:
+    v = _fnums(fel, tag, f, rep, w, [default])
+    if v is None:
+        return None
+    if len(v) != 1:
+        rep.add("OSL406", f"<{fel.tag}>: <{tag}> must hold one number, got {len(v)}", f, fel.sourceline, w)
+        return None
+    return v[0]
+
+
+def _check_function(fel, f: str, rep: Reporter) -> None:
+    tag = fel.tag
+    w = element_path(fel)
+    line = fel.sourceline
+    if fel.get("file"):
+        rep.add("OSL305", f"<{tag} file={fel.get('file')!r}>: functions read from separate files are not evaluated "
+                "by osimlite", f, line, w)
+        return
+    if tag in _XY_FUNCS:
+        x = _fnums(fel, "x", f, rep, w, [])
+        y = _fnums(fel, "y", f, rep, w, [])
+        min_n = _XY_FUNCS[tag]
+        if tag == "GCVSpline":
+            m = _scalar(fel, "half_order", f, rep, w, 0.0)
+            ev = _scalar(fel, "error_variance", f, rep, w, 0.0)
+            if m is not None and (m != int(m) or not 1 <= m <= 4):
+                rep.add("OSL406", f"<GCVSpline>: half_order must be 1, 2, 3 or 4, got {m:g}", f, line, w)
+                m = None
+            if ev is not None and ev != 0:
+                rep.add("OSL305", f"<GCVSpline> with error_variance {ev:g} is a smoothing spline, which osimlite "
+                        "does not evaluate (only error_variance 0)", f, line, w)
+            min_n = 2 * int(m) if m else 2
+        if x is None or y is None:
+            return
+        if len(x) != len(y):
+            rep.add("OSL403", f"<{tag}>: <x> has {len(x)} values but <y> has {len(y)}; expected the same number", f,
+                    line, w)
+        n = min(len(x), len(y))
+        if n < min_n:
+            rep.add("OSL404", f"<{tag}> has {n} point(s); expected at least {min_n}", f, line, w)
+        d = np.diff(np.asarray(x, float))
+        bad = np.flatnonzero(~(d > 0))
+        if bad.size:
+            k = int(bad[0])
+            rep.add("OSL402", f"<{tag}>: x must be strictly increasing, but x[{k}] = {x[k]:g} is followed by "
+                    f"x[{k + 1}] = {x[k + 1]:g}", f, line, w)
+    elif tag == "LinearFunction":
+        c = _fnums(fel, "coefficients", f, rep, w, [1.0, 0.0])
+        if c is not None and len(c) < 2:
+            rep.add("OSL406", f"<LinearFunction>: <coefficients> must hold slope and intercept (2 numbers), got "
+                    f"{len(c)}", f, line, w)
+    elif tag == "PolynomialFunction":
+        c = _fnums(fel, "coefficients", f, rep, w, [1.0])
+        if c is not None and not c:
+            rep.add("OSL406", "<PolynomialFunction>: <coefficients> is empty; expected at least one number", f, line, w)
+    elif tag == "Constant":
+        _scalar(fel, "value", f, rep, w, 0.0)
+    elif tag == "Sine":
+        for p in ("amplitude", "omega", "phase", "offset"):
+            _scalar(fel, p, f, rep, w, 0.0)
+    elif tag == "StepFunction":
+        t0 = _scalar(fel, "transition_start_time", f, rep, w, 0.99)
+        t1 = _scalar(fel, "transition_end_time", f, rep, w, 1.01)
+        _scalar(fel, "start_value", f, rep, w, 0.0)
+        _scalar(fel, "end_value", f, rep, w, 1.0)
+        if t0 is not None and t1 is not None and t0 == t1:
+            rep.add("OSL406", f"<StepFunction>: transition_start_time equals transition_end_time ({t0:g}); expected "
+                    "a transition of non-zero length", f, line, w)
+    elif tag == "MultiplierFunction":
+        _scalar(fel, "scale", f, rep, w, 1.0)
+        inner = [c for c in kids(fel) if c.tag == "function" and kids(c)] + \
+                [c for c in kids(fel) if c.tag in FUNCTION_TAGS or c.get("name") == "function"]
+        if not inner:
+            rep.add("OSL406", "<MultiplierFunction> has no inner <function>; expected one function to scale", f,
+                    line, w)
+
+
+def check_coordinates(mx: ModelXml, rep: Reporter) -> None:
+    """OSL501 default outside range, OSL502 min > max, OSL503 prescribed without function."""
+    f = mx.doc.file
+    for c in mx.coordinates:
+        el = c.el
+        rel, rtxt = leaf_text(el, "range")
+        rng = numbers(rtxt) if rel is not None else [-10.0, 10.0]
+        dval = 0.0
+        del_, dtxt = leaf_text(el, "default_value")
+        if del_ is not None:
+            v = numbers(dtxt)
+            dval = v[0] if v and len(v) == 1 else None
+        clamped = boolean(leaf_text(el, "clamped")[1]) or False
+        if rng is None or len(rng) != 2 or any(math.isnan(x) for x in rng):
+            continue                                   # OSL106
+        lo, hi = rng
+        if lo > hi:
+            rep.add("OSL502", f"coordinate {c.name!r}: range is {lo:g} {hi:g}; expected min <= max", f,
+                    rel.sourceline, f"{c.path}/range")
+            continue
+        if dval is not None and math.isfinite(dval) and not (lo - SQRT_EPS <= dval <= hi + SQRT_EPS):
+            line = del_.sourceline if del_ is not None else el.sourceline
+            if clamped:
+                rep.add("OSL501", f"coordinate {c.name!r}: default_value {dval:g} is outside its range [{lo:g}, "
+                        f"{hi:g}] and the coordinate is clamped; expected a default inside the range (OpenSim "
+                        "refuses to initialise the model)", f, line, f"{c.path}/default_value", severity="error")
+            else:
+                rep.add("OSL501", f"coordinate {c.name!r}: default_value {dval:g} is outside its range [{lo:g}, "
+                        f"{hi:g}]; expected a default inside the range (it is IK's initial guess)", f, line,
+                        f"{c.path}/default_value")
+        pel, ptxt = leaf_text(el, "prescribed")
+        if boolean(ptxt):
+            fn = leaf_text(el, "prescribed_function")[0]
+            has_fn = fn is not None and bool(kids(fn)) or any(k.get("name") == "prescribed_function" for k in kids(el))
+            if not has_fn:
+                rep.add("OSL503", f"coordinate {c.name!r}: prescribed is true but there is no prescribed_function; "
+                        "expected a function of time (OpenSim silently resets prescribed to false)", f,
+                        pel.sourceline, f"{c.path}/prescribed")
+
+
+def _inertia(el) -> list[float] | None:
+    iel, itxt = leaf_text(el, "inertia")
+    if iel is not None:
+        v = numbers(itxt)
+        return v if v is not None and len(v) == 6 and all(map(math.isfinite, v)) else None
+    out = []
+    for k in ("xx", "yy", "zz", "xy", "xz", "yz"):
+        kel, ktxt = leaf_text(el, f"inertia_{k}")
+        v = numbers(ktxt) if kel is not None else [0.0]
+        if v is None or len(v) != 1 or not math.isfinite(v[0]):
+            return None
+        out.append(v[0])
+    return out
+
+
+def check_inertia(mx: ModelXml, rep: Reporter) -> None:
+    """OSL601 mass, OSL602 positive (semi-)definiteness, OSL603 triangle inequality."""
+    f = mx.doc.file
+    tree, loops, self_loops, inboard, children, reached, used = _graph(mx)
+    for b in mx.bodies:
+        mel, mtxt = leaf_text(b.el, "mass")
+        mass = 0.0
+        if mel is not None:
+            v = numbers(mtxt)
+            if v is None or len(v) != 1 or not math.isfinite(v[0]):
+                mass = None
+            else:
+                mass = v[0]
+        line = mel.sourceline if mel is not None else b.el.sourceline
+        if mass is not None:
+            if mass < 0:
+                rep.add("OSL601", f"body {b.name!r}: mass is {mass:g} kg; expected a positive mass", f, line,
+                        f"{b.path}/mass")
+            elif mass == 0:
+                j = inboard.get(b.path)
+                dof = 0 if j is None else len(j.coords) if j.comp.tag == "CustomJoint" else \
+                    STANDARD_DOF.get(j.comp.tag, len(j.coords))
+                if j is not None and not children.get(b.path) and dof > 0:
+                    rep.add("OSL601", f"body {b.name!r}: mass is 0 kg on a leaf body moved by joint "
+                            f"{j.comp.name!r}; expected a positive mass (the mass matrix is singular for dynamics)",
+                            f, line, f"{b.path}/mass", severity="warning")
+        I = _inertia(b.el)
+        if I is None:
+            continue
+        M = np.array([[I[0], I[3], I[4]], [I[3], I[1], I[5]], [I[4], I[5], I[2]]])
+        ev = np.linalg.eigvalsh(M)
+        scale = max(float(np.abs(ev).max()), 1e-300)
+        iel = leaf_text(b.el, "inertia")[0]
+        ln = (iel if iel is not None else b.el).sourceline
+        w = f"{b.path}/inertia"
+        if ev[0] < -1e-9 * scale:
+            rep.add("OSL602", f"body {b.name!r}: inertia {I} has principal moments {np.round(ev, 9).tolist()}; "
+                    "expected all >= 0 (not positive definite)", f, ln, w)
+            continue
+        if ev.max() == 0:
+            if mass:
+                rep.add("OSL602", f"body {b.name!r}: inertia is zero with mass {mass:g} kg (a point mass); expected "
+                        "a positive definite inertia for a rigid body", f, ln, w, severity="info")
+            continue
+        if ev[0] + ev[1] < ev[2] * (1 - 1e-6):
+            rep.add("OSL603", f"body {b.name!r}: principal moments {np.round(ev, 9).tolist()} violate the triangle "
+                    f"inequality ({ev[0]:.4g} + {ev[1]:.4g} < {ev[2]:.4g}); expected each moment <= the sum of the "
+                    "other two", f, ln, w)
+
+
+def check_markers_xml(mx: ModelXml, rep: Reporter) -> None:
+    """OSL702: markers attached to ground."""
+    f = mx.doc.file
+    for m in mx.markers:
+        ref = None
+        for tag in ("socket_parent_frame", "socket_parent_frame_connectee_name", "connector_parent_frame_connectee_name",
+                    "body"):
+            el, txt = leaf_text(m.el, tag)
+            if el is not None:
+                ref = (el, txt, tag)
+                break
+        if ref is None:
+            rep.add("OSL201", f"marker {m.name!r} names no frame; expected <socket_parent_frame> (4.x) or <body> "
+                    "(3.x)", f, m.el.sourceline, m.path)
+            continue
+        el, txt, tag = ref
+        if tag == "body":
+            target = "/ground" if txt in ("ground", mx.ground_name) else None
+        else:
+            target, _ = mx.resolve(m.path, txt or "", FRAME_KINDS)
+            target = mx.frame_base(target) if target else None
+        if target == "/ground":
+            rep.add("OSL702", f"marker {m.name!r} is attached to ground; expected the body it sits on (a ground "
+                    "marker never moves with the model)", f, el.sourceline, f"{m.path}/{tag}")
+
+
+def check_unsupported(mx: ModelXml, rep: Reporter) -> None:
+    """OSL305 components that affect kinematics but that osimlite ignores; OSL306 the others."""
+    f = mx.doc.file
+    for c in mx.members.get("ConstraintSet", []):
+        if c.tag == "CoordinateCouplerConstraint":
+            continue
+        dis = boolean(leaf_text(c.el, "isDisabled")[1])
+        enf = boolean(leaf_text(c.el, "isEnforced")[1])
+        enforced = (not dis) if dis is not None else (enf if enf is not None else True)
+        if enforced:
+            rep.add("OSL305", f"{c.tag} {c.name!r} is enforced and constrains the kinematics, but osimlite does not "
+                    "evaluate it (IK results will differ from OpenSim's)", f, c.el.sourceline, c.path)
+    for c in mx.frames:
+        if c.tag != "PhysicalOffsetFrame":
+            rep.add("OSL305", f"frame {c.name!r} is a <{c.tag}>, which osimlite does not evaluate; components "
+                    "attached to it cannot be placed", f, c.el.sourceline, c.path)
+    ignored: dict[str, dict[str, int]] = {}
+    for set_tag, members in mx.members.items():
+        if set_tag in ("BodySet", "JointSet", "MarkerSet"):
+            for c in members:
+                if set_tag == "MarkerSet" and c.tag != "Marker":
+                    ignored.setdefault(set_tag, {}).setdefault(c.tag, 0)
+                    ignored[set_tag][c.tag] += 1
+            continue
+        for c in members:
+            if set_tag == "ConstraintSet" and c.tag == "CoordinateCouplerConstraint":
+                continue
+            if set_tag == "ConstraintSet":
+                dis = boolean(leaf_text(c.el, "isDisabled")[1])
+                enf = boolean(leaf_text(c.el, "isEnforced")[1])
+                if ((not dis) if dis is not None else (enf if enf is not None else True)):
+                    continue
+            ignored.setdefault(set_tag, {}).setdefault(c.tag, 0)
+            ignored[set_tag][c.tag] += 1
+    for set_tag, tags in ignored.items():
+        n = sum(tags.values())
+        parts = ", ".join(f"{t} x{k}" for t, k in sorted(tags.items(), key=lambda kv: -kv[1]))
+        set_el = next((s for s in kids(mx.model_el, set_tag)), None)
+        rep.add("OSL306", f"{set_tag}: {n} component(s) not evaluated by osimlite ({parts}); kinematics unaffected",
+                f, set_el.sourceline if set_el is not None else None,
+                "/" + ((set_el.get("name") if set_el is not None else None) or set_tag.lower()))
+
+
+def check_length_units(mx: ModelXml, rep: Reporter) -> None:
+    el, txt = leaf_text(mx.model_el, "length_units")
+    if el is not None and txt and txt.lower() not in ("meters", "meter", "m", "metres", "metre"):
+        rep.add("OSL753", f"length_units is {txt!r}; expected meters (OpenSim ignores length_units and reads every "
+                "length as metres)", mx.doc.file, el.sourceline, "/length_units")
+
+
+XML_CHECKS: list[Callable[[ModelXml, Reporter], None]] = [
+    check_duplicates, check_properties, check_references, check_graph, check_joints, check_functions,
+    check_coordinates, check_inertia, check_markers_xml, check_unsupported, check_length_units,
+]
+
+
+# ====================================================================== loaded-model rules
+def body_sizes(model) -> np.ndarray:
+    """(n_bodies,) a length scale per body: the largest distance from its origin to its mass centre,
+    its joint frames and the origins of adjacent bodies at the default pose (m)."""
+    k = model.kinematics
+    nb = len(model.bodies)
+    size = np.array([float(np.linalg.norm(b.mass_center)) for b in model.bodies] + [0.0])
+    X = model.body_transforms(model.default_coordinates())
+    X = np.asarray(X).reshape(nb, 4, 4)
+    for j in model.joints:
+        pb, _, pp = k.frame_in_base(j.parent_frame)
+        cb, _, pc = k.frame_in_base(j.child_frame)
+        for b, p in ((pb, pp), (cb, pc)):
+            size[b] = max(size[b], float(np.linalg.norm(p)))
+        if pb >= 0 and cb >= 0:
+            d = X[cb, :3, 3] - X[pb, :3, 3]
+            size[pb] = max(size[pb], float(np.linalg.norm(X[pb, :3, :3].T @ d)))
+            size[cb] = max(size[cb], float(np.linalg.norm(X[cb, :3, :3].T @ d)))
+        elif pb < 0 <= cb or cb < 0 <= pb:
+            b = cb if cb >= 0 else pb
+            size[b] = max(size[b], 0.0)
+    return size[:nb]
+
+
+def check_marker_distance(res: ModelResult, rep: Reporter) -> None:
+    """OSL701: markers farther from their body than max(0.5 m, 2.5 x the body's size), capped at 3 m."""
+    model = res.model
+    if not model.markers:
+        return
+    k = model.kinematics
+    size = body_sizes(model)
+    for i, m in enumerate(model.markers):
+        b = int(k.marker_body[i])
+        if b < 0:
+            continue
+        d = float(np.linalg.norm(k.marker_offset[i]))
+        bound = min(max(0.5, 2.5 * float(size[b])), 3.0)
+        if not math.isfinite(d) or d > bound:
+            body = model.bodies[b].name
+            rep.add("OSL701", f"marker {m.name!r} is {d:.3f} m from the origin of its body {body!r}; expected at "
+                    f"most {bound:.2f} m (max(0.5 m, 2.5 x the body's size {size[b]:.3f} m)): wrong body, or a "
+                    "location not in metres?", res.file, m.line, f"/markerset/{m.name}")
+
+
+def check_model_scale(res: ModelResult, rep: Reporter) -> None:
+    """OSL754: typical segment size far outside what a model in metres has."""
+    model = res.model
+    if not model.bodies:
+        return
+    size = body_sizes(model)
+    nz = size[size > 0]
+    if nz.size == 0:
+        return
+    typ = float(np.median(nz))
+    if typ > 5.0:
+        guess = "millimetres" if typ > 50 else "centimetres"
+        rep.add("OSL754", f"typical segment size is {typ:.3g} (median over bodies); expected 0.01-2 m for a model in "
+                f"metres: lengths look like {guess}", res.file, None, "/bodyset")
+
+
+MODEL_CHECKS: list[Callable[[ModelResult, Reporter], None]] = [check_marker_distance, check_model_scale]
+
+
+# ====================================================================== loading
+_LOAD_RULES = (
+    ("not well-formed", "OSL102"), ("entities", "OSL151"), ("not an OpenSim document", "OSL103"),
+    ("no <Model>", "OSL103"), ("document version", "OSL104"), ("Version attribute", "OSL104"),
+    ("duplicate", "OSL301"), ("collinear", "OSL304"), ("zero-length axis", "OSL304"),
+    ("closes a kinematic loop", "OSL303"), ("not connected to ground", "OSL302"), ("have no joint", "OSL302"),
+    ("unknown joint type", "OSL305"), ("unsupported body type", "OSL305"), ("at most one coordinate", "OSL305"),
+    ("not supported", "OSL305"), ("not implemented", "OSL305"),
+    ("names coordinate", "OSL202"), ("socket path", "OSL201"), ("is attached to", "OSL201"),
+    ("parent body", "OSL201"), ("socket_parent", "OSL201"), ("no <socket", "OSL201"),
+    ("strictly increasing", "OSL402"), ("non-decreasing", "OSL402"), ("values but", "OSL403"),
+    ("x has", "OSL403"), ("needs at least", "OSL404"), ("unsupported function type", "OSL405"),
+    ("coordinates, expected", "OSL307"), ("no <SpatialTransform>", "OSL106"),
+    ("must hold", "OSL106"), ("must be a number", "OSL106"), ("must be true or false", "OSL106"),
+    ("malformed number", "OSL406"), ("half_order", "OSL406"), ("coefficients", "OSL406"),
+    ("StepFunction", "OSL406"), ("function", "OSL406"),
+)
+
+
+def load_rule(message: str) -> str:
+    """The rule a read_model error message belongs to (OSL109 if none matches)."""
+    for key, rule_id in _LOAD_RULES:
+        if key in message:
+            return rule_id
+    return "OSL109"
+
+
+def load_model(res: ModelResult, rep: Reporter) -> None:
+    """Load the model with read_model; on failure report its error under the matching rule."""
+    from ..formats.osim import read_model_bytes
+    doc = res.doc
+    try:
+        res.model = read_model_bytes(doc.data, doc.path)
+        return
+    except ReadError as exc:
+        msg, line, element = exc.reason, exc.line, exc.element
+    except Exception as exc:  # a bug or an unexpected input in the reader
+        msg, line, element = f"{type(exc).__name__}: {exc}", None, None
+    rule_id = load_rule(msg)
+    if rule_id != "OSL109" and rep.has(doc.file, rule_id):
+        rep.add("OSL109", f"osimlite cannot load the model ({msg}); marker-distance and unit checks were skipped",
+                doc.file, line, element, severity="info")
+        return
+    if rule_id == "OSL109" and rep.has(doc.file, severity="error"):
+        rep.add("OSL109", f"osimlite cannot load the model ({msg}); marker-distance and unit checks were skipped",
+                doc.file, line, element, severity="info")
+        return
+    rep.add(rule_id, f"{msg} (osimlite cannot load the model; marker-distance and unit checks were skipped)",
+            doc.file, line, element, severity="error")
+
+
+def check_model(doc: XmlDoc, rep: Reporter) -> ModelResult:
+    """Run every model rule on a parsed model document."""
+    res = ModelResult(doc.file, doc, None)
+    with rep.guard(doc.file, "version"):
+        if not check_version(doc, rep):
+            return res
+    with rep.guard(doc.file, "index"):
+        res.mx = ModelXml(doc)
+    if res.mx is None:
+        return res
+    for chk in XML_CHECKS:
+        with rep.guard(doc.file, chk.__name__):
+            chk(res.mx, rep)
+    with rep.guard(doc.file, "load_model"):
+        load_model(res, rep)
+    if res.model is not None:
+        for chk in MODEL_CHECKS:
+            with rep.guard(doc.file, chk.__name__):
+                chk(res, rep)
+    return res

@@ -1,0 +1,404 @@
+"""Rules for trials (.trc), motions (.mot/.sto) and a trial checked against a model.
+
+Standalone checks read the file with :func:`osimlite.formats.trc.read_trc` (collecting its
+warnings); content checks (gaps, never-observed markers, empty frames) run on the markers
+and frames that matter: the IK markers and time range when a setup is known, else every
+marker and frame.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ReadError
+from ..formats.trc import HEADER_KEYS, TRC_UNITS, TRCWarning
+from .findings import Reporter
+from .xmldoc import read_bytes, size_ok
+
+GAP_THRESHOLD = 0.10
+"""Warn (OSL805) when a marker is missing in more than this fraction of the frames used."""
+_UNIT_FAMILY = {k: ("mm" if v == 0.001 else "cm" if v == 0.01 else "m") for k, v in TRC_UNITS.items()}
+
+
+@dataclass
+class TrialResult:
+    """What the session keeps about a checked trial or motion."""
+    file: str
+    path: Path
+    kind: str                          # "trc" or "motion"
+    trc: Any = None                    # TRCData (positions in metres)
+    factor: float | None = None        # metres per file unit actually used to read the data
+    units: str | None = None
+    data_line: int | None = None       # 1-based line of the first data row
+    table: Any = None                  # DataFrame of a motion
+    names_line: int = 4
+    paired: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+# ====================================================================== header
+def _header(text: str) -> tuple[list[str], int | None]:
+    lines = text.split("\n")[:10_000]
+    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+    i = 5
+    while i < len(lines) and not lines[i].strip():
+        i += 1
+    return lines, (i + 1 if i < len(lines) else None)
+
+
+def _fields(line: str) -> list[str]:
+    if "\t" in line:
+        return [t.strip() for t in line.split("\t") if t.strip()]
+    return line.split()
+
+
+def _check_units_header(lines: list[str], res: TrialResult, rep: Reporter) -> str | None:
+    """OSL752 on line 3; returns a replacement unit to read the data with when the declared one is invalid."""
+    if len(lines) < 3:
+        return None
+    keys, values = _fields(lines[1]), _fields(lines[2])
+    if tuple(keys) != HEADER_KEYS or len(values) != len(HEADER_KEYS):
+        return None
+    u = values[HEADER_KEYS.index("Units")]
+    res.units = u
+    if u in TRC_UNITS:
+        return None
+    low = {k.lower(): k for k in TRC_UNITS}
+    fix = low.get(u.lower()) or low.get(u.lower().rstrip("s")) or {"meter": "m", "metre": "m", "metres": "m",
+                                                                    "millimetre": "mm", "millimetres": "mm"}.get(
+        u.lower())
+    hint = f" (the list is case-sensitive: write {fix!r})" if fix else ""
+    rep.add("OSL752", f"Units {u!r} is not accepted by OpenSim; expected one of {', '.join(TRC_UNITS)}{hint}",
+            res.file, 3, "Units")
+    res.extra["unit_known"] = fix is not None
+    return fix or "m"
+
+
+def _read_with_units(path: Path, raw: bytes, unit: str):
+    """read_trc on a copy of ``raw`` whose line-3 Units value is replaced by ``unit``."""
+    from ..formats.trc import read_trc
+    text = raw.decode("utf-8", errors="replace")
+    lines = text.split("\n")
+    vals = lines[2].rstrip("\r").split("\t")
+    k = [i for i, v in enumerate(vals) if v.strip()]
+    idx = HEADER_KEYS.index("Units")
+    if len(k) > idx:
+        vals[k[idx]] = unit
+    lines[2] = "\t".join(vals)
+    fd, tmp = tempfile.mkstemp(suffix=".trc")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines))
+        trc = read_trc(tmp)
+    finally:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+    trc.path = path
+    return trc
+
+
+_WARN_RE = re.compile(r"^(?P<path>.*?)(?::(?P<line>\d+))?: (?P<msg>.*)$", re.S)
+
+
+def _warning_finding(w, res: TrialResult, rep: Reporter) -> None:
+    text = str(w.message)
+    line = None
+    m = _WARN_RE.match(text)
+    if m and m.group("path").endswith(res.path.name):
+        text = m.group("msg")
+        line = int(m.group("line")) if m.group("line") else None
+    sev = "warning"
+    if "space-separated" in text:
+        sev = "error"
+        text += " (OpenSim rejects such rows: expected tab-separated fields)"
+    elif "NumFrames" in text or "Frame#" in text:
+        sev = "info"
+    rep.add("OSL802", text, res.file, line, severity=sev)
+
+
+def check_trc(path: Path, file: str, rep: Reporter) -> TrialResult:
+    """Format, units and time checks of a .trc file."""
+    from ..formats.trc import read_trc
+    res = TrialResult(file, path, "trc")
+    if not size_ok(path, file, rep):
+        return res
+    raw = read_bytes(path, file, rep)
+    if raw is None:
+        return res
+    text = raw[:1_000_000].decode("utf-8", errors="replace").lstrip("\ufeff")
+    lines, res.data_line = _header(text)
+    replace_unit = _check_units_header(lines, res, rep)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            trc = _read_with_units(path, raw, replace_unit) if replace_unit else read_trc(path)
+        except ReadError as exc:
+            msg = exc.reason
+            rule = "OSL301" if "duplicate marker names" in msg else "OSL752" if "Units" in msg else "OSL801"
+            rep.add(rule, f"{msg} (the trial cannot be read; data checks skipped)", file, exc.line)
+            return res
+        except Exception as exc:  # the reader should not raise anything else
+            rep.add("OSL801", f"cannot read the trial: {type(exc).__name__}: {exc}", file)
+            return res
+    for w in caught:
+        if issubclass(w.category, TRCWarning):
+            _warning_finding(w, res, rep)
+    res.trc = trc
+    res.factor = TRC_UNITS.get(trc.units, 1.0)
+    if replace_unit is None:
+        res.units = trc.units
+    with rep.guard(file, "trc_time"):
+        _check_time(trc.times, res, rep)
+    with rep.guard(file, "trc_units"):
+        if replace_unit is None or res.extra.get("unit_known"):
+            check_units_magnitude(res, rep)
+    return res
+
+
+def _check_time(times: np.ndarray, res: TrialResult, rep: Reporter) -> None:
+    d = np.diff(times)
+    bad = np.flatnonzero(~(d > 0))
+    if bad.size:
+        k = int(bad[0])
+        line = res.data_line + k + 1 if res.data_line is not None and res.kind == "trc" else None
+        rep.add("OSL803", f"time goes from {times[k]:.6g} s to {times[k + 1]:.6g} s at row {k + 2} "
+                f"({bad.size} such step(s)); expected strictly increasing times", res.file, line, "Time")
+
+
+def check_units_magnitude(res: TrialResult, rep: Reporter) -> None:
+    """OSL751: the declared Units against the size of the numbers in the file."""
+    trc = res.trc
+    unit = trc.units
+    fam = _UNIT_FAMILY.get(unit)
+    if fam is None or trc.positions.size == 0:
+        return
+    raw = trc.positions / TRC_UNITS[trc.units]
+    finite = np.isfinite(raw[..., 0])
+    if not finite.any():
+        return
+    absmax = float(np.nanmax(np.abs(raw)))
+    dist = np.linalg.norm(raw, axis=2)[finite]
+    typical = float(np.median(dist))
+    extent = _extent(raw)
+    if fam == "m" and (extent > 10 if extent is not None else typical > 10):
+        size = extent if extent is not None else typical
+        rep.add("OSL751", f"Units is {unit!r} but the marker cloud spans {size:.4g} {unit} (typical distance from "
+                f"the origin {typical:.4g}); expected about 0.1-3 m for a subject: the data are probably in mm",
+                res.file, 3, "Units")
+    elif fam == "mm" and absmax < 5:
+        rep.add("OSL751", f"Units is {unit!r} but the largest |value| is {absmax:.4g}; expected hundreds of mm for "
+                "a subject: the data are probably in m", res.file, 3, "Units")
+    elif fam == "cm":
+        if (extent if extent is not None else typical) > 1000:
+            rep.add("OSL751", f"Units is {unit!r} but the marker cloud spans {extent or typical:.4g} cm; the data "
+                    "are probably in mm", res.file, 3, "Units")
+        elif absmax < 5:
+            rep.add("OSL751", f"Units is {unit!r} but the largest |value| is {absmax:.4g}; the data are probably "
+                    "in m", res.file, 3, "Units")
+
+
+def _extent(pos: np.ndarray, frames=None) -> float | None:
+    """Median over frames of the bounding-box diagonal of the present markers (needs >= 2 markers)."""
+    if pos.shape[1] < 2:
+        return None
+    P = pos if frames is None else pos[frames]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = np.nanmin(P, axis=1), np.nanmax(P, axis=1)
+    n = np.sum(np.isfinite(P[..., 0]), axis=1)
+    diag = np.linalg.norm(hi - lo, axis=1)
+    ok = (n >= 2) & np.isfinite(diag)
+    if not ok.any():
+        return None
+    return float(np.median(diag[ok]))
+
+
+# ====================================================================== content
+def check_content(res: TrialResult, rep: Reporter, names: list[str] | None = None, rows: np.ndarray | None = None,
+                  context: str = "", in_ik: bool = False, file: str | None = None) -> None:
+    """OSL804 never observed, OSL805 gaps, OSL806 empty frames over ``names`` x ``rows``."""
+    trc = res.trc
+    if trc is None or trc.n_frames == 0:
+        return
+    idx = list(range(trc.n_markers)) if names is None else [trc.marker_names.index(n) for n in names]
+    if not idx:
+        return
+    rows = np.arange(trc.n_frames) if rows is None else np.asarray(rows)
+    if rows.size == 0:
+        return
+    miss = np.isnan(trc.positions[np.ix_(rows, idx)][..., 0])          # (R, M)
+    times = trc.times[rows]
+    n = rows.size
+    where = f" {context}" if context else ""
+    for k, j in enumerate(idx):
+        name = trc.marker_names[j]
+        col = miss[:, k]
+        cnt = int(col.sum())
+        if cnt == n:
+            rep.add("OSL804", f"marker {name!r} has no data in any of the {n} frames{where}; expected it to be "
+                    "observed", res.file, res.names_line, name)
+        elif cnt > GAP_THRESHOLD * n:
+            run, start = _longest_run(col)
+            rep.add("OSL805", f"marker {name!r} is missing in {100 * cnt / n:.1f} % of the frames{where} ({cnt} of "
+                    f"{n}; longest gap {run} frames from t = {times[start]:.4g} s); expected at most "
+                    f"{100 * GAP_THRESHOLD:.0f} %", res.file, res.names_line, name)
+    empty = np.flatnonzero(miss.all(axis=1))
+    if empty.size:
+        r0 = int(rows[empty[0]])
+        line = res.data_line + r0 if res.data_line is not None else None
+        msg = (f"{empty.size} frame(s){where} have no data for any of the {len(idx)} markers (first at t = "
+               f"{trc.times[r0]:.6g} s)")
+        if in_ik:
+            rep.add("OSL806", msg + "; OpenSim's IK aborts the whole run on such a frame", res.file, line,
+                    severity="error")
+        else:
+            rep.add("OSL806", msg + "; IK over these frames would abort", res.file, line, severity="warning")
+
+
+def _longest_run(col: np.ndarray) -> tuple[int, int]:
+    best, best_start, cur, start = 0, 0, 0, 0
+    for i, v in enumerate(col):
+        if v:
+            if cur == 0:
+                start = i
+            cur += 1
+            if cur > best:
+                best, best_start = cur, start
+        else:
+            cur = 0
+    return best, best_start
+
+
+def nearest_row(times: np.ndarray, t: float) -> int:
+    """OpenSim's row choice: the nearest time, exact ties to the later row."""
+    i = int(np.searchsorted(times, t))
+    if i <= 0:
+        return 0
+    if i >= len(times):
+        return len(times) - 1
+    return i if (times[i] - t) <= (t - times[i - 1]) else i - 1
+
+
+def ik_rows(times: np.ndarray, t0: float, t1: float) -> np.ndarray | None:
+    """Rows IK solves for time_range (t0, t1), or None when the range misses the data."""
+    if times.size == 0:
+        return None
+    start, end = max(t0, float(times[0])), min(t1, float(times[-1]))
+    if end < start:
+        return None
+    return np.arange(nearest_row(times, start), nearest_row(times, end) + 1)
+
+
+# ====================================================================== motions
+def check_motion(path: Path, file: str, rep: Reporter) -> TrialResult:
+    """Read a .mot/.sto file, report read errors, header warnings and the time column."""
+    from ..formats.storage import StorageWarning, read_mot
+    res = TrialResult(file, path, "motion")
+    if not size_ok(path, file, rep):
+        return res
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            df = read_mot(path)
+        except ReadError as exc:
+            rep.add("OSL801", f"{exc.reason} (the motion cannot be read)", file, exc.line)
+            return res
+        except Exception as exc:
+            rep.add("OSL801", f"cannot read the motion: {type(exc).__name__}: {exc}", file)
+            return res
+    for w in caught:
+        if issubclass(w.category, StorageWarning):
+            _warning_finding(w, res, rep)
+    res.table = df
+    if "time" in df.columns and len(df) > 1:
+        with rep.guard(file, "motion_time"):
+            _check_time(df["time"].to_numpy(dtype=float), res, rep)
+    return res
+
+
+# ====================================================================== trial vs model
+def check_pair(model_res, trial: TrialResult, rep: Reporter, setup=None) -> None:
+    """A trial against a model (and, if given, the IK setup that pairs them)."""
+    trc = trial.trc
+    if trc is None:
+        return
+    model = model_res.model
+    if model is not None:
+        model_markers = list(model.marker_names)
+    elif model_res.mx is not None:
+        model_markers = [m.name for m in model_res.mx.markers]
+    else:
+        return
+    trial.paired = True
+    mset = set(model_markers)
+    tnames = list(trc.marker_names)
+    tset = set(tnames)
+    applied = [t for t in setup.marker_tasks if t.apply] if setup is not None else []
+    if applied:
+        aset = {t.name for t in applied}
+        in_use = [n for n in tnames if n in aset and n in mset]
+        for t in applied:
+            if t.name in mset and t.name not in tset:
+                rep.add("OSL807", f"marker task {t.name!r} is applied but the trial {trial.file} has no column "
+                        f"{t.name!r}; expected a TRC marker of that name (OpenSim silently ignores the task)",
+                        setup.file, t.line, f"/InverseKinematicsTool/IKTaskSet/{t.name}")
+    else:
+        in_use = [n for n in tnames if n in mset]
+        if setup is None:
+            absent = [n for n in model_markers if n not in tset]
+            if absent:
+                rep.add("OSL810", f"{len(absent)} model marker(s) have no column in the trial: {', '.join(absent)}",
+                        trial.file, trial.names_line)
+    extra = [n for n in tnames if n not in mset]
+    if extra:
+        rep.add("OSL808", f"{len(extra)} trial marker(s) match no marker of model {model_res.file}: "
+                f"{', '.join(extra)}", trial.file, trial.names_line)
+    if not in_use:
+        where = setup.file if setup is not None else trial.file
+        line = setup.lines.get("marker_file") if setup is not None else trial.names_line
+        rep.add("OSL809", f"none of the {len(tnames)} trial markers is a {'applied task marker of the ' if applied else ''}"
+                f"model {model_res.file} marker; expected matching names (OpenSim aborts: 'Marker data does not "
+                "correspond to any model markers')", where, line)
+        return
+    rows, context = None, ""
+    if setup is not None:
+        t0, t1 = setup.effective_time_range
+        rows = ik_rows(trc.times, t0, t1)
+        if rows is None:
+            return
+        context = f"of the IK time range {trc.times[rows[0]]:.6g}-{trc.times[rows[-1]]:.6g} s"
+    check_content(trial, rep, in_use, rows, context, in_ik=setup is not None)
+    if model is not None:
+        with rep.guard(trial.file, "scale_vs_model"):
+            _check_scale(model, trial, in_use, rows, rep, model_res.file)
+
+
+def _check_scale(model, trial: TrialResult, names: list[str], rows, rep: Reporter, model_file: str) -> None:
+    """OSL755: the trial's marker cloud against the model's at its default pose."""
+    if len(names) < 3:
+        return
+    trc = trial.trc
+    P = np.asarray(model.marker_positions(model.default_coordinates()))
+    mi = [model.marker_index(n) for n in names]
+    Pm = P[mi]
+    model_ext = float(np.linalg.norm(Pm.max(axis=0) - Pm.min(axis=0)))
+    ti = [trc.marker_names.index(n) for n in names]
+    trial_ext = _extent(trc.positions[:, ti, :], rows)
+    if trial_ext is None or not model_ext > 0 or not trial_ext > 0:
+        return
+    r = trial_ext / model_ext
+    if r > 5 or r < 0.2:
+        guess = " (data probably in mm)" if r > 100 else " (data probably in m)" if r < 0.01 else ""
+        rep.add("OSL755", f"the trial's markers span {trial_ext:.4g} m (read with Units={trc.units!r}) but the same "
+                f"markers on model {model_file} span {model_ext:.3g} m at its default pose (ratio {r:.3g}); expected "
+                f"similar sizes{guess}", trial.file, 3, "Units")
