@@ -830,6 +830,8 @@ def load_model(res: ModelResult, rep: Reporter) -> None:
     except Exception as exc:  # a bug or an unexpected input in the reader
         msg, line, element = f"{type(exc).__name__}: {exc}", None, None
     rule_id = load_rule(msg)
+    if element and element.startswith("/OpenSimDocument"):
+        element = None          # the reader's raw XML path; our rules give the component path
     if rule_id != "OSL109" and rep.has(doc.file, rule_id):
         rep.add("OSL109", f"osimlite cannot load the model ({msg}); marker-distance and unit checks were skipped",
                 doc.file, line, element, severity="info")

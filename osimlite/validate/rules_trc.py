@@ -71,7 +71,9 @@ def _check_units_header(lines: list[str], res: TrialResult, rep: Reporter) -> st
     res.units = u
     if u in TRC_UNITS:
         return None
-    low = {k.lower(): k for k in TRC_UNITS}
+    low: dict[str, str] = {}
+    for k in TRC_UNITS:
+        low.setdefault(k.lower(), k)
     fix = low.get(u.lower()) or low.get(u.lower().rstrip("s")) or {"meter": "m", "metre": "m", "metres": "m",
                                                                     "millimetre": "mm", "millimetres": "mm"}.get(
         u.lower())
@@ -144,7 +146,7 @@ def check_trc(path: Path, file: str, rep: Reporter) -> TrialResult:
             trc = _read_with_units(path, raw, replace_unit) if replace_unit else read_trc(path)
         except ReadError as exc:
             msg = exc.reason
-            rule = "OSL301" if "duplicate marker names" in msg else "OSL752" if "Units" in msg else "OSL801"
+            rule = "OSL301" if "duplicate marker names" in msg else "OSL752" if msg.startswith("Units") else "OSL801"
             rep.add(rule, f"{msg} (the trial cannot be read; data checks skipped)", file, exc.line)
             return res
         except Exception as exc:  # the reader should not raise anything else

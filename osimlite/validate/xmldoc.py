@@ -46,7 +46,7 @@ def size_ok(path: Path, file: str, rep: Reporter) -> bool:
     except OSError:
         return True
     if size > MAX_BYTES:
-        rep.add("OSL107", f"file is {size / 2**20:.0f} MB, above the {MAX_BYTES / 2**20:.0f} MB limit; "
+        rep.add("OSL107", f"file is {size / 2**20:.4g} MB, above the {MAX_BYTES / 2**20:.4g} MB limit; "
                 f"expected a smaller file, content checks skipped", file)
         return False
     return True
