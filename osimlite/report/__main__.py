@@ -1,0 +1,52 @@
+"""Command line of ``python -m osimlite.report MANIFEST [-o report.html] [--jobs N] [--cache DIR] [-q]``."""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+from ..errors import OsimliteError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m osimlite.report",
+        description="Run IK for every model x trial of a manifest (TOML or JSON; see docs/report.md) and write "
+                    "one self-contained HTML page with the tables and figures, plus <stem>_files/ "
+                    "(CSV, JSON, PNG) beside it.")
+    p.add_argument("manifest", help="report manifest (.toml or .json)")
+    p.add_argument("-o", "--output", default="report.html", help="HTML page to write (default: report.html)")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes (default: every available core)")
+    p.add_argument("--cache", metavar="DIR", help="IK result cache (default: .osimlite-report-cache/ next to the output)")
+    p.add_argument("--no-cache", action="store_true", help="recompute every run and store nothing")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from . import build_report
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rep = build_report(args.manifest, args.output, jobs=args.jobs, cache_dir=args.cache,
+                               use_cache=not args.no_cache, progress=not args.quiet)
+    except (OsimliteError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    for sid, trial, model in rep.runs.failed:
+        print(f"error: IK failed for {sid} {trial} with model {model}: {rep.runs.results[(sid, trial, model)].error}",
+              file=sys.stderr)
+    if not args.quiet:
+        out = Path(args.output)
+        print(f"{len(rep.runs.results)} IK runs ({rep.n_computed} computed, {rep.n_cached} from cache, "
+              f"{len(rep.runs.failed)} failed) in {time.perf_counter() - t0:.1f} s; wrote {out} and "
+              f"{out.with_name(out.stem + '_files')}/")
+    return 0 if rep.ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
