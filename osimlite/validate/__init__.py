@@ -94,7 +94,12 @@ class Session:
             doc = load_xml(path, file, self.rep)
             if doc is not None:
                 if doc.kind != "model":
-                    self._not_kind(doc, "a model (<OpenSimDocument><Model>)", True)
+                    what = f"<{doc.top.tag}>" if doc.kind in ("tool", "opensim_other", "ik_setup") else None
+                    if what is not None:
+                        self.rep.add("OSL103", f"<OpenSimDocument> holds {what}; expected a <Model> in a model "
+                                     "file", file, doc.top.sourceline, "/")
+                    else:
+                        self._not_kind(doc, "a model (<OpenSimDocument><Model>)", True)
                 else:
                     res = check_model(doc, self.rep)
                     self.models[k] = res

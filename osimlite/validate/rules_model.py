@@ -292,18 +292,38 @@ def check_graph(mx: ModelXml, rep: Reporter) -> None:
         rep.add("OSL303", f"joint {j.comp.name!r} ({a} -> {b}) closes a kinematic loop: both bodies are already "
                 "connected through other joints; expected a tree (each body the child of one joint)", f,
                 j.comp.el.sourceline, j.comp.path)
-    unresolved = any(mx.frame_base(j.parent) is None or mx.frame_base(j.child) is None for j in mx.joints)
+    hidden = _names_in_unresolved_joints(mx)
     for b in mx.bodies:
         if b.path in reached:
             continue
         if b.path not in used:
-            if unresolved:
-                continue   # its joint probably has a dangling frame, reported by OSL201
+            if b.name in hidden:
+                continue   # its joint has a dangling frame, reported by OSL201
             rep.add("OSL302", f"body {b.name!r} has no joint; expected one joint whose child (or parent) frame is "
                     "on this body, connecting it towards ground", f, b.el.sourceline, b.path)
         else:
             rep.add("OSL302", f"body {b.name!r} is connected by joints only to bodies that do not reach ground; "
                     "expected a chain of joints from ground", f, b.el.sourceline, b.path)
+
+
+def _names_in_unresolved_joints(mx: ModelXml) -> set[str]:
+    """Names mentioned by joints whose parent/child frame does not resolve to a body (their
+    bodies look jointless only because of that dangling reference)."""
+    out: set[str] = set()
+    for j in mx.joints:
+        if mx.frame_base(j.parent) is not None and mx.frame_base(j.child) is not None:
+            continue
+        texts = [(r.text or "") for r in (j.parent_ref, j.child_ref) if r is not None]
+        if mx.is3x and j.comp.el.getparent() is not None and j.comp.el.getparent().tag == "Joint":
+            texts.append(j.comp.el.getparent().getparent().get("name") or "")
+        for fr in mx.frames:
+            if fr.path.startswith(j.comp.path + "/"):
+                texts.append(leaf_text(fr.el, "socket_parent")[1] or "")
+        for t in texts:
+            parts = [p for p in t.replace("/", " ").split() if p not in ("..", ".")]
+            out.update(parts)
+            out.update(p[: -len("_offset")] for p in parts if p.endswith("_offset"))
+    return out
 
 
 def _fn_children(ta) -> list:
@@ -618,10 +638,19 @@ def check_inertia(mx: ModelXml, rep: Reporter) -> None:
                 j = inboard.get(b.path)
                 dof = 0 if j is None else len(j.coords) if j.comp.tag == "CustomJoint" else \
                     STANDARD_DOF.get(j.comp.tag, len(j.coords))
-                if j is not None and not children.get(b.path) and dof > 0:
+                if j is None:
+                    pass                                  # not connected: OSL302
+                elif dof == 0:
+                    rep.add("OSL601", f"body {b.name!r}: mass is 0 kg; the body is welded to its parent by "
+                            f"{j.comp.name!r}, so this is harmless", f, line, f"{b.path}/mass", severity="info")
+                elif not children.get(b.path):
                     rep.add("OSL601", f"body {b.name!r}: mass is 0 kg on a leaf body moved by joint "
                             f"{j.comp.name!r}; expected a positive mass (the mass matrix is singular for dynamics)",
                             f, line, f"{b.path}/mass", severity="warning")
+                else:
+                    rep.add("OSL601", f"body {b.name!r}: mass is 0 kg on a body moved by joint {j.comp.name!r}; "
+                            "expected a positive mass (kinematics are unaffected; dynamics need its children to "
+                            "carry mass)", f, line, f"{b.path}/mass", severity="warning")
         I = _inertia(b.el)
         if I is None:
             continue
@@ -635,10 +664,12 @@ def check_inertia(mx: ModelXml, rep: Reporter) -> None:
             rep.add("OSL602", f"body {b.name!r}: inertia {I} has principal moments {np.round(ev, 9).tolist()}; "
                     "expected all >= 0 (not positive definite)", f, ln, w)
             continue
-        if ev.max() == 0:
+        if ev[0] <= 1e-9 * scale or ev.max() == 0:
             if mass:
-                rep.add("OSL602", f"body {b.name!r}: inertia is zero with mass {mass:g} kg (a point mass); expected "
-                        "a positive definite inertia for a rigid body", f, ln, w, severity="info")
+                what = "zero (a point mass)" if ev.max() == 0 else \
+                    f"singular (principal moments {np.round(ev, 9).tolist()})"
+                rep.add("OSL602", f"body {b.name!r}: inertia is {what} with mass {mass:g} kg; expected a positive "
+                        "definite inertia for a rigid body (kinematics are unaffected)", f, ln, w, severity="warning")
             continue
         if ev[0] + ev[1] < ev[2] * (1 - 1e-6):
             rep.add("OSL603", f"body {b.name!r}: principal moments {np.round(ev, 9).tolist()} violate the triangle "
@@ -861,6 +892,12 @@ def check_model(doc: XmlDoc, rep: Reporter) -> ModelResult:
         load_model(res, rep)
     if res.model is not None:
         for chk in MODEL_CHECKS:
-            with rep.guard(doc.file, chk.__name__):
+            try:
                 chk(res, rep)
+            except Exception as exc:  # the loaded model is inconsistent (already reported) or a bug
+                if rep.has(doc.file, severity="error"):
+                    rep.add("OSL109", f"kinematic check {chk.__name__} could not run on this model "
+                            f"({type(exc).__name__}: {exc}); fix the errors above", doc.file, severity="info")
+                else:
+                    rep.add("OSL000", f"check '{chk.__name__}' failed: {type(exc).__name__}: {exc}", doc.file)
     return res

@@ -268,17 +268,13 @@ def check_content(res: TrialResult, rep: Reporter, names: list[str] | None = Non
 
 
 def _longest_run(col: np.ndarray) -> tuple[int, int]:
-    best, best_start, cur, start = 0, 0, 0, 0
-    for i, v in enumerate(col):
-        if v:
-            if cur == 0:
-                start = i
-            cur += 1
-            if cur > best:
-                best, best_start = cur, start
-        else:
-            cur = 0
-    return best, best_start
+    """(length, start index) of the longest run of True in ``col``."""
+    if not col.any():
+        return 0, 0
+    d = np.diff(np.concatenate(([0], col.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    k = int(np.argmax(ends - starts))
+    return int(ends[k] - starts[k]), int(starts[k])
 
 
 def nearest_row(times: np.ndarray, t: float) -> int:

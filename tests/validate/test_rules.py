@@ -448,3 +448,60 @@ def test_directory_is_searched(tmp_path):
     assert _matching(findings, "OSL805")
     bad = [f for f in findings if f.rule == "OSL103"]
     assert all(f.severity == "info" for f in bad)      # a foreign .xml found in a directory is only noted
+
+
+@pytest.mark.parametrize("body,severity", [("femur", "warning"), ("tibia", "warning")])
+def test_zero_mass_on_moving_body_is_warning(body, severity, tmp_path):
+    mass = {"femur": "<mass>7</mass>", "tibia": "<mass>3</mass>"}[body]
+    hits = _matching(model(sub(MODEL, mass, "<mass>0</mass>")).run(tmp_path), "OSL601")
+    assert hits and hits[0].severity == severity and hits[0].element == f"/bodyset/{body}/mass"
+
+
+def test_zero_inertia_with_mass_is_warning(tmp_path):
+    hits = _matching(model(sub(MODEL, "<inertia>0.1 0.02 0.1 0 0 0</inertia>", "<inertia>0 0 0 0 0 0</inertia>"))
+                     .run(tmp_path), "OSL602")
+    assert hits and hits[0].severity == "warning"
+
+
+def test_setup_in_osim_is_not_a_model(tmp_path):
+    hits = _matching(model(SETUP).run(tmp_path), "OSL103")
+    assert hits and hits[0].severity == "error"
+
+
+def test_jointless_body_reported_next_to_dangling_joint(tmp_path):
+    text = sub(MODEL, "<socket_child_frame>tibia_offset</socket_child_frame>",
+               "<socket_child_frame>tibia_offsetX</socket_child_frame>")
+    text = sub(text, "</objects>\n\t\t</BodySet>",
+               "<Body name=\"foot\"><mass>1</mass><inertia>0.01 0.01 0.01 0 0 0</inertia></Body></objects>\n\t\t</BodySet>")
+    findings = model(text).run(tmp_path)
+    assert [f.element for f in _matching(findings, "OSL302")] == ["/bodyset/foot"]
+    assert _matching(findings, "OSL201")
+
+
+def test_3x_function_wrapper_empty_freezes_coordinate(tmp_path):
+    text = sub(MODEL3, """<function>
+										<LinearFunction>
+											<coefficients> 1 0</coefficients>
+										</LinearFunction>
+									</function>
+									<coordinates>pelvis_tilt</coordinates>""", """<function />
+									<coordinates>pelvis_tilt</coordinates>""")
+    hits = _matching(model3(text).run(tmp_path), "OSL401")
+    assert hits and hits[0].element == "/jointset/ground_pelvis/SpatialTransform/rotation1"
+
+
+@pytest.mark.parametrize("doctype", [
+    '<!DOCTYPE lolz [<!ENTITY lol "lol"><!ENTITY lol2 "&lol;&lol;&lol;&lol;">]>',
+    '<!DOCTYPE foo [<!ENTITY xxe SYSTEM "file:///etc/passwd">]>',
+    '<!DOCTYPE foo [<!ENTITY % p SYSTEM "http://example.com/p.dtd"> %p;]>',
+])
+def test_entity_attacks_rejected(doctype, tmp_path):
+    text = sub(MODEL, "<OpenSimDocument", doctype + "\n<OpenSimDocument").replace("<mass>7</mass>", "<mass>&lol2;</mass>")
+    findings = model(text).run(tmp_path)
+    assert _matching(findings, "OSL151")
+    assert not [f for f in findings if f.rule.startswith(("OSL2", "OSL3", "OSL6"))]   # not parsed further
+
+
+def test_entities_in_setup_rejected(tmp_path):
+    text = sub(SETUP, "<OpenSimDocument", '<!DOCTYPE x [<!ENTITY m "minimal.osim">]>\n<OpenSimDocument')
+    assert _matching(setup(text).run(tmp_path), "OSL151")
