@@ -126,7 +126,7 @@ def fig_errors(tables: Tables, manifest: Manifest):
         ax.set_xticks(x0, [c if c != ALL else "all trials" for c in conditions])
         ax.set_xlabel("Condition")
         ax.set_ylabel(f"{label} (mm)")
-        ax.set_title(f"{label} ({'all subjects' if top == STUDY else top}: mean ± SD across trials)")
+        ax.set_title(label if key == "rms" else f"{label} (each trial's peak)")
         ax.grid(axis="y", alpha=0.3)
         ax.set_ylim(bottom=0)
     from matplotlib.lines import Line2D
@@ -135,7 +135,9 @@ def fig_errors(tables: Tables, manifest: Manifest):
                        markeredgecolor="k", label=f"subject {sid}") for j, sid in enumerate(levels)]
     fig.legend(handles=handles, loc="outside right upper", fontsize=8, title="model (bar) /\nsubject mean",
                title_fontsize=8)
-    fig.suptitle(f"Fig. 2 — Marker error by condition and model: {manifest.title}")
+    pooled = "all subjects' trials" if top == STUDY else f"{top}'s trials"
+    fig.suptitle(f"Fig. 2 — Marker error by condition and model: {manifest.title}\n"
+                 f"bars: mean ± SD across {pooled}; symbols: each subject's mean", fontsize=11)
     return fig
 
 

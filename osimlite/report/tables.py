@@ -79,11 +79,12 @@ def trial_table(runs: RunSet) -> pd.DataFrame:
     for r in runs.results.values():
         if not r.ok or len(r.times) == 0:
             continue
-        rms, mx = r.marker_error_rms * 1000.0, r.marker_error_max * 1000.0
+        rms, mx = r.marker_error_rms, r.marker_error_max        # m, as IKResult's
         s = r.spec
         rows.append(dict(subject=s.subject, trial=s.trial, condition=s.condition, model=s.model,
-                         frames=len(r.times), mean_rms_mm=float(rms.mean()), max_error_mm=float(mx.max()),
-                         mean_max_error_mm=float(mx.mean()), ik_seconds=r.seconds, cached=r.cached))
+                         frames=len(r.times), mean_rms_mm=float(rms.mean()) * 1000.0,
+                         max_error_mm=float(mx.max()) * 1000.0, mean_max_error_mm=float(mx.mean()) * 1000.0,
+                         ik_seconds=r.seconds, cached=r.cached))
     cols = ["subject", "trial", "condition", "model", "frames", "mean_rms_mm", "max_error_mm",
             "mean_max_error_mm", "ik_seconds", "cached"]
     return pd.DataFrame(rows, columns=cols)
