@@ -505,3 +505,10 @@ def test_entity_attacks_rejected(doctype, tmp_path):
 def test_entities_in_setup_rejected(tmp_path):
     text = sub(SETUP, "<OpenSimDocument", '<!DOCTYPE x [<!ENTITY m "minimal.osim">]>\n<OpenSimDocument')
     assert _matching(setup(text).run(tmp_path), "OSL151")
+
+
+def test_docs_cover_every_rule():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "validate.md").read_text()
+    for rid, r in RULES.items():
+        assert f"### {rid}\n" in doc, rid
+        assert r.hint in doc, rid
