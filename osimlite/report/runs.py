@@ -3,7 +3,7 @@
 Each run is ``osimlite.ik.run_ik_setup(setup, model=<model file>, markers=<override>,
 write=False)`` — exactly what ``python -m osimlite.ik SETUP --model MODEL`` solves. A
 run's cache key is the SHA-256 of the model, setup, marker and coordinate file bytes plus
-the osimlite code version (``__version__`` and a hash of the package's core sources), so
+the osimlite code version (``__version__`` and a hash of the IK sources), so
 a rerun computes only the runs whose inputs changed. Cache entries are ``<key>.npz``.
 """
 from __future__ import annotations
@@ -24,7 +24,9 @@ import numpy as np
 from .manifest import Manifest
 
 CACHE_FORMAT = 1
-_CORE_DIRS = ("", "formats")      # package folders whose sources decide IK results
+# the package sources that decide an IK result (model and file readers, kinematics, solver)
+IK_SOURCES = ("ik.py", "ik_setup.py", "model.py", "kinematics.py", "functions.py", "xmlsafe.py",
+              "formats/osim.py", "formats/trc.py", "formats/storage.py")
 
 
 @dataclass(frozen=True)
@@ -104,13 +106,14 @@ def run_specs(manifest: Manifest) -> list[RunSpec]:
 
 @lru_cache(maxsize=None)
 def code_version() -> str:
-    """``__version__`` + a short hash of the core sources (so edits to IK invalidate the cache)."""
+    """``__version__`` + a short hash of :data:`IK_SOURCES` (so edits to IK invalidate the cache)."""
     import osimlite
     root = Path(osimlite.__file__).parent
     h = hashlib.sha256()
-    for sub in _CORE_DIRS:
-        for p in sorted((root / sub).glob("*.py")):
-            h.update(p.name.encode())
+    for name in IK_SOURCES:
+        p = root / name
+        if p.is_file():
+            h.update(name.encode())
             h.update(p.read_bytes())
     return f"{osimlite.__version__}+{h.hexdigest()[:12]}"
 
@@ -281,17 +284,22 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
         else:
             todo.append((spec, key, inputs))
     todo.sort(key=lambda x: -x[2].duration)      # longest first balances the pool
-    bar = tqdm(total=len(todo), desc="IK runs", unit="run", disable=not progress or not todo, leave=False)
+    bar = None
+
+    def new_bar():
+        return tqdm(total=len(todo), desc="IK runs", unit="run", disable=not progress or not todo, leave=False)
 
     def done(spec: RunSpec, key: str, d: dict) -> None:
         results[spec.id] = _to_result(spec, key, d, False)
         (failed if "error" in d else computed).append(spec.id)
         cache_store(cache_dir, key, d)
-        bar.set_postfix_str(f"{spec.subject} {spec.trial} {spec.model}", refresh=False)
-        bar.update(1)
+        if bar is not None:
+            bar.set_postfix_str(f"{spec.subject} {spec.trial} {spec.model}", refresh=False)
+            bar.update(1)
 
     try:
         if jobs == 1 or len(todo) <= 1:
+            bar = new_bar()
             for spec, key, inputs in todo:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -299,6 +307,7 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
         else:
             with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), initializer=_worker_init) as pool:
                 futs = {pool.submit(compute_run, spec, inputs.trc): (spec, key) for spec, key, inputs in todo}
+                bar = new_bar()        # after the workers are forked (tqdm may start a monitor thread)
                 for fut in as_completed(futs):
                     spec, key = futs[fut]
                     try:
@@ -307,6 +316,7 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
                         d = {"error": f"{type(exc).__name__}: {exc}"}
                     done(spec, key, d)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
     ordered = {s.id: results[s.id] for s in specs}
     return RunSet(ordered, computed, cached, failed, time.perf_counter() - t0, jobs)
