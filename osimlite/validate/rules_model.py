@@ -466,6 +466,16 @@ def check_functions(mx: ModelXml, rep: Reporter) -> None:
             if (c.get("name") == "function" or c.tag[:1].isupper()) and c.tag not in FUNCTION_TAGS:
                 rep.add("OSL405", f"TransformAxis {ta.get('name')!r} holds <{c.tag}>, which is not a known function "
                         f"type; expected one of {', '.join(FUNCTION_TAGS)}", f, c.sourceline, element_path(ta))
+    for c in mx.members.get("ConstraintSet", []):
+        if c.tag != "CoordinateCouplerConstraint":
+            continue
+        w = next((k for k in kids(c.el) if k.tag == "coupled_coordinates_function"), None)
+        if w is None:
+            w = next((k for k in kids(c.el) if k.get("name") == "coupled_coordinates_function"), None)
+        if w is None or (w.tag == "coupled_coordinates_function" and not kids(w)):
+            rep.add("OSL406", f"CoordinateCouplerConstraint {c.name!r} has no coupled_coordinates_function; "
+                    "expected the function relating the dependent to the independent coordinate(s)", f,
+                    (w if w is not None else c.el).sourceline, f"{c.path}/coupled_coordinates_function")
     for fel in root.iter(*FUNCTION_TAGS):
         _check_function(fel, f, rep)
 
