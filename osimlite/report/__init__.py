@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -105,7 +106,21 @@ def _write_outputs(rep: Report, out_html: Path, page: str) -> list[Path]:
         written.append(p)
     with atomic_write(out_html, protect=protect) as fh:
         fh.write(page)
-    return [Path(out_html), *written]
+    files = [Path(out_html), *written]
+    mode = _readable_mode()
+    for p in files:          # atomic_write's temporary files are private (0600); a report is for sharing
+        try:
+            os.chmod(p, mode)
+        except OSError:
+            pass
+    return files
+
+
+def _readable_mode() -> int:
+    """0666 minus the process umask (what ``open()`` would have created)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def build_report(manifest, output_html=None, jobs: int | None = None, cache_dir=None, use_cache: bool = True,

@@ -81,17 +81,6 @@ def render_png(fig) -> bytes:
     return buf.getvalue()
 
 
-def render_svg(fig) -> str:
-    """SVG text of a figure (text kept as text, for inspection)."""
-    import matplotlib
-    from matplotlib.backends.backend_svg import FigureCanvasSVG
-    FigureCanvasSVG(fig)
-    buf = io.StringIO()
-    with matplotlib.rc_context({"svg.fonttype": "none"}):
-        fig.savefig(buf, format="svg")
-    return buf.getvalue()
-
-
 # ---------------------------------------------------------------------- Fig. 2
 def fig_errors(tables: Tables, manifest: Manifest):
     """Fig. 2: RMS and max marker error (mm) by condition and model, per-subject symbols."""
