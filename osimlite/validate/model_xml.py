@@ -97,6 +97,7 @@ class ModelXml:
         self.members: dict[str, list[Comp]] = defaultdict(list)    # set tag -> members
         self.ground_name = "ground"
         self._frame_parent: dict[str, str | None] = {}
+        self._joint_comps: list[Comp] = []        # every joint, duplicates included
         self._walk()
         self._collect_joints()
 
@@ -163,6 +164,8 @@ class ModelXml:
 
     def _register(self, comp: Comp) -> None:
         first = self.comps.get(comp.path)
+        if comp.kind == "joint":
+            self._joint_comps.append(comp)
         if first is not None:
             if comp.kind in UNIQUE_KINDS and first.kind in UNIQUE_KINDS:
                 self.duplicates.append((comp, first))
@@ -199,12 +202,8 @@ class ModelXml:
         search by name found it (what osimlite's reader falls back to)."""
         if not ref:
             return None, False
-        cands = []
-        if ref.startswith("/"):
-            cands.append(_norm(ref))
-        else:
-            cands.append(_norm(owner + "/" + ref))
-        if ref in ("ground", self.ground_name, "/" + self.ground_name):
+        cands = [_norm(ref) if ref.startswith("/") else _norm(owner + "/" + ref)]
+        if ref == "/" + self.ground_name:
             cands.append("/ground")
 
         def ok(p: str) -> bool:
@@ -216,12 +215,15 @@ class ModelXml:
                 c = "/ground"
             if ok(c):
                 return c, True
+        # what osimlite's reader also accepts but OpenSim 4.6 does not (ComponentNotFoundOnSpecifiedPath)
         stripped = ref
         while stripped.startswith("../"):
             stripped = stripped[3:]
         alt = _norm("/" + stripped)
         if ok(alt):
-            return alt, True
+            return alt, False
+        if ref in ("ground", self.ground_name) and ok("/ground"):
+            return "/ground", False
         name = ref.rstrip("/").split("/")[-1]
         matches = [p for p in self.by_name.get(name, ()) if ok(p)]
         if len(matches) == 1:
@@ -262,9 +264,7 @@ class ModelXml:
 
     # ------------------------------------------------------------------ joints
     def _collect_joints(self) -> None:
-        for comp in self.comps.values():
-            if comp.kind != "joint":
-                continue
+        for comp in self._joint_comps:
             el = comp.el
             j = JointInfo(comp)
             ce = leaf_text(el, "coordinates")[0]
@@ -300,7 +300,6 @@ class ModelXml:
                     setattr(j, f"{side}_ref", ref_el)
                     setattr(j, side, path)
             self.joints.append(j)
-        self.joints.sort(key=lambda j: j.comp.el.sourceline or 0)
 
 
 STANDARD_DOF = {"WeldJoint": 0, "PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "BallJoint": 3,

@@ -188,9 +188,10 @@ def check_references(mx: ModelXml, rep: Reporter) -> None:
                         rep.add(rule, f"{who}: <{r.tag}> names {tok!r}, which is not a {what} of the model; "
                                 f"expected one of {_list(options)}{_close(tok, options)}", f, line, where)
                 elif not exact:
-                    rep.add(rule, f"{who}: <{r.tag}> {tok!r} is not a valid path from {r.owner} and was only "
-                            f"found by searching for the name ({path}); expected the path {path}", f, line,
-                            where, severity="warning")
+                    sev = "warning" if (mx.doc.version or 0) < 40000 else "error"
+                    rep.add(rule, f"{who}: <{r.tag}> {tok!r} does not resolve from {r.owner} (OpenSim 4.6 fails "
+                            f"with ComponentNotFoundOnSpecifiedPath; osimlite finds {path} by name); expected the "
+                            f"path {path}", f, line, where, severity=sev)
         elif r.tag in ("parent_body", "body", "body_name", "body_1", "body_2"):
             if not r.text:
                 if r.tag == "parent_body" or (r.tag == "body" and owner is not None and owner.kind == "marker"):
@@ -713,16 +714,23 @@ def check_markers_xml(mx: ModelXml, rep: Reporter) -> None:
                     "marker never moves with the model)", f, el.sourceline, f"{m.path}/{tag}")
 
 
+def _enforced(c: Comp, version: int) -> bool:
+    """OpenSim's reading: ``isDisabled`` counts only below Version 30509, else ``isEnforced`` (default true)."""
+    dis = boolean(leaf_text(c.el, "isDisabled")[1])
+    if dis is not None and version < 30509:
+        return not dis
+    enf = boolean(leaf_text(c.el, "isEnforced")[1])
+    return True if enf is None else enf
+
+
 def check_unsupported(mx: ModelXml, rep: Reporter) -> None:
     """OSL305 components that affect kinematics but that osimlite ignores; OSL306 the others."""
     f = mx.doc.file
+    version = mx.doc.version or 0
     for c in mx.members.get("ConstraintSet", []):
         if c.tag == "CoordinateCouplerConstraint":
             continue
-        dis = boolean(leaf_text(c.el, "isDisabled")[1])
-        enf = boolean(leaf_text(c.el, "isEnforced")[1])
-        enforced = (not dis) if dis is not None else (enf if enf is not None else True)
-        if enforced:
+        if _enforced(c, version):
             rep.add("OSL305", f"{c.tag} {c.name!r} is enforced and constrains the kinematics, but osimlite does not "
                     "evaluate it (IK results will differ from OpenSim's)", f, c.el.sourceline, c.path)
     for c in mx.frames:
@@ -740,11 +748,8 @@ def check_unsupported(mx: ModelXml, rep: Reporter) -> None:
         for c in members:
             if set_tag == "ConstraintSet" and c.tag == "CoordinateCouplerConstraint":
                 continue
-            if set_tag == "ConstraintSet":
-                dis = boolean(leaf_text(c.el, "isDisabled")[1])
-                enf = boolean(leaf_text(c.el, "isEnforced")[1])
-                if ((not dis) if dis is not None else (enf if enf is not None else True)):
-                    continue
+            if set_tag == "ConstraintSet" and _enforced(c, version):
+                continue
             ignored.setdefault(set_tag, {}).setdefault(c.tag, 0)
             ignored[set_tag][c.tag] += 1
     for set_tag, tags in ignored.items():

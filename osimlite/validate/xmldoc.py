@@ -100,22 +100,46 @@ def _prolog(data: bytes) -> tuple[bytes, int]:
     return b"", -1
 
 
+def _scan_bytes(data: bytes) -> bytes:
+    """An ASCII-compatible view of ``data`` for the prolog scan (UTF-16/32 documents decoded first,
+    so an entity declaration cannot hide behind the encoding)."""
+    enc = None
+    if data.startswith((b"\xff\xfe\x00\x00", b"\x00\x00\xfe\xff")):
+        enc = "utf-32"
+    elif data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        enc = "utf-16"
+    elif data.startswith(b"\x00<\x00"):
+        enc = "utf-16-be"
+    elif data.startswith(b"<\x00") and data[3:4] == b"\x00":
+        enc = "utf-16-le"
+    if enc is None:
+        return data
+    try:
+        return data.decode(enc, errors="replace").encode("utf-8", errors="replace")
+    except LookupError:
+        return data
+
+
 def security_ok(data: bytes, file: str, rep: Reporter) -> bool:
     """Reject entity declarations and external references (OSL151, OSL152)."""
     ok = True
+    data = _scan_bytes(data)
     doctype, off = _prolog(data)
     if doctype:
         line = data.count(b"\n", 0, off) + 1
-        ents = re.findall(rb"<!ENTITY\s+(%\s*)?([^\s>]+)", doctype, re.IGNORECASE)
+        ents = list(re.finditer(rb"<!ENTITY\s+(%\s*)?([^\s>]+)", doctype, re.IGNORECASE))
         if ents:
-            names = ", ".join(sorted({e[1].decode("latin-1") for e in ents}))
+            names = ", ".join(sorted({e.group(2).decode("latin-1") for e in ents}))
+            eline = line + doctype.count(b"\n", 0, ents[0].start())
             rep.add("OSL151", f"the document declares XML entities ({names}); expected no <!DOCTYPE> entity "
                     f"declarations (osimlite refuses to expand entities); the file was not checked further",
-                    file, line)
+                    file, eline)
             ok = False
-        if re.search(rb"\b(SYSTEM|PUBLIC)\s*[\"']", doctype):
+        ext = re.search(rb"\b(SYSTEM|PUBLIC)\s*[\"']", doctype)
+        if ext:
             rep.add("OSL152", "the document references an external DTD or entity (SYSTEM/PUBLIC identifier); "
-                    "expected a self-contained document; the file was not checked further", file, line)
+                    "expected a self-contained document; the file was not checked further", file,
+                    line + doctype.count(b"\n", 0, ext.start()))
             ok = False
     elif re.search(rb"<!ENTITY", data, re.IGNORECASE):
         m = re.search(rb"<!ENTITY", data, re.IGNORECASE)
@@ -198,8 +222,8 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
     try:
         tree = parse_xml_bytes(data, file)
     except ReadError as exc:
-        if "entities" in exc.reason:
-            rep.add("OSL151", exc.reason, file, exc.line)
+        if "entities" in exc.reason or "entity" in exc.reason.lower() and "amplification" in exc.reason.lower():
+            rep.add("OSL151", exc.reason + "; expected no entities", file, exc.line)
         else:
             rep.add("OSL102", exc.reason + "; expected well-formed XML", file, exc.line)
         return None
