@@ -512,3 +512,33 @@ def test_docs_cover_every_rule():
     for rid, r in RULES.items():
         assert f"### {rid}\n" in doc, rid
         assert r.hint in doc, rid
+
+
+@pytest.mark.parametrize("old,new,element", [
+    ("<socket_parent_frame>/bodyset/femur</socket_parent_frame>", "<socket_parent_frame>femur</socket_parent_frame>",
+     "/markerset/THIGH/socket_parent_frame"),                                   # bare name
+    ("<socket_parent_frame>/bodyset/femur</socket_parent_frame>",
+     "<socket_parent_frame>../bodyset/femur</socket_parent_frame>", "/markerset/THIGH/socket_parent_frame"),  # one '..' short
+    ("<socket_child_frame>tibia_offset</socket_child_frame>", "<socket_child_frame>tibia</socket_child_frame>",
+     "/jointset/knee/socket_child_frame"),
+])
+def test_paths_opensim_cannot_resolve_are_errors(old, new, element, tmp_path):
+    hits = _matching(model(sub(MODEL, old, new)).run(tmp_path), "OSL201")
+    assert hits and hits[0].severity == "error" and hits[0].element == element
+    assert "ComponentNotFoundOnSpecifiedPath" in hits[0].message
+
+
+def test_relative_paths_that_resolve_are_clean(tmp_path):
+    text = sub(MODEL, "<socket_parent_frame>/bodyset/femur</socket_parent_frame>",
+               "<socket_parent_frame>../../bodyset/femur</socket_parent_frame>")
+    text = sub(text, "<socket_parent>/bodyset/tibia</socket_parent>", "<socket_parent>../../../bodyset/tibia</socket_parent>")
+    assert not _matching(model(text).run(tmp_path), "OSL201")
+
+
+@pytest.mark.parametrize("enc", ["utf-16", "utf-16-le", "utf-32"])
+def test_entities_hidden_by_encoding_are_rejected(enc, tmp_path):
+    text = sub(MODEL, "<OpenSimDocument", '<!DOCTYPE x [<!ENTITY a "aaaa">]>\n<OpenSimDocument')
+    text = text.replace('encoding="UTF-8"', f'encoding="{enc.upper()}"')
+    (tmp_path / "m.osim").write_bytes(text.encode(enc))
+    hits = _matching(validate_paths([str(tmp_path / "m.osim")]), "OSL151")
+    assert hits and hits[0].line == 3
