@@ -119,9 +119,12 @@ def _warning_finding(w, res: TrialResult, rep: Reporter) -> None:
         text = m.group("msg")
         line = int(m.group("line")) if m.group("line") else None
     sev = "warning"
-    if "space-separated" in text:
+    if "space-separated" in text and res.kind == "trc":
         sev = "error"
         text += " (OpenSim rejects such rows: expected tab-separated fields)"
+    elif "more than one tab" in text:
+        sev = "error"
+        text += " (OpenSim rejects such rows: 'Unexpected number of columns'; expected at most one trailing tab)"
     elif "NumFrames" in text or "Frame#" in text:
         sev = "info"
     rep.add("OSL802", text, res.file, line, severity=sev)
