@@ -193,20 +193,14 @@ class Session:
                     self.rep.add("OSL108", f"unknown file type {suf or '(no suffix)'}; expected .osim, .trc, .mot, "
                                  ".sto or .xml", file)
 
-    def link_setups(self, fallback_models: Sequence[Path], fallback_trials: Sequence[Path]) -> None:
+    def link_setups(self) -> None:
         from .rules_setup import check_setup_links
         for k, res in list(self.setups.items()):
             if res is None:
                 continue
             with self.rep.guard(res.file, "setup_links"):
                 model_res = self.model(res.model_path) if res.model_path is not None else None
-                if model_res is None and len(fallback_models) == 1:
-                    model_res = self.model(fallback_models[0])
-                trial_res = None
-                if res.marker_path is not None:
-                    trial_res = self.trial(res.marker_path)
-                elif len(fallback_trials) == 1:
-                    trial_res = self.trial(fallback_trials[0])
+                trial_res = self.trial(res.marker_path) if res.marker_path is not None else None
                 coord_res = self.trial(res.coordinate_path) if res.coordinate_path is not None else None
                 check_setup_links(res, model_res, trial_res, coord_res, self.rep)
                 if model_res is not None and trial_res is not None:
@@ -267,7 +261,7 @@ def run(paths: Iterable[str | os.PathLike] = (), trc: Iterable[str | os.PathLike
             s.setup(p, str(raw), explicit=True)
         else:
             rep.add("OSL101", "setup not found", str(raw))
-    s.link_setups(models, trials)
+    s.link_setups()
     s.link_trials(models, trials)
     s.standalone_content()
     findings = [f for f in rep.findings if selected(f.rule, sel, ign)]

@@ -109,8 +109,8 @@ class ModelXml:
             todo = []
             for c in el:
                 tag = c.tag
-                if not isinstance(tag, str):
-                    continue
+                if not isinstance(tag, str) or (el is self.model_el and tag == "defaults"):
+                    continue                      # <defaults> holds templates, not components
                 has_kids = any(isinstance(g.tag, str) for g in c)
                 name = c.get("name")
                 path, comp_kind, cset = self._segment(c, el, base, name, set_tag)

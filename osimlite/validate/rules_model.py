@@ -53,6 +53,8 @@ def _close(name: str, options) -> str:
 
 def _list(names, n: int = 8) -> str:
     names = sorted(names)
+    if not names:
+        return "(none: the model has no such components)"
     s = ", ".join(names[:n])
     return s + (f", ... ({len(names)} in all)" if len(names) > n else "")
 
@@ -220,6 +222,17 @@ def check_references(mx: ModelXml, rep: Reporter) -> None:
                 if tok not in coords:
                     rep.add("OSL202", f"{who}: <{r.tag}> names {tok!r}, which is not a coordinate of the model; "
                             f"expected one of {_list(coords)}{_close(tok, coords)}", f, line, where)
+    for j in mx.joints:
+        if mx.is3x and j.comp.el.getparent() is not None and j.comp.el.getparent().tag == "Joint":
+            if j.parent_ref is None:
+                rep.add("OSL201", f"joint {j.comp.name!r} has no <parent_body>; expected the name of its parent body",
+                        f, j.comp.el.sourceline, j.comp.path)
+            continue
+        for side in ("parent", "child"):
+            if getattr(j, f"{side}_ref") is None:
+                rep.add("OSL201", f"joint {j.comp.name!r} has no <socket_{side}_frame>; expected the path of its "
+                        f"{side} frame (e.g. {'/ground' if side == 'parent' else '/bodyset/<body>'})", f,
+                        j.comp.el.sourceline, f"{j.comp.path}/socket_{side}_frame")
     for c in mx.frames:
         for tag in ("socket_parent", "socket_parent_connectee_name", "connector_parent_connectee_name"):
             el, txt = leaf_text(c.el, tag)
@@ -320,6 +333,7 @@ def _names_in_unresolved_joints(mx: ModelXml) -> set[str]:
         for fr in mx.frames:
             if fr.path.startswith(j.comp.path + "/"):
                 texts.append(leaf_text(fr.el, "socket_parent")[1] or "")
+        texts.extend((e.text or "") for e in j.comp.el.iter("connectee_name"))   # pre-4.0 <connectors>
         for t in texts:
             parts = [p for p in t.replace("/", " ").split() if p not in ("..", ".")]
             out.update(parts)
@@ -442,8 +456,8 @@ def _fn_desc(el) -> str:
 def check_functions(mx: ModelXml, rep: Reporter) -> None:
     """OSL402-OSL406 (and OSL305 for unsupported function features) on every function element."""
     f = mx.doc.file
-    root = mx.model_el
-    for wrapper in root.iter(*_FUNC_WRAPPERS):
+    parts = [c for c in kids(mx.model_el) if c.tag != "defaults"]     # <defaults> holds templates
+    for wrapper in (w for part in parts for w in part.iter(*_FUNC_WRAPPERS)):
         inner = kids(wrapper)
         w = element_path(wrapper)
         if not inner:
@@ -460,7 +474,7 @@ def check_functions(mx: ModelXml, rep: Reporter) -> None:
         if inner[0].tag not in FUNCTION_TAGS:
             rep.add("OSL405", f"<{wrapper.tag}> holds <{inner[0].tag}>, which is not a known function type; "
                     f"expected one of {', '.join(FUNCTION_TAGS)}", f, inner[0].sourceline, w)
-    for ta in root.iter("TransformAxis"):
+    for ta in (t for part in parts for t in part.iter("TransformAxis")):
         for c in kids(ta):
             if c.tag in ("coordinates", "axis", "function"):
                 continue
@@ -477,7 +491,7 @@ def check_functions(mx: ModelXml, rep: Reporter) -> None:
             rep.add("OSL406", f"CoordinateCouplerConstraint {c.name!r} has no coupled_coordinates_function; "
                     "expected the function relating the dependent to the independent coordinate(s)", f,
                     (w if w is not None else c.el).sourceline, f"{c.path}/coupled_coordinates_function")
-    for fel in root.iter(*FUNCTION_TAGS):
+    for fel in (e for part in parts for e in part.iter(*FUNCTION_TAGS)):
         _check_function(fel, f, rep)
 
 

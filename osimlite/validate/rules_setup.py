@@ -39,6 +39,7 @@ class SetupResult:
     lines: dict[str, int] = field(default_factory=dict)
     raw: dict[str, str | None] = field(default_factory=dict)
     time_range: tuple[float, float] | None = None
+    time_range_valid: bool = True
     marker_tasks: list[Task] = field(default_factory=list)
     coordinate_tasks: list[Task] = field(default_factory=list)
     model_path: Path | None = None
@@ -182,11 +183,11 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
             if v is None or len(v) != 2 or any(math.isnan(x) for x in v):
                 rep.add("OSL901", f"<time_range> must hold two numbers (start end), got {txt!r}", file,
                         el.sourceline, where)
-                res.time_range = OPENSIM_DEFAULT_TIME_RANGE
+                res.time_range_valid = False
             elif v[0] > v[1]:
                 rep.add("OSL901", f"<time_range> starts at {v[0]:g} s after its end {v[1]:g} s; expected start <= end "
                         "(OpenSim aborts)", file, el.sourceline, where)
-                res.time_range = (v[0], v[1])
+                res.time_range_valid = False
             else:
                 res.time_range = (v[0], v[1])
         elif tag == "accuracy" and txt:
@@ -284,7 +285,9 @@ def check_setup_links(res: SetupResult, model_res, trial_res, coord_res, rep: Re
         dt = float(max(last - first, 0.0) / max(trc.n_frames - 1, 1))
         line = res.lines.get("time_range")
         where = f"{_TOOL}/time_range"
-        if res.time_range is None:
+        if not res.time_range_valid:
+            pass                                            # OSL901 already
+        elif res.time_range is None:
             if last > 2.0:
                 n_lost = int((trc.times > 2.0 + 0.5 * dt).sum())
                 rep.add("OSL903", f"no <time_range>: OpenSim then solves only up to t = 2 s, so the last {n_lost} of "
@@ -304,10 +307,10 @@ def check_setup_links(res: SetupResult, model_res, trial_res, coord_res, rep: Re
                 rep.add("OSL902", f"time_range {t0:g}-{t1:g} s extends beyond the trial {trial_res.file} "
                         f"({first:.6g}-{last:.6g} s); OpenSim clips it to the data; expected a range inside the data",
                         file, line, where)
-    elif res.time_range is None:
+    elif res.time_range is None and res.time_range_valid:
         rep.add("OSL903", "no <time_range>: OpenSim then solves only up to t = 2 s; expected an explicit time_range",
                 file, None, f"{_TOOL}/time_range")
-    if trial_res is not None and trial_res.trc is not None and model_res is not None:
+    if trial_res is not None and trial_res.trc is not None and model_res is not None and res.time_range_valid:
         check_pair(model_res, trial_res, rep, res)
 
 

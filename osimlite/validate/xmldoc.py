@@ -31,7 +31,7 @@ class XmlDoc:
     """A parsed OpenSim XML document."""
     path: Path
     file: str              # label used in findings
-    data: bytes
+    data: bytes            # as parsed (``A::B`` tags renamed, see :func:`qualified_tags`)
     tree: Any
     root: Any
     kind: str              # "model", "ik_setup", "tool", "other"
@@ -118,6 +118,20 @@ def _scan_bytes(data: bytes) -> bytes:
         return data.decode(enc, errors="replace").encode("utf-8", errors="replace")
     except LookupError:
         return data
+
+
+_QTAG = re.compile(rb"(</?)([A-Za-z_][\w.\-]*)::(?=[A-Za-z_])")
+
+
+def qualified_tags(data: bytes) -> bytes:
+    """OpenSim writes nested C++ class names as tags (``<HuntCrossleyForce::ContactParametersSet>``),
+    which libxml2's namespace handling rejects; rename ``A::B`` to ``A__B`` (same length of lines)."""
+    if b"::" not in data:
+        return data
+    prev = None
+    while prev != data:
+        prev, data = data, _QTAG.sub(rb"\1\2__", data)
+    return data
 
 
 def security_ok(data: bytes, file: str, rep: Reporter) -> bool:
@@ -219,6 +233,7 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
         return None
     if not security_ok(data, file, rep):
         return None
+    data = qualified_tags(data)
     try:
         tree = parse_xml_bytes(data, file)
     except ReadError as exc:
