@@ -161,6 +161,8 @@ class Session:
 
     def _not_kind(self, doc, expected: str, explicit: bool) -> None:
         if doc.kind in ("tool", "opensim_other"):
+            if not explicit:
+                return                   # found while searching a directory: not ours to check
             self.rep.add("OSL108", f"<{doc.top.tag}> documents are not checked beyond XML safety; expected "
                          f"{expected}", doc.file, doc.top.sourceline)
         elif doc.kind == "empty":
