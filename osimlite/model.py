@@ -270,6 +270,10 @@ class Model:
 
         ``translation`` (m) and ``orientation`` (body-fixed XYZ, rad) are relative to the
         offset frame's own parent frame.
+
+        In a model read from a 3.x file (Version < 30505) the values are rounded to 6
+        significant digits, as OpenSim 4.6 rounds ``location_in_parent`` & co. when it loads
+        the saved file: the model then holds what OpenSim will compute with.
         """
         j = self.joint(joint)
         path = j.parent_frame if which == "parent" else j.child_frame if which == "child" else None
@@ -278,10 +282,19 @@ class Model:
         if path not in self.frames:
             raise ModelError(f"joint {joint!r}: its {which} frame {path} is a body, not an offset frame")
         f = self.frames[path]
+
+        def value(v):
+            v = np.asarray(v, float).reshape(3).copy()
+            if not np.all(np.isfinite(v)):
+                raise ModelError(f"joint {joint!r}: {which} frame values must be finite, got {v}")
+            if self.version < 30505:  # OpenSim's 3.x converter prints them with 6 significant digits
+                v = np.array([float("%g" % x) for x in v])
+            return v
+
         if translation is not None:
-            f.translation = np.asarray(translation, float).reshape(3).copy()
+            f.translation = value(translation)
         if orientation is not None:
-            f.orientation = np.asarray(orientation, float).reshape(3).copy()
+            f.orientation = value(orientation)
         self._kin = None
 
     def resolve_frame(self, frame: str) -> str:

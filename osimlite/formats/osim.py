@@ -271,6 +271,10 @@ class _Reader:
                             fn_el = c
                             break
                 fn = None if fn_el is None else self.function(fn_el, w)
+                if fn is not None and getattr(fn, "nargs", 1) != 1:
+                    raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, a TransformAxis "
+                                   "function takes 1 (a LinearFunction needs exactly 2 coefficients: slope, intercept)",
+                                   fn_el, w)
                 axes.append(TransformAxis(an, axis / norm, cname, fn, ta.sourceline))
                 if cname is not None and cname not in coord_order:
                     coord_order.append(cname)
@@ -367,11 +371,11 @@ class _Reader:
             name = cel.get("name") or ""
             where = f"/constraintset/{name}"
             if cel.tag != "CoordinateCouplerConstraint":
-                enforced = not self.boolean(cel, "isDisabled", False, where) if child(cel, "isDisabled") is not None \
+                enforced = not self.boolean(cel, "isDisabled", False, where) if self._legacy_disabled(cel) \
                     else self.boolean(cel, "isEnforced", True, where)
                 self.unsupported.append(UnsupportedComponent(cel.tag, name, where, cel.sourceline, enforced))
                 continue
-            if child(cel, "isDisabled") is not None:
+            if self._legacy_disabled(cel):
                 enforced = not self.boolean(cel, "isDisabled", False, where)
             else:
                 enforced = self.boolean(cel, "isEnforced", True, where)
@@ -387,10 +391,17 @@ class _Reader:
                                    "the model", cel, where)
             if fn is None:
                 raise self.err("CoordinateCouplerConstraint's coupled_coordinates_function is empty", fel, where)
+            if getattr(fn, "nargs", 1) != len(indep):
+                raise self.err(f"CoordinateCouplerConstraint {name!r}: its {fn.kind} takes {fn.nargs} arguments but "
+                               f"{len(indep)} independent coordinates are named", fel, where)
             out.append(CoordinateCoupler(name=name, dependent=dep, independent=indep, function=fn,
                                          scale_factor=self.number(cel, "scale_factor", 1.0, where),
                                          enforced=enforced, line=cel.sourceline))
         return out
+
+    def _legacy_disabled(self, cel) -> bool:
+        """OpenSim reads ``isDisabled`` (as ``isEnforced = !isDisabled``) only below Version 30509."""
+        return self.version < 30509 and child(cel, "isDisabled") is not None
 
     def bodies_basic(self, bel, where) -> Body:
         name = bel.get("name") or ""
@@ -516,7 +527,9 @@ class _Reader:
             w = p
             ref_el = child(el, "socket_parent")
             if ref_el is None:
-                ref_el = child(el, "socket_parent_connectee_name") or child(el, "connector_parent_connectee_name")
+                ref_el = child(el, "socket_parent_connectee_name")
+            if ref_el is None:  # (lxml elements without children are falsy: no `or` here)
+                ref_el = child(el, "connector_parent_connectee_name")
             if ref_el is None:
                 raise self.err("PhysicalOffsetFrame has no <socket_parent>", el, w)
             parent = self.resolve(p, (ref_el.text or "").strip(), el, w)
@@ -542,7 +555,8 @@ class _Reader:
                     raise self.err(f"joint has no <socket_{side}>", jel, where)
                 refs.append(self.resolve(where, (ref_el.text or "").strip(), ref_el, where))
             pf, cf = refs
-            if self.boolean(jel, "reverse", False, where):
+            # OpenSim applies <reverse> only below Version 30514 and ignores it from then on
+            if self.version < 30514 and self.boolean(jel, "reverse", False, where):
                 pf, cf = cf, pf
             j, jc = self.joint(jel, pf, cf, where)
             joints.append(j)
@@ -595,6 +609,27 @@ def _normpath(p: str) -> str:
     return "/" + "/".join(out)
 
 
+def _reject_entities(data: bytes, tree, path) -> None:
+    """Refuse documents whose internal DTD declares entities, in any encoding.
+
+    ``xmlsafe`` already rejects ``<!ENTITY`` in ASCII-compatible bytes; a UTF-16 document
+    gets past that byte search (lxml then leaves the references unexpanded), so check the
+    parsed DTD as well.
+    """
+    dtd = tree.docinfo.internalDTD
+    if dtd is None or next(iter(dtd.entities()), None) is None:
+        return
+    line = None
+    try:
+        src = data.decode(tree.docinfo.encoding or "utf-8")
+        i = src.find("<!ENTITY")
+        line = src.count("\n", 0, i) + 1 if i >= 0 else None
+    except (LookupError, UnicodeDecodeError):
+        pass
+    raise ReadError("the document declares XML entities (<!ENTITY>); osimlite refuses to expand entities "
+                    "(external or internal) for safety; remove the DOCTYPE", path=path, line=line)
+
+
 def read_model(path) -> Model:
     """Read an OpenSim model file (3.x or 4.x) into an :class:`osimlite.Model`.
 
@@ -602,21 +637,25 @@ def read_model(path) -> Model:
     XML, unknown joint or function types, dangling references and duplicate names.
     """
     data, tree = read_xml(path)
+    _reject_entities(data, tree, path)
     return _Reader(path, data, tree).read()
 
 
 def read_model_bytes(data: bytes, path=None) -> Model:
     """Like :func:`read_model` for an in-memory document."""
     from ..xmlsafe import parse_xml_bytes
-    return _Reader(path, data, parse_xml_bytes(data, path)).read()
+    tree = parse_xml_bytes(data, path)
+    _reject_entities(data, tree, path)
+    return _Reader(path, data, tree).read()
 
 
 # ====================================================================== write-back
 
 def _fmt(v: float) -> str:
+    """Shortest text that reads back to exactly ``v`` (repr), without a trailing ``.0``."""
     v = float(v)
     if v == 0:
-        return "0"
+        return "-0" if math.copysign(1.0, v) < 0 else "0"
     r = repr(v)
     return r[:-2] if r.endswith(".0") else r
 
@@ -642,6 +681,9 @@ class _TextMap:
             if local != name.split(":")[-1]:
                 raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
             self.offsets[id(e)] = off
+        # Keys are ids of lxml proxy objects: keep the proxies alive, so that lxml hands out the
+        # same objects for these nodes later (a freed proxy's id can be reused by another one).
+        self._alive = elements
 
     @staticmethod
     def _start_tags(t: str):
