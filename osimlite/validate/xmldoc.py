@@ -40,11 +40,22 @@ class XmlDoc:
 
 
 def size_ok(path: Path, file: str, rep: Reporter) -> bool:
-    """False (and an OSL107 finding) when ``path`` is larger than :data:`MAX_BYTES`."""
+    """False (with a finding) when ``path`` is not a regular file (OSL101; FIFOs would block) or is
+    larger than :data:`MAX_BYTES` (OSL107)."""
+    import stat
     try:
-        size = path.stat().st_size
-    except OSError:
-        return True
+        st = path.stat()
+    except FileNotFoundError:
+        rep.add("OSL101", "file not found", file)
+        return False
+    except OSError as exc:
+        rep.add("OSL101", f"cannot read file: {exc.strerror or exc}", file)
+        return False
+    if not stat.S_ISREG(st.st_mode):
+        rep.add("OSL101", "expected a regular file" + (", got a directory" if stat.S_ISDIR(st.st_mode) else ""),
+                file)
+        return False
+    size = st.st_size
     if size > MAX_BYTES:
         rep.add("OSL107", f"file is {size / 2**20:.4g} MB, above the {MAX_BYTES / 2**20:.4g} MB limit; "
                 f"expected a smaller file, content checks skipped", file)
