@@ -432,10 +432,12 @@ class BatchSolver:
         for it in range(1, max_iterations + 1):
             _, g, _ = self.normal_equations(Z[active], frames[active], hessian=False)
             step = -np.einsum("tij,tj->ti", Hinv[active], g)
-            Z[active] = np.clip(Z[active] + step, pr.lower, pr.upper)
             small = np.abs(step).max(axis=1) <= opt.xtol
+            # a frame already converged is returned unchanged (bit for bit), as OpenSim does
+            move = active[~small]
+            Z[move] = np.clip(Z[move] + step[~small], pr.lower, pr.upper)
             conv[active[small]] = True
-            active = active[~small]
+            active = move
             if active.size == 0:
                 break
         return Z, conv, it

@@ -395,10 +395,11 @@ class Kinematics:
         X = self._marker_points(R, p, markers)
         return X[0] if single else X
 
-    def marker_positions_and_jacobian(self, Q, markers=None):
-        """Positions (T, m, 3) and Jacobian (T, m, 3, nc) in ground for 2-D ``Q``."""
+    def marker_positions_and_jacobian(self, Q, markers=None, evaluated=None):
+        """Positions (T, m, 3) and Jacobian (T, m, 3, nc) in ground for 2-D ``Q``
+        (``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand)."""
         Q = np.asarray(Q, dtype=float)
-        R, p, Xi = self.evaluate(Q, twists=True)
+        R, p, Xi = self.evaluate(Q, twists=True) if evaluated is None else evaluated
         X = self._marker_points(R, p, markers)
         bodies = self.marker_body if markers is None else self.marker_body[markers]
         mask = np.zeros((len(bodies), self.n_coords))

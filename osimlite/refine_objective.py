@@ -110,7 +110,9 @@ class TrialTerm:
         if self.H0inv is None:
             _, _, H = s.normal_equations(Z_base, frames)
             self.H0inv = np.linalg.inv(H + 1e-14 * np.eye(H.shape[-1]))
-        Z, conv, _ = s.newton_resolve(self.H0inv, Z_base, frames, max_iterations=12)
+        Z, conv, its = s.newton_resolve(self.H0inv, Z_base, frames, max_iterations=12)
+        if its > 6 or not conv.all():
+            self.H0inv = None  # stale: recompute at the next call
         if not conv.all():
             bad = np.flatnonzero(~conv)
             Z[bad] = s._lm(Z_base[bad], bad, warm=True)
@@ -153,86 +155,123 @@ class TrialTerm:
         return TermValue(mc + pen, mc, pen, float(rms[mf].mean()) if mf.size else 0.0, r)
 
     # ------------------------------------------------------------ derivatives
+    def _pieces(self, Z):
+        """Per-frame derivative pieces at the optimum ``Z`` (see the module docstring)."""
+        pr = self.problem
+        kin = pr.model.kinematics
+        T, nz = Z.shape
+        Q, D = pr.expand(Z, derivative=True)
+        nc = pr.model.n_coordinates
+        Dm = D if D is not None else np.broadcast_to(np.eye(nc)[:, pr.free], (T, nc, nz))
+        R, p, Xi = kin.evaluate(Q, twists=True)
+        X, Jq = kin.marker_positions_and_jacobian(Q, pr.marker_index, (R, p, Xi))   # (T,m,3), (T,m,3,nc)
+        present = np.all(np.isfinite(pr.observed), axis=2)
+        e = np.where(present[..., None], X - np.nan_to_num(pr.observed), 0.0)
+        w = self.solver._w                                                 # (T, m) ŵ
+        Jz = Jq @ Dm[:, None]                                              # (T, m, 3, nz)
+        bodies = kin.marker_body[pr.marker_index]
+        A = np.empty((T, len(bodies), 3, 3))                               # ∂x_i/∂u_i = R_b R_f
+        for k, mi in enumerate(pr.marker_index):
+            _, Rf, _ = kin.frame_in_base(pr.model.markers[mi].parent_frame)
+            b = bodies[k]
+            A[:, k] = Rf if b == GROUND else R[:, b] @ Rf
+        omega = np.swapaxes(Xi[:, :3, :], 1, 2)                            # (T, nc, 3)
+        mask = np.zeros((len(bodies), nc))
+        ng = bodies != GROUND
+        mask[ng] = kin.body_coord_mask[bodies[ng]]
+        C = _cross3(e[:, :, None, :], omega[:, None, :, :]) * mask[None, :, :, None]   # (T, m, nc, 3)
+        G = w[..., None, None] * ((np.swapaxes(Jq, 2, 3) + C) @ A)         # ∂(∇_q J)/∂u_i (T, m, nc, 3)
+        Gz = np.swapaxes(Dm, 1, 2)[:, None] @ G                            # ∂(∇_z J)/∂u_i (T, m, nz, 3)
+        return dict(Q=Q, Dm=Dm, e=e, w=w, Jz=Jz, A=A, Gz=Gz)
+
+    def _param_columns(self, params):
+        pidx = {int(mi): k for k, mi in enumerate(self.problem.marker_index)}
+        cols = np.array([pidx.get(int(mi), -1) for mi, _ in params], dtype=int)
+        axes = np.array([a for _, a in params], dtype=int)
+        return cols, axes
+
+    def gradient(self, params: Sequence[tuple[int, int]], Z: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+        """The trial's objective F = Σ r² and dF/du (n_params,) at the IK optimum, with one
+        adjoint system per frame (λ_t = H_t⁻¹ Σ_k 2 r_tk ∂r_tk/∂z, warm-started)."""
+        Z = self.Z if Z is None else Z
+        T, nz = Z.shape
+        P = self._pieces(Z)
+        val = self.evaluate(Z)
+        r = val.residuals
+        mf = self.marker_frames
+        n_mf = len(mf)
+        b = np.zeros((T, nz))
+        if self.objective == "toolbox":
+            rho = r[:n_mf]
+            dTSE_dz = 2.0 * np.einsum("tmi,tmiz->tz", P["e"], P["Jz"])
+            b[mf] += 2.0 * rho[:, None] * 1000.0 * dTSE_dz[mf]
+            explicit = np.zeros((T,) + P["e"].shape[1:])
+            explicit[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None, None] * np.einsum("tmi,tmij->tmj", P["e"][mf], P["A"][mf])
+        else:  # envelope theorem: d(Σ ρ²)/du = Σ_t 2e6·∂J_t/∂u
+            explicit = 2e6 * P["w"][..., None] * np.einsum("tmi,tmij->tmj", P["e"], P["A"])
+            explicit[np.setdiff1d(np.arange(T), mf)] = 0.0
+        off = n_mf
+        for ci, wk, pf, target, scale in self.penalties:
+            sig = r[off:off + len(pf)]
+            off += len(pf)
+            np.add.at(b, pf, 2.0 * (sig * np.sqrt(wk / len(pf)) * scale)[:, None] * P["Dm"][pf, ci, :])
+        lam = self._adjoint(Z, np.arange(T), b[:, :, None], 1e-5, 30, warm=getattr(self, "_lam", None))[:, :, 0]
+        self._lam = lam[:, :, None]
+        gm = explicit.sum(axis=0) - np.einsum("tz,tmza->ma", lam, P["Gz"])   # (m, 3)
+        cols, axes = self._param_columns(params)
+        grad = np.where(cols >= 0, gm[np.maximum(cols, 0), axes], 0.0)
+        return val.total, grad
+
     def jacobian(self, params: Sequence[tuple[int, int]], Z: np.ndarray | None = None,
                  tol: float = 1e-6, max_refine: int = 30) -> np.ndarray:
         """d(residuals)/du (n_r, n_params) at the IK optimum ``Z`` (default: the last solve).
 
         ``params``: (model marker index, axis 0..2) of each upper-level variable."""
         Z = self.Z if Z is None else Z
-        pr = self.problem
-        kin = pr.model.kinematics
         T, nz = Z.shape
         frames = np.arange(T)
-        Q, D = pr.expand(Z, derivative=True)
-        Dm = D if D is not None else np.broadcast_to(np.eye(pr.model.n_coordinates)[:, pr.free], (T,) + (pr.model.n_coordinates, nz))
-        R, p, Xi = kin.evaluate(Q, twists=True)
-        X, Jq = kin.marker_positions_and_jacobian(Q, pr.marker_index)       # (T,m,3), (T,m,3,nc)
-        present = np.all(np.isfinite(pr.observed), axis=2)
-        e = np.where(present[..., None], X - np.nan_to_num(pr.observed), 0.0)
-        w = self.solver._w                                                 # (T, m) ŵ
-        Jz = Jq @ Dm[:, None]                                              # (T, m, 3, nz)
-        # A_i = R_b R_f: derivative of the marker position w.r.t. its location
-        bodies = kin.marker_body[pr.marker_index]
-        A = np.empty((T, len(bodies), 3, 3))
-        for k, mi in enumerate(pr.marker_index):
-            _, Rf, _ = kin.frame_in_base(pr.model.markers[mi].parent_frame)
-            b = bodies[k]
-            A[:, k] = Rf if b == GROUND else R[:, b] @ Rf
-        # ∂(∇_q J)/∂u_i = ŵ (J_i + C_i)ᵀ A_i with C_i[:, c] = e_i × ω_c (coordinates moving the body)
-        omega = np.swapaxes(Xi[:, :3, :], 1, 2)                            # (T, nc, 3)
-        mask = np.zeros((len(bodies), pr.model.n_coordinates))
-        ng = bodies != GROUND
-        mask[ng] = kin.body_coord_mask[bodies[ng]]
-        C = _cross3(e[:, :, None, :], omega[:, None, :, :]) * mask[None, :, :, None]   # (T, m, nc, 3)
-        G = np.swapaxes(Jq, 2, 3) + C                                      # (T, m, nc, 3)
-        G = w[..., None, None] * (G @ A)                                   # (T, m, nc, 3)
-        Gz = np.swapaxes(Dm, 1, 2)[:, None] @ G                            # (T, m, nz, 3)
-        # residual gradients w.r.t. z (and explicit w.r.t. u) per frame
+        P = self._pieces(Z)
+        e, Jz, A, Gz, Dm = P["e"], P["Jz"], P["A"], P["Gz"], P["Dm"]
         mf = self.marker_frames
         K = 1 + len(self.penalties)
         bz = np.zeros((T, nz, K))
-        du_explicit = np.zeros((T, len(bodies), 3))                        # for the marker residual
         if self.objective == "toolbox":
             bz[:, :, 0] = 2.0 * np.einsum("tmi,tmiz->tz", e, Jz) * 1000.0
             du_explicit = 2.0 * 1000.0 * np.einsum("tmi,tmij->tmj", e, A)
         else:
             J = self.solver.objective(Z, frames)
             rho = 1000.0 * np.sqrt(np.maximum(2.0 * J, 1e-300))
-            # dρ/dJ = 1e6 / ρ; ∂J/∂z = 0 at the optimum (envelope), ∂J/∂u_i = ŵ eᵀA
-            fac = (1e6 / rho)
-            bz[:, :, 0] = 0.0
-            du_explicit = fac[:, None, None] * w[..., None] * np.einsum("tmi,tmij->tmj", e, A)
+            # ρ = 1000·√(2J): ∂ρ/∂z = 0 at the optimum (envelope); ∂ρ/∂u_i = (1e6/ρ)·ŵ eᵀA
+            du_explicit = (1e6 / rho)[:, None, None] * P["w"][..., None] * np.einsum("tmi,tmij->tmj", e, A)
         for k, (ci, wk, pf, target, scale) in enumerate(self.penalties, start=1):
             bz[pf, :, k] = np.sqrt(wk / len(pf)) * scale * Dm[pf, ci, :]
         lam = self._adjoint(Z, frames, bz, tol, max_refine)                # (T, nz, K)
-        # assemble rows
-        pidx = {int(mi): k for k, mi in enumerate(pr.marker_index)}
-        n_p = len(params)
-        rows = []  # marker-term rows, then each penalty's
-        cols_m = np.array([pidx.get(int(mi), -1) for mi, _ in params])
-        axes = np.array([a for _, a in params])
+        cols_m, axes = self._param_columns(params)
         use = cols_m >= 0
-        # ∂g_z/∂u for every parameter: (T, nz, n_p)
-        dg = np.zeros((T, nz, n_p))
-        if use.any():
-            dg[:, :, use] = np.stack([Gz[:, cols_m[j], :, axes[j]] for j in np.flatnonzero(use)], axis=2)
+        n_p = len(params)
+        dg = np.zeros((T, nz, n_p))                                        # ∂(∇_z J)/∂u per parameter
         total0 = np.zeros((T, n_p))
         if use.any():
-            total0[:, use] = np.stack([du_explicit[:, cols_m[j], axes[j]] for j in np.flatnonzero(use)], axis=1)
+            dg[:, :, use] = np.transpose(Gz[:, cols_m[use], :, axes[use]], (1, 2, 0))
+            total0[:, use] = du_explicit[:, cols_m[use], axes[use]]
         total0 -= np.einsum("tz,tzp->tp", lam[:, :, 0], dg)
-        rows.append(total0[mf])
+        rows = [total0[mf]]  # marker-term rows, then each penalty's
         for k, (ci, wk, pf, target, scale) in enumerate(self.penalties, start=1):
             rows.append(-np.einsum("tz,tzp->tp", lam[pf, :, k], dg[pf]))
         return np.concatenate(rows, axis=0)
 
-    def _adjoint(self, Z, frames, B, tol, max_refine):
+    def _adjoint(self, Z, frames, B, tol, max_refine, warm=None):
         """Solve H_t λ_t = B_t (T, nz, K) with the exact Hessian H_t, by iterative refinement
-        x ← x + H_GN⁻¹ (B − H x); H x by central differences of the analytic gradient."""
+        x ← x + H_GN⁻¹ (B − H x) from ``warm`` (or H_GN⁻¹B); H x by central differences of
+        the analytic gradient."""
         s = self.solver
-        _, g0, Hgn = s.normal_equations(Z, frames)
         T, nz, K = B.shape
-        Hinv = np.linalg.inv(Hgn + 1e-14 * np.eye(nz))
-        x = Hinv @ B
+        if self.H0inv is not None and self.H0inv.shape[0] == T:
+            Hinv = self.H0inv  # the Gauss-Newton inverse of a nearby point is a fine preconditioner
+        else:
+            _, _, Hgn = s.normal_equations(Z, frames)
+            Hinv = np.linalg.inv(Hgn + 1e-14 * np.eye(nz))
+        x = warm if warm is not None and warm.shape == B.shape else Hinv @ B
         bn = np.abs(B).max() + 1e-300
         last = np.inf
         for _ in range(max_refine):
