@@ -519,6 +519,20 @@ def _scalar(fel, tag, f, rep, w, default: float) -> float | None:
     return v[0]
 
 
+def _arity(fel) -> int | None:
+    """Number of arguments the slot holding function ``fel`` passes (None when unknown)."""
+    for anc in fel.iterancestors():
+        if anc.tag in ("TransformAxis", "prescribed_function"):
+            return 1
+        if anc.tag == "coupled_coordinates_function":
+            owner = anc.getparent()
+            names = (leaf_text(owner, "independent_coordinate_names")[1] or "").split() if owner is not None else []
+            return len(names) or None
+        if anc.tag in ("Coordinate", "CustomJoint", "Model"):
+            return None
+    return None
+
+
 def _check_function(fel, f: str, rep: Reporter) -> None:
     tag = fel.tag
     w = element_path(fel)
@@ -557,7 +571,12 @@ def _check_function(fel, f: str, rep: Reporter) -> None:
                     f"x[{k + 1}] = {x[k + 1]:g}", f, line, w)
     elif tag == "LinearFunction":
         c = _fnums(fel, "coefficients", f, rep, w, [1.0, 0.0])
-        if c is not None and len(c) < 2:
+        nargs = _arity(fel)
+        if c is not None and nargs is not None and len(c) != nargs + 1:
+            what = "slope and intercept" if nargs == 1 else f"{nargs} slopes and an intercept"
+            rep.add("OSL406", f"<LinearFunction>: a function of {nargs} coordinate(s) needs {nargs + 1} coefficients "
+                    f"({what}), got {len(c)}", f, line, w)
+        elif c is not None and len(c) < 2:
             rep.add("OSL406", f"<LinearFunction>: <coefficients> must hold slope and intercept (2 numbers), got "
                     f"{len(c)}", f, line, w)
     elif tag == "PolynomialFunction":

@@ -542,3 +542,10 @@ def test_entities_hidden_by_encoding_are_rejected(enc, tmp_path):
     (tmp_path / "m.osim").write_bytes(text.encode(enc))
     hits = _matching(validate_paths([str(tmp_path / "m.osim")]), "OSL151")
     assert hits and hits[0].line == 3
+
+
+def test_linear_function_arity_in_transform_axis(tmp_path):
+    text = sub(MODEL, "<coefficients>1 0</coefficients>", "<coefficients>1 0 0.5</coefficients>")
+    hits = _matching(model(text).run(tmp_path), "OSL406")
+    assert hits and hits[0].element == "/jointset/ground_pelvis/SpatialTransform/rotation1/function"
+    assert "needs 2 coefficients" in hits[0].message
