@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -723,7 +724,9 @@ def check_model(doc: XmlDoc, rep: Reporter) -> ModelResult:
     if res.model is not None:
         for chk in MODEL_CHECKS:
             try:
-                chk(res, rep)
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    chk(res, rep)
             except Exception as exc:  # the loaded model is inconsistent (already reported) or a bug
                 if rep.has(doc.file, severity="error"):
                     rep.add("OSL109", f"kinematic check {chk.__name__} could not run on this model "
