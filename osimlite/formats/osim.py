@@ -766,6 +766,10 @@ def _edits_for(model: Model, doc: Document, tmap: _TextMap) -> list[tuple[int, i
         else:
             edits.append((s, e, new_text))
 
+    removed = sorted(set(doc.markers) - {m.name for m in model.markers})
+    if removed:  # the file would silently keep them
+        raise WriteError(f"markers {removed} were removed or renamed through the API; removing markers is not "
+                         "supported by write-back")
     for m in model.markers:
         rec = doc.markers.get(m.name)
         if rec is None:

@@ -434,6 +434,41 @@ def test_negative_zero_is_written_as_negative_zero():
     assert bits(back.marker_location("Knee")).tolist() == bits([-0.0, 0.0, -1e-300]).tolist()
 
 
+def test_line_endings_bom_and_indentation_are_kept():
+    src = (DIR / "v4_basic.osim").read_bytes().replace(b"\n", b"\r\n")
+    src = b"\xef\xbb\xbf" + src
+    m = read_model_bytes(src)
+    assert model_to_bytes(m) == src
+    m.set_marker_location("Knee", [1.5, -2.25, 0.125])
+    out = model_to_bytes(m)
+    n = xml_line(src, "/OpenSimDocument/Model/MarkerSet/objects/Marker[@name='Knee']/location")
+    assert changed_lines(src, out) == [n]
+    assert out.split(b"\n")[n - 1] == b"\t\t\t\t\t<location>1.5 -2.25 0.125</location>\r"
+    assert out.startswith(b"\xef\xbb\xbf") and out.count(b"\r\n") == src.count(b"\r\n")
+
+
+def test_missing_and_empty_properties_are_written():
+    """A marker without <location> (OpenSim's default 0 0 0) gets one when it is moved; so does a
+    3.x joint without <location_in_parent>. An empty <location/> is a ReadError (not 3 numbers)."""
+    src = (DIR / "v4_basic.osim").read_text()
+    src = src.replace("<location>0 0 0</location>\n", "", 1)          # Hip.Center: no <location> at all
+    m = read_model_bytes(src.encode())
+    assert m.marker_location("Hip.Center").tolist() == [0, 0, 0]
+    m.set_marker_location("Hip.Center", [0.25, 0, -1])
+    out = model_to_bytes(m)
+    back = read_model_bytes(out)
+    assert back.marker_location("Hip.Center").tolist() == [0.25, 0, -1]
+    assert out.replace(b"\n\t\t\t\t\t<location> 0.25 0 -1</location>", b"", 1) == src.encode()   # one line inserted
+    assert summary(back)["markers"] == summary(m)["markers"]
+    src3 = (DIR / "v3_reverse.osim").read_text().replace("<location_in_parent>0.1 0.2 0.3</location_in_parent>", "")
+    m3 = read_model_bytes(src3.encode())
+    m3.set_joint_frame("ga", "parent", translation=[0.5, 0, 0])
+    assert read_model_bytes(model_to_bytes(m3)).frames["/jointset/ga/ground_offset"].translation.tolist() == [0.5, 0, 0]
+    with pytest.raises(ReadError, match="must hold 3 numbers, got 0"):
+        read_model_bytes(src.replace("<location>0.5 0 -0.25</location>", "<location/>").encode())
+    assert summary(back)["markers"] == summary(m)["markers"]
+
+
 # ================================================================ saving: input protection, atomicity
 def test_save_refuses_to_overwrite_the_input(tmp_path):
     p = tmp_path / "model.osim"
@@ -477,6 +512,11 @@ def test_save_is_atomic(tmp_path, monkeypatch):
     with pytest.raises(WriteError, match="does not exist"):
         read_model(DIR / "v3_basic.osim").save(tmp_path / "no" / "such" / "dir.osim")
     m.markers.pop()
+    removed = m.markers.pop(0)         # removing (or renaming) a marker is refused too: the file would keep it
+    with pytest.raises(WriteError, match="removed or renamed"):
+        m.save(out)
+    assert out.read_bytes() == b"previous content"
+    m.markers.insert(0, removed)
     m.save(out)
     assert read_model(out).marker_location("R.Knee").tolist() == [0.1, 0.2, 0.3]
 
