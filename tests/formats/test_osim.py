@@ -21,7 +21,6 @@ from lxml import etree
 
 import osimlite
 from osimlite.errors import ModelError, ReadError, WriteError
-from osimlite.formats import osim as osim_format
 from osimlite.formats.osim import model_to_bytes, read_model, read_model_bytes, write_model
 from osimlite.model import MOTION_TYPE_NAMES, Marker
 from tests.conftest import CORPUS, FIXTURES, HAVE_OPENSIM, SHARED, oracle, requires_shared
@@ -38,7 +37,6 @@ ALL_MODELS = [DIR / g for g in GOOD] + FIXTURE_MODELS + SHARED_MODELS
 _READ = {p: read_model(p) for p in ALL_MODELS}      # for choosing parameters at collection time
 S01 = SHARED / "price2019" / "S01" / "models" / "S01_RRA_Model_newmass.osim"
 GAIT = SHARED / "opensim-models" / "gait2392_simbody" / "OutputReference" / "subject01_simbody.osim"
-MOTION = {v: k for k, v in MOTION_TYPE_NAMES.items()}
 
 
 def _id(p: Path) -> str:
@@ -180,7 +178,7 @@ def test_corpus_good(name):
         assert f.parent == parent, p
         assert f.translation.tolist() == t, p    # exact: incl. the 3.x 6-digit rounding
         assert f.orientation.tolist() == o, p
-    np.testing.assert_array_equal(m.marker_positions(m.default_coordinates()).shape, (len(m.markers), 3))
+    assert m.marker_positions(m.default_coordinates()).shape == (len(m.markers), 3)
 
 
 @pytest.mark.parametrize("name", BAD)
@@ -580,7 +578,8 @@ def test_damaged_documents_raise_read_error_or_read(cut, pos, junk):
         except ReadError as exc:
             assert exc.path == "fuzz.osim"
             continue
-        m.marker_positions(m.default_coordinates())
+        with np.errstate(all="ignore"):     # mutated numbers may overflow (1e999 -> inf)
+            m.marker_positions(m.default_coordinates())
         model_to_bytes(m)
 
 
