@@ -178,6 +178,12 @@ def read_ik_setup(path) -> IKSetup:
             version = int(root.get("Version", "0"))
         except ValueError:
             version = None
+    return parse_ik_tool(tool, path, version)
+
+
+def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
+    """An :class:`IKSetup` from an ``<InverseKinematicsTool>`` element (of a file at ``path``,
+    against whose folder relative paths resolve)."""
     setup = IKSetup(path=path, name=tool.get("name", "") or "", version=version)
     for el in children(tool):
         setup.lines[el.tag] = el.sourceline

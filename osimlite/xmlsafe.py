@@ -13,6 +13,9 @@ from lxml import etree
 from .errors import ReadError
 
 _ENTITY_DECL = re.compile(rb"<!ENTITY", re.IGNORECASE)
+# OpenSim writes some element names with "::" (e.g. HuntCrossleyForce::ContactParametersSet),
+# which is not a valid XML QName; they are read as "__".
+_CPP_SCOPE = re.compile(rb"(</?[A-Za-z_][\w.\-]*)::")
 
 
 def parse_xml_bytes(data: bytes, path: str | Path | None = None) -> etree._ElementTree:
@@ -29,14 +32,39 @@ def parse_xml_bytes(data: bytes, path: str | Path | None = None) -> etree._Eleme
                         path=path, line=line)
     parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
                              dtd_validation=False, huge_tree=False, remove_comments=False)
+    if b"::" in data:
+        data = _CPP_SCOPE.sub(rb"\1__", data)
     try:
-        return etree.ElementTree(etree.fromstring(data, parser))
+        tree = etree.ElementTree(etree.fromstring(data, parser))
     except etree.XMLSyntaxError as exc:
         line = getattr(exc, "lineno", None)
         msg = str(exc.msg) if getattr(exc, "msg", None) else str(exc)
         raise ReadError(f"not well-formed XML: {msg}", path=path, line=line) from None
     except ValueError as exc:  # e.g. unicode strings with encoding declaration
         raise ReadError(f"cannot parse XML: {exc}", path=path) from None
+    _reject_entities(data, tree, path)
+    return tree
+
+
+def _reject_entities(data: bytes, tree, path) -> None:
+    """Refuse documents whose internal DTD declares entities, in any encoding.
+
+    ``xmlsafe`` already rejects ``<!ENTITY`` in ASCII-compatible bytes; a UTF-16 document
+    gets past that byte search (lxml then leaves the references unexpanded), so check the
+    parsed DTD as well.
+    """
+    dtd = tree.docinfo.internalDTD
+    if dtd is None or next(iter(dtd.entities()), None) is None:
+        return
+    line = None
+    try:
+        src = data.decode(tree.docinfo.encoding or "utf-8")
+        i = src.find("<!ENTITY")
+        line = src.count("\n", 0, i) + 1 if i >= 0 else None
+    except (LookupError, UnicodeDecodeError):
+        pass
+    raise ReadError("the document declares XML entities (<!ENTITY>); osimlite refuses to expand entities "
+                    "(external or internal) for safety; remove the DOCTYPE", path=path, line=line)
 
 
 def read_xml(path: str | Path) -> tuple[bytes, etree._ElementTree]:

@@ -100,6 +100,8 @@ cs = m.getCoordinateSet()
 names = [cs.get(i).getName() for i in range(cs.getSize())]
 ms = m.getMarkerSet(); bs = m.getBodySet()
 P, B, R = [], [], []
+for i in range(cs.getSize()):  # OpenSim refuses setValue on a locked coordinate
+    cs.get(i).setLocked(s, False)
 for q in d["Q"]:
     for i in range(cs.getSize()):
         cs.get(i).setValue(s, float(q[i]), False)

@@ -609,27 +609,6 @@ def _normpath(p: str) -> str:
     return "/" + "/".join(out)
 
 
-def _reject_entities(data: bytes, tree, path) -> None:
-    """Refuse documents whose internal DTD declares entities, in any encoding.
-
-    ``xmlsafe`` already rejects ``<!ENTITY`` in ASCII-compatible bytes; a UTF-16 document
-    gets past that byte search (lxml then leaves the references unexpanded), so check the
-    parsed DTD as well.
-    """
-    dtd = tree.docinfo.internalDTD
-    if dtd is None or next(iter(dtd.entities()), None) is None:
-        return
-    line = None
-    try:
-        src = data.decode(tree.docinfo.encoding or "utf-8")
-        i = src.find("<!ENTITY")
-        line = src.count("\n", 0, i) + 1 if i >= 0 else None
-    except (LookupError, UnicodeDecodeError):
-        pass
-    raise ReadError("the document declares XML entities (<!ENTITY>); osimlite refuses to expand entities "
-                    "(external or internal) for safety; remove the DOCTYPE", path=path, line=line)
-
-
 def read_model(path) -> Model:
     """Read an OpenSim model file (3.x or 4.x) into an :class:`osimlite.Model`.
 
@@ -637,7 +616,6 @@ def read_model(path) -> Model:
     XML, unknown joint or function types, dangling references and duplicate names.
     """
     data, tree = read_xml(path)
-    _reject_entities(data, tree, path)
     return _Reader(path, data, tree).read()
 
 
@@ -645,7 +623,6 @@ def read_model_bytes(data: bytes, path=None) -> Model:
     """Like :func:`read_model` for an in-memory document."""
     from ..xmlsafe import parse_xml_bytes
     tree = parse_xml_bytes(data, path)
-    _reject_entities(data, tree, path)
     return _Reader(path, data, tree).read()
 
 
@@ -678,7 +655,7 @@ class _TextMap:
             raise WriteError("cannot map the model's elements onto its source text (unexpected markup)")
         for e, (off, name) in zip(elements, starts):
             local = e.tag.split("}")[-1]
-            if local != name.split(":")[-1]:
+            if local != name.replace("::", "__").split(":")[-1]:
                 raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
             self.offsets[id(e)] = off
         # Keys are ids of lxml proxy objects: keep the proxies alive, so that lxml hands out the
