@@ -432,10 +432,13 @@ class BatchSolver:
         for it in range(1, max_iterations + 1):
             _, g, _ = self.normal_equations(Z[active], frames[active], hessian=False)
             step = -np.einsum("tij,tj->ti", Hinv[active], g)
-            small = np.abs(step).max(axis=1) <= opt.xtol
+            size = np.abs(step).max(axis=1)
+            small = size <= opt.xtol
+            wild = ~np.isfinite(size) | (size > opt.max_step)   # diverging: leave it to the LM
             # a frame already converged is returned unchanged (bit for bit), as OpenSim does
-            move = active[~small]
-            Z[move] = np.clip(Z[move] + step[~small], pr.lower, pr.upper)
+            keep = ~small & ~wild
+            move = active[keep]
+            Z[move] = np.clip(Z[move] + step[keep], pr.lower, pr.upper)
             conv[active[small]] = True
             active = move
             if active.size == 0:

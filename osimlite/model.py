@@ -311,13 +311,18 @@ class Model:
         raise ModelError(f"model {self.name!r} has no body or frame {frame!r}")
 
     def copy(self) -> "Model":
-        """A deep copy (markers and frames can then be edited independently)."""
+        """A deep copy (markers and frames can then be edited independently). The source
+        document is shared: it is never modified, and both copies save against it."""
         import copy
         kin, self._kin = self._kin, None
+        doc, self.document = self.document, None
         try:
-            return copy.deepcopy(self)
+            new = copy.deepcopy(self)
         finally:
             self._kin = kin
+            self.document = doc
+        new.document = doc
+        return new
 
     def save(self, path, *, overwrite_input: bool = False) -> None:
         """Write the model to ``path``: the input document with only edited values changed."""

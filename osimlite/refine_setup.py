@@ -1,0 +1,243 @@
+"""The refinement setup file (``<MarkerRefinementTool>``, OpenSim style), documented in
+``docs/refine.md``. Paths are relative to the setup file's folder, then the working directory.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ReadError
+from .ik_setup import UNASSIGNED, parse_ik_tool, read_ik_setup
+from .refine_objective import Penalty
+from .xmlsafe import child, children, read_xml, text
+
+TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
+<!-- osimlite marker refinement setup: python -m osimlite.refine THIS_FILE
+     Paths are relative to this file's folder (then the working directory).
+     Lengths in metres unless a property says mm; angles in radians. -->
+<OpenSimDocument Version="40000">
+	<MarkerRefinementTool name="S01_refine">
+		<!-- The model whose markers are refined (never overwritten). -->
+		<model_file>../models/S01_RRA_Model_newmass.osim</model_file>
+		<!-- Trials the objective is summed over: an IK setup each (it gives the .trc, the marker
+		     weights and the time range); <marker_file> and <time_range> may override it, or an
+		     <InverseKinematicsTool> element may be written inline instead. -->
+		<trials>
+			<Trial name="S01_PSF_T06">
+				<ik_setup_file>S01_PSF_T06_IK_Settings.xml</ik_setup_file>
+				<!-- <time_range>0.43 1.53833</time_range> -->
+			</Trial>
+		</trials>
+		<!-- Trials only scored before and after (RMS and max error per trial and per marker). -->
+		<evaluation_trials>
+			<ik_setup_file>S01_PSF_T09_IK_Settings.xml</ik_setup_file>
+		</evaluation_trials>
+		<!-- Markers to refine, in search order; empty = every marker with an applied IK task. -->
+		<markers></markers>
+		<!-- Marker coordinates that stay fixed ("<marker> <x|y|z>"), one per <lock>. -->
+		<locked_marker_coordinates>
+			<lock>Sternum x</lock> <lock>Sternum y</lock> <lock>Sternum z</lock>
+			<lock>R.ASIS x</lock> <lock>R.ASIS y</lock> <lock>R.ASIS z</lock>
+			<lock>L.ASIS x</lock> <lock>L.ASIS y</lock> <lock>L.ASIS z</lock>
+		</locked_marker_coordinates>
+		<!-- Joint frames placed by the search (amputee workflow), e.g.
+		<joints>
+			<JointPlacement name="socket">
+				<frame>child</frame>
+				<locked>rx ry</locked>
+			</JointPlacement>
+		</joints> -->
+		<!-- Coordinate lock states for the IK during refinement (true = locked at default). -->
+		<coordinate_locks>
+			<!-- <CoordinateLock name="mtp_angle_r">false</CoordinateLock> -->
+		</coordinate_locks>
+		<!-- toolbox: sum over frames 3..N-3 of (1000*TSE)^2 + penalties (Price et al.'s code);
+		     least_squares: the IK objective summed over all frames, in mm^2, + penalties. -->
+		<objective>toolbox</objective>
+		<!-- k in k*mean(pelvis_tilt in degrees^2); 0 = no tilt penalty. -->
+		<tilt_weight>10</tilt_weight>
+		<tilt_coordinate>pelvis_tilt</tilt_coordinate>
+		<!-- More coordinate penalties: weight*mean over frames of (q - target)^2, q in degrees
+		     (rotational) or mm (translational); frames = IK frame indices, empty = all.
+		<penalties>
+			<CoordinatePenalty name="socket_flexion"><weight>30</weight><frames>40</frames><target>0</target></CoordinatePenalty>
+		</penalties> -->
+		<!-- gradient (derivatives, seconds) or pattern (the paper's fixed-step search). -->
+		<method>gradient</method>
+		<!-- Pattern search steps: markers and joint locations (m), joint orientations (rad). -->
+		<step_size>0.001</step_size>
+		<angle_step_size>0.005</angle_step_size>
+		<!-- Pattern search convergence threshold (mm). -->
+		<convergence_threshold>5</convergence_threshold>
+		<!-- Bound on how far the gradient method may move each marker axis (m). -->
+		<max_marker_displacement>0.1</max_marker_displacement>
+		<!-- Outputs (relative to this file). -->
+		<output_model_file>S01_refined.osim</output_model_file>
+		<report_file>S01_refine_report.json</report_file>
+		<log_file>S01_refine.log</log_file>
+	</MarkerRefinementTool>
+</OpenSimDocument>
+"""
+
+
+@dataclass
+class TrialSpec:
+    """A trial: its IK setup (or an inline one), with optional overrides."""
+    name: str
+    setup: object                          # IKSetup
+    marker_file: str | None = None
+    time_range: tuple | None = None
+
+
+@dataclass
+class JointPlacement:
+    joint: str
+    frame: str = "child"
+    locked: list = field(default_factory=list)
+
+
+@dataclass
+class RefineSetup:
+    """The contents of a ``<MarkerRefinementTool>`` setup file."""
+    path: Path
+    name: str = ""
+    model_file: str | None = None
+    trials: list = field(default_factory=list)
+    evaluation_trials: list = field(default_factory=list)
+    markers: list | None = None
+    locked: list = field(default_factory=list)
+    joints: list = field(default_factory=list)
+    coordinate_locks: dict = field(default_factory=dict)
+    objective: str = "toolbox"
+    tilt_weight: float = 10.0
+    tilt_coordinate: str = "pelvis_tilt"
+    penalties: list = field(default_factory=list)
+    method: str = "gradient"
+    step_size: float = 0.001
+    angle_step_size: float = 0.005
+    convergence_threshold_mm: float = 5.0
+    max_marker_displacement: float = 0.1
+    output_model_file: str | None = None
+    report_file: str | None = None
+    log_file: str | None = None
+    lines: dict = field(default_factory=dict)
+
+    @property
+    def directory(self) -> Path:
+        return Path(self.path).parent
+
+    def resolve(self, raw: str | None, what: str) -> Path | None:
+        """An input path: the setup's folder, then the working directory; error lists both."""
+        if raw is None or raw.strip() in UNASSIGNED:
+            return None
+        p = Path(raw.strip())
+        cands = [p] if p.is_absolute() else [self.directory / p, Path.cwd() / p]
+        for c in cands:
+            if c.exists():
+                return c
+        raise ReadError(f"{what} {raw!r} not found (tried: {'; '.join(map(str, dict.fromkeys(cands)))})",
+                        path=self.path, line=self.lines.get(what), element=f"/MarkerRefinementTool/{what}")
+
+    def output(self, raw: str | None) -> Path | None:
+        if raw is None or raw.strip() in UNASSIGNED:
+            return None
+        p = Path(raw.strip())
+        return p if p.is_absolute() else self.directory / p
+
+
+def _num(el, tag, default, path):
+    c = child(el, tag)
+    if c is None or not (c.text or "").strip():
+        return default
+    try:
+        return float(c.text.strip())
+    except ValueError:
+        raise ReadError(f"<{tag}> must be a number, got {c.text.strip()!r}", path=path, line=c.sourceline,
+                        element=f"/MarkerRefinementTool/{tag}") from None
+
+
+def _trial(el, setup: RefineSetup, path) -> TrialSpec:
+    """<Trial> (or a bare <ik_setup_file>) → TrialSpec."""
+    if el.tag == "ik_setup_file":
+        f = setup.resolve((el.text or "").strip(), "ik_setup_file")
+        st = read_ik_setup(f)
+        return TrialSpec(st.name or f.stem, st)
+    if el.tag != "Trial":
+        raise ReadError(f"expected <Trial> or <ik_setup_file>, got <{el.tag}>", path=path, line=el.sourceline)
+    inline = child(el, "InverseKinematicsTool")
+    if inline is not None:
+        st = parse_ik_tool(inline, path)
+    else:
+        raw = text(el, "ik_setup_file")
+        if not raw:
+            raise ReadError("a <Trial> needs an <ik_setup_file> or an inline <InverseKinematicsTool>", path=path,
+                            line=el.sourceline, element="/MarkerRefinementTool/trials/Trial")
+        st = read_ik_setup(setup.resolve(raw, "ik_setup_file"))
+    tr = None
+    raw_tr = text(el, "time_range")
+    if raw_tr:
+        parts = raw_tr.split()
+        try:
+            tr = (float(parts[0]), float(parts[1]))
+        except (ValueError, IndexError):
+            raise ReadError(f"<time_range> must hold two numbers, got {raw_tr!r}", path=path,
+                            line=el.sourceline) from None
+    mf = text(el, "marker_file")
+    return TrialSpec(el.get("name") or st.name, st, mf or None, tr)
+
+
+def read_refine_setup(path) -> RefineSetup:
+    """Read a ``<MarkerRefinementTool>`` setup file."""
+    path = Path(path)
+    _, tree = read_xml(path)
+    root = tree.getroot()
+    tool = root if root.tag == "MarkerRefinementTool" else child(root, "MarkerRefinementTool")
+    if tool is None:
+        raise ReadError(f"not a refinement setup: expected <MarkerRefinementTool> inside <{root.tag}>", path=path,
+                        line=root.sourceline)
+    s = RefineSetup(path=path, name=tool.get("name", "") or "")
+    for el in children(tool):
+        s.lines[el.tag] = el.sourceline
+    s.model_file = text(tool, "model_file") or None
+    trials = child(tool, "trials")
+    s.trials = [_trial(el, s, path) for el in children(trials)] if trials is not None else []
+    ev = child(tool, "evaluation_trials")
+    s.evaluation_trials = [_trial(el, s, path) for el in children(ev)] if ev is not None else []
+    mk = text(tool, "markers")
+    s.markers = mk.split() if mk else None
+    locks = child(tool, "locked_marker_coordinates")
+    if locks is not None:
+        s.locked = [" ".join((c.text or "").split()) for c in children(locks, "lock")]
+        if not s.locked and (locks.text or "").strip():  # also accept "Sternum x; Sternum y"
+            s.locked = [" ".join(x.split()) for x in locks.text.split(";") if x.strip()]
+    joints = child(tool, "joints")
+    for j in children(joints, "JointPlacement") if joints is not None else []:
+        s.joints.append(JointPlacement(j.get("name", ""), text(j, "frame", "child") or "child",
+                                       (text(j, "locked", "") or "").split()))
+    cl = child(tool, "coordinate_locks")
+    for c in children(cl, "CoordinateLock") if cl is not None else []:
+        val = (c.text or "").strip().lower()
+        if val not in ("true", "false"):
+            raise ReadError(f"<CoordinateLock name={c.get('name')!r}> must be true or false, got {val!r}", path=path,
+                            line=c.sourceline)
+        s.coordinate_locks[c.get("name", "")] = val == "true"
+    s.objective = (text(tool, "objective", "toolbox") or "toolbox").strip()
+    s.tilt_weight = _num(tool, "tilt_weight", 10.0, path)
+    s.tilt_coordinate = text(tool, "tilt_coordinate", "pelvis_tilt") or "pelvis_tilt"
+    pens = child(tool, "penalties")
+    for p in children(pens, "CoordinatePenalty") if pens is not None else []:
+        frames = (text(p, "frames", "") or "").split()
+        try:
+            fr = [int(x) for x in frames] or None
+        except ValueError:
+            raise ReadError(f"<frames> must be integers, got {frames}", path=path, line=p.sourceline) from None
+        s.penalties.append(Penalty(p.get("name", ""), _num(p, "weight", 0.0, path), fr, _num(p, "target", 0.0, path)))
+    s.method = (text(tool, "method", "gradient") or "gradient").strip()
+    s.step_size = _num(tool, "step_size", 0.001, path)
+    s.angle_step_size = _num(tool, "angle_step_size", 0.005, path)
+    s.convergence_threshold_mm = _num(tool, "convergence_threshold", 5.0, path)
+    s.max_marker_displacement = _num(tool, "max_marker_displacement", 0.1, path)
+    s.output_model_file = text(tool, "output_model_file") or None
+    s.report_file = text(tool, "report_file") or None
+    s.log_file = text(tool, "log_file") or None
+    return s
