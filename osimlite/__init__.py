@@ -1,15 +1,25 @@
-"""osimlite: OpenSim-compatible models, kinematics and inverse kinematics in NumPy/SciPy.
+"""osimlite: OpenSim-compatible models, kinematics, inverse kinematics and marker
+refinement in NumPy/SciPy.
 
 Units are SI throughout: metres, radians, seconds. Positions are expressed in ground
 unless a name says otherwise.
 """
 from .errors import ModelError, OsimliteError, ReadError, WriteError
 from .formats.osim import read_model, write_model
+from .formats.storage import read_mot, read_sto, write_mot, write_sto
+from .formats.trc import TRCData, read_trc, write_trc
+from .ik import CoordinateTask, IKError, IKResult, IKWarning, run_ik_setup, solve_ik
+from .ik_setup import IKSetup, read_ik_setup
 from .model import Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame
+from .refine import RefineError, RefineResult, Trial, evaluate_trials, refine_markers
+from .refine_objective import Penalty
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Body", "Coordinate", "CoordinateCoupler", "Joint", "Marker", "Model", "ModelError", "OffsetFrame",
-    "OsimliteError", "ReadError", "WriteError", "read_model", "write_model",
+    "Body", "Coordinate", "CoordinateCoupler", "CoordinateTask", "IKError", "IKResult", "IKSetup", "IKWarning",
+    "Joint", "Marker", "Model", "ModelError", "OffsetFrame", "OsimliteError", "Penalty", "ReadError",
+    "RefineError", "RefineResult", "TRCData", "Trial", "WriteError", "evaluate_trials", "read_ik_setup",
+    "read_model", "read_mot", "read_sto", "read_trc", "refine_markers", "run_ik_setup", "solve_ik",
+    "write_model", "write_mot", "write_sto", "write_trc",
 ]

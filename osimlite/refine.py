@@ -259,7 +259,7 @@ def _pattern(ref: Refinement, threshold_steps: float, log: Callable[[str], None]
              max_passes: int = 50) -> tuple[int, list]:
     """The paper's coordinate-wise pattern search (see module docstring). Returns (passes, history)."""
     model = ref.model
-    f_best = ref.solve(cold=True)
+    f_best = ref.value()  # the caller solved the start point (evaluation 1)
     Zbest = [t.Z.copy() for t in ref.terms]
     history = [f_best]
     t0 = time.perf_counter()
@@ -364,7 +364,7 @@ def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], Non
     u0 = u_all[free]
     width = np.array([max_displacement if ref.params[i].kind == "marker" or ref.params[i].index < 3
                       else 0.0873 * max_displacement / 0.1 for i in free])
-    bounds = list(zip(u0 - width, u0 + width))
+    bounds = list(zip(-1000.0 * width, 1000.0 * width))
     marker_cols = [j for j, i in enumerate(free) if ref.params[i].kind == "marker"]
     joint_cols = [j for j, i in enumerate(free) if ref.params[i].kind == "joint"]
     mparams = [(ref.model.marker_index(ref.params[free[j]].name), ref.params[free[j]].index) for j in marker_cols]
@@ -378,11 +378,12 @@ def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], Non
 
     def solve_at(u):
         set_u(u)
-        for t in ref.terms:
-            t.Z = t.quick_solve(t.Z)
+        for t, zb in zip(ref.terms, best["Z"]):  # warm start from the best point: a wild trial
+            t.Z = t.quick_solve(zb)               # step must not leave IK in a poor basin
         ref.evaluations += 1
 
-    def fg(u):
+    def fg(x):  # x in mm (and mrad): L-BFGS-B's first step has unit length in these units
+        u = u0 + x / 1000.0
         solve_at(u)
         f, g = 0.0, np.zeros(len(u))
         for t in ref.terms:
@@ -409,7 +410,7 @@ def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], Non
         log(f" Eval: {ref.evaluations} Obj: {f:.10g} |grad|: {np.abs(g).max():.3g}")
         if progress is not None:
             progress(1)
-        return f, g
+        return f, g / 1000.0
 
     bests = []
 
@@ -418,7 +419,7 @@ def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], Non
         if len(bests) > window and bests[-window - 1] - bests[-1] <= rtol * abs(bests[-1]):
             raise StopIteration
 
-    res = minimize(fg, u0, jac=True, method="L-BFGS-B", bounds=bounds, callback=stop_when_flat,
+    res = minimize(fg, np.zeros(len(u0)), jac=True, method="L-BFGS-B", bounds=bounds, callback=stop_when_flat,
                    options=dict(maxiter=max_iterations, ftol=1e-12, gtol=1e-10, maxcor=30))
     log(f"L-BFGS-B: {res.message} after {res.nit} iterations")
     set_u(best["u"])
