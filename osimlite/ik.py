@@ -460,13 +460,24 @@ class BatchSolver:
             Z[solvable] = self._lm(np.asarray(Z0, float)[solvable], solvable, warm=True)
             self.Z = Z
             return Z
-        q0 = pr.model.default_coordinates()
-        z0 = q0[pr.free][None, :]
+        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :])
+        z0 = q0[:, pr.free]
         first = solvable[:1]
         Z[first] = self._lm(z0, first)
         rest = solvable[1:]
         if rest.size:
-            Z[rest] = self._lm(np.repeat(Z[first], rest.size, axis=0), rest)
+            # every `stride`-th frame from frame 1's solution, then the others from the
+            # interpolation of those: each frame starts close to its own optimum
+            stride = 12
+            coarse = rest[stride - 1::stride]
+            if coarse.size == 0 or coarse[-1] != rest[-1]:
+                coarse = np.append(coarse, rest[-1])
+            Z[coarse] = self._lm(np.repeat(Z[first], coarse.size, axis=0), coarse)
+            knots = np.concatenate([first, coarse])
+            fine = np.setdiff1d(rest, coarse)
+            if fine.size:
+                guess = np.stack([np.interp(fine, knots, Z[knots, k]) for k in range(Z.shape[1])], axis=1)
+                Z[fine] = self._lm(guess, fine, warm=True)
             Z = self._repair_continuity(Z, solvable)
         if progress is not None:
             progress(T)
@@ -486,6 +497,26 @@ class BatchSolver:
             z = self._lm(Z[prev][None, :], np.array([f]), warm=True)
             if self.objective(z, np.array([f]))[0] <= self.objective(Z[f][None, :], np.array([f]))[0] + 1e-15:
                 Z[f] = z[0]
+        return Z
+
+    def warm_resolve(self, Z_base: np.ndarray | None = None) -> np.ndarray:
+        """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
+        (e.g. a marker moved a millimetre): chord-Newton iterations with the inverse Gauss-Newton
+        Hessian of a nearby point, kept between calls while it converges fast, then LM for any
+        frame that did not converge."""
+        Z_base = self.Z if Z_base is None else Z_base
+        self.refresh()
+        frames = np.arange(len(Z_base))
+        if getattr(self, "H0inv", None) is None or self.H0inv.shape[0] != len(Z_base):
+            _, _, H = self.normal_equations(Z_base, frames)
+            self.H0inv = np.linalg.inv(H + 1e-14 * np.eye(H.shape[-1]))
+        Z, conv, its = self.newton_resolve(self.H0inv, Z_base, frames, max_iterations=12)
+        if its > 6 or not conv.all():
+            self.H0inv = None  # stale: recompute at the next call
+        if not conv.all():
+            bad = np.flatnonzero(~conv)
+            Z[bad] = self._lm(Z_base[bad], bad, warm=True)
+        self.Z = Z
         return Z
 
     def resolve(self) -> np.ndarray:

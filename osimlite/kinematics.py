@@ -159,6 +159,7 @@ class Kinematics:
                 self.body_coord_mask[st.moving] = self.body_coord_mask[st.known]
             self.body_coord_mask[st.moving, st.coords] = True
             self.step_of_body[st.moving] = k
+        self._compile_axes()
         missing = [b.name for i, b in enumerate(model.bodies) if i not in placed]
         if missing:
             raise ModelError(f"bodies {missing} have no joint connecting them to ground")
@@ -203,72 +204,89 @@ class Kinematics:
         self._layout = None
 
     # ----------------------------------------------------------------- evaluation
-    @staticmethod
-    def _rotation(ax: _Axis, f: np.ndarray) -> np.ndarray:
-        """(T, 3, 3) rotation by angles ``f`` about unit axis ``ax.axis`` (Rodrigues)."""
-        s, c = np.sin(f), np.cos(f)
-        T = f.shape[0]
-        a = ax.axis
-        nz = np.flatnonzero(a)
-        if nz.size == 1 and abs(a[nz[0]]) == 1.0:  # a coordinate axis: fill five entries
-            i = nz[0]
-            j, k = (i + 1) % 3, (i + 2) % 3
-            s = s * a[i]
-            R = np.zeros((T, 3, 3))
-            R[:, i, i] = 1.0
-            R[:, j, j] = c
-            R[:, k, k] = c
-            R[:, k, j] = s
-            R[:, j, k] = -s
-            return R
-        return np.eye(3) + s[:, None, None] * ax.K + (1.0 - c)[:, None, None] * ax.K2
+    def _compile_axes(self) -> None:
+        """Flatten every joint's axes into arrays so that all joints' X_FM are evaluated at once.
 
-    def _joint_transform(self, st: _Step, Q: np.ndarray, jac: bool):
-        """R_FM (T,3,3), p_FM (T,3) and, with ``jac``, {coord: (ω_F (T,3), dp_F (T,3))} in F."""
+        Rotation slots (one per rotation axis) and translation slots (one per translation
+        axis); each slot's function value f and derivative f' come from a LinearFunction
+        (a·q + b, vectorised over slots), a constant, or the function itself."""
+        ns = len(self.steps)
+        rot, tra = [], []        # (step, position, axis, coord, function, const)
+        for j, st in enumerate(self.steps):
+            k = 0
+            for ax in st.axes:
+                if ax.kind == "r":
+                    rot.append((j, k, ax))
+                    k += 1
+                else:
+                    tra.append((j, 0, ax))
+        slots = rot + tra
+        self._nr = nr = len(rot)
+        self._slot_step = np.array([j for j, _, _ in slots], dtype=int)
+        self._rot_pos = np.array([k for _, k, _ in rot], dtype=int)
+        axes = np.array([ax.axis for _, _, ax in slots]).reshape(-1, 3)
+        self._slot_axis = axes
+        self._rot_K = np.array([ax.K for _, _, ax in rot]).reshape(-1, 3, 3)
+        self._rot_K2 = np.array([ax.K2 for _, _, ax in rot]).reshape(-1, 3, 3)
+        lin, lin_c, lin_a, lin_b, const, const_v, other = [], [], [], [], [], [], []
+        for i, (_, _, ax) in enumerate(slots):
+            fn = ax.function
+            coef = getattr(fn, "coefficients", None)
+            if ax.coord < 0:
+                const.append(i)
+                const_v.append(ax.const)
+            elif getattr(fn, "kind", "") == "Identity" or (getattr(fn, "kind", "") == "LinearFunction"
+                                                           and coef is not None and len(coef) == 2):
+                lin.append(i)
+                lin_c.append(ax.coord)
+                a_, b_ = (1.0, 0.0) if coef is None else (float(coef[0]), float(coef[1]))
+                lin_a.append(a_)
+                lin_b.append(b_)
+            else:
+                other.append((i, ax.coord, fn))
+        self._lin = (np.array(lin, dtype=int), np.array(lin_c, dtype=int), np.array(lin_a), np.array(lin_b))
+        self._const = (np.array(const, dtype=int), np.array(const_v))
+        self._other = other
+        # per step: indices of its up-to-three rotation slots (nr = identity padding)
+        idx = np.full((ns, 3), nr, dtype=int)
+        for i, (j, k, _) in enumerate(rot):
+            idx[j, k] = i
+        self._rot_idx = idx
+        # translation: p_FM (T, ns*3) = F_t (T, nt) @ A_t
+        nt = len(tra)
+        At = np.zeros((nt, ns * 3))
+        for i, (j, _, ax) in enumerate(tra):
+            At[i, 3 * j:3 * j + 3] = ax.axis
+        self._tra_A = At
+        # scatter of slot twists onto coordinates, with the joint's direction sign
+        S = np.zeros((len(slots), self.n_coords))
+        for i, (j, _, ax) in enumerate(slots):
+            if ax.coord >= 0:
+                S[i, ax.coord] += -1.0 if self.steps[j].reversed else 1.0
+        self._slot_scatter = S
+        self._ellipsoids = [j for j, st in enumerate(self.steps) if st.radii is not None]
+
+    def _slot_values(self, Q: np.ndarray, jac: bool):
         T = Q.shape[0]
-        R = None
-        p = None
-        vals = []
-        for ax in st.axes:
-            if ax.coord < 0:
-                f = np.full(T, ax.const)
-                df = None
-            else:
-                q = Q[:, ax.coord]
-                f = ax.function.value(q)
-                df = ax.function.derivative(q) if jac else None
-            if ax.kind == "r":
-                vals.append((ax, df, R))
-                Ri = self._rotation(ax, f)
-                R = Ri if R is None else R @ Ri
-            else:
-                term = f[:, None] * ax.axis
-                p = term if p is None else p + term
-                vals.append((ax, df, None))
-        if R is None:
-            R = np.broadcast_to(np.eye(3), (T, 3, 3))
-        if p is None:
-            p = np.zeros((T, 3))
-        if st.radii is not None:  # EllipsoidJoint: p = radii * (M's z axis in F)
-            p = st.radii * R[:, :, 2]
-        if not jac:
-            return R, p, None
-        k = len(st.coords)
-        col = {c: i for i, c in enumerate(st.coords)}
-        W = np.zeros((T, 3, k))   # ω_F per coordinate, in F
-        P = np.zeros((T, 3, k))   # ∂p_FM/∂q per coordinate, in F
-        for ax, df, Rprev in vals:
-            if ax.coord < 0:
-                continue
-            i = col[ax.coord]
-            if ax.kind == "r":
-                a = ax.axis if Rprev is None else Rprev @ ax.axis
-                W[:, :, i] += df[:, None] * a
-            else:
-                P[:, :, i] += df[:, None] * ax.axis
-        if st.radii is not None:
-            P += st.radii[None, :, None] * _cross(W, R[:, :, 2])
-        return R, p, (W, P)
+        n = len(self._slot_step)
+        F = np.empty((T, n))
+        dF = np.empty((T, n)) if jac else None
+        li, lc, la, lb = self._lin
+        if li.size:
+            F[:, li] = Q[:, lc] * la + lb
+            if jac:
+                dF[:, li] = la
+        ci, cv = self._const
+        if ci.size:
+            F[:, ci] = cv
+            if jac:
+                dF[:, ci] = 0.0
+        for i, c, fn in self._other:
+            q = Q[:, c]
+            F[:, i] = fn.value(q)
+            if jac:
+                dF[:, i] = fn.derivative(q)
+        return F, dF
 
     def evaluate(self, Q, twists: bool = False):
         """Body poses in ground for coordinates ``Q`` (T, n_coords).
@@ -281,18 +299,33 @@ class Kinematics:
         if Q.ndim != 2 or Q.shape[1] != self.n_coords:
             raise ModelError(f"coordinates must have shape (T, {self.n_coords}), got {Q.shape}")
         T, nc = Q.shape
+        ns, nr = len(self.steps), self._nr
+        F, dF = self._slot_values(Q, twists)
+        # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
+        Fr = F[:, :nr]
+        sn, cs = np.sin(Fr), np.cos(Fr)
+        Rall = np.empty((T, nr + 1, 3, 3))
+        Rall[:, :nr] = np.eye(3) + sn[..., None, None] * self._rot_K + (1.0 - cs)[..., None, None] * self._rot_K2
+        Rall[:, nr] = np.eye(3)
+        idx = self._rot_idx
+        R1 = Rall[:, idx[:, 0]]
+        R12 = R1 @ Rall[:, idx[:, 1]]
+        RFM = R12 @ Rall[:, idx[:, 2]]
+        pFM = (F[:, nr:] @ self._tra_A).reshape(T, ns, 3)
+        for j in self._ellipsoids:  # EllipsoidJoint: p = radii * (M's z axis in F)
+            pFM[:, j] = self.steps[j].radii * RFM[:, j, :, 2]
         Rb = np.empty((T, self.nb, 3, 3))
         pb = np.empty((T, self.nb, 3))
-        Xi = np.zeros((T, 6, nc)) if twists else None
-        for st in self.steps:
-            R_FM, p_FM, derivs = self._joint_transform(st, Q, twists)
+        if twists:
+            RGF = np.empty((T, ns, 3, 3))
+            pGM = np.empty((T, ns, 3))
+        for j, st in enumerate(self.steps):
+            R_FM, p_FM = RFM[:, j], pFM[:, j]
             if st.known == GROUND:
                 if not st.reversed:
-                    R_GF = np.broadcast_to(st.R_PF, (T, 3, 3))
-                    p_GF = np.broadcast_to(st.p_PF, (T, 3))
+                    R_GF, p_GF = st.R_PF, st.p_PF
                 else:
-                    R_GM = np.broadcast_to(st.R_BM, (T, 3, 3))
-                    p_GM = np.broadcast_to(st.p_BM, (T, 3))
+                    R_GM, p_GM = st.R_BM, st.p_BM
             else:
                 Rk, pk = Rb[:, st.known], pb[:, st.known]
                 if not st.reversed:
@@ -306,23 +339,37 @@ class Kinematics:
                 p_GM = p_GF + (R_GF @ p_FM[:, :, None])[:, :, 0]
                 R = R_GM if st.R_BM_is_I else R_GM @ st.R_BM.T
                 p = p_GM - R @ st.p_BM
-                sign = 1.0
             else:
                 R_GF = R_GM @ np.swapaxes(R_FM, -1, -2)
                 p_GF = p_GM - (R_GF @ p_FM[:, :, None])[:, :, 0]
                 R = R_GF if st.R_PF_is_I else R_GF @ st.R_PF.T
                 p = p_GF - R @ st.p_PF
-                sign = -1.0
             Rb[:, st.moving] = R
             pb[:, st.moving] = p
-            if twists and st.coords:
-                W_F, P_F = derivs
-                w = R_GF @ W_F                        # (T, 3, k) in ground
-                v = R_GF @ P_F + _cross(w, -p_GM)     # velocity of the point at the ground origin
-                cj = st.coords
-                Xi[:, :3, cj] += sign * w
-                Xi[:, 3:, cj] += sign * v
-        return (Rb, pb, Xi) if twists else (Rb, pb)
+            if twists:
+                RGF[:, j] = R_GF
+                pGM[:, j] = p_GM
+        if not twists:
+            return Rb, pb
+        # slot twists in F: rotation slots ω_F = f'·(R1…R_{k-1})â, translation slots ∂p = f'·â
+        n = len(self._slot_step)
+        WF = np.zeros((T, n, 3))
+        PF = np.zeros((T, n, 3))
+        if nr:
+            pref = np.stack([np.broadcast_to(np.eye(3), R1.shape), R1, R12], axis=1)   # (T, 3, ns, 3, 3)
+            P = pref[:, self._rot_pos, self._slot_step[:nr]]                            # (T, nr, 3, 3)
+            WF[:, :nr] = dF[:, :nr, None] * (P @ self._slot_axis[:nr, :, None])[..., 0]
+        PF[:, nr:] = dF[:, nr:, None] * self._slot_axis[nr:]
+        for j in self._ellipsoids:
+            sel = np.flatnonzero(self._slot_step[:nr] == j)
+            PF[:, sel] += self.steps[j].radii * _cross3(WF[:, sel], RFM[:, j, None, :, 2])
+        Rs = RGF[:, self._slot_step]                                                    # (T, n, 3, 3)
+        w = (Rs @ WF[..., None])[..., 0]
+        v = (Rs @ PF[..., None])[..., 0] - _cross3(w, pGM[:, self._slot_step])
+        Xi = np.empty((T, 6, nc))
+        Xi[:, :3] = np.swapaxes(w, 1, 2) @ self._slot_scatter
+        Xi[:, 3:] = np.swapaxes(v, 1, 2) @ self._slot_scatter
+        return Rb, pb, Xi
 
     @staticmethod
     def _as2d(Q):

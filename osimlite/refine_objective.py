@@ -87,7 +87,6 @@ class TrialTerm:
             frames = np.mod(frames, N)
             self.penalties.append((ci, float(p.weight), frames, float(p.target) / scale, scale))
         self.Z: np.ndarray | None = None
-        self.H0inv: np.ndarray | None = None   # inverse GN Hessian at the last full solve
 
     # ------------------------------------------------------------ IK
     def solve(self, cold: bool = False) -> np.ndarray:
@@ -102,22 +101,17 @@ class TrialTerm:
         return self.Z
 
     def quick_solve(self, Z_base: np.ndarray) -> np.ndarray:
-        """Warm re-solve from ``Z_base`` after a small model change: chord-Newton with the
-        Gauss-Newton Hessian of the base point, then LM for any frame that did not converge."""
-        s = self.solver
-        s.refresh()
-        frames = np.arange(len(Z_base))
-        if self.H0inv is None:
-            _, _, H = s.normal_equations(Z_base, frames)
-            self.H0inv = np.linalg.inv(H + 1e-14 * np.eye(H.shape[-1]))
-        Z, conv, its = s.newton_resolve(self.H0inv, Z_base, frames, max_iterations=12)
-        if its > 6 or not conv.all():
-            self.H0inv = None  # stale: recompute at the next call
-        if not conv.all():
-            bad = np.flatnonzero(~conv)
-            Z[bad] = s._lm(Z_base[bad], bad, warm=True)
-        s.Z = Z
-        return Z
+        """Warm re-solve from ``Z_base`` after a small model change (see
+        :meth:`BatchSolver.warm_resolve`)."""
+        return self.solver.warm_resolve(Z_base)
+
+    @property
+    def H0inv(self):
+        return getattr(self.solver, "H0inv", None)
+
+    @H0inv.setter
+    def H0inv(self, value):
+        self.solver.H0inv = value
 
     # ------------------------------------------------------------ objective
     def _errors(self, Z):

@@ -1,0 +1,22 @@
+"""Shared bits of the benchmark scripts: where the data are, a best-of timer, OpenSim if present."""
+from __future__ import annotations
+
+import importlib.util
+import os
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("OSIMLITE_SHARED_DATA", REPO.parent / "shared" / "data")).resolve()
+S01 = SHARED / "price2019" / "S01"
+HAVE_OPENSIM = importlib.util.find_spec("opensim") is not None
+
+
+def best_of(fn, repeat: int = 5) -> float:
+    """Smallest wall time of ``repeat`` calls (s)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
