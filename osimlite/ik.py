@@ -270,7 +270,7 @@ def _coordinate_from_file(data, name: str, rotational: bool, times: np.ndarray) 
 @dataclass
 class SolverOptions:
     """Stopping rules of the batched Levenberg-Marquardt (per frame)."""
-    xtol: float = 1e-7         # max |step| (rad / m) of an accepted step
+    xtol: float = 1e-7         # max |step| (rad / m) of an accepted step (error ≲ 1e-8 rad)
     ftol: float = 1e-14        # relative change of J below which steps are round-off
     secant: bool = True        # add the SR1 estimate of the residual curvature near the optimum
     secant_radius: float = 1e-2  # ... once the last accepted step was below this (rad / m)
@@ -499,19 +499,24 @@ class BatchSolver:
                 Z[f] = z[0]
         return Z
 
-    def warm_resolve(self, Z_base: np.ndarray | None = None) -> np.ndarray:
+    def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
-        (e.g. a marker moved a millimetre): chord-Newton iterations with the inverse Gauss-Newton
-        Hessian of a nearby point, kept between calls while it converges fast, then LM for any
-        frame that did not converge."""
+        (e.g. a marker moved a millimetre): chord-Newton iterations z ← z − H₀⁻¹∇J(z) with the
+        exact Hessian H₀ of an earlier nearby solution (kept between calls while it converges
+        in a few iterations — it changes little when markers move by millimetres), then LM for
+        any frame that did not converge. ``hessian="gauss-newton"`` uses the cheaper Gauss-Newton
+        Hessian instead (more iterations, but no finite-difference Hessian to rebuild)."""
         Z_base = self.Z if Z_base is None else Z_base
         self.refresh()
         frames = np.arange(len(Z_base))
         if getattr(self, "H0inv", None) is None or self.H0inv.shape[0] != len(Z_base):
-            _, _, H = self.normal_equations(Z_base, frames)
+            if hessian == "exact":
+                H = self.exact_hessian(Z_base, frames)
+            else:
+                _, _, H = self.normal_equations(Z_base, frames)
             self.H0inv = np.linalg.inv(H + 1e-14 * np.eye(H.shape[-1]))
         Z, conv, its = self.newton_resolve(self.H0inv, Z_base, frames, max_iterations=12)
-        if its > 6 or not conv.all():
+        if its > (5 if hessian == "exact" else 8) or not conv.all():
             self.H0inv = None  # stale: recompute at the next call
         if not conv.all():
             bad = np.flatnonzero(~conv)

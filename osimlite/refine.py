@@ -321,9 +321,6 @@ def _pattern(ref: Refinement, threshold_steps: float, log: Callable[[str], None]
                 Zbest = [t.Z.copy() for t in ref.terms]
                 history.append(f_best)
                 accepted += 1
-                if accepted % 8 == 0:
-                    for t in ref.terms:
-                        t.H0inv = None
                 k += 1
                 f = evaluate(p, start + direction * k * p.step)
             scores[p.label] = direction * k
@@ -342,7 +339,7 @@ def _pattern(ref: Refinement, threshold_steps: float, log: Callable[[str], None]
 
 
 def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], None], progress=None,
-              max_iterations: int = 150, rtol: float = 1e-3, window: int = 10) -> list:
+              max_iterations: int = 150, rtol: float = 3e-3, window: int = 10) -> list:
     """L-BFGS-B on the objective with exact gradients (one adjoint per frame, implicit
     differentiation through IK); bounds keep each variable within ``max_displacement`` of its
     start (joint orientations within the same number of "rad per 0.1 m" x 0.0873, i.e. 5°
@@ -379,7 +376,7 @@ def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], Non
     def solve_at(u):
         set_u(u)
         for t, zb in zip(ref.terms, best["Z"]):  # warm start from the best point: a wild trial
-            t.Z = t.quick_solve(zb)               # step must not leave IK in a poor basin
+            t.Z = t.quick_solve(zb, "gauss-newton")  # step must not leave IK in a poor basin
         ref.evaluations += 1
 
     def fg(x):  # x in mm (and mrad): L-BFGS-B's first step has unit length in these units
@@ -399,7 +396,8 @@ def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], Non
                     uu = u.copy()
                     uu[j] += sgn * h
                     set_u(uu)
-                    vals.append(sum(t.evaluate(t.quick_solve(z)).total for t, z in zip(ref.terms, Z0)))
+                    vals.append(sum(t.evaluate(t.quick_solve(z, "gauss-newton")).total
+                                    for t, z in zip(ref.terms, Z0)))
                 g[j] = (vals[0] - vals[1]) / (2 * h)
             set_u(u)
             for t, z in zip(ref.terms, Z0):

@@ -100,10 +100,10 @@ class TrialTerm:
         self.H0inv = None
         return self.Z
 
-    def quick_solve(self, Z_base: np.ndarray) -> np.ndarray:
+    def quick_solve(self, Z_base: np.ndarray, hessian: str = "exact") -> np.ndarray:
         """Warm re-solve from ``Z_base`` after a small model change (see
         :meth:`BatchSolver.warm_resolve`)."""
-        return self.solver.warm_resolve(Z_base)
+        return self.solver.warm_resolve(Z_base, hessian)
 
     @property
     def H0inv(self):
