@@ -16,6 +16,7 @@ the default pose as in OpenSim; later frames start from a solved neighbour.
 """
 from __future__ import annotations
 
+import sys
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -446,9 +447,11 @@ class BatchSolver:
         return Z, conv, it
 
     def solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
-        """Solve every frame. Without ``Z0``: frame 1 from the default pose, the rest from
-        frame 1's solution, then any frame whose solution breaks continuity is re-solved from
-        its predecessor (OpenSim's warm-start semantics). Returns Z (T, nz)."""
+        """Solve every frame. Without ``Z0``: frame 1 from the default pose, every 12th frame
+        from frame 1's solution, the others from the interpolation of those (blocks of 1000
+        frames on long trials), then any frame whose solution breaks continuity is re-solved
+        from its predecessor (OpenSim's warm-start semantics). ``progress(n)`` is called as
+        frames complete. Returns Z (T, nz)."""
         pr = self.problem
         T = pr.n_frames
         solvable = np.flatnonzero(self._w.sum(axis=1) > 0)
@@ -464,23 +467,29 @@ class BatchSolver:
         z0 = q0[:, pr.free]
         first = solvable[:1]
         Z[first] = self._lm(z0, first)
+        if progress is not None:
+            progress(1)
         rest = solvable[1:]
-        if rest.size:
-            # every `stride`-th frame from frame 1's solution, then the others from the
+        block = 1000  # long trials go block by block, each seeded by the last solved frame
+        for b0 in range(0, rest.size, block):
+            blk = rest[b0:b0 + block]
+            seed = first if b0 == 0 else rest[b0 - 1:b0]
+            # every `stride`-th frame from the seed's solution, then the others from the
             # interpolation of those: each frame starts close to its own optimum
             stride = 12
-            coarse = rest[stride - 1::stride]
-            if coarse.size == 0 or coarse[-1] != rest[-1]:
-                coarse = np.append(coarse, rest[-1])
-            Z[coarse] = self._lm(np.repeat(Z[first], coarse.size, axis=0), coarse)
-            knots = np.concatenate([first, coarse])
-            fine = np.setdiff1d(rest, coarse)
+            coarse = blk[stride - 1::stride]
+            if coarse.size == 0 or coarse[-1] != blk[-1]:
+                coarse = np.append(coarse, blk[-1])
+            Z[coarse] = self._lm(np.repeat(Z[seed], coarse.size, axis=0), coarse)
+            knots = np.concatenate([seed, coarse])
+            fine = np.setdiff1d(blk, coarse)
             if fine.size:
                 guess = np.stack([np.interp(fine, knots, Z[knots, k]) for k in range(Z.shape[1])], axis=1)
                 Z[fine] = self._lm(guess, fine, warm=True)
+            if progress is not None:
+                progress(blk.size)
+        if rest.size:
             Z = self._repair_continuity(Z, solvable)
-        if progress is not None:
-            progress(T)
         self.Z = Z
         return Z
 
@@ -640,7 +649,8 @@ def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: flo
 
 def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None = None,
              coordinate_tasks: Sequence[CoordinateTask] = (), time_range=None, accuracy: float | None = None,
-             coordinate_data=None, name: str = "", options: SolverOptions | None = None) -> IKResult:
+             coordinate_data=None, name: str = "", options: SolverOptions | None = None,
+             progress: bool = False) -> IKResult:
     """Inverse kinematics over a marker trial, solved to the optimum.
 
     ``markers``: TRCData or .trc path; ``marker_weights``: {marker: weight} of the applied
@@ -648,12 +658,21 @@ def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None =
     list; ``time_range``: (start, end) s, None = whole file; ``accuracy``: accepted for
     compatibility with OpenSim setups — osimlite always converges to the optimum (its
     tolerance is ``options.xtol``). Frames where no weighted marker is observed are skipped
-    with a warning.
+    with a warning. ``progress``: a tqdm bar on stderr for long trials (> 2000 frames) when
+    stderr is a terminal.
     """
     t0 = time.perf_counter()
     problem = build_problem(model, markers, marker_weights, coordinate_tasks, time_range, coordinate_data)
     solver = BatchSolver(problem, options)
-    Z = solver.solve()
+    bar = None
+    if progress and problem.n_frames > 2000 and sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(total=problem.n_frames, desc=f"IK {name}".strip(), unit="frame", file=sys.stderr)
+    try:
+        Z = solver.solve(progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
     res = _result(problem, solver, Z, time.perf_counter() - t0, name)
     if len(res.skipped_times):
         msg = (f"{len(res.skipped_times)} frame(s) have no observed weighted marker and were skipped "
@@ -696,7 +715,7 @@ def setup_tasks(setup) -> tuple[dict[str, float], list[CoordinateTask]]:
 
 
 def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, time_range=None,
-                 write: bool = True) -> IKResult:
+                 write: bool = True, progress: bool = False) -> IKResult:
     """Do what ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files.
 
     ``output`` overrides ``output_motion_file``, ``results_dir`` the ``results_directory``;
@@ -736,7 +755,8 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
                       f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",
                       IKWarning, stacklevel=2)
-    result = solve_ik(model, trc, weights, ctasks, tr, setup.accuracy, coord_data, name=setup.name)
+    result = solve_ik(model, trc, weights, ctasks, tr, setup.accuracy, coord_data, name=setup.name,
+                      progress=progress)
     result.seconds = time.perf_counter() - t0
     if write:
         motion = Path(output) if output is not None else setup.output_path(setup.output_motion_file)

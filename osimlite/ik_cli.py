@@ -30,7 +30,8 @@ def main(argv=None) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             result = run_ik_setup(args.setup, output=args.output, results_dir=args.results_dir, model=args.model,
-                                  markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None)
+                                  markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None,
+                                  progress=not args.quiet)
     except (OsimliteError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
