@@ -46,3 +46,13 @@ def _same_file(a: Path, b: Path) -> bool:
     except OSError:
         pass
     return a.resolve() == b.resolve()
+
+
+def decode_text(raw: bytes) -> str:
+    """Text of a data file: UTF-8 (a BOM is dropped), else Latin-1 (never fails)."""
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")

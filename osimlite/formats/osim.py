@@ -574,13 +574,13 @@ class _Reader:
             raise self.err("empty socket path", elem, where)
         candidates = []
         if ref.startswith("/"):
-            candidates.append(_normpath(ref))
+            candidates.append(normpath(ref))
         else:
-            candidates.append(_normpath(owner + "/" + ref))
+            candidates.append(normpath(owner + "/" + ref))
             stripped = ref
             while stripped.startswith("../"):
                 stripped = stripped[3:]
-            candidates.append(_normpath("/" + stripped))
+            candidates.append(normpath("/" + stripped))
         if ref in ("ground", self.ground_name):
             candidates.append("/ground")
         for c in candidates:
@@ -596,7 +596,8 @@ class _Reader:
                        f"(tried {', '.join(dict.fromkeys(candidates))})", elem, where)
 
 
-def _normpath(p: str) -> str:
+def normpath(p: str) -> str:
+    """Absolute component path with ``.``/``..``/empty parts resolved (``/a/b/../c`` → ``/a/c``)."""
     out = []
     for part in p.split("/"):
         if part in ("", "."):

@@ -51,13 +51,7 @@ class StorageWarning(UserWarning):
     """A .mot/.sto file was read although its header is inconsistent (see docs/formats.md)."""
 
 
-def _decode(raw: bytes) -> str:
-    if raw.startswith(b"\xef\xbb\xbf"):
-        raw = raw[3:]
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        return raw.decode("latin-1")
+from ..fileio import decode_text as _decode  # noqa: E402  (one decoder for every data file)
 
 
 def _is_float(tok: str) -> bool:

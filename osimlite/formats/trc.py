@@ -149,13 +149,7 @@ def _check_names(names: list[str]) -> None:
 
 
 # ====================================================================== reading
-def _decode(raw: bytes) -> str:
-    if raw.startswith(b"\xef\xbb\xbf"):
-        raw = raw[3:]
-    try:
-        return raw.decode("utf-8")
-    except UnicodeDecodeError:
-        return raw.decode("latin-1")
+from ..fileio import decode_text as _decode  # noqa: E402  (one decoder for every data file)
 
 
 def _fields(line: str) -> list[str]:

@@ -65,17 +65,7 @@ def _is_3x(doc: XmlDoc) -> bool:
     return False
 
 
-def _norm(p: str) -> str:
-    out: list[str] = []
-    for part in p.split("/"):
-        if part in ("", "."):
-            continue
-        if part == "..":
-            if out:
-                out.pop()
-            continue
-        out.append(part)
-    return "/" + "/".join(out)
+from ..formats.osim import normpath as _norm  # noqa: E402  (OpenSim socket path rules, one place)
 
 
 class ModelXml:
