@@ -474,7 +474,7 @@ class Kinematics:
                           for st, a in zip(self.steps, anc)]
         return self._tree
 
-    def marker_normal_equations(self, Q, markers, observed, weights, hessian: bool = True):
+    def marker_normal_equations(self, Q, markers, observed, weights, hessian: bool = True, evaluated=None):
         """Gauss-Newton normal equations of the weighted marker fit, for every frame.
 
         Cost per frame: c(q) = ½ Σ_m w_m ‖x_m(q) − o_m‖² over the markers ``markers``
@@ -487,8 +487,9 @@ class Kinematics:
         Aₘ = [−[xₘ]×, I] and ξ_c the coordinate's ground twist, so
         g_c = ξ_cᵀ Σₘ wₘ(xₘ × eₘ; eₘ) and H_ac = ξ_aᵀ (Σₘ wₘ AₘᵀAₘ) ξ_c, the sums running
         over the markers moved by both coordinates (the subtree of the deeper joint).
+        ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
         """
-        R, p, Xi = self.evaluate(Q, twists=True)
+        R, p, Xi = self.evaluate(Q, twists=True) if evaluated is None else evaluated
         X = self._marker_points(R, p, markers)
         T, nc = Q.shape[0], self.n_coords
         e = np.where(weights[..., None] > 0, X - np.nan_to_num(observed), 0.0)

@@ -179,6 +179,14 @@ class TrialTerm:
         return dict(Q=Q, Dm=Dm, e=e, w=w, Jz=Jz, A=A, Gz=Gz)
 
     def _param_columns(self, params):
+        key = tuple(params)
+        if getattr(self, "_cols_key", None) == key:
+            return self._cols
+        self._cols_key = key
+        self._cols = self._param_columns_uncached(params)
+        return self._cols
+
+    def _param_columns_uncached(self, params):
         pidx = {int(mi): k for k, mi in enumerate(self.problem.marker_index)}
         cols = np.array([pidx.get(int(mi), -1) for mi, _ in params], dtype=int)
         axes = np.array([a for _, a in params], dtype=int)
@@ -186,35 +194,77 @@ class TrialTerm:
 
     def gradient(self, params: Sequence[tuple[int, int]], Z: np.ndarray | None = None) -> tuple[float, np.ndarray]:
         """The trial's objective F = Σ r² and dF/du (n_params,) at the IK optimum, with one
-        adjoint system per frame (λ_t = H_t⁻¹ Σ_k 2 r_tk ∂r_tk/∂z, warm-started)."""
+        adjoint system per frame (λ_t = H_t⁻¹ Σ_k 2 r_tk ∂r_tk/∂z, warm-started).
+
+        Without forming any Jacobian: with μ = D·λ (the adjoint in coordinate space) and
+        (ω_b, v_b) = Σ_c μ_c ξ_c over the coordinates moving body b, marker i's adjoint
+        term is μᵀ∂(∇_q J)/∂u_i = ŵ_i (v_b + ω_b × x_i + e_i × ω_b)ᵀ A_i."""
         Z = self.Z if Z is None else Z
+        pr = self.problem
+        kin = pr.model.kinematics
         T, nz = Z.shape
-        P = self._pieces(Z)
+        Q, D = pr.expand(Z, derivative=True)
+        nc = pr.model.n_coordinates
+        ev = kin.evaluate(Q, twists=True)
+        R, p, Xi = ev
+        X = kin._marker_points(R, p, pr.marker_index)
+        present = np.all(np.isfinite(pr.observed), axis=2)
+        e = np.where(present[..., None], X - np.nan_to_num(pr.observed), 0.0)
+        w = self.solver._w
+        A = self._location_jacobians(R)
         val = self.evaluate(Z)
         r = val.residuals
         mf = self.marker_frames
         n_mf = len(mf)
-        b = np.zeros((T, nz))
+        bq = np.zeros((T, nc))
         if self.objective == "toolbox":
             rho = r[:n_mf]
-            dTSE_dz = 2.0 * np.einsum("tmi,tmiz->tz", P["e"], P["Jz"])
-            b[mf] += 2.0 * rho[:, None] * 1000.0 * dTSE_dz[mf]
-            explicit = np.zeros((T,) + P["e"].shape[1:])
-            explicit[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None, None] * np.einsum("tmi,tmij->tmj", P["e"][mf], P["A"][mf])
+            # ∂TSE/∂q = 2 Σ_i J_iᵀ e_i: the IK gradient with unit weights on the observed markers
+            _, g1, _, _ = kin.marker_normal_equations(Q, pr.marker_index, pr.observed, present.astype(float),
+                                                      hessian=False, evaluated=ev)
+            bq[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None] * g1[mf]
+            explicit = np.zeros(e.shape)
+            explicit[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None, None] * np.einsum("tmi,tmij->tmj", e[mf], A[mf])
         else:  # envelope theorem: d(Σ ρ²)/du = Σ_t 2e6·∂J_t/∂u
-            explicit = 2e6 * P["w"][..., None] * np.einsum("tmi,tmij->tmj", P["e"], P["A"])
+            explicit = 2e6 * w[..., None] * np.einsum("tmi,tmij->tmj", e, A)
             explicit[np.setdiff1d(np.arange(T), mf)] = 0.0
         off = n_mf
         for ci, wk, pf, target, scale in self.penalties:
             sig = r[off:off + len(pf)]
             off += len(pf)
-            np.add.at(b, pf, 2.0 * (sig * np.sqrt(wk / len(pf)) * scale)[:, None] * P["Dm"][pf, ci, :])
-        lam = self._adjoint(Z, np.arange(T), b[:, :, None], 1e-5, 30, warm=getattr(self, "_lam", None))[:, :, 0]
+            np.add.at(bq[:, ci], pf, 2.0 * sig * np.sqrt(wk / len(pf)) * scale)
+        b = bq[:, pr.free] if D is None else np.einsum("tc,tcz->tz", bq, D)
+        lam = self._adjoint(Z, np.arange(T), b[:, :, None], 1e-5, 30, warm=getattr(self, "_lam", None),
+                            forward=True)[:, :, 0]
         self._lam = lam[:, :, None]
-        gm = explicit.sum(axis=0) - np.einsum("tz,tmza->ma", lam, P["Gz"])   # (m, 3)
+        if D is None:
+            mu = np.zeros((T, nc))
+            mu[:, pr.free] = lam
+        else:
+            mu = np.einsum("tcz,tz->tc", D, lam)
+        bodies = kin.marker_body[pr.marker_index]
+        mask = np.zeros((len(bodies), nc))
+        ng = bodies != GROUND
+        mask[ng] = kin.body_coord_mask[bodies[ng]]
+        tw = np.swapaxes((Xi * mu[:, None, :]) @ mask.T, 1, 2)            # (T, m, 6): Σ_c μ_c ξ_c per marker
+        om, v = tw[..., :3], tw[..., 3:]
+        term = w[..., None] * (v + _cross3(om, X) + _cross3(e, om))
+        gm = explicit.sum(axis=0) - np.einsum("tmij,tmi->mj", A, term)    # (m, 3)
         cols, axes = self._param_columns(params)
         grad = np.where(cols >= 0, gm[np.maximum(cols, 0), axes], 0.0)
         return val.total, grad
+
+    def _location_jacobians(self, R) -> np.ndarray:
+        """(T, m, 3, 3) ∂x_i/∂u_i = R_b·R_f for the markers in use."""
+        pr = self.problem
+        kin = pr.model.kinematics
+        bodies = kin.marker_body[pr.marker_index]
+        Rf = np.array([kin.frame_in_base(pr.model.markers[mi].parent_frame)[1] for mi in pr.marker_index])
+        A = np.empty((R.shape[0], len(bodies), 3, 3))
+        ng = bodies != GROUND
+        A[:, ng] = R[:, bodies[ng]] @ Rf[ng]
+        A[:, ~ng] = Rf[~ng]
+        return A
 
     def jacobian(self, params: Sequence[tuple[int, int]], Z: np.ndarray | None = None,
                  tol: float = 1e-6, max_refine: int = 30) -> np.ndarray:
@@ -254,7 +304,7 @@ class TrialTerm:
             rows.append(-np.einsum("tz,tzp->tp", lam[pf, :, k], dg[pf]))
         return np.concatenate(rows, axis=0)
 
-    def _adjoint(self, Z, frames, B, tol, max_refine, warm=None):
+    def _adjoint(self, Z, frames, B, tol, max_refine, warm=None, forward: bool = False):
         """Solve H_t λ_t = B_t (T, nz, K) with the exact Hessian H_t, by iterative refinement
         x ← x + H_GN⁻¹ (B − H x) from ``warm`` (or H_GN⁻¹B); H x by central differences of
         the analytic gradient."""
@@ -268,8 +318,9 @@ class TrialTerm:
         x = warm if warm is not None and warm.shape == B.shape else Hinv @ B
         bn = np.abs(B).max() + 1e-300
         last = np.inf
+        g0 = s.normal_equations(Z, frames, hessian=False)[1] if forward else None
         for _ in range(max_refine):
-            r = B - self._hvp(Z, frames, x)
+            r = B - self._hvp(Z, frames, x, g0=g0)
             rn = np.abs(r).max()
             if rn <= tol * bn or rn > 0.5 * last:   # converged, or at the finite-difference noise floor
                 break
@@ -277,12 +328,18 @@ class TrialTerm:
             x = x + Hinv @ r
         return x
 
-    def _hvp(self, Z, frames, V, h: float = 1e-6):
-        """H_t·V_t (T, nz, K) by central differences of ∇J along each column."""
+    def _hvp(self, Z, frames, V, h: float = 1e-6, g0=None):
+        """H_t·V_t (T, nz, K) by central differences of ∇J along each column (forward
+        differences from ``g0`` = ∇J(Z) when given: half the cost, O(h) error)."""
         T, nz, K = V.shape
         scale = np.abs(V).max(axis=1, keepdims=True)                      # (T, 1, K)
         scale = np.where(scale > 0, scale, 1.0)
         U = V / scale
+        if g0 is not None:
+            Zp = Z[None] + h * np.moveaxis(U, 2, 0)                        # (K, T, nz)
+            _, g, _ = self.solver.normal_equations(Zp.reshape(-1, nz), np.tile(frames, K), hessian=False)
+            Hu = (g.reshape(K, T, nz) - g0[None]) / h
+            return np.moveaxis(Hu, 0, 2) * scale
         Zp = np.concatenate([Z[None] + h * np.moveaxis(U, 2, 0), Z[None] - h * np.moveaxis(U, 2, 0)])  # (2K, T, nz)
         _, g, _ = self.solver.normal_equations(Zp.reshape(-1, nz), np.tile(frames, 2 * K), hessian=False)
         g = g.reshape(2 * K, T, nz)
