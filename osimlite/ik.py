@@ -484,8 +484,7 @@ class BatchSolver:
             knots = np.concatenate([seed, coarse])
             fine = np.setdiff1d(blk, coarse)
             if fine.size:
-                guess = np.stack([np.interp(fine, knots, Z[knots, k]) for k in range(Z.shape[1])], axis=1)
-                Z[fine] = self._lm(guess, fine, warm=True)
+                Z[fine] = self._lm(_interpolate(knots, Z[knots], fine), fine, warm=True)
             if progress is not None:
                 progress(blk.size)
         if rest.size:
@@ -539,6 +538,15 @@ class BatchSolver:
             return self.solve()
         self.refresh()
         return self.solve(self.Z)
+
+
+def _interpolate(knots: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Initial guesses between solved frames: a cubic spline through them (linear with fewer
+    than four), evaluated at frame indices ``at``."""
+    if len(knots) < 4:
+        return np.stack([np.interp(at, knots, values[:, k]) for k in range(values.shape[1])], axis=1)
+    from scipy.interpolate import CubicSpline
+    return CubicSpline(knots, values, axis=0, bc_type="natural")(at)
 
 
 # ====================================================================== result
