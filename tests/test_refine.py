@@ -24,7 +24,7 @@ from osimlite.refine import RefineError, Trial, evaluate_trials, refine_markers
 from osimlite.refine_cli import main as refine_main, run_refine_setup
 from osimlite.refine_objective import Penalty, TrialTerm
 from osimlite.refine_setup import TEMPLATE, read_refine_setup
-from tests.conftest import SHARED, oracle, requires_shared
+from tests.conftest import HAVE_OPENSIM, SHARED, oracle, requires_shared
 from tests.oracle_util import run_opensim
 
 DEMO_SETUP = demo.DEMO_DIR / "demo_walk_IK_Setup.xml"
@@ -170,7 +170,7 @@ PAPER = {"S01": (39.3, 21.3), "S02": (45.1, 28.3)}
 
 @requires_shared
 @pytest.mark.parametrize("subject", ["S01", "S02"])
-def test_gradient_refinement_matches_paper_reductions(subject):
+def test_gradient_refinement_matches_paper_reductions(subject, tmp_path):
     """RMS reduction on the refinement trial and on the other 14 trials ≥ the paper's refined
     model's (scored by the same IK) − 1 percentage point; objective below the 5 mm pattern's."""
     base, man = price(subject)
@@ -193,6 +193,14 @@ def test_gradient_refinement_matches_paper_reductions(subject):
     if subject == "S01":
         summary = json.loads((base / "reference/pattern-search-opensim-4.6/threshold_5mm_summary.json").read_text())
         assert res.objective_final <= summary["final_objective_best"]
+    if HAVE_OPENSIM:  # OpenSim's own IK on our refined model gives our RMS to 0.05 mm
+        out = tmp_path / "refined.osim"
+        res.model.save(out)
+        got = run_opensim(ORACLE_IK_RMS.format(setup=str(ref_setup), model=str(out), out=str(tmp_path),
+                                               mot=str(tmp_path / "x.mot"),
+                                               errs=str(tmp_path / f"{ref_setup.name.replace('_IK_Settings.xml', '')}"
+                                                                    "_ik_marker_errors.sto")), cwd=ref_setup.parent)
+        assert abs(got["rms"] * 1000 - res.after[0].rms_mm) <= 0.05
 
 
 ORACLE_IK_RMS = """
@@ -274,3 +282,21 @@ def test_bad_input_is_named():
         refine_markers(model, DEMO_SETUP, method="newton")
     with pytest.raises(RefineError, match="pelvis_tilts"):
         refine_markers(model, DEMO_SETUP, markers=["R.Heel"], locked=(), tilt_coordinate="pelvis_tilts")
+
+
+@pytest.mark.parametrize("method", ["gradient", "pattern"])
+def test_joint_frame_placement_recovers_a_shifted_hip(demo_dir, method):
+    """The amputee workflow's joint placement: a hip joint centre shifted 6 mm on the model is
+    moved back by placing the joint's parent frame (rotations locked)."""
+    truth = osimlite.read_model(demo_dir / "demo_true.osim")
+    model = truth.copy()
+    f = model.frames[model.joint("hip_r").parent_frame]
+    model.set_joint_frame("hip_r", "parent", translation=f.translation + np.array([0.006, 0.0, 0.0]))
+    res = refine_markers(model, demo_dir / "demo_walk_IK_Setup.xml", markers=[], joints=["hip_r/parent"],
+                         locked=["hip_r/parent rx", "hip_r/parent ry", "hip_r/parent rz"], tilt_weight=0,
+                         objective="least_squares", method=method, threshold=0.001)
+    got = res.model.frames[res.model.joint("hip_r").parent_frame].translation
+    want = truth.frames[truth.joint("hip_r").parent_frame].translation
+    assert np.abs(got - want).max() <= 0.002, f"hip_r parent frame {got} vs truth {want}"
+    np.testing.assert_array_equal(res.joint_changes["hip_r/parent"][3:], 0.0)
+    assert res.objective_final < res.objective_initial
