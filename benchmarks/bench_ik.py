@@ -32,19 +32,24 @@ def main() -> None:
           f"(mean RMS {res.marker_error_rms.mean() * 1e3:.3f} mm)")
     pr = build_problem(model, trc, w, ct, setup.time_range)
     solver = BatchSolver(pr)
-    solver.solve()
-    solver.warm_resolve()
+    Z_solved = solver.solve().copy()
     name = "R.Thigh.Lower.Ant"
     loc0 = model.marker_location(name)
     times = []
-    for k in range(20):
-        model.set_marker_location(name, loc0 + np.array([0.001 if k % 2 == 0 else 0.0, 0, 0]))
+    for k in range(21):  # the refinement's pattern: from the solved trial, move one marker 1 mm, re-solve
+        model.set_marker_location(name, loc0 + np.array([0.001 * (1 if k % 2 else -1), 0, 0]))
         t = time.perf_counter()
-        solver.warm_resolve()
+        Z = solver.warm_resolve(Z_solved)
         times.append(time.perf_counter() - t)
     model.set_marker_location(name, loc0)
-    print(f"osimlite IK warm re-solve after moving {name} 1 mm: {np.median(times) * 1e3:.1f} ms "
-          f"(median of {len(times)})")
+    # check the warm result against a full solve of the moved model
+    model.set_marker_location(name, loc0 + np.array([0.001, 0, 0]))
+    Z_warm = solver.warm_resolve(Z_solved)
+    Z_full = BatchSolver(pr).solve()
+    model.set_marker_location(name, loc0)
+    print(f"osimlite IK warm re-solve after moving {name} 1 mm: {np.median(times[1:]) * 1e3:.1f} ms "
+          f"(median of {len(times) - 1}; first call, which builds the cached Hessian, {times[0] * 1e3:.0f} ms; "
+          f"max |Δq| vs a full solve {np.degrees(np.abs(Z_warm - Z_full).max()):.1e} deg)")
     if not HAVE_OPENSIM:
         print("OpenSim not installed (pip install 'osimlite[oracle]'): no ratio")
         return

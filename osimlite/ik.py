@@ -26,6 +26,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .errors import OsimliteError
+from .kinematics import GROUND as GROUND_BODY
 from .model import ROTATIONAL, Model
 
 
@@ -420,9 +421,13 @@ class BatchSolver:
         H = np.transpose((g[:nz] - g[nz:]) / (2 * h), (1, 2, 0))
         return 0.5 * (H + np.swapaxes(H, 1, 2))
 
-    def newton_resolve(self, Hinv: np.ndarray, Z0: np.ndarray, frames: np.ndarray, max_iterations: int = 6):
+    def newton_resolve(self, Hinv: np.ndarray, Z0: np.ndarray, frames: np.ndarray, max_iterations: int = 6,
+                       accept_below: float | None = None):
         """Chord-Newton iterations z ← z − H₀⁻¹∇J(z) with a fixed inverse Hessian ``Hinv``
         (n, nz, nz) from a nearby point: the cheap warm re-solve after a small model change.
+        A frame has converged when its step is below ``xtol`` (the step is then not taken),
+        or — with ``accept_below`` (for an exact H₀, whose next step would be of the order of
+        this step squared) — right after taking a step smaller than that.
         Returns (Z, converged mask, iterations)."""
         opt = self.options
         pr = self.problem
@@ -441,7 +446,11 @@ class BatchSolver:
             move = active[keep]
             Z[move] = np.clip(Z[move] + step[keep], pr.lower, pr.upper)
             conv[active[small]] = True
-            active = move
+            if accept_below is not None:
+                done = keep & (size <= accept_below)
+                conv[active[done]] = True
+                keep &= ~done
+            active = active[keep]
             if active.size == 0:
                 break
         return Z, conv, it
@@ -523,7 +532,14 @@ class BatchSolver:
             else:
                 _, _, H = self.normal_equations(Z_base, frames)
             self.H0inv = np.linalg.inv(H + 1e-14 * np.eye(H.shape[-1]))
-        Z, conv, its = self.newton_resolve(self.H0inv, Z_base, frames, max_iterations=12)
+        Z_start = self._first_step_for_moved_markers(Z_base)
+        if Z_start is None:
+            Z_start = Z_base
+        elif Z_start is Z_base:  # nothing the IK uses changed: the solution is unchanged
+            self.Z = Z_base.copy()
+            return self.Z
+        Z, conv, its = self.newton_resolve(self.H0inv, Z_start, frames, max_iterations=12,
+                                           accept_below=1e-6 if hessian == "exact" else None)
         if its > (5 if hessian == "exact" else 8) or not conv.all():
             self.H0inv = None  # stale: recompute at the next call
         if not conv.all():
@@ -531,6 +547,51 @@ class BatchSolver:
             Z[bad] = self._lm(Z_base[bad], bad, warm=True)
         self.Z = Z
         return Z
+
+    def _first_step_for_moved_markers(self, Z_base: np.ndarray):
+        """The first chord-Newton step after a few markers moved on their bodies, without
+        forward kinematics: from kinematic data cached at ``Z_base`` (built on first use),
+        marker i's new position is x_i + R_b·Δoffset_i and the gradient changes by
+        ŵ_i (J_i(x_new)ᵀe_new − J_i(x)ᵀe) with J_i(x)ᵀe = V0ᵀe + Wᵀ(x × e) from the twists.
+        Returns Z_base itself when no marker in use moved, None when the cache cannot help
+        (other changes, or more than three markers moved)."""
+        pr = self.problem
+        kin = self.kin
+        c = getattr(self, "_base", None)
+        offsets = kin.marker_offset[pr.marker_index]
+        if c is None or c["Z"].shape != Z_base.shape or not np.array_equal(c["Z"], Z_base) or c["kin"] is not kin:
+            frames = np.arange(len(Z_base))
+            Q, D = pr.expand(Z_base, derivative=True)
+            ev = kin.evaluate(Q, twists=True)
+            _, g, _ = self.normal_equations(Z_base, frames, hessian=False)
+            self._base = dict(Z=Z_base.copy(), kin=kin, Q=Q, D=D, R=ev[0], Xi=ev[2],
+                              X=kin._marker_points(ev[0], ev[1], pr.marker_index), offsets=offsets.copy(), g=g)
+            return None
+        moved = np.flatnonzero(np.any(offsets != c["offsets"], axis=1))
+        if moved.size == 0:
+            return Z_base
+        if moved.size > 3:
+            return None
+        w = self._w
+        obs = pr.observed
+        dgq = np.zeros(c["Q"].shape)
+        Xi = c["Xi"]
+        for i in moved:
+            b = kin.marker_body[pr.marker_index[i]]
+            if b == GROUND_BODY:
+                continue
+            x0 = c["X"][:, i]
+            x1 = x0 + np.einsum("tij,j->ti", c["R"][:, b], offsets[i] - c["offsets"][i])
+            mask = kin.body_coord_mask[b]
+            for x, sign in ((x1, 1.0), (x0, -1.0)):
+                e = np.where(np.isfinite(obs[:, i]), x - np.nan_to_num(obs[:, i]), 0.0)
+                jte = np.einsum("tkc,tk->tc", Xi[:, 3:], e) + np.einsum("tkc,tk->tc", Xi[:, :3], np.cross(x, e))
+                dgq += sign * w[:, i, None] * jte * mask
+        dgz = dgq[:, pr.free] if c["D"] is None else np.einsum("tc,tcz->tz", dgq, c["D"])
+        step = -np.einsum("tij,tj->ti", self.H0inv, c["g"] + dgz)
+        big = np.abs(step).max(axis=1)
+        step *= np.minimum(1.0, self.options.max_step / np.maximum(big, 1e-300))[:, None]
+        return np.clip(Z_base + step, pr.lower, pr.upper)
 
     def resolve(self) -> np.ndarray:
         """Warm re-solve from the last solution (after the model's markers moved)."""

@@ -274,14 +274,22 @@ def _pattern(ref: Refinement, threshold_steps: float, log: Callable[[str], None]
     line(None, 0, f_best)
     origin = {p.label: _get(model, p) for p in ref.params}
 
+    inert = {p.name for p in ref.params if p.kind == "marker"
+             and all(p.name not in t.problem.marker_names for t in ref.terms)}
+
     def evaluate(p: Param, value: float) -> float:
         _set(model, p, value)
-        for t, zb in zip(ref.terms, Zbest):
-            t.quick_solve(zb)
-            t.Z = t.solver.Z
         ref.evaluations += 1
         it[0] += 1
-        f = ref.value()
+        if p.kind == "marker" and p.name in inert:
+            f = f_best  # the IK does not use this marker: its objective is unchanged, exactly
+            for t, zb in zip(ref.terms, Zbest):
+                t.Z = zb
+        else:
+            for t, zb in zip(ref.terms, Zbest):
+                t.quick_solve(zb)
+                t.Z = t.solver.Z
+            f = ref.value()
         line(p, int(round((value - origin[p.label]) / p.step)), f)
         if progress is not None:
             progress(1)
