@@ -265,8 +265,8 @@ def _pattern(ref: Refinement, threshold_steps: float, log: Callable[[str], None]
     t0 = time.perf_counter()
     it = [1]
 
-    def line(p: Param | None, steps: int, f: float):
-        c = ref.components()
+    def line(p: Param | None, steps: int, f: float, c: dict | None = None):
+        c = ref.components() if c is None else c
         log(f" Iter: {it[0]} Obj: {f:.10g} Marker cost: {c['marker_cost']:.10g} Tilt cost: {c['penalty_cost']:.10g} "
             f"Avg RMS: {c['avg_rms_mm']:.6g} Marker coordinate: {p.label if p else ''} Steps from IC (mm): {steps} "
             f"time: {time.perf_counter() - t0:.4f}")
@@ -289,8 +289,9 @@ def _pattern(ref: Refinement, threshold_steps: float, log: Callable[[str], None]
             for t, zb in zip(ref.terms, Zbest):
                 t.quick_solve(zb)
                 t.Z = t.solver.Z
-            f = ref.value()
-        line(p, int(round((value - origin[p.label]) / p.step)), f)
+            comps = ref.components()
+            f = comps["objective"]
+        line(p, int(round((value - origin[p.label]) / p.step)), f, comps if p.name not in inert else None)
         if progress is not None:
             progress(1)
         return f
