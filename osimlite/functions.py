@@ -432,6 +432,27 @@ class SimmSpline(Function):
             v = b[k] + dx * (2.0 * c[k] + 3.0 * dx * d[k])
         return _out(_ends_slope(a, X, b, v))
 
+    def value_and_derivative(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """(value(x), derivative(x)) with one knot search; identical to the two calls."""
+        a = _arr(x)
+        X, Y, b, c, d = self.x, self.y, self.b, self.c, self.d
+        with np.errstate(all="ignore"):
+            k = self._segment(a)
+            dx = a - X[k]
+            bk, ck, dk = b[k], c[k], d[k]
+            v = Y[k] + dx * (bk + dx * (ck + dx * dk))
+            dv = bk + dx * (2.0 * ck + 3.0 * dx * dk)
+            at_hi = np.abs(a - X[-1]) <= ROUNDOFF
+            at_lo = np.abs(a - X[0]) <= ROUNDOFF
+            hi, lo = a > X[-1], a < X[0]
+            v = np.where(at_hi, Y[-1], v)
+            v = np.where(at_lo, Y[0], v)
+            v = np.where(hi, Y[-1] + (a - X[-1]) * b[-1], v)
+            v = np.where(lo, Y[0] + (a - X[0]) * b[0], v)
+            dv = np.where(hi | at_hi, b[-1], dv)
+            dv = np.where(lo | at_lo, b[0], dv)
+        return _out(v), _out(dv)
+
     def second_derivative(self, x: ArrayLike) -> np.ndarray:
         """2c_k + 6dx·d_k inside, 2c_end at the end knots, 0 outside."""
         if np.ndim(x) == 0:
@@ -645,6 +666,13 @@ class MultiplierFunction(Function):
 
     def value(self, x: ArrayLike) -> np.ndarray:
         return _out(_arr(self.function.value(x)) * self.scale)
+
+    def value_and_derivative(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """(value(x), derivative(x)), sharing the inner function's work when it can."""
+        if hasattr(self.function, "value_and_derivative"):
+            v, d = self.function.value_and_derivative(x)
+            return _out(_arr(v) * self.scale), _out(_arr(d) * self.scale)
+        return self.value(x), self.derivative(x)
 
     def derivative(self, x: ArrayLike) -> np.ndarray:
         return _out(_arr(self.function.derivative(x)) * self.scale)

@@ -265,6 +265,8 @@ class Kinematics:
                 S[i, ax.coord] += -1.0 if self.steps[j].reversed else 1.0
         self._slot_scatter = S
         self._ellipsoids = [j for j, st in enumerate(self.steps) if st.radii is not None]
+        pos = self._rot_pos
+        self._pos_groups = (np.flatnonzero(pos == 0), np.flatnonzero(pos == 1), np.flatnonzero(pos == 2))
 
     def _slot_values(self, Q: np.ndarray, jac: bool):
         T = Q.shape[0]
@@ -283,6 +285,9 @@ class Kinematics:
                 dF[:, ci] = 0.0
         for i, c, fn in self._other:
             q = Q[:, c]
+            if jac and hasattr(fn, "value_and_derivative"):
+                F[:, i], dF[:, i] = fn.value_and_derivative(q)
+                continue
             F[:, i] = fn.value(q)
             if jac:
                 dF[:, i] = fn.derivative(q)
@@ -353,22 +358,27 @@ class Kinematics:
             return Rb, pb
         # slot twists in F: rotation slots ω_F = f'·(R1…R_{k-1})â, translation slots ∂p = f'·â
         n = len(self._slot_step)
-        WF = np.zeros((T, n, 3))
-        PF = np.zeros((T, n, 3))
-        if nr:
-            pref = np.stack([np.broadcast_to(np.eye(3), R1.shape), R1, R12], axis=1)   # (T, 3, ns, 3, 3)
-            P = pref[:, self._rot_pos, self._slot_step[:nr]]                            # (T, nr, 3, 3)
-            WF[:, :nr] = dF[:, :nr, None] * (P @ self._slot_axis[:nr, :, None])[..., 0]
-        PF[:, nr:] = dF[:, nr:, None] * self._slot_axis[nr:]
-        for j in self._ellipsoids:
-            sel = np.flatnonzero(self._slot_step[:nr] == j)
-            PF[:, sel] += self.steps[j].radii * _cross3(WF[:, sel], RFM[:, j, None, :, 2])
-        Rs = RGF[:, self._slot_step]                                                    # (T, n, 3, 3)
-        w = (Rs @ WF[..., None])[..., 0]
-        v = (Rs @ PF[..., None])[..., 0] - _cross3(w, pGM[:, self._slot_step])
+        WF = np.empty((T, nr, 3))
+        pos, st_r, ax_r = self._rot_pos, self._slot_step[:nr], self._slot_axis[:nr]
+        p0, p1, p2 = self._pos_groups
+        WF[:, p0] = ax_r[p0]
+        if p1.size:
+            WF[:, p1] = np.einsum("tnij,nj->tni", R1[:, st_r[p1]], ax_r[p1])
+        if p2.size:
+            WF[:, p2] = np.einsum("tnij,nj->tni", R12[:, st_r[p2]], ax_r[p2])
+        WF *= dF[:, :nr, None]
+        PFt = dF[:, nr:, None] * self._slot_axis[nr:]                               # (T, nt, 3)
+        w_r = np.einsum("tnij,tnj->tni", RGF[:, st_r], WF)                          # (T, nr, 3) in ground
+        v_r = -_cross3(w_r, pGM[:, st_r])
+        for j in self._ellipsoids:  # the ellipsoid's M origin also moves with its rotations
+            sel = np.flatnonzero(st_r == j)
+            dpe = self.steps[j].radii * _cross3(WF[:, sel], RFM[:, j, None, :, 2])
+            v_r[:, sel] += np.einsum("tij,tnj->tni", RGF[:, j], dpe)
+        v_t = np.einsum("tnij,tnj->tni", RGF[:, self._slot_step[nr:]], PFt)          # (T, nt, 3)
         Xi = np.empty((T, 6, nc))
-        Xi[:, :3] = np.swapaxes(w, 1, 2) @ self._slot_scatter
-        Xi[:, 3:] = np.swapaxes(v, 1, 2) @ self._slot_scatter
+        Sr, St = self._slot_scatter[:nr], self._slot_scatter[nr:]
+        Xi[:, :3] = np.swapaxes(w_r, 1, 2) @ Sr
+        Xi[:, 3:] = np.swapaxes(v_r, 1, 2) @ Sr + np.swapaxes(v_t, 1, 2) @ St
         return Rb, pb, Xi
 
     @staticmethod
