@@ -39,7 +39,7 @@ def main() -> None:
     for k in range(21):  # the refinement's pattern: from the solved trial, move one marker 1 mm, re-solve
         model.set_marker_location(name, loc0 + np.array([0.001 * (1 if k % 2 else -1), 0, 0]))
         t = time.perf_counter()
-        Z = solver.warm_resolve(Z_solved)
+        solver.warm_resolve(Z_solved)
         times.append(time.perf_counter() - t)
     model.set_marker_location(name, loc0)
     # check the warm result against a full solve of the moved model

@@ -9,13 +9,14 @@ P) to frame M (on base body B):
 or, when the child body is the one nearer ground (a reversed joint),
 X_GP = X_GB · X_BM · X_FM(q)⁻¹ · X_PF⁻¹. For a CustomJoint (and every other joint type,
 expressed as the same six axes) R_FM = R(â₁,f₁)·R(â₂,f₂)·R(â₃,f₃) (successive body-fixed
-rotations, Rodrigues) and p_FM = f₄â₄ + f₅â₅ + f₆â₆ (along axes fixed in F).
+rotations, Rodrigues) and p_FM = f₄â₄ + f₅â₅ + f₆â₆ (along axes fixed in F). All joints'
+X_FM are evaluated at once from flat arrays of "slots" (one per axis); the chain is then
+composed from ground outward.
 
-Jacobian: for each body b and coordinate c we carry ω_bc (angular velocity of b in
-ground per unit q̇_c) and v_bc (velocity of b's origin). A joint's own coordinate adds
-ω = R_GF·Σᵢ fᵢ'(q)·(R₁…R_{i−1})âᵢ and, at a point x of the moving body,
-v = R_GF·Σᵢ fᵢ'(q)âᵢ + ω × (x − o_M); a reversed joint adds the negated twist. A
-marker at x on body b then has ∂x/∂q_c = v_bc + ω_bc × (x − o_b).
+Jacobian: each coordinate c has a ground twist ξ_c = (ω_c; v0_c) such that any point x
+fixed in a body that c moves has ∂x/∂q_c = v0_c + ω_c × x. A rotation axis contributes
+ω = R_GF·f'·(R₁…R_{k−1})â and v0 = −ω × o_M (o_M the joint's M origin in ground); a
+translation axis contributes v0 = R_GF·f'·â; a reversed joint contributes the negated twist.
 """
 from __future__ import annotations
 
@@ -357,9 +358,8 @@ class Kinematics:
         if not twists:
             return Rb, pb
         # slot twists in F: rotation slots ω_F = f'·(R1…R_{k-1})â, translation slots ∂p = f'·â
-        n = len(self._slot_step)
         WF = np.empty((T, nr, 3))
-        pos, st_r, ax_r = self._rot_pos, self._slot_step[:nr], self._slot_axis[:nr]
+        st_r, ax_r = self._slot_step[:nr], self._slot_axis[:nr]
         p0, p1, p2 = self._pos_groups
         WF[:, p0] = ax_r[p0]
         if p1.size:

@@ -8,7 +8,6 @@ metres, radians, kilograms. Frame paths are OpenSim component paths
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np

@@ -224,7 +224,6 @@ class Refinement:
                 pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range)
             self.terms.append(TrialTerm(pr, objective, penalties, trim, name=tr.name))
         self.evaluations = 0
-        self.Zbest = None
 
     def values(self) -> np.ndarray:
         return np.array([_get(self.model, p) for p in self.params])

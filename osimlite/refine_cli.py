@@ -148,8 +148,6 @@ def main(argv=None) -> int:
     except (OsimliteError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    finally:
-        pass
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     if not args.quiet:

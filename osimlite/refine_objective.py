@@ -34,7 +34,7 @@ import numpy as np
 
 from .ik import BatchSolver, IKProblem
 from .kinematics import GROUND, _cross3
-from .model import ROTATIONAL, TRANSLATIONAL
+from .model import TRANSLATIONAL
 
 
 @dataclass

@@ -11,7 +11,6 @@ For every trial in ../shared/data with an OpenSim reference:
 from __future__ import annotations
 
 import json
-import shutil
 import warnings
 from pathlib import Path
 
@@ -23,7 +22,7 @@ from osimlite.formats.storage import read_mot
 from osimlite.ik import BatchSolver, build_problem, run_ik_setup, setup_tasks
 from osimlite.ik_setup import read_ik_setup
 from osimlite.model import ROTATIONAL, TRANSLATIONAL
-from tests.conftest import HAVE_OPENSIM, SHARED, oracle
+from tests.conftest import SHARED, oracle
 from tests.oracle_util import run_opensim
 
 DEG_TOL = 0.01       # degrees, rotational coordinates vs OpenSim at accuracy 1e-8
@@ -137,7 +136,6 @@ def _oracle_cases():
     # one per distinct model and trial kind without a stored 1e-8 reference (keeps CI short)
     picked, seen = [], set()
     for c in CASES:
-        key = (str(c[2]), c[0].split("-")[-1][:7] if "-" in c[0] else c[0])
         if c[4] is None and str(c[2]) not in seen:
             seen.add(str(c[2]))
             picked.append(c)
