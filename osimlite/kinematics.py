@@ -473,16 +473,31 @@ class Kinematics:
         return J[0] if single else J
 
     # ----------------------------------------------------------------- least squares
-    def _tree_index(self):
-        """Per step: its coordinates and the coordinates of the steps from ground to it."""
-        if getattr(self, "_tree", None) is None:
-            anc = []
+    def _coord_tree(self):
+        """Coordinate-level tree: for each coordinate the step that moves it; ``anc[a, c]``
+        when a's joint is c's or one of its ancestors, ``strict`` without c's own joint."""
+        if getattr(self, "_ctree", None) is None:
+            nc = self.n_coords
+            step_of = np.full(nc, -1)
             for k, st in enumerate(self.steps):
-                prev = [] if st.known == GROUND else anc[self.step_of_body[st.known]]
-                anc.append(prev + list(st.coords))
-            self._tree = [(np.array(st.coords, dtype=int), np.array(a, dtype=int))
-                          for st, a in zip(self.steps, anc)]
-        return self._tree
+                step_of[st.coords] = k
+            anc = np.zeros((nc, nc))
+            strict = np.zeros((nc, nc))
+            path = []  # ancestor steps of each step
+            for k, st in enumerate(self.steps):
+                up = [] if st.known == GROUND else path[self.step_of_body[st.known]]
+                path.append(up + [k])
+            for c in range(nc):
+                if step_of[c] < 0:
+                    continue
+                for k in path[step_of[c]]:
+                    cols = self.steps[k].coords
+                    anc[cols, c] = 1.0
+                    if k != step_of[c]:
+                        strict[cols, c] = 1.0
+            self._coord_body = np.array([self.steps[k].moving if k >= 0 else 0 for k in step_of], dtype=int)
+            self._ctree = (step_of, anc, strict)
+        return self._ctree
 
     def marker_normal_equations(self, Q, markers, observed, weights, hessian: bool = True, evaluated=None):
         """Gauss-Newton normal equations of the weighted marker fit, for every frame.
@@ -502,7 +517,8 @@ class Kinematics:
         R, p, Xi = self.evaluate(Q, twists=True) if evaluated is None else evaluated
         X = self._marker_points(R, p, markers)
         T, nc = Q.shape[0], self.n_coords
-        e = np.where(weights[..., None] > 0, X - np.nan_to_num(observed), 0.0)
+        e = np.where(weights[..., None] > 0, X - observed, 0.0)
+        e[~np.isfinite(e)] = 0.0
         we = weights[..., None] * e
         cost = 0.5 * np.einsum("tmi,tmi->t", we, e)
         bodies = self.marker_body[markers]
@@ -534,16 +550,14 @@ class Kinematics:
                 F[:, st.known] += F[:, st.moving]
                 if hessian:
                     M[:, st.known] += M[:, st.moving]
-        g = np.zeros((T, nc))
-        H = np.zeros((T, nc, nc)) if hessian else None
-        for st, (cj, anc) in zip(self.steps, self._tree_index()):
-            if cj.size == 0:
-                continue
-            Xj = Xi[:, :, cj]                                          # (T, 6, k)
-            g[:, cj] = np.einsum("tik,ti->tk", Xj, F[:, st.moving])
-            if hessian:
-                B = M[:, st.moving] @ Xj                               # (T, 6, k)
-                blk = np.swapaxes(Xi[:, :, anc], 1, 2) @ B             # (T, n_anc, k)
-                H[:, anc[:, None], cj[None, :]] = blk
-                H[:, cj[:, None], anc[None, :]] = np.swapaxes(blk, 1, 2)
+        # per coordinate c (moved by step j(c)): g_c = ξ_cᵀ F̄_j(c); H_ac = ξ_aᵀ M̄_j(c) ξ_c for a at or above c
+        _, anc, strict = self._coord_tree()
+        bodies_c = self._coord_body
+        xi = np.swapaxes(Xi, 1, 2)                                        # (T, nc, 6)
+        g = np.einsum("tck,tck->tc", xi, F[:, bodies_c])
+        H = None
+        if hessian:
+            B = (M[:, bodies_c] @ xi[..., None])[..., 0]                  # (T, nc, 6): M̄_j(c) ξ_c
+            G = xi @ np.swapaxes(B, 1, 2)                                 # (T, nc, nc): ξ_aᵀ M̄_j(c) ξ_c
+            H = G * anc + np.swapaxes(G * strict, 1, 2)
         return cost, g, H, X
