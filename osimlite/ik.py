@@ -141,8 +141,8 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
     rule). ``time_range``: (start, end) in s; None solves the whole file. ``coordinate_data``:
     a DataFrame as returned by :func:`read_mot` for ``from_file`` tasks.
     """
-    from .formats.trc import TRCData, read_trc
-    trc = markers if isinstance(markers, TRCData) else read_trc(markers)
+    from .formats.trc import TRCData, read_markers
+    trc = markers if isinstance(markers, TRCData) else read_markers(markers)
     notes: list[str] = []
     model_names = set(model.marker_names)
     if marker_weights:
@@ -795,7 +795,7 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
     """
     from .formats.osim import read_model
     from .formats.storage import read_mot
-    from .formats.trc import read_trc
+    from .formats.trc import read_markers
     from .ik_setup import read_ik_setup
     t0 = time.perf_counter()
     setup = read_ik_setup(path)
@@ -812,7 +812,7 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
     marker_path = Path(markers) if markers is not None else setup.resolve_path(setup.marker_file, "marker_file")
     if marker_path is None:
         raise IKError(f"{path}: the setup names no marker_file; pass --markers")
-    trc = read_trc(marker_path)
+    trc = read_markers(marker_path)
     weights, ctasks = setup_tasks(setup)
     coord_data = None
     coord_path = None

@@ -175,3 +175,16 @@ def test_never_overwrites_inputs(demo_dir):
     with pytest.raises(osimlite.WriteError):
         run_ik_setup(setup, output=demo_dir / "demo_walk.trc")
     assert (demo_dir / "demo_walk.trc").read_bytes() == before
+
+
+def test_marker_file_may_be_a_sto_table(demo_dir):
+    """OpenSim accepts a .sto of marker positions as marker_file: IK on the model-marker
+    locations IK itself wrote reproduces them (zero error), in metres."""
+    setup = demo_dir / "demo_walk_IK_Setup.xml"
+    setup.write_text(setup.read_text().replace("<report_marker_locations>false", "<report_marker_locations>true"))
+    first = run_ik_setup(setup)
+    locs = demo_dir / "demo_walk_ik_model_marker_locations.sto"
+    again = run_ik_setup(setup, markers=locs, write=False)
+    assert again.marker_names == first.marker_names
+    assert again.marker_error_max.max() < 1e-7
+    np.testing.assert_allclose(again.coordinates, first.coordinates, atol=1e-6)

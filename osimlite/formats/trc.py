@@ -396,3 +396,36 @@ def write_trc(path: str | os.PathLike, trc: TRCData, *, units: str | None = None
                for i, f in enumerate(fn.tolist()))
     with atomic_write(path, protect=(*protect, trc.path)) as fh:
         fh.write("".join(out))
+
+
+def markers_from_table(df, path=None) -> TRCData:
+    """Marker trajectories from a .sto/.mot table (OpenSim accepts them as IK ``marker_file``):
+    Vec3 columns read as ``<name>_x/_y/_z`` (or doubles named ``<name>_tx/_ty/_tz`` or
+    ``<name>_1/_2/_3``) become markers, in metres unless the header says ``Units`` (mm, cm)."""
+    cols = [c for c in df.columns if c != "time"]
+    names, triples = [], []
+    for suffixes in (("_x", "_y", "_z"), ("_tx", "_ty", "_tz"), ("_1", "_2", "_3")):
+        for c in cols:
+            if c.endswith(suffixes[0]):
+                base = c[: -len(suffixes[0])]
+                trio = [base + sfx for sfx in suffixes]
+                if all(t in df.columns for t in trio) and base not in names:
+                    names.append(base)
+                    triples.append(trio)
+    if not names:
+        raise ReadError("no marker columns found: expected Vec3 columns or <name>_tx/_ty/_tz triples", path=path)
+    units = str(df.attrs.get("metadata", {}).get("Units", df.attrs.get("Units", "m")) or "m")
+    if units not in TRC_UNITS:
+        raise ReadError(f"unknown Units {units!r}; expected one of {', '.join(TRC_UNITS)}", path=path)
+    pos = np.stack([df[list(t)].to_numpy(float) for t in triples], axis=1) * TRC_UNITS[units]
+    trc = TRCData.from_arrays(df["time"].to_numpy(float), names, pos, units=units if units in ("mm", "m") else "m")
+    trc.path = Path(path) if path is not None else None
+    return trc
+
+
+def read_markers(path) -> TRCData:
+    """Marker data from a .trc, or from a .sto/.mot table (see :func:`markers_from_table`)."""
+    if str(path).lower().endswith((".sto", ".mot")):
+        from .storage import read_mot
+        return markers_from_table(read_mot(path), path)
+    return read_trc(path)
