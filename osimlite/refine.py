@@ -347,13 +347,13 @@ def _pattern(ref: Refinement, threshold_steps: float, log: Callable[[str], None]
 
 
 def _gradient(ref: Refinement, max_displacement: float, log: Callable[[str], None], progress=None,
-              max_iterations: int = 150, rtol: float = 3e-3, window: int = 10) -> list:
+              max_iterations: int = 150, rtol: float = 5e-3, window: int = 10) -> list:
     """L-BFGS-B on the objective with exact gradients (one adjoint per frame, implicit
     differentiation through IK); bounds keep each variable within ``max_displacement`` of its
     start (joint orientations within the same number of "rad per 0.1 m" x 0.0873, i.e. 5°
     per 10 cm). Markers without an applied IK task are left out (they cannot move).
 
-    Stops when the best objective improved by less than ``rtol`` (relative) over the last
+    Stops when the best objective improved by less than ``rtol`` (relative, 0.5 %) over the last
     ``window`` iterations, or after ``max_iterations``: the objective of these problems has
     long shallow valleys (markers sliding against compensating poses) where further
     iterations change the markers by fractions of a millimetre."""
