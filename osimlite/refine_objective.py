@@ -32,7 +32,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .ik import BatchSolver, IKProblem
+from .ik import IKProblem
+from .ik_solver import BatchSolver
 from .kinematics import GROUND, _cross3
 from .model import TRANSLATIONAL
 

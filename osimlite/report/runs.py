@@ -25,7 +25,7 @@ from .manifest import Manifest
 
 CACHE_FORMAT = 1
 # the package sources that decide an IK result (model and file readers, kinematics, solver)
-IK_SOURCES = ("ik.py", "ik_setup.py", "model.py", "kinematics.py", "functions.py", "xmlsafe.py",
+IK_SOURCES = ("ik.py", "ik_solver.py", "ik_setup.py", "model.py", "kinematics.py", "functions.py", "xmlsafe.py",
               "formats/osim.py", "formats/trc.py", "formats/storage.py")
 
 
