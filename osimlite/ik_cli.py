@@ -2,10 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
-import warnings
-
-from .errors import OsimliteError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,18 +21,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from .cli import run_reporting
     from .ik import run_ik_setup
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            result = run_ik_setup(args.setup, output=args.output, results_dir=args.results_dir, model=args.model,
-                                  markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None,
-                                  progress=not args.quiet)
-    except (OsimliteError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
-    if not args.quiet:
-        print(result.summary())
-    return 0
+    return run_reporting(
+        lambda: run_ik_setup(args.setup, output=args.output, results_dir=args.results_dir, model=args.model,
+                             markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None,
+                             progress=not args.quiet),
+        quiet=args.quiet, summary=lambda r: r.summary())

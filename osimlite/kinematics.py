@@ -516,7 +516,7 @@ class Kinematics:
         """
         R, p, Xi = self.evaluate(Q, twists=True) if evaluated is None else evaluated
         X = self._marker_points(R, p, markers)
-        T, nc = Q.shape[0], self.n_coords
+        T = Q.shape[0]
         e = np.where(weights[..., None] > 0, X - observed, 0.0)
         e[~np.isfinite(e)] = 0.0
         we = weights[..., None] * e

@@ -6,7 +6,6 @@ import json
 import shutil
 import sys
 import tempfile
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -133,23 +132,15 @@ def main(argv=None) -> int:
             with atomic_write(args.print_setup) as fh:
                 fh.write(TEMPLATE)
         return 0
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            if args.demo:
-                rc = run_demo(args.demo_dir, quiet=args.quiet)
-                return rc
-            if not args.setup:
-                build_parser().print_usage(sys.stderr)
-                print("error: give a setup file, --demo or --print-setup", file=sys.stderr)
-                return 2
-            res = run_refine_setup(args.setup, args.method, args.threshold, args.output, args.report, args.log,
-                                   quiet=args.quiet)
-    except (OsimliteError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    for w in caught:
-        print(f"warning: {w.message}", file=sys.stderr)
-    if not args.quiet:
-        print(res.summary())
-    return 0
+    from .cli import run_reporting
+    if args.demo:  # exit 0 only when every displaced marker was recovered to 2 mm
+        box = {}
+        failed = run_reporting(lambda: box.setdefault("rc", run_demo(args.demo_dir, quiet=args.quiet)), quiet=True)
+        return failed or box.get("rc", 1)
+    if not args.setup:
+        build_parser().print_usage(sys.stderr)
+        print("error: give a setup file, --demo or --print-setup", file=sys.stderr)
+        return 2
+    return run_reporting(lambda: run_refine_setup(args.setup, args.method, args.threshold, args.output, args.report,
+                                                  args.log, quiet=args.quiet),
+                         quiet=args.quiet, summary=lambda r: r.summary())

@@ -21,3 +21,23 @@ def run_opensim(script: str, cwd=None, timeout: float = 600) -> dict:
     if not lines:
         raise AssertionError(f"OpenSim subprocess printed no JSON:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
     return json.loads(lines[-1])
+
+
+IK_SCRIPT = """
+tool = osim.InverseKinematicsTool({setup!r})
+model = osim.Model({model!r})
+tool.setModel(model)
+if {accuracy!r} is not None:
+    tool.set_accuracy({accuracy!r})
+tool.setResultsDir({out!r})
+tool.setOutputMotionFileName({mot!r})
+tool.run()
+print(json.dumps({{"ok": True}}))
+"""
+
+
+def run_opensim_ik(setup, model, out_dir, mot, accuracy=None, cwd=None) -> None:
+    """OpenSim's InverseKinematicsTool on ``setup`` with ``model`` (at ``accuracy``, or the
+    setup's), writing the motion to ``mot`` and the .sto files to ``out_dir``."""
+    run_opensim(IK_SCRIPT.format(setup=str(setup), model=str(model), accuracy=accuracy, out=str(out_dir),
+                                 mot=str(mot)), cwd=cwd, timeout=900)

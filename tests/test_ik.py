@@ -23,7 +23,7 @@ from osimlite.ik import BatchSolver, build_problem, run_ik_setup, setup_tasks
 from osimlite.ik_setup import read_ik_setup
 from osimlite.model import ROTATIONAL, TRANSLATIONAL
 from tests.conftest import SHARED, oracle
-from tests.oracle_util import run_opensim
+from tests.oracle_util import run_opensim_ik
 
 DEG_TOL = 0.01       # degrees, rotational coordinates vs OpenSim at accuracy 1e-8
 M_TOL = 1e-5         # metres, translational coordinates
@@ -119,17 +119,6 @@ def test_ik_reaches_opensim_optimum(case):
         assert_coordinates_close(model, res.coordinates, Q8, cid)
 
 
-ORACLE_IK = """
-import shutil, os
-setup = osim.InverseKinematicsTool({setup!r})
-model = osim.Model({model!r})
-setup.setModel(model)
-setup.set_accuracy(1e-8)
-setup.setResultsDir({out!r})
-setup.setOutputMotionFileName({mot!r})
-setup.run()
-print(json.dumps({{"ok": True}}))
-"""
 
 
 def _oracle_cases():
@@ -148,8 +137,7 @@ def test_ik_matches_oracle_at_tight_accuracy(case, tmp_path):
     cid, setup, model_path, refdir, _ = case
     name = read_ik_setup(setup).name
     mot = tmp_path / f"{name}_ik.mot"
-    run_opensim(ORACLE_IK.format(setup=str(setup), model=str(model_path), out=str(tmp_path), mot=str(mot)),
-                cwd=Path(setup).parent, timeout=900)
+    run_opensim_ik(setup, model_path, tmp_path, mot, accuracy=1e-8, cwd=Path(setup).parent)
     model = osimlite.read_model(model_path)
     res = solve_case(setup, model_path)
     _, Q8 = load_reference(mot, model)

@@ -23,7 +23,7 @@ from osimlite.ik import BatchSolver, build_problem, run_ik_setup, setup_tasks
 from osimlite.ik_setup import read_ik_setup
 from osimlite.model import ROTATIONAL
 from tests.conftest import oracle
-from tests.oracle_util import run_opensim
+from tests.oracle_util import run_opensim_ik
 
 COUPLER = """		<ConstraintSet name="constraintset">
 			<objects>
@@ -77,16 +77,6 @@ def make_case(tmp_path, kind):
     return model, setup
 
 
-ORACLE = """
-tool = osim.InverseKinematicsTool({setup!r})
-model = osim.Model({model!r})
-tool.setModel(model)
-tool.set_accuracy(1e-8)
-tool.setResultsDir({out!r})
-tool.setOutputMotionFileName({mot!r})
-tool.run()
-print(json.dumps({{"ok": True}}))
-"""
 
 
 @oracle
@@ -94,8 +84,7 @@ print(json.dumps({{"ok": True}}))
 def test_ik_with_couplers_locks_and_bounds_matches_opensim(tmp_path, kind):
     model_path, setup = make_case(tmp_path, kind)
     mot = tmp_path / "opensim.mot"
-    run_opensim(ORACLE.format(setup=str(setup), model=str(model_path), out=str(tmp_path / "os"), mot=str(mot)),
-                cwd=tmp_path)
+    run_opensim_ik(setup, model_path, tmp_path / "os", mot, accuracy=1e-8, cwd=tmp_path)
     model = osimlite.read_model(model_path)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
