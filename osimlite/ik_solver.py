@@ -205,7 +205,7 @@ class BatchSolver:
         return Z, conv, it
 
     def solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
-        """Solve every frame. Without ``Z0``: frame 1 from the default pose, every 12th frame
+        """Solve every frame. Without ``Z0``: frame 1 from the default pose, every 8th frame
         from frame 1's solution, the others from the interpolation of those (blocks of 1000
         frames on long trials), then any frame whose solution breaks continuity is re-solved
         from its predecessor (OpenSim's warm-start semantics). ``progress(n)`` is called as
@@ -234,7 +234,7 @@ class BatchSolver:
             seed = first if b0 == 0 else rest[b0 - 1:b0]
             # every `stride`-th frame from the seed's solution, then the others from the
             # interpolation of those: each frame starts close to its own optimum
-            stride = 12
+            stride = 8
             coarse = blk[stride - 1::stride]
             if coarse.size == 0 or coarse[-1] != blk[-1]:
                 coarse = np.append(coarse, blk[-1])
