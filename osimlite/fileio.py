@@ -56,3 +56,14 @@ def decode_text(raw: bytes) -> str:
         return raw.decode("utf-8")
     except UnicodeDecodeError:
         return raw.decode("latin-1")
+
+
+def read_text_lines(path) -> list[str]:
+    """The lines of a text data file (UTF-8 or Latin-1; CRLF or LF), or a ReadError naming it."""
+    from .errors import ReadError
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as e:
+        raise ReadError(f"cannot read file: {e.strerror or e}", path=path) from None
+    lines = decode_text(raw).split("\n")
+    return [ln[:-1] if ln.endswith("\r") else ln for ln in lines]

@@ -461,12 +461,7 @@ class _Reader:
             j, jc = self.joint(jel, pf, cf, where)
             joints.append(j)
             coords.extend(jc)
-        self._finish_names(joints, coords)
-        markers = self.markers(model_el, self._resolver_3x)
-        couplers = self.constraints(model_el, {c.name for c in coords})
-        return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
-                     path=self.path, document=self.doc, unsupported=self.unsupported, ground_name="ground",
-                     length_units=self.length_units)
+        return self._model(model_el, bodies, frames, joints, coords, self._resolver_3x)
 
     def _resolver_3x(self, owner, ref, elem, where):
         return ref
@@ -560,8 +555,13 @@ class _Reader:
             j, jc = self.joint(jel, pf, cf, where)
             joints.append(j)
             coords.extend(jc)
+        return self._model(model_el, bodies, frames, joints, coords, self.resolve)
+
+    def _model(self, model_el, bodies, frames, joints, coords, resolver) -> Model:
+        """The Model from its parts (shared by the 3.x and 4.x readers): names checked,
+        markers and constraints read."""
         self._finish_names(joints, coords)
-        markers = self.markers(model_el, self.resolve)
+        markers = self.markers(model_el, resolver)
         couplers = self.constraints(model_el, {c.name for c in coords})
         return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
                      path=self.path, document=self.doc, unsupported=self.unsupported,

@@ -51,7 +51,7 @@ class StorageWarning(UserWarning):
     """A .mot/.sto file was read although its header is inconsistent (see docs/formats.md)."""
 
 
-from ..fileio import decode_text as _decode  # noqa: E402  (one decoder for every data file)
+from ..fileio import read_text_lines  # noqa: E402  (one reader for every text data file)
 
 
 def _is_float(tok: str) -> bool:
@@ -112,12 +112,7 @@ def read_mot(path: str | os.PathLike, labels: Sequence[str] | None = None) -> pd
     Raises :class:`ReadError` (file, line) on malformed input.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise ReadError(f"cannot read file: {e.strerror or e}", path=path) from None
-    lines = _decode(raw).split("\n")
-    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+    lines = read_text_lines(path)
 
     first = next((i for i, ln in enumerate(lines) if ln.strip()), None)
     if first is None:

@@ -149,7 +149,7 @@ def _check_names(names: list[str]) -> None:
 
 
 # ====================================================================== reading
-from ..fileio import decode_text as _decode  # noqa: E402  (one decoder for every data file)
+from ..fileio import read_text_lines  # noqa: E402  (one reader for every text data file)
 
 
 def _fields(line: str) -> list[str]:
@@ -166,12 +166,7 @@ def read_trc(path: str | os.PathLike) -> TRCData:
     :class:`TRCWarning` for tolerated deviations from OpenSim's layout.
     """
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise ReadError(f"cannot read file: {e.strerror or e}", path=path) from None
-    lines = _decode(raw).split("\n")
-    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+    lines = read_text_lines(path)
     if len(lines) < 5 or not any(ln.strip() for ln in lines[:5]):
         raise ReadError("not a .trc file: fewer than 5 header lines", path=path, line=min(len(lines), 5))
 
