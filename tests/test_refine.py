@@ -164,11 +164,13 @@ def test_pattern_search_matches_opensim_reference_search():
             assert np.abs(ours - ref).max() <= 1.0 + 1e-6, f"{row['marker']}: ours {ours}, reference {ref}"
 
 
-PAPER = {"S01": (39.3, 21.3), "S02": (45.1, 28.3)}
+PAPER = {"S01": (39.3, 21.3), "S02": (45.1, 28.3)}  # the issue's numbers for the paper's refined models
+SUBJECTS = sorted(p.name for p in (SHARED / "price2019").glob("S*") if (p / "manifest.json").exists()) \
+    if SHARED.is_dir() else []
 
 
 @requires_shared
-@pytest.mark.parametrize("subject", ["S01", "S02"])
+@pytest.mark.parametrize("subject", SUBJECTS)
 def test_gradient_refinement_matches_paper_reductions(subject, tmp_path):
     """RMS reduction on the refinement trial and on the other 14 trials ≥ the paper's refined
     model's (scored by the same IK) − 1 percentage point; objective below the 5 mm pattern's."""
@@ -188,7 +190,8 @@ def test_gradient_refinement_matches_paper_reductions(subject, tmp_path):
     theirs = 100 * (before - np.array([s.rms_mm for s in paper])) / before
     assert ours[0] >= theirs[0] - 1.0, f"refinement trial: {ours[0]:.1f} % vs paper {theirs[0]:.1f} %"
     assert ours[1:].mean() >= theirs[1:].mean() - 1.0, f"other trials: {ours[1:].mean():.1f} % vs {theirs[1:].mean():.1f} %"
-    assert abs(theirs[0] - PAPER[subject][0]) < 0.5 and abs(theirs[1:].mean() - PAPER[subject][1]) < 0.5
+    if subject in PAPER:  # our scoring of the paper's model reproduces the issue's numbers
+        assert abs(theirs[0] - PAPER[subject][0]) < 0.5 and abs(theirs[1:].mean() - PAPER[subject][1]) < 0.5
     if subject == "S01":
         summary = json.loads((base / "reference/pattern-search-opensim-4.6/threshold_5mm_summary.json").read_text())
         assert res.objective_final <= summary["final_objective_best"]
