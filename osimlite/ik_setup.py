@@ -73,27 +73,9 @@ class IKSetup:
         """The time range OpenSim would use (its default is (-inf, 2) s)."""
         return self.time_range if self.time_range is not None else OPENSIM_DEFAULT_TIME_RANGE
 
-    def candidates(self, raw: str) -> list[Path]:
-        """Places a relative path may refer to: the setup's folder, then the working directory."""
-        p = Path(raw)
-        if p.is_absolute():
-            return [p]
-        out = [self.directory / p, Path(os.getcwd()) / p]
-        return list(dict.fromkeys(out))
-
     def resolve_path(self, raw: str | None, what: str = "file", must_exist: bool = True) -> Path | None:
         """Resolve ``raw`` (a property value); ReadError listing every place tried if missing."""
-        if raw is None or raw.strip() in UNASSIGNED:
-            return None
-        cands = self.candidates(raw.strip())
-        for c in cands:
-            if c.exists():
-                return c
-        if not must_exist:
-            return cands[0]
-        tried = "; ".join(str(c) for c in cands)
-        raise ReadError(f"{what} {raw!r} not found (tried: {tried})", path=self.path,
-                        line=self.lines.get(what), element=f"/InverseKinematicsTool/{what}")
+        return resolve_input(raw, self.path, what, "InverseKinematicsTool", self.lines.get(what), must_exist)
 
     def output_path(self, raw: str | None) -> Path | None:
         """Where an output property points (relative to the setup folder)."""
@@ -105,6 +87,41 @@ class IKSetup:
     def marker_weights(self) -> dict[str, float]:
         """Applied marker tasks: name -> weight, in task order."""
         return {t.name: t.weight for t in self.marker_tasks if t.apply}
+
+
+def resolve_input(raw: str | None, setup_path, what: str, tool: str, line: int | None = None,
+                  must_exist: bool = True) -> Path | None:
+    """An input path named by a setup file: relative to the setup's folder, then the working
+    directory. None for ""/Unassigned; a ReadError listing every place tried if it is missing."""
+    if raw is None or raw.strip() in UNASSIGNED:
+        return None
+    p = Path(raw.strip())
+    folder = Path(setup_path).parent if setup_path is not None else Path(".")
+    cands = [p] if p.is_absolute() else list(dict.fromkeys([folder / p, Path(os.getcwd()) / p]))
+    for c in cands:
+        if c.exists():
+            return c
+    if not must_exist:
+        return cands[0]
+    raise ReadError(f"{what} {raw!r} not found (tried: {'; '.join(map(str, cands))})", path=setup_path,
+                    line=line, element=f"/{tool}/{what}")
+
+
+def find_tool(path, tag: str):
+    """Read an OpenSim tool document; returns (its ``<tag>`` element, the document version)."""
+    _, tree = read_xml(path)
+    root = tree.getroot()
+    tool = root if root.tag == tag else child(root, tag)
+    if tool is None:
+        raise ReadError(f"expected <{tag}> inside <{root.tag}>: this is not a {tag} setup", path=path,
+                        line=root.sourceline)
+    version = None
+    if root.tag == "OpenSimDocument":
+        try:
+            version = int(root.get("Version", "0"))
+        except ValueError:
+            version = None
+    return tool, version
 
 
 def _float(s: str, what: str, elem, path) -> float:
@@ -166,18 +183,7 @@ def _tasks(taskset, setup: IKSetup, path) -> None:
 def read_ik_setup(path) -> IKSetup:
     """Read an InverseKinematicsTool setup file (3.x or 4.x)."""
     path = Path(path)
-    _, tree = read_xml(path)
-    root = tree.getroot()
-    tool = root if root.tag == "InverseKinematicsTool" else child(root, "InverseKinematicsTool")
-    if tool is None:
-        raise ReadError(f"not an InverseKinematicsTool setup: expected <InverseKinematicsTool> inside "
-                        f"<{root.tag}>", path=path, line=root.sourceline)
-    version = None
-    if root.tag == "OpenSimDocument":
-        try:
-            version = int(root.get("Version", "0"))
-        except ValueError:
-            version = None
+    tool, version = find_tool(path, "InverseKinematicsTool")
     return parse_ik_tool(tool, path, version)
 
 

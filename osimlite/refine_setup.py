@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import ReadError
-from .ik_setup import UNASSIGNED, parse_ik_tool, read_ik_setup
+from .ik_setup import UNASSIGNED, find_tool, parse_ik_tool, read_ik_setup, resolve_input
 from .refine_objective import Penalty
-from .xmlsafe import child, children, read_xml, text
+from .xmlsafe import child, children, text
 
 TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 <!-- osimlite marker refinement setup: python -m osimlite.refine THIS_FILE
@@ -128,15 +128,7 @@ class RefineSetup:
 
     def resolve(self, raw: str | None, what: str) -> Path | None:
         """An input path: the setup's folder, then the working directory; error lists both."""
-        if raw is None or raw.strip() in UNASSIGNED:
-            return None
-        p = Path(raw.strip())
-        cands = [p] if p.is_absolute() else [self.directory / p, Path.cwd() / p]
-        for c in cands:
-            if c.exists():
-                return c
-        raise ReadError(f"{what} {raw!r} not found (tried: {'; '.join(map(str, dict.fromkeys(cands)))})",
-                        path=self.path, line=self.lines.get(what), element=f"/MarkerRefinementTool/{what}")
+        return resolve_input(raw, self.path, what, "MarkerRefinementTool", self.lines.get(what))
 
     def output(self, raw: str | None) -> Path | None:
         if raw is None or raw.strip() in UNASSIGNED:
@@ -189,12 +181,7 @@ def _trial(el, setup: RefineSetup, path) -> TrialSpec:
 def read_refine_setup(path) -> RefineSetup:
     """Read a ``<MarkerRefinementTool>`` setup file."""
     path = Path(path)
-    _, tree = read_xml(path)
-    root = tree.getroot()
-    tool = root if root.tag == "MarkerRefinementTool" else child(root, "MarkerRefinementTool")
-    if tool is None:
-        raise ReadError(f"not a refinement setup: expected <MarkerRefinementTool> inside <{root.tag}>", path=path,
-                        line=root.sourceline)
+    tool, _ = find_tool(path, "MarkerRefinementTool")
     s = RefineSetup(path=path, name=tool.get("name", "") or "")
     for el in children(tool):
         s.lines[el.tag] = el.sourceline

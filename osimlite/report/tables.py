@@ -198,6 +198,14 @@ def refinement_table(trials: pd.DataFrame, manifest: Manifest) -> pd.DataFrame:
 
 
 # ---------------------------------------------------------------------- markers
+def _levels(manifest, df) -> list:
+    """(level, rows): each subject's rows, then all of them as the study when there are several."""
+    levels = [(s.id, df[df["subject"] == s.id]) for s in manifest.subjects]
+    if len(manifest.subjects) > 1:
+        levels.append((STUDY, df))
+    return levels
+
+
 def _marker_means(r: RunResult) -> dict[str, float]:
     """Mean error (mm) of each marker over the frames where it was observed."""
     out = {}
@@ -219,9 +227,7 @@ def marker_table(runs: RunSet, manifest: Manifest) -> pd.DataFrame:
     if not per:
         return pd.DataFrame(columns=cols)
     df = pd.DataFrame(per)
-    levels = [(s.id, df[df["subject"] == s.id]) for s in manifest.subjects]
-    if len(manifest.subjects) > 1:
-        levels.append((STUDY, df))
+    levels = _levels(manifest, df)
     rows = []
     for level, d in levels:
         g = d.groupby(["marker", "model"], sort=False)["err"].agg(["mean", "count"])
@@ -312,9 +318,7 @@ def angle_table(runs: RunSet, manifest: Manifest) -> pd.DataFrame:
     if not per:
         return pd.DataFrame(columns=cols)
     df = pd.DataFrame(per)
-    levels = [(s.id, df[df["subject"] == s.id]) for s in manifest.subjects]
-    if len(manifest.subjects) > 1:
-        levels.append((STUDY, df))
+    levels = _levels(manifest, df)
     rows = []
     for level, d in levels:
         for (c, unit, m), g in d.groupby(["coordinate", "unit", "model"], sort=False):

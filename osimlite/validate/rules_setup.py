@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ReadError
-from ..ik_setup import OPENSIM_DEFAULT_TIME_RANGE, UNASSIGNED, VALUE_TYPES, IKSetup, read_ik_setup
+from ..ik_setup import OPENSIM_DEFAULT_TIME_RANGE, UNASSIGNED, VALUE_TYPES, IKSetup, read_ik_setup, resolve_input
 from .findings import Reporter
 from .rules_model import LATEST_VERSION, _close, _list
 from .xmldoc import XmlDoc, boolean, kids, load_xml, numbers
@@ -206,8 +206,9 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
             with rep.guard(file, "ik_tasks"):
                 ts, tfile = el, file
                 if el.get("file"):
-                    sub = IKSetup(path=doc.path).candidates(el.get("file"))
-                    sub = next((p for p in sub if p.exists()), None)
+                    sub = resolve_input(el.get("file"), doc.path, "IKTaskSet", "InverseKinematicsTool",
+                                        must_exist=False)
+                    sub = sub if sub is not None and sub.exists() else None
                     if sub is None:
                         rep.add("OSL901", f"<IKTaskSet file={el.get('file')!r}>: file not found; expected the task "
                                 "set file next to the setup", file, el.sourceline, where)
