@@ -11,7 +11,7 @@ import numpy as np
 
 import osimlite
 from osimlite.formats.storage import read_mot
-from osimlite.model import ROTATIONAL
+from osimlite.model.model import ROTATIONAL
 from _common import HAVE_OPENSIM, S01, best_of
 
 

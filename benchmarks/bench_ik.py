@@ -14,8 +14,11 @@ from pathlib import Path
 import numpy as np
 
 import osimlite
-from osimlite.ik import BatchSolver, build_problem, setup_tasks, solve_ik
-from osimlite.ik_setup import read_ik_setup
+from osimlite.ik.solver import BatchSolver
+from osimlite.ik.problem import build_problem
+from osimlite.ik.tool import setup_tasks
+from osimlite.ik.result import solve_ik
+from osimlite.ik.setup import read_ik_setup
 from _common import HAVE_OPENSIM, S01, best_of
 
 

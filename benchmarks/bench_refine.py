@@ -10,7 +10,7 @@ import json
 import warnings
 
 import osimlite
-from osimlite.refine import refine_markers
+from osimlite.refine.markers import refine_markers
 from _common import S01
 
 

@@ -33,7 +33,7 @@ def main() -> int:
     t0 = time.perf_counter()
     from osimlite.validate import run
     from osimlite.validate import output, rules_model, rules_setup, rules_trc  # noqa: F401  (import cost excluded)
-    import osimlite.formats.osim, osimlite.formats.trc, osimlite.ik_setup  # noqa: E401,F401
+    import osimlite.formats.osim, osimlite.formats.trc, osimlite.ik.setup  # noqa: E401,F401
     t_import = time.perf_counter() - t0
     times, report = [], None
     for _ in range(args.repeat):

@@ -21,8 +21,7 @@ import numpy as np
 
 from ..errors import ModelError, ReadError, WriteError
 from ..fileio import atomic_write
-from ..model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, Coordinate, CoordinateCoupler,
-                     Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
+from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
 from ..xmlsafe import child, children, read_xml, text
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
@@ -128,7 +127,7 @@ class _Reader:
         raise self.err(f"<{tag}> must be true or false, got {c.text.strip()!r}", c, where)
 
     def function(self, elem, where):
-        from ..functions import read_function
+        from ..model.functions import read_function
         try:
             return read_function(elem, path=self.path)
         except ReadError as e:

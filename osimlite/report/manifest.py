@@ -119,7 +119,7 @@ def _check_keys(d: dict, allowed: set[str], where: str) -> None:
 
 
 def _trial_name_from_setup(setup: Path) -> str:
-    from ..ik_setup import read_ik_setup
+    from ..ik.setup import read_ik_setup
     try:
         name = read_ik_setup(setup).name
     except OsimliteError:

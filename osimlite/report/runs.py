@@ -25,8 +25,9 @@ from .manifest import Manifest
 
 CACHE_FORMAT = 1
 # the package sources that decide an IK result (model and file readers, kinematics, solver)
-IK_SOURCES = ("ik.py", "ik_solver.py", "ik_setup.py", "model.py", "kinematics.py", "functions.py", "xmlsafe.py",
-              "formats/osim.py", "formats/trc.py", "formats/storage.py")
+IK_SOURCES = ("ik/problem.py", "ik/result.py", "ik/solver.py", "ik/setup.py", "ik/tool.py", "model/model.py",
+              "model/kinematics.py", "model/functions.py", "xmlsafe.py", "formats/osim.py", "formats/trc.py",
+              "formats/storage.py")
 
 
 @dataclass(frozen=True)
@@ -107,15 +108,15 @@ def run_specs(manifest: Manifest) -> list[RunSpec]:
 @lru_cache(maxsize=None)
 def code_version() -> str:
     """``__version__`` + a short hash of :data:`IK_SOURCES` (so edits to IK invalidate the cache)."""
-    import osimlite
-    root = Path(osimlite.__file__).parent
+    from ..version import __version__
+    root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for name in IK_SOURCES:
         p = root / name
         if p.is_file():
             h.update(name.encode())
             h.update(p.read_bytes())
-    return f"{osimlite.__version__}+{h.hexdigest()[:12]}"
+    return f"{__version__}+{h.hexdigest()[:12]}"
 
 
 @lru_cache(maxsize=None)
@@ -141,7 +142,7 @@ class _Inputs:
 
 
 def _setup_inputs(spec: RunSpec) -> _Inputs:
-    from ..ik_setup import read_ik_setup
+    from ..ik.setup import read_ik_setup
     setup = read_ik_setup(spec.setup)
     trc = spec.markers if spec.markers is not None else setup.resolve_path(setup.marker_file, "marker_file")
     if trc is None:
@@ -169,7 +170,7 @@ def run_key(spec: RunSpec, inputs: _Inputs) -> str:
 def compute_run(spec: RunSpec, trc_path: Path) -> dict:
     """Solve one run (in a worker process); returns plain arrays or ``{'error': ...}``."""
     from ..formats.trc import read_trc
-    from ..ik import run_ik_setup
+    from ..ik.tool import run_ik_setup
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")

@@ -82,7 +82,8 @@ class Session:
 
     # ------------------------------------------------------------------ single files
     def model(self, path: Path, given: str | None = None):
-        from .rules_model import ModelResult, check_model
+        from .model_xml import ModelResult
+        from .rules_model import check_model
         from .xmldoc import load_xml
         k = self.key(path)
         if k in self.models:

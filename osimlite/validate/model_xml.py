@@ -294,3 +294,12 @@ class ModelXml:
 
 STANDARD_DOF = {"WeldJoint": 0, "PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "BallJoint": 3,
                 "GimbalJoint": 3, "EllipsoidJoint": 3, "FreeJoint": 6, "PlanarJoint": 3}
+
+
+@dataclass
+class ModelResult:
+    """What the session keeps about a checked model."""
+    file: str
+    doc: XmlDoc | None
+    mx: ModelXml | None
+    model: Any = None          # osimlite.Model when it loads

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ..functions import FUNCTION_TAGS
+from ..model.functions import FUNCTION_TAGS
 from .findings import Reporter
 from .model_xml import ModelXml
 from .xmldoc import element_path, kids, leaf_text, numbers

@@ -3,14 +3,11 @@ and the model's overall scale (OSL754)."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .findings import Reporter
-
-if TYPE_CHECKING:
-    from .rules_model import ModelResult
+from .model_xml import ModelResult
 
 
 def body_sizes(model) -> np.ndarray:

@@ -8,16 +8,15 @@ from __future__ import annotations
 import difflib
 import math
 import warnings
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
 from ..errors import ReadError
 from ..formats.osim import JOINT_TYPES
-from ..functions import FUNCTION_TAGS
+from ..model.functions import FUNCTION_TAGS
 from .findings import Reporter
-from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelXml
+from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelResult, ModelXml
 from .rules_functions import check_functions
 from .rules_kinematics import check_marker_distance, check_model_scale
 from .xmldoc import SQRT_EPS, XmlDoc, boolean, kids, leaf_text, numbers
@@ -34,15 +33,6 @@ _NUM_PROPS = {"location": 3, "location_in_parent": 3, "orientation_in_parent": 3
 _BOOL_PROPS = ("clamped", "locked", "prescribed", "fixed", "reverse", "isDisabled", "isEnforced",
                "is_free_to_satisfy_constraints")
 _PROP_OWNERS = frozenset({"body", "joint", "frame", "coordinate", "marker", "ground"})
-
-
-@dataclass
-class ModelResult:
-    """What the session keeps about a checked model."""
-    file: str
-    doc: XmlDoc | None
-    mx: ModelXml | None
-    model: Any = None          # osimlite.Model when it loads
 
 
 def _close(name: str, options) -> str:

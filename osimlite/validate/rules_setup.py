@@ -1,8 +1,8 @@
 """Rules for InverseKinematicsTool setup files.
 
 The setup XML is walked here (so every bad task is reported); paths are resolved with
-:meth:`osimlite.ik_setup.IKSetup.resolve_path` (setup folder, then working directory) and
-:func:`osimlite.ik_setup.read_ik_setup` is run as a cross-check.
+:meth:`osimlite.ik.setup.IKSetup.resolve_path` (setup folder, then working directory) and
+:func:`osimlite.ik.setup.read_ik_setup` is run as a cross-check.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ReadError
-from ..ik_setup import OPENSIM_DEFAULT_TIME_RANGE, UNASSIGNED, VALUE_TYPES, IKSetup, read_ik_setup, resolve_input
+from ..ik.setup import OPENSIM_DEFAULT_TIME_RANGE, UNASSIGNED, VALUE_TYPES, IKSetup, read_ik_setup, resolve_input
 from .findings import Reporter
 from .rules_model import LATEST_VERSION, _close, _list
 from .xmldoc import XmlDoc, boolean, kids, load_xml, numbers

@@ -22,7 +22,7 @@ from lxml import etree
 import osimlite
 from osimlite.errors import ModelError, ReadError, WriteError
 from osimlite.formats.osim import model_to_bytes, read_model, read_model_bytes, write_model
-from osimlite.model import MOTION_TYPE_NAMES, Marker
+from osimlite.model.model import MOTION_TYPE_NAMES, Marker
 from tests.conftest import CORPUS, FIXTURES, HAVE_OPENSIM, SHARED, oracle, requires_shared
 from tests.formats.roundtrip import assert_same_bytes
 from tests.oracle_util import run_opensim

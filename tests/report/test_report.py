@@ -12,7 +12,7 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from osimlite.ik import run_ik_setup  # noqa: E402
+from osimlite.ik.tool import run_ik_setup  # noqa: E402
 from osimlite.report import ManifestError, build_report, files_dir, load_manifest, parse_manifest  # noqa: E402
 from osimlite.report.__main__ import main as cli_main  # noqa: E402
 from osimlite.report.manifest import expand_env  # noqa: E402

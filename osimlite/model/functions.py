@@ -27,7 +27,7 @@ from typing import Any, Callable, Union
 
 import numpy as np
 
-from .errors import ReadError
+from ..errors import ReadError
 
 __all__ = [
     "Function", "Constant", "LinearFunction", "PolynomialFunction", "SimmSpline", "GCVSpline",

@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .errors import ModelError
+from ..errors import ModelError
 
 ROTATIONAL, TRANSLATIONAL, COUPLED = 1, 2, 3
 MOTION_TYPE_NAMES = {ROTATIONAL: "rotational", TRANSLATIONAL: "translational", COUPLED: "coupled"}
@@ -325,7 +325,7 @@ class Model:
 
     def save(self, path, *, overwrite_input: bool = False) -> None:
         """Write the model to ``path``: the input document with only edited values changed."""
-        from .formats.osim import write_model
+        from ..formats.osim import write_model
         write_model(self, path, overwrite_input=overwrite_input)
 
     def __repr__(self) -> str:

@@ -9,25 +9,21 @@ over the coordinates that are not locked (held at their default), with clamped
 coordinates bounded by their range and CoordinateCouplerConstraints enforced exactly
 (the dependent coordinate is eliminated: q_dep = s·f(q_indep)).
 
-Every frame is solved at once by :class:`osimlite.ik_solver.BatchSolver`, to a tight
+Every frame is solved at once by :class:`osimlite.ik.solver.BatchSolver`, to a tight
 tolerance; frame 1 starts from the default pose as in OpenSim. This module holds the
 problem (markers in use, weights, locks, couplers, bounds, targets), the result with
 OpenSim's reported errors, and the setup-file runner behind ``python -m osimlite.ik``.
 """
 from __future__ import annotations
 
-import sys
-import time
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from .errors import OsimliteError
-from .ik_solver import BatchSolver, SolverOptions
-from .model import ROTATIONAL, Model
+from ..errors import OsimliteError
+from ..model.model import ROTATIONAL, Model
 
 
 class IKError(OsimliteError, ValueError):
@@ -141,7 +137,7 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
     rule). ``time_range``: (start, end) in s; None solves the whole file. ``coordinate_data``:
     a DataFrame as returned by :func:`read_mot` for ``from_file`` tasks.
     """
-    from .formats.trc import TRCData, read_markers
+    from ..formats.trc import TRCData, read_markers
     trc = markers if isinstance(markers, TRCData) else read_markers(markers)
     notes: list[str] = []
     model_names = set(model.marker_names)
@@ -250,7 +246,7 @@ def _order_couplers(couplers: list, model: Model) -> list:
 def _coordinate_from_file(data, name: str, rotational: bool, times: np.ndarray) -> np.ndarray:
     """Target of a ``from_file`` task: the column interpolated by a quintic GCV spline (OpenSim's
     GCVSplineSet(5)); rotational columns of a file in degrees are converted to radians."""
-    from .functions import GCVSpline
+    from ..model.functions import GCVSpline
     if data is None:
         raise IKError(f"coordinate task {name!r} is from_file but no coordinate_file was given")
     if name not in data.columns:
@@ -268,236 +264,3 @@ def _coordinate_from_file(data, name: str, rotational: bool, times: np.ndarray) 
     return np.interp(times, t, y)
 
 
-# ====================================================================== result
-@dataclass
-class IKResult:
-    """Coordinates and marker errors per frame, as OpenSim reports them (§6.11).
-
-    ``coordinates`` (T, n_coords) in radians / metres, CoordinateSet order;
-    ``marker_errors`` (T, m) unweighted distances (m) of the markers in use (0 where a
-    marker is missing); ``total_squared_error`` (m²), ``marker_error_rms`` (m; the
-    denominator counts every marker in use, as OpenSim's does) and ``marker_error_max`` (m).
-    """
-    times: np.ndarray
-    coordinates: np.ndarray
-    coordinate_names: list[str]
-    motion_types: np.ndarray
-    marker_names: list[str]
-    marker_errors: np.ndarray
-    marker_positions: np.ndarray
-    objective: np.ndarray
-    rows: np.ndarray
-    skipped_times: np.ndarray
-    seconds: float = 0.0
-    name: str = ""
-    warnings: list[str] = field(default_factory=list)
-
-    @property
-    def total_squared_error(self) -> np.ndarray:
-        return (self.marker_errors ** 2).sum(axis=1)
-
-    @property
-    def marker_error_rms(self) -> np.ndarray:
-        return np.sqrt(self.total_squared_error / max(1, len(self.marker_names)))
-
-    @property
-    def marker_error_max(self) -> np.ndarray:
-        return self.marker_errors.max(axis=1) if self.marker_errors.size else np.zeros(len(self.times))
-
-    @property
-    def worst_marker(self) -> list[str]:
-        return [self.marker_names[i] for i in self.marker_errors.argmax(axis=1)] if self.marker_errors.size else []
-
-    def coordinate(self, name: str) -> np.ndarray:
-        return self.coordinates[:, self.coordinate_names.index(name)]
-
-    def to_dataframe(self, in_degrees: bool = True):
-        """``time`` + coordinates; rotational ones in degrees if ``in_degrees`` (OpenSim's .mot)."""
-        import pandas as pd
-        vals = self.coordinates.copy()
-        if in_degrees:
-            rot = self.motion_types == ROTATIONAL
-            vals[:, rot] = np.rad2deg(vals[:, rot])
-        df = pd.DataFrame(vals, columns=self.coordinate_names)
-        df.insert(0, "time", self.times)
-        df.attrs["inDegrees"] = in_degrees
-        return df
-
-    def errors_dataframe(self):
-        import pandas as pd
-        return pd.DataFrame({"time": self.times, "total_squared_error": self.total_squared_error,
-                             "marker_error_RMS": self.marker_error_rms, "marker_error_max": self.marker_error_max})
-
-    def per_marker_dataframe(self):
-        import pandas as pd
-        df = pd.DataFrame(self.marker_errors, columns=self.marker_names)
-        df.insert(0, "time", self.times)
-        return df
-
-    def locations_dataframe(self):
-        import pandas as pd
-        cols = {"time": self.times}
-        for i, n in enumerate(self.marker_names):
-            for k, ax in enumerate(("tx", "ty", "tz")):
-                cols[f"{n}_{ax}"] = self.marker_positions[:, i, k]
-        return pd.DataFrame(cols)
-
-    def summary(self) -> str:
-        """One paragraph: frames, mean/max RMS, worst markers, time."""
-        if len(self.times) == 0:
-            return "IK solved no frame."
-        rms = self.marker_error_rms * 1000
-        mx = self.marker_error_max * 1000
-        mean_err = self.marker_errors.mean(axis=0) * 1000
-        worst = np.argsort(mean_err)[::-1][:3]
-        w = ", ".join(f"{self.marker_names[i]} {mean_err[i]:.1f} mm" for i in worst)
-        skipped = f" {len(self.skipped_times)} frame(s) skipped (no marker observed)." if len(self.skipped_times) else ""
-        return (f"IK{(' ' + self.name) if self.name else ''}: {len(self.times)} frames "
-                f"({self.times[0]:.5g}–{self.times[-1]:.5g} s) in {self.seconds:.3f} s; marker RMS mean "
-                f"{rms.mean():.2f} mm (max {rms.max():.2f} mm), max error {mx.max():.1f} mm; "
-                f"worst markers (mean error): {w}.{skipped}")
-
-
-def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "") -> IKResult:
-    ok = np.all(np.isfinite(Z), axis=1) if Z.shape[1] else solver._w.sum(axis=1) > 0
-    Zs = Z[ok]
-    Q, _ = problem.expand(Zs)
-    X = problem.model.kinematics.marker_positions(Q, problem.marker_index)
-    obs = problem.observed[ok]
-    err = np.sqrt(((X - obs) ** 2).sum(axis=2))
-    err = np.where(np.isfinite(err), err, 0.0)
-    frames = np.flatnonzero(ok)
-    obj = solver.objective(Zs, frames) if len(frames) else np.zeros(0)
-    return IKResult(times=problem.times[ok], coordinates=Q, coordinate_names=problem.model.coordinate_names,
-                    motion_types=problem.model.motion_types(), marker_names=list(problem.marker_names),
-                    marker_errors=err, marker_positions=X, objective=obj, rows=problem.rows[ok],
-                    skipped_times=problem.times[~ok], seconds=seconds, name=name, warnings=list(problem.warnings))
-
-
-def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None = None,
-             coordinate_tasks: Sequence[CoordinateTask] = (), time_range=None, accuracy: float | None = None,
-             coordinate_data=None, name: str = "", options: SolverOptions | None = None,
-             progress: bool = False) -> IKResult:
-    """Inverse kinematics over a marker trial, solved to the optimum.
-
-    ``markers``: TRCData or .trc path; ``marker_weights``: {marker: weight} of the applied
-    marker tasks (None: all markers, weight 1); ``coordinate_tasks``: :class:`CoordinateTask`
-    list; ``time_range``: (start, end) s, None = whole file; ``accuracy``: accepted for
-    compatibility with OpenSim setups — osimlite always converges to the optimum (its
-    tolerance is ``options.xtol``). Frames where no weighted marker is observed are skipped
-    with a warning. ``progress``: a tqdm bar on stderr for long trials (> 2000 frames) when
-    stderr is a terminal.
-    """
-    t0 = time.perf_counter()
-    problem = build_problem(model, markers, marker_weights, coordinate_tasks, time_range, coordinate_data)
-    solver = BatchSolver(problem, options)
-    bar = None
-    if progress and problem.n_frames > 2000 and sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(total=problem.n_frames, desc=f"IK {name}".strip(), unit="frame", file=sys.stderr)
-    try:
-        Z = solver.solve(progress=bar.update if bar is not None else None)
-    finally:
-        if bar is not None:
-            bar.close()
-    res = _result(problem, solver, Z, time.perf_counter() - t0, name)
-    if len(res.skipped_times):
-        msg = (f"{len(res.skipped_times)} frame(s) have no observed weighted marker and were skipped "
-               f"(OpenSim would abort the whole run): t = {', '.join(f'{t:.5g}' for t in res.skipped_times[:10])}")
-        warnings.warn(msg, IKWarning, stacklevel=2)
-        res.warnings.append(msg)
-    return res
-
-
-# ====================================================================== setup files
-def write_ik_outputs(result: IKResult, motion: Path | None, results_dir: Path | None, name: str,
-                     report_errors: bool = True, report_marker_locations: bool = False,
-                     protect: tuple = ()) -> list[Path]:
-    """Write OpenSim's IK files (motion, marker errors, marker locations) plus
-    ``<name>_ik_per_marker_errors.sto``; returns the paths written."""
-    from .formats.storage import write_mot, write_sto
-    written = []
-    if motion is not None:
-        write_mot(motion, result.to_dataframe(in_degrees=True), in_degrees=True, protect=protect)
-        written.append(motion)
-    if results_dir is not None:
-        if report_errors:
-            p = results_dir / f"{name}_ik_marker_errors.sto"
-            write_sto(p, result.errors_dataframe(), "Model Marker Errors from IK", protect=protect)
-            p2 = results_dir / f"{name}_ik_per_marker_errors.sto"
-            write_sto(p2, result.per_marker_dataframe(), "Per-Marker Errors from IK (m)", protect=protect)
-            written += [p, p2]
-        if report_marker_locations:
-            p = results_dir / f"{name}_ik_model_marker_locations.sto"
-            write_sto(p, result.locations_dataframe(), "Model Marker Locations from IK", protect=protect)
-            written.append(p)
-    return written
-
-
-def setup_tasks(setup) -> tuple[dict[str, float], list[CoordinateTask]]:
-    """Marker weights and coordinate tasks of an :class:`IKSetup` (applied tasks only)."""
-    weights = setup.marker_weights()
-    ctasks = [CoordinateTask(t.name, t.weight, t.value_type, t.value) for t in setup.coordinate_tasks if t.apply]
-    return weights, ctasks
-
-
-def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, time_range=None,
-                 write: bool = True, progress: bool = False) -> IKResult:
-    """Do what ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files.
-
-    ``output`` overrides ``output_motion_file``, ``results_dir`` the ``results_directory``;
-    ``model`` (path or :class:`Model`) and ``markers`` (path) override the setup's files;
-    ``time_range`` overrides the setup's. Relative paths in the setup are resolved against
-    its folder, then the working directory. A setup without ``time_range`` is solved over
-    the whole file (OpenSim would stop at 2 s; a warning says so).
-    """
-    from .formats.osim import read_model
-    from .formats.storage import read_mot
-    from .formats.trc import read_markers
-    from .ik_setup import read_ik_setup
-    t0 = time.perf_counter()
-    setup = read_ik_setup(path)
-    if model is None:
-        if setup.model_file is None:
-            raise IKError(f"{path}: the setup names no model_file; pass --model")
-        model_path = setup.resolve_path(setup.model_file, "model_file")
-        model = read_model(model_path)
-    elif not isinstance(model, Model):
-        model_path = Path(model)
-        model = read_model(model_path)
-    else:
-        model_path = model.path
-    marker_path = Path(markers) if markers is not None else setup.resolve_path(setup.marker_file, "marker_file")
-    if marker_path is None:
-        raise IKError(f"{path}: the setup names no marker_file; pass --markers")
-    trc = read_markers(marker_path)
-    weights, ctasks = setup_tasks(setup)
-    coord_data = None
-    coord_path = None
-    if any(t.value_type == "from_file" for t in ctasks):
-        coord_path = setup.resolve_path(setup.coordinate_file, "coordinate_file")
-        coord_data = read_mot(coord_path) if coord_path is not None else None
-    tr = time_range if time_range is not None else setup.time_range
-    if tr is None:
-        warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
-                      f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",
-                      IKWarning, stacklevel=2)
-    result = solve_ik(model, trc, weights, ctasks, tr, setup.accuracy, coord_data, name=setup.name,
-                      progress=progress)
-    result.seconds = time.perf_counter() - t0
-    if write:
-        motion = Path(output) if output is not None else setup.output_path(setup.output_motion_file)
-        rdir = Path(results_dir) if results_dir is not None else setup.output_path(setup.results_directory)
-        if rdir is not None:
-            rdir.mkdir(parents=True, exist_ok=True)
-        if motion is not None:
-            motion.parent.mkdir(parents=True, exist_ok=True)
-        protect = tuple(p for p in (path, model_path, marker_path, coord_path) if p is not None)
-        write_ik_outputs(result, motion, rdir, setup.name, setup.report_errors, setup.report_marker_locations,
-                         protect=protect)
-    return result
-
-
-if __name__ == "__main__":  # python -m osimlite.ik
-    from osimlite.ik_cli import main
-    raise SystemExit(main())

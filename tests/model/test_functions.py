@@ -12,14 +12,10 @@ from hypothesis import strategies as st
 from lxml import etree
 
 from osimlite.errors import ReadError
-from osimlite.functions import (
-    FUNCTION_TAGS, Constant, GCVSpline, LinearFunction, MultiplierFunction, PiecewiseConstantFunction,
-    PiecewiseLinearFunction, PolynomialFunction, SimmSpline, Sine, StepFunction, read_function,
-    read_function_property,
-)
+from osimlite.model.functions import (FUNCTION_TAGS, Constant, GCVSpline, LinearFunction, MultiplierFunction, PiecewiseConstantFunction, PiecewiseLinearFunction, PolynomialFunction, SimmSpline, Sine, StepFunction, read_function, read_function_property)
 
-from .conftest import SHARED, oracle, requires_shared
-from .oracle_util import run_opensim
+from tests.conftest import SHARED, oracle, requires_shared
+from tests.oracle_util import run_opensim
 
 TINY, ROUNDOFF = 1e-7, 2e-13
 

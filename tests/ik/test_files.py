@@ -10,8 +10,10 @@ import pytest
 import osimlite
 from osimlite import demo
 from osimlite.formats.storage import read_mot
-from osimlite.ik import IKError, IKWarning, run_ik_setup, select_rows, solve_ik
-from osimlite.ik_cli import main as ik_main
+from osimlite.ik.problem import IKError, IKWarning, select_rows
+from osimlite.ik.tool import run_ik_setup
+from osimlite.ik.result import solve_ik
+from osimlite.ik.__main__ import main as ik_main
 from tests.conftest import SHARED, oracle, requires_shared
 from tests.oracle_util import run_opensim
 

@@ -21,10 +21,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from .cli import run_reporting
-    from .ik import run_ik_setup
+    from ..cli import run_reporting
+    from .tool import run_ik_setup
     return run_reporting(
         lambda: run_ik_setup(args.setup, output=args.output, results_dir=args.results_dir, model=args.model,
                              markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None,
                              progress=not args.quiet),
         quiet=args.quiet, summary=lambda r: r.summary())
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

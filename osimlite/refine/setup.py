@@ -6,10 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ReadError
-from .ik_setup import UNASSIGNED, find_tool, parse_ik_tool, read_ik_setup, resolve_input
-from .refine_objective import Penalty
-from .xmlsafe import child, children, text
+from ..errors import ReadError
+from ..ik.setup import UNASSIGNED, find_tool, parse_ik_tool, read_ik_setup, resolve_input
+from .objective import Penalty
+from ..xmlsafe import child, children, text
 
 TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 <!-- osimlite marker refinement setup: python -m osimlite.refine THIS_FILE

@@ -32,10 +32,10 @@ from typing import Sequence
 
 import numpy as np
 
-from .ik import IKProblem
-from .ik_solver import BatchSolver
-from .kinematics import GROUND, _cross3
-from .model import TRANSLATIONAL
+from ..ik.problem import IKProblem
+from ..ik.solver import BatchSolver
+from ..model.kinematics import GROUND, _cross3
+from ..model.model import TRANSLATIONAL
 
 
 @dataclass

@@ -13,10 +13,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .kinematics import GROUND as GROUND_BODY
+from ..model.kinematics import GROUND as GROUND_BODY
 
 if TYPE_CHECKING:  # the problem is built in osimlite.ik, which imports this module
-    from .ik import IKProblem
+    from .problem import IKProblem
 
 @dataclass
 class SolverOptions:

@@ -1,47 +1,27 @@
-"""Command line of ``python -m osimlite.refine`` (a drop-in for Price et al.'s MATLAB wrappers)."""
+"""What ``python -m osimlite.refine SETUP`` does: read the setup, refine, write the model,
+the report and the log; and the shipped demo."""
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .errors import OsimliteError, WriteError
-from .fileio import atomic_write
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="python -m osimlite.refine",
-        description="Refine where a model's markers sit on their bodies by minimising IK tracking error over "
-                    "dynamic trials (Price et al. 2019), from a <MarkerRefinementTool> setup file.")
-    p.add_argument("setup", nargs="?", help="refinement setup file (.xml); see --print-setup")
-    p.add_argument("--method", choices=("gradient", "pattern"), help="overrides <method>")
-    p.add_argument("--threshold", type=float, metavar="MM", help="pattern convergence threshold in mm")
-    p.add_argument("--output", help="refined model to write (overrides <output_model_file>)")
-    p.add_argument("--report", help="JSON report to write (overrides <report_file>)")
-    p.add_argument("--log", help="search log to write (overrides <log_file>)")
-    p.add_argument("--print-setup", nargs="?", const="-", metavar="FILE",
-                   help="write a commented template setup (to FILE, or stdout) and exit")
-    p.add_argument("--demo", action="store_true", help="run the shipped demo and report recovery of the "
-                                                       "displaced markers")
-    p.add_argument("--demo-dir", help="where the demo's outputs go (default: a temporary folder)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
-    return p
+from ..errors import OsimliteError, WriteError
+from ..fileio import atomic_write
 
 
 def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=None, log=None,
                      quiet: bool = True):
     """Run a refinement setup file; writes the refined model, the report (JSON and .txt) and
     the log; returns the :class:`RefineResult`."""
-    from .formats.osim import read_model
-    from .refine import Trial, refine_markers
-    from .refine_setup import read_refine_setup
-    from .ik import setup_tasks
+    from ..formats.osim import read_model
+    from .problem import Trial
+    from .markers import refine_markers
+    from .setup import read_refine_setup
+    from ..ik.tool import setup_tasks
     s = read_refine_setup(path)
     model_path = s.resolve(s.model_file, "model_file")
     if model_path is None:
@@ -92,7 +72,7 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
 
 def run_demo(out_dir=None, quiet=False) -> int:
     """Copy the shipped demo to ``out_dir`` (or a temporary folder), refine, print recovery."""
-    from . import demo
+    from .. import demo
     work = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="osimlite-demo-"))
     work.mkdir(parents=True, exist_ok=True)
     for f in demo.DEMO_DIR.iterdir():
@@ -122,25 +102,3 @@ def run_demo(out_dir=None, quiet=False) -> int:
     return 0 if worst_displaced <= 2.0 else 1
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    if args.print_setup is not None:
-        from .refine_setup import TEMPLATE
-        if args.print_setup == "-":
-            sys.stdout.write(TEMPLATE)
-        else:
-            with atomic_write(args.print_setup) as fh:
-                fh.write(TEMPLATE)
-        return 0
-    from .cli import run_reporting
-    if args.demo:  # exit 0 only when every displaced marker was recovered to 2 mm
-        box = {}
-        failed = run_reporting(lambda: box.setdefault("rc", run_demo(args.demo_dir, quiet=args.quiet)), quiet=True)
-        return failed or box.get("rc", 1)
-    if not args.setup:
-        build_parser().print_usage(sys.stderr)
-        print("error: give a setup file, --demo or --print-setup", file=sys.stderr)
-        return 2
-    return run_reporting(lambda: run_refine_setup(args.setup, args.method, args.threshold, args.output, args.report,
-                                                  args.log, quiet=args.quiet),
-                         quiet=args.quiet, summary=lambda r: r.summary())

@@ -19,9 +19,11 @@ import pytest
 
 import osimlite
 from osimlite.formats.storage import read_mot
-from osimlite.ik import BatchSolver, build_problem, run_ik_setup, setup_tasks
-from osimlite.ik_setup import read_ik_setup
-from osimlite.model import ROTATIONAL, TRANSLATIONAL
+from osimlite.ik.solver import BatchSolver
+from osimlite.ik.problem import build_problem
+from osimlite.ik.tool import run_ik_setup, setup_tasks
+from osimlite.ik.setup import read_ik_setup
+from osimlite.model.model import ROTATIONAL, TRANSLATIONAL
 from tests.conftest import SHARED, oracle
 from tests.oracle_util import run_opensim_ik
 

@@ -12,8 +12,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ReadError
-from .xmlsafe import child, children, read_xml, text
+from ..errors import ReadError
+from ..xmlsafe import child, children, read_xml, text
 
 OPENSIM_DEFAULT_TIME_RANGE = (-math.inf, 2.0)
 UNASSIGNED = ("", "Unassigned", "unassigned")

@@ -1,0 +1,158 @@
+"""The IK result with OpenSim's reported errors, and :func:`solve_ik`: one trial solved to
+its optimum (every frame at once, by :class:`osimlite.ik.solver.BatchSolver`)."""
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .solver import BatchSolver, SolverOptions
+from ..model.model import ROTATIONAL, Model
+from .problem import CoordinateTask, IKProblem, IKWarning, build_problem
+
+
+# ====================================================================== result
+@dataclass
+class IKResult:
+    """Coordinates and marker errors per frame, as OpenSim reports them (§6.11).
+
+    ``coordinates`` (T, n_coords) in radians / metres, CoordinateSet order;
+    ``marker_errors`` (T, m) unweighted distances (m) of the markers in use (0 where a
+    marker is missing); ``total_squared_error`` (m²), ``marker_error_rms`` (m; the
+    denominator counts every marker in use, as OpenSim's does) and ``marker_error_max`` (m).
+    """
+    times: np.ndarray
+    coordinates: np.ndarray
+    coordinate_names: list[str]
+    motion_types: np.ndarray
+    marker_names: list[str]
+    marker_errors: np.ndarray
+    marker_positions: np.ndarray
+    objective: np.ndarray
+    rows: np.ndarray
+    skipped_times: np.ndarray
+    seconds: float = 0.0
+    name: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def total_squared_error(self) -> np.ndarray:
+        return (self.marker_errors ** 2).sum(axis=1)
+
+    @property
+    def marker_error_rms(self) -> np.ndarray:
+        return np.sqrt(self.total_squared_error / max(1, len(self.marker_names)))
+
+    @property
+    def marker_error_max(self) -> np.ndarray:
+        return self.marker_errors.max(axis=1) if self.marker_errors.size else np.zeros(len(self.times))
+
+    @property
+    def worst_marker(self) -> list[str]:
+        return [self.marker_names[i] for i in self.marker_errors.argmax(axis=1)] if self.marker_errors.size else []
+
+    def coordinate(self, name: str) -> np.ndarray:
+        return self.coordinates[:, self.coordinate_names.index(name)]
+
+    def to_dataframe(self, in_degrees: bool = True):
+        """``time`` + coordinates; rotational ones in degrees if ``in_degrees`` (OpenSim's .mot)."""
+        import pandas as pd
+        vals = self.coordinates.copy()
+        if in_degrees:
+            rot = self.motion_types == ROTATIONAL
+            vals[:, rot] = np.rad2deg(vals[:, rot])
+        df = pd.DataFrame(vals, columns=self.coordinate_names)
+        df.insert(0, "time", self.times)
+        df.attrs["inDegrees"] = in_degrees
+        return df
+
+    def errors_dataframe(self):
+        import pandas as pd
+        return pd.DataFrame({"time": self.times, "total_squared_error": self.total_squared_error,
+                             "marker_error_RMS": self.marker_error_rms, "marker_error_max": self.marker_error_max})
+
+    def per_marker_dataframe(self):
+        import pandas as pd
+        df = pd.DataFrame(self.marker_errors, columns=self.marker_names)
+        df.insert(0, "time", self.times)
+        return df
+
+    def locations_dataframe(self):
+        import pandas as pd
+        cols = {"time": self.times}
+        for i, n in enumerate(self.marker_names):
+            for k, ax in enumerate(("tx", "ty", "tz")):
+                cols[f"{n}_{ax}"] = self.marker_positions[:, i, k]
+        return pd.DataFrame(cols)
+
+    def summary(self) -> str:
+        """One paragraph: frames, mean/max RMS, worst markers, time."""
+        if len(self.times) == 0:
+            return "IK solved no frame."
+        rms = self.marker_error_rms * 1000
+        mx = self.marker_error_max * 1000
+        mean_err = self.marker_errors.mean(axis=0) * 1000
+        worst = np.argsort(mean_err)[::-1][:3]
+        w = ", ".join(f"{self.marker_names[i]} {mean_err[i]:.1f} mm" for i in worst)
+        skipped = f" {len(self.skipped_times)} frame(s) skipped (no marker observed)." if len(self.skipped_times) else ""
+        return (f"IK{(' ' + self.name) if self.name else ''}: {len(self.times)} frames "
+                f"({self.times[0]:.5g}–{self.times[-1]:.5g} s) in {self.seconds:.3f} s; marker RMS mean "
+                f"{rms.mean():.2f} mm (max {rms.max():.2f} mm), max error {mx.max():.1f} mm; "
+                f"worst markers (mean error): {w}.{skipped}")
+
+
+def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "") -> IKResult:
+    ok = np.all(np.isfinite(Z), axis=1) if Z.shape[1] else solver._w.sum(axis=1) > 0
+    Zs = Z[ok]
+    Q, _ = problem.expand(Zs)
+    X = problem.model.kinematics.marker_positions(Q, problem.marker_index)
+    obs = problem.observed[ok]
+    err = np.sqrt(((X - obs) ** 2).sum(axis=2))
+    err = np.where(np.isfinite(err), err, 0.0)
+    frames = np.flatnonzero(ok)
+    obj = solver.objective(Zs, frames) if len(frames) else np.zeros(0)
+    return IKResult(times=problem.times[ok], coordinates=Q, coordinate_names=problem.model.coordinate_names,
+                    motion_types=problem.model.motion_types(), marker_names=list(problem.marker_names),
+                    marker_errors=err, marker_positions=X, objective=obj, rows=problem.rows[ok],
+                    skipped_times=problem.times[~ok], seconds=seconds, name=name, warnings=list(problem.warnings))
+
+
+def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None = None,
+             coordinate_tasks: Sequence[CoordinateTask] = (), time_range=None, accuracy: float | None = None,
+             coordinate_data=None, name: str = "", options: SolverOptions | None = None,
+             progress: bool = False) -> IKResult:
+    """Inverse kinematics over a marker trial, solved to the optimum.
+
+    ``markers``: TRCData or .trc path; ``marker_weights``: {marker: weight} of the applied
+    marker tasks (None: all markers, weight 1); ``coordinate_tasks``: :class:`CoordinateTask`
+    list; ``time_range``: (start, end) s, None = whole file; ``accuracy``: accepted for
+    compatibility with OpenSim setups — osimlite always converges to the optimum (its
+    tolerance is ``options.xtol``). Frames where no weighted marker is observed are skipped
+    with a warning. ``progress``: a tqdm bar on stderr for long trials (> 2000 frames) when
+    stderr is a terminal.
+    """
+    t0 = time.perf_counter()
+    problem = build_problem(model, markers, marker_weights, coordinate_tasks, time_range, coordinate_data)
+    solver = BatchSolver(problem, options)
+    bar = None
+    if progress and problem.n_frames > 2000 and sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(total=problem.n_frames, desc=f"IK {name}".strip(), unit="frame", file=sys.stderr)
+    try:
+        Z = solver.solve(progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    res = _result(problem, solver, Z, time.perf_counter() - t0, name)
+    if len(res.skipped_times):
+        msg = (f"{len(res.skipped_times)} frame(s) have no observed weighted marker and were skipped "
+               f"(OpenSim would abort the whole run): t = {', '.join(f'{t:.5g}' for t in res.skipped_times[:10])}")
+        warnings.warn(msg, IKWarning, stacklevel=2)
+        res.warnings.append(msg)
+    return res
+
+

@@ -1,0 +1,101 @@
+"""What ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files."""
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+from ..model.model import Model
+from .problem import CoordinateTask, IKError, IKWarning
+from .result import IKResult, solve_ik
+
+
+# ====================================================================== setup files
+def write_ik_outputs(result: IKResult, motion: Path | None, results_dir: Path | None, name: str,
+                     report_errors: bool = True, report_marker_locations: bool = False,
+                     protect: tuple = ()) -> list[Path]:
+    """Write OpenSim's IK files (motion, marker errors, marker locations) plus
+    ``<name>_ik_per_marker_errors.sto``; returns the paths written."""
+    from ..formats.storage import write_mot, write_sto
+    written = []
+    if motion is not None:
+        write_mot(motion, result.to_dataframe(in_degrees=True), in_degrees=True, protect=protect)
+        written.append(motion)
+    if results_dir is not None:
+        if report_errors:
+            p = results_dir / f"{name}_ik_marker_errors.sto"
+            write_sto(p, result.errors_dataframe(), "Model Marker Errors from IK", protect=protect)
+            p2 = results_dir / f"{name}_ik_per_marker_errors.sto"
+            write_sto(p2, result.per_marker_dataframe(), "Per-Marker Errors from IK (m)", protect=protect)
+            written += [p, p2]
+        if report_marker_locations:
+            p = results_dir / f"{name}_ik_model_marker_locations.sto"
+            write_sto(p, result.locations_dataframe(), "Model Marker Locations from IK", protect=protect)
+            written.append(p)
+    return written
+
+
+def setup_tasks(setup) -> tuple[dict[str, float], list[CoordinateTask]]:
+    """Marker weights and coordinate tasks of an :class:`IKSetup` (applied tasks only)."""
+    weights = setup.marker_weights()
+    ctasks = [CoordinateTask(t.name, t.weight, t.value_type, t.value) for t in setup.coordinate_tasks if t.apply]
+    return weights, ctasks
+
+
+def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, time_range=None,
+                 write: bool = True, progress: bool = False) -> IKResult:
+    """Do what ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files.
+
+    ``output`` overrides ``output_motion_file``, ``results_dir`` the ``results_directory``;
+    ``model`` (path or :class:`Model`) and ``markers`` (path) override the setup's files;
+    ``time_range`` overrides the setup's. Relative paths in the setup are resolved against
+    its folder, then the working directory. A setup without ``time_range`` is solved over
+    the whole file (OpenSim would stop at 2 s; a warning says so).
+    """
+    from ..formats.osim import read_model
+    from ..formats.storage import read_mot
+    from ..formats.trc import read_markers
+    from .setup import read_ik_setup
+    t0 = time.perf_counter()
+    setup = read_ik_setup(path)
+    if model is None:
+        if setup.model_file is None:
+            raise IKError(f"{path}: the setup names no model_file; pass --model")
+        model_path = setup.resolve_path(setup.model_file, "model_file")
+        model = read_model(model_path)
+    elif not isinstance(model, Model):
+        model_path = Path(model)
+        model = read_model(model_path)
+    else:
+        model_path = model.path
+    marker_path = Path(markers) if markers is not None else setup.resolve_path(setup.marker_file, "marker_file")
+    if marker_path is None:
+        raise IKError(f"{path}: the setup names no marker_file; pass --markers")
+    trc = read_markers(marker_path)
+    weights, ctasks = setup_tasks(setup)
+    coord_data = None
+    coord_path = None
+    if any(t.value_type == "from_file" for t in ctasks):
+        coord_path = setup.resolve_path(setup.coordinate_file, "coordinate_file")
+        coord_data = read_mot(coord_path) if coord_path is not None else None
+    tr = time_range if time_range is not None else setup.time_range
+    if tr is None:
+        warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
+                      f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",
+                      IKWarning, stacklevel=2)
+    result = solve_ik(model, trc, weights, ctasks, tr, setup.accuracy, coord_data, name=setup.name,
+                      progress=progress)
+    result.seconds = time.perf_counter() - t0
+    if write:
+        motion = Path(output) if output is not None else setup.output_path(setup.output_motion_file)
+        rdir = Path(results_dir) if results_dir is not None else setup.output_path(setup.results_directory)
+        if rdir is not None:
+            rdir.mkdir(parents=True, exist_ok=True)
+        if motion is not None:
+            motion.parent.mkdir(parents=True, exist_ok=True)
+        protect = tuple(p for p in (path, model_path, marker_path, coord_path) if p is not None)
+        write_ik_outputs(result, motion, rdir, setup.name, setup.report_errors, setup.report_marker_locations,
+                         protect=protect)
+    return result
+
+

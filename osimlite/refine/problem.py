@@ -1,0 +1,243 @@
+"""The refinement problem: trials, searched parameters (marker and joint-frame offsets),
+the result, and :class:`Refinement`, the bilevel objective over all trials."""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import ModelError, OsimliteError
+from ..ik.problem import IKWarning, build_problem
+from ..ik.tool import setup_tasks
+from ..ik.setup import read_ik_setup
+from ..model.model import Model
+from .objective import Penalty, TrialTerm
+
+AXES = "xyz"
+JOINT_PARAMS = ("tx", "ty", "tz", "rx", "ry", "rz")
+
+
+class RefineError(OsimliteError, ValueError):
+    """The refinement cannot be set up (unknown markers or locks, bad time range, ...)."""
+
+
+@dataclass
+class Trial:
+    """A trial for the refinement: marker data, weights and time range (from an IK setup)."""
+    name: str
+    markers: object                     # TRCData or path
+    marker_weights: dict
+    coordinate_tasks: list = field(default_factory=list)
+    time_range: tuple | None = None
+    setup: Path | None = None
+
+    @classmethod
+    def from_setup(cls, path, time_range=None) -> "Trial":
+        st = read_ik_setup(path)
+        w, ct = setup_tasks(st)
+        trc = st.resolve_path(st.marker_file, "marker_file")
+        if trc is None:
+            raise RefineError(f"{path}: the IK setup names no marker_file")
+        return cls(st.name or Path(path).stem, trc, w, ct, time_range or st.time_range, Path(path))
+
+
+@dataclass
+class Param:
+    """One search variable: a marker location component or a joint-frame parameter."""
+    kind: str            # "marker" or "joint"
+    name: str            # marker name or "<joint>/<parent|child>"
+    index: int           # axis 0..2 (marker), 0..5 (joint: tx ty tz rx ry rz)
+    step: float          # pattern step (m or rad)
+    label: str           # e.g. "R.ASIS x", "socket/child rz"
+    locked: bool = False
+
+
+@dataclass
+class TrialStats:
+    name: str
+    rms_mm: float
+    max_mm: float
+    per_marker_mm: dict
+
+
+@dataclass
+class RefineResult:
+    """What the refinement did. Lengths in metres unless a name says mm."""
+    model: Model
+    displacements: dict
+    objective_initial: float
+    objective_final: float
+    evaluations: int
+    seconds: float
+    method: str
+    history: list = field(default_factory=list)
+    log: list = field(default_factory=list)
+    passes: int = 0
+    joint_changes: dict = field(default_factory=dict)
+    before: list = field(default_factory=list)
+    after: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    components_initial: dict = field(default_factory=dict)
+    components_final: dict = field(default_factory=dict)
+
+    def report(self) -> dict:
+        """JSON-ready report: displacements in mm (body frames), objectives, stats per trial."""
+        def stats(lst):
+            return [{"trial": s.name, "rms_mm": s.rms_mm, "max_mm": s.max_mm, "per_marker_mm": s.per_marker_mm}
+                    for s in lst]
+        return {
+            "method": self.method,
+            "objective_initial": self.objective_initial,
+            "objective_final": self.objective_final,
+            "components_initial": self.components_initial,
+            "components_final": self.components_final,
+            "evaluations": self.evaluations,
+            "passes": self.passes,
+            "seconds": self.seconds,
+            "displacements_mm": {k: [round(float(v) * 1000, 6) for v in d] for k, d in self.displacements.items()},
+            "joint_changes": {k: [float(v) for v in d] for k, d in self.joint_changes.items()},
+            "objective_history": [float(h) for h in self.history],
+            "before": stats(self.before),
+            "after": stats(self.after),
+            "warnings": list(self.warnings),
+        }
+
+    def summary(self) -> str:
+        """A human summary: objective, biggest moves, before/after RMS per trial."""
+        lines = [f"refine ({self.method}): objective {self.objective_initial:.6g} -> {self.objective_final:.6g} "
+                 f"in {self.evaluations} evaluations, {self.seconds:.2f} s"]
+        moved = sorted(self.displacements.items(), key=lambda kv: -np.linalg.norm(kv[1]))
+        if moved:
+            top = ", ".join(f"{k} {np.linalg.norm(v) * 1000:.1f} mm" for k, v in moved[:5])
+            lines.append(f"largest marker moves: {top}")
+        for b, a in zip(self.before, self.after):
+            change = 100.0 * (a.rms_mm - b.rms_mm) / b.rms_mm if b.rms_mm else 0.0
+            lines.append(f"  {b.name}: RMS {b.rms_mm:.2f} -> {a.rms_mm:.2f} mm ({change:+.1f} %), "
+                         f"max {b.max_mm:.1f} -> {a.max_mm:.1f} mm")
+        return "\n".join(lines)
+
+
+# ====================================================================== parameters
+def joint_frame_path(model: Model, spec: str) -> tuple[str, str]:
+    joint, _, which = spec.partition("/")
+    which = which or "child"
+    j = model.joint(joint)
+    path = j.parent_frame if which == "parent" else j.child_frame
+    if path not in model.frames:
+        raise RefineError(f"joint {joint!r}: its {which} frame {path} is a body, not an offset frame; it cannot be "
+                          "placed")
+    return joint, which
+
+
+def build_params(model: Model, markers: Sequence[str], locked: Sequence[str] = (), joints: Sequence[str] = (),
+                 step: float = 0.001, angle_step: float = 0.005) -> list[Param]:
+    """Search variables in order: markers (x, y, z each), then joint frames (tx..rz).
+
+    ``locked`` entries are "<marker> <axis>" (axis x/y/z) or "<joint>/<parent|child> <tx..rz>";
+    unknown names raise :class:`RefineError` listing what exists."""
+    known = set(model.marker_names)
+    bad = [m for m in markers if m not in known]
+    if bad:
+        raise RefineError(f"markers not in model {model.name!r}: {', '.join(bad)}")
+    lockset = set()
+    for entry in locked:
+        parts = entry.rsplit(" ", 1)
+        if len(parts) != 2:
+            raise RefineError(f"locked entry {entry!r}: expected '<marker> <x|y|z>' or '<joint>/<side> <tx..rz>'")
+        name, ax = parts
+        if name in known:
+            if ax not in AXES:
+                raise RefineError(f"locked entry {entry!r}: axis must be x, y or z, got {ax!r}")
+        elif "/" in name or name in model.joint_names:
+            try:
+                joint_frame_path(model, name if "/" in name else name + "/child")
+            except ModelError as exc:
+                raise RefineError(f"locked entry {entry!r}: {exc}") from None
+            if ax not in JOINT_PARAMS:
+                raise RefineError(f"locked entry {entry!r}: joint parameter must be one of {', '.join(JOINT_PARAMS)}")
+            name = name if "/" in name else name + "/child"
+        else:
+            raise RefineError(f"locked entry {entry!r}: {name!r} is neither a marker nor a joint of the model")
+        lockset.add(f"{name} {ax}")
+    params = []
+    for mname in markers:
+        for a in range(3):
+            label = f"{mname} {AXES[a]}"
+            params.append(Param("marker", mname, a, step, label, label in lockset))
+    for spec in joints:
+        joint, which = joint_frame_path(model, spec)
+        key = f"{joint}/{which}"
+        for k, pn in enumerate(JOINT_PARAMS):
+            label = f"{key} {pn}"
+            params.append(Param("joint", key, k, step if k < 3 else angle_step, label, label in lockset))
+    return params
+
+
+def get_param(model: Model, p: Param) -> float:
+    if p.kind == "marker":
+        return float(model.marker(p.name).location[p.index])
+    joint, which = p.name.split("/")
+    f = model.frames[model.joint(joint).parent_frame if which == "parent" else model.joint(joint).child_frame]
+    return float((f.translation if p.index < 3 else f.orientation)[p.index % 3])
+
+
+def set_param(model: Model, p: Param, value: float) -> None:
+    if p.kind == "marker":
+        loc = model.marker(p.name).location.copy()
+        loc[p.index] = value
+        model.set_marker_location(p.name, loc)
+        return
+    joint, which = p.name.split("/")
+    f = model.frames[model.joint(joint).parent_frame if which == "parent" else model.joint(joint).child_frame]
+    t, o = f.translation.copy(), f.orientation.copy()
+    (t if p.index < 3 else o)[p.index % 3] = value
+    model.set_joint_frame(joint, which, t, o)
+
+
+# ====================================================================== the problem
+class Refinement:
+    """The bilevel objective over several trials, evaluated on a working copy of the model."""
+
+    def __init__(self, model: Model, trials: Sequence[Trial], params: list[Param], objective: str,
+                 penalties: Sequence[Penalty], trim=(3, 2)):
+        self.model = model
+        self.params = params
+        self.terms: list[TrialTerm] = []
+        for tr in trials:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", IKWarning)
+                pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range)
+            self.terms.append(TrialTerm(pr, objective, penalties, trim, name=tr.name))
+        self.evaluations = 0
+
+    def values(self) -> np.ndarray:
+        return np.array([get_param(self.model, p) for p in self.params])
+
+    def set_values(self, u: np.ndarray) -> None:
+        for p, v in zip(self.params, u):
+            if get_param(self.model, p) != v:
+                set_param(self.model, p, float(v))
+
+    def solve(self, cold=False) -> float:
+        """Full IK on every trial (warm unless cold); returns the objective."""
+        for t in self.terms:
+            t.solve(cold=cold)
+        self.evaluations += 1
+        return self.value()
+
+    def value(self) -> float:
+        return float(sum(t.evaluate().total for t in self.terms))
+
+    def components(self) -> dict:
+        vals = [t.evaluate() for t in self.terms]
+        return {"objective": float(sum(v.total for v in vals)), "marker_cost": float(sum(v.marker_cost for v in vals)),
+                "penalty_cost": float(sum(v.penalty_cost for v in vals)),
+                "avg_rms_mm": float(np.mean([v.avg_rms_mm for v in vals]))}
+
+    def residuals(self) -> np.ndarray:
+        return np.concatenate([t.evaluate().residuals for t in self.terms])
+
+
