@@ -5,6 +5,8 @@ Units are SI throughout: metres, radians, seconds. Positions are expressed in gr
 unless a name says otherwise.
 """
 from .errors import ModelError, OsimliteError, ReadError, WriteError
+from .formats.c3d import read_c3d
+from .formats.markers import read_markers
 from .formats.osim import read_model, write_model
 from .formats.storage import read_mot, read_sto, write_mot, write_sto
 from .formats.trc import TRCData, read_trc, write_trc
@@ -17,6 +19,6 @@ __all__ = [
     "Body", "Coordinate", "CoordinateCoupler", "CoordinateTask", "IKError", "IKResult", "IKSetup", "IKWarning",
     "Joint", "Marker", "Model", "ModelError", "OffsetFrame", "OsimliteError", "Penalty", "ReadError",
     "RefineError", "RefineResult", "TRCData", "Trial", "WriteError", "evaluate_trials", "read_ik_setup",
-    "read_model", "read_mot", "read_sto", "read_trc", "refine_markers", "run_ik_setup", "solve_ik",
+    "read_c3d", "read_markers", "read_model", "read_mot", "read_sto", "read_trc", "refine_markers", "run_ik_setup", "solve_ik",
     "write_model", "write_mot", "write_sto", "write_trc",
 ]

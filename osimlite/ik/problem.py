@@ -137,7 +137,8 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
     rule). ``time_range``: (start, end) in s; None solves the whole file. ``coordinate_data``:
     a DataFrame as returned by :func:`read_mot` for ``from_file`` tasks.
     """
-    from ..formats.trc import TRCData, read_markers
+    from ..formats.markers import read_markers
+    from ..formats.trc import TRCData
     trc = markers if isinstance(markers, TRCData) else read_markers(markers)
     notes: list[str] = []
     model_names = set(model.marker_names)

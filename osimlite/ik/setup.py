@@ -59,6 +59,7 @@ class IKSetup:
     constraint_weight: float = math.inf
     report_errors: bool = True
     report_marker_locations: bool = False
+    marker_rotation: str | None = None   # osimlite extension <marker_rotation>x:-90</marker_rotation>
     marker_tasks: list[IKMarkerTask] = field(default_factory=list)
     coordinate_tasks: list[IKCoordinateTask] = field(default_factory=list)
     lines: dict[str, int] = field(default_factory=dict)
@@ -197,6 +198,8 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
         tag = el.tag
         if tag in ("model_file", "marker_file", "coordinate_file", "output_motion_file"):
             setattr(setup, tag, None if val in UNASSIGNED else val)
+        elif tag == "marker_rotation":   # osimlite: lab-to-OpenSim rotation of the marker data
+            setup.marker_rotation = val or None
         elif tag == "results_directory":
             setup.results_directory = val or "./"
         elif tag == "time_range":

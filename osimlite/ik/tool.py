@@ -54,7 +54,7 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
     """
     from ..formats.osim import read_model
     from ..formats.storage import read_mot
-    from ..formats.trc import read_markers
+    from ..formats.markers import read_markers
     from .setup import read_ik_setup
     t0 = time.perf_counter()
     setup = read_ik_setup(path)
@@ -71,7 +71,7 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
     marker_path = Path(markers) if markers is not None else setup.resolve_path(setup.marker_file, "marker_file")
     if marker_path is None:
         raise IKError(f"{path}: the setup names no marker_file; pass --markers")
-    trc = read_markers(marker_path)
+    trc = read_markers(marker_path, rotate=setup.marker_rotation)
     weights, ctasks = setup_tasks(setup)
     coord_data = None
     coord_path = None

@@ -106,7 +106,8 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         if pen.coordinate not in work.coordinate_names:
             raise RefineError(f"penalty names coordinate {pen.coordinate!r}, which is not in the model")
     for tr in trial_list:
-        from ..formats.trc import TRCData, read_markers
+        from ..formats.markers import read_markers
+        from ..formats.trc import TRCData
         data = tr.markers if isinstance(tr.markers, TRCData) else read_markers(tr.markers)
         tr.markers = data
         if tr.time_range is not None:

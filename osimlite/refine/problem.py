@@ -41,6 +41,9 @@ class Trial:
         trc = st.resolve_path(st.marker_file, "marker_file")
         if trc is None:
             raise RefineError(f"{path}: the IK setup names no marker_file")
+        if st.marker_rotation:   # the setup's lab-to-model rotation (osimlite <marker_rotation>)
+            from ..formats.markers import read_markers
+            trc = read_markers(trc, rotate=st.marker_rotation)
         return cls(st.name or Path(path).stem, trc, w, ct, time_range or st.time_range, Path(path))
 
 

@@ -37,6 +37,9 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
         st = spec.setup
         w, ct = setup_tasks(st)
         mf = st.resolve_path(spec.marker_file or st.marker_file, "marker_file")
+        if st.marker_rotation:   # the IK setup's lab-to-model rotation (osimlite <marker_rotation>)
+            from ..formats.markers import read_markers
+            mf = read_markers(mf, rotate=st.marker_rotation)
         return Trial(spec.name, mf, w, ct, spec.time_range or st.time_range, st.path)
 
     trials = [trial(t) for t in s.trials]
