@@ -124,13 +124,16 @@ def _readable_mode() -> int:
 
 
 def build_report(manifest, output_html=None, jobs: int | None = None, cache_dir=None, use_cache: bool = True,
-                 progress: bool = False) -> Report:
+                 progress: bool = False, scheduler=None) -> Report:
     """Run IK for every model × trial of ``manifest`` (path or :class:`Manifest`), build the
     tables and figures, and write the HTML page (plus ``<stem>_files/``) if ``output_html``.
 
     ``jobs``: worker processes (None: every available core); ``cache_dir``: where IK results
     are cached (None: next to the output; no cache if there is no output and no cache_dir);
-    ``use_cache=False`` recomputes everything and stores nothing.
+    ``use_cache=False`` recomputes everything and stores nothing. ``scheduler``: a Dask
+    distributed scheduler (address such as ``"tcp://head:8786"``, a scheduler-file path, a
+    cluster or a ``Client``) to run the IK on, one task per run; the tables are the same as
+    the local run's (see ``docs/report.md``). Needs the ``dask`` extra.
     """
     from .html import PageInfo, render_html
     t0 = time.perf_counter()
@@ -142,7 +145,7 @@ def build_report(manifest, output_html=None, jobs: int | None = None, cache_dir=
         cache = Path(cache_dir)
     else:
         cache = default_cache_dir(out) if out is not None else None
-    runs = run_all(run_specs(man), cache, jobs, progress)
+    runs = run_all(run_specs(man), cache, jobs, progress, scheduler=scheduler)
     tables = build_tables(runs, man)
     figures = build_figures(runs, tables, man)
     rep = Report(man, runs, tables, figures, out)

@@ -1,4 +1,4 @@
-"""Command line of ``python -m osimlite.report MANIFEST [-o report.html] [--jobs N] [--cache DIR] [-q]``."""
+"""Command line of ``python -m osimlite.report MANIFEST [-o report.html] [--jobs N] [--cache DIR] [--scheduler ADDRESS] [-q]``."""
 from __future__ import annotations
 
 import argparse
@@ -20,6 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="report.html", help="HTML page to write (default: report.html)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: every available core)")
     p.add_argument("--cache", metavar="DIR", help="IK result cache (default: .osimlite-report-cache/ next to the output)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the IK on a Dask distributed cluster: scheduler address (tcp://host:8786) or "
+                        "scheduler file (.json); needs pip install 'osimlite[dask]' (see docs/report.md)")
     p.add_argument("--no-cache", action="store_true", help="recompute every run and store nothing")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     return p
@@ -33,7 +36,8 @@ def main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             rep = build_report(args.manifest, args.output, jobs=args.jobs, cache_dir=args.cache,
-                               use_cache=not args.no_cache, progress=not args.quiet)
+                               use_cache=not args.no_cache, progress=not args.quiet,
+                               scheduler=args.scheduler)
     except (OsimliteError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -5,6 +5,10 @@ write=False)`` — exactly what ``python -m osimlite.ik SETUP --model MODEL`` so
 run's cache key is the SHA-256 of the model, setup, marker and coordinate file bytes plus
 the osimlite code version (``__version__`` and a hash of the IK sources), so
 a rerun computes only the runs whose inputs changed. Cache entries are ``<key>.npz``.
+
+Runs go to local processes, or with ``scheduler=`` to a Dask distributed cluster, one task
+per run (:func:`osimlite.parallel.imap_unordered`); results come back through the scheduler
+and are cached here, by the process that builds the report.
 """
 from __future__ import annotations
 
@@ -14,20 +18,20 @@ import os
 import tempfile
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
+from ..parallel import default_jobs, imap_unordered
 from .manifest import Manifest
 
 CACHE_FORMAT = 1
 # the package sources that decide an IK result (model and file readers, kinematics, solver)
 IK_SOURCES = ("ik/problem.py", "ik/result.py", "ik/solver.py", "ik/setup.py", "ik/tool.py", "model/model.py",
               "model/kinematics.py", "model/functions.py", "xmlsafe.py", "formats/osim.py", "formats/trc.py",
-              "formats/storage.py")
+              "formats/storage.py", "formats/markers.py", "formats/c3d.py")
 
 
 @dataclass(frozen=True)
@@ -169,7 +173,7 @@ def run_key(spec: RunSpec, inputs: _Inputs) -> str:
 # ---------------------------------------------------------------------- compute (worker side)
 def compute_run(spec: RunSpec, trc_path: Path) -> dict:
     """Solve one run (in a worker process); returns plain arrays or ``{'error': ...}``."""
-    from ..formats.trc import read_trc
+    from ..formats.markers import read_markers
     from ..ik.tool import run_ik_setup
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -177,7 +181,7 @@ def compute_run(spec: RunSpec, trc_path: Path) -> dict:
             t0 = time.perf_counter()
             res = run_ik_setup(spec.setup, model=str(spec.model_path), markers=spec.markers, write=False)
             seconds = time.perf_counter() - t0
-            trc = read_trc(trc_path)
+            trc = read_markers(trc_path)
         idx = {n: i for i, n in enumerate(trc.marker_names)}
         if all(n in idx for n in res.marker_names):
             obs = trc.positions[res.rows][:, [idx[n] for n in res.marker_names]]
@@ -187,7 +191,8 @@ def compute_run(spec: RunSpec, trc_path: Path) -> dict:
         msgs = list(dict.fromkeys([*res.warnings, *(str(w.message) for w in caught)]))
         return dict(times=res.times, coordinates=res.coordinates, coordinate_names=list(res.coordinate_names),
                     motion_types=np.asarray(res.motion_types, dtype=int), marker_names=list(res.marker_names),
-                    marker_errors=res.marker_errors, observed=observed, seconds=seconds, warnings=msgs)
+                    marker_errors=res.marker_errors, observed=observed, seconds=seconds, warnings=msgs,
+                    code=code_version())
     except Exception as exc:  # reported per run; the report goes on
         return {"error": f"{type(exc).__name__}: {exc}"}
 
@@ -253,17 +258,16 @@ def cache_store(cache_dir: Path | None, key: str, d: dict) -> None:
 
 
 # ---------------------------------------------------------------------- driver
-def default_jobs() -> int:
-    """Cores available to this process."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:
-        return max(1, os.cpu_count() or 1)
-
-
 def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | None = None,
-            progress: bool = True) -> RunSet:
-    """Solve every spec not in the cache (parallel over ``jobs`` processes) and collect all results."""
+            progress: bool = True, scheduler=None) -> RunSet:
+    """Solve every spec not in the cache and collect all results.
+
+    ``scheduler`` None: ``jobs`` local processes (None: every core). Otherwise a Dask
+    scheduler address, cluster or client (see :func:`osimlite.parallel.scheduler_client`):
+    one task per run on the cluster, the results returned through the scheduler and cached
+    here; the progress bar follows the scheduler's completions. A worker running another
+    osimlite version (code hash) is reported as a failed run, never mixed into the tables.
+    """
     from tqdm.auto import tqdm
     t0 = time.perf_counter()
     jobs = default_jobs() if not jobs or jobs < 1 else int(jobs)
@@ -286,11 +290,19 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
             todo.append((spec, key, inputs))
     todo.sort(key=lambda x: -x[2].duration)      # longest first balances the pool
     bar = None
+    here = code_version()
 
-    def new_bar():
-        return tqdm(total=len(todo), desc="IK runs", unit="run", disable=not progress or not todo, leave=False)
+    def start(link) -> None:
+        nonlocal bar       # after the workers exist (tqdm may start a monitor thread)
+        desc = "IK runs" if scheduler is None else "IK runs (Dask)"
+        bar = tqdm(total=len(todo), desc=desc, unit="run", disable=not progress or not todo, leave=False)
+        if link and progress and todo:
+            bar.write(f"Dask dashboard: {link}")
 
     def done(spec: RunSpec, key: str, d: dict) -> None:
+        if "error" not in d and d.get("code", here) != here:
+            d = {"error": f"the worker runs osimlite {d.get('code')}, this process {here}; install the same "
+                          "version on every worker"}
         results[spec.id] = _to_result(spec, key, d, False)
         (failed if "error" in d else computed).append(spec.id)
         cache_store(cache_dir, key, d)
@@ -299,23 +311,16 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
             bar.update(1)
 
     try:
-        if jobs == 1 or len(todo) <= 1:
-            bar = new_bar()
-            for spec, key, inputs in todo:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    done(spec, key, compute_run(spec, inputs.trc))
-        else:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), initializer=_worker_init) as pool:
-                futs = {pool.submit(compute_run, spec, inputs.trc): (spec, key) for spec, key, inputs in todo}
-                bar = new_bar()        # after the workers are forked (tqdm may start a monitor thread)
-                for fut in as_completed(futs):
-                    spec, key = futs[fut]
-                    try:
-                        d = fut.result()
-                    except Exception as exc:  # a worker died
-                        d = {"error": f"{type(exc).__name__}: {exc}"}
-                    done(spec, key, d)
+        items = [(spec, inputs.trc) for spec, _, inputs in todo]
+        names = [f"ik-{spec.subject}-{spec.trial}-{spec.model}" for spec, _, _ in todo]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")     # in-process runs: compute_run records its own
+            for i, d, exc in imap_unordered(compute_run, items, scheduler=scheduler, jobs=jobs,
+                                            initializer=_worker_init, names=names, on_start=start):
+                spec, key, _ = todo[i]
+                if exc is not None:       # a worker died (compute_run itself never raises)
+                    d = {"error": f"{type(exc).__name__}: {exc}"}
+                done(spec, key, d)
     finally:
         if bar is not None:
             bar.close()

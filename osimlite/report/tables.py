@@ -40,11 +40,12 @@ class Tables:
     angles: pd.DataFrame          # per level × coordinate × model: |q − q_baseline| (deg)
     sweep: pd.DataFrame           # per subject × threshold: error on the sweep condition and time
     failures: pd.DataFrame = field(default_factory=pd.DataFrame)
+    runs: pd.DataFrame = field(default_factory=pd.DataFrame)   # provenance: seconds, cache (differs run to run)
 
     def as_dict(self) -> dict[str, pd.DataFrame]:
         return {"trials": self.trials, "conditions": self.conditions, "refinement": self.refinement,
                 "markers": self.markers, "marker_classes": self.marker_classes, "angles": self.angles,
-                "sweep": self.sweep, "failures": self.failures}
+                "sweep": self.sweep, "failures": self.failures, "runs": self.runs}
 
 
 # ---------------------------------------------------------------------- definitions
@@ -74,7 +75,9 @@ def classify_marker(name: str, tracking: tuple[str, ...]) -> str:
 
 # ---------------------------------------------------------------------- trials
 def trial_table(runs: RunSet) -> pd.DataFrame:
-    """Per subject × trial × model: frames, mean RMS, peak max, mean max error (mm), IK seconds."""
+    """Per subject × trial × model: frames, mean RMS, peak max, mean max error (mm). Only
+    results: how a run went (wall time, cache) is in :func:`run_table`, so that the same
+    inputs give the same bytes wherever the runs were solved."""
     rows = []
     for r in runs.results.values():
         if not r.ok or len(r.times) == 0:
@@ -83,11 +86,17 @@ def trial_table(runs: RunSet) -> pd.DataFrame:
         s = r.spec
         rows.append(dict(subject=s.subject, trial=s.trial, condition=s.condition, model=s.model,
                          frames=len(r.times), mean_rms_mm=float(rms.mean()) * 1000.0,
-                         max_error_mm=float(mx.max()) * 1000.0, mean_max_error_mm=float(mx.mean()) * 1000.0,
-                         ik_seconds=r.seconds, cached=r.cached))
+                         max_error_mm=float(mx.max()) * 1000.0, mean_max_error_mm=float(mx.mean()) * 1000.0))
     cols = ["subject", "trial", "condition", "model", "frames", "mean_rms_mm", "max_error_mm",
-            "mean_max_error_mm", "ik_seconds", "cached"]
+            "mean_max_error_mm"]
     return pd.DataFrame(rows, columns=cols)
+
+
+def run_table(runs: RunSet) -> pd.DataFrame:
+    """Per run, how it went: IK wall time (s, when it was solved), whether it came from the cache."""
+    rows = [dict(subject=r.spec.subject, trial=r.spec.trial, model=r.spec.model, ok=r.ok, ik_seconds=r.seconds,
+                 cached=r.cached) for r in runs.results.values()]
+    return pd.DataFrame(rows, columns=["subject", "trial", "model", "ok", "ik_seconds", "cached"])
 
 
 def failure_table(runs: RunSet) -> pd.DataFrame:
@@ -357,4 +366,4 @@ def build_tables(runs: RunSet, manifest: Manifest) -> Tables:
     return Tables(trials=trials, conditions=conditions, refinement=refinement_table(compared, manifest),
                   markers=markers, marker_classes=marker_class_table(markers, manifest.baseline),
                   angles=angle_table(runs, manifest), sweep=sweep_table(trials, manifest),
-                  failures=failure_table(runs))
+                  failures=failure_table(runs), runs=run_table(runs))
