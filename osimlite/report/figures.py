@@ -1,5 +1,7 @@
 """The report's figures (matplotlib, Agg canvas, PNG): errors in **mm**, angles in **degrees**.
 
+* Fig. 1 — per trial, the RMS change (%) of each model against the baseline, fitted trials
+  and validation trials in different colours, trials made worse flagged (red outline, ▲).
 * Fig. 2 — RMS and maximum marker error by condition and model (bars: mean ± SD across
   trials; symbols: each subject's mean).
 * Fig. 3 — error on the sweep condition and refinement time against the convergence
@@ -22,6 +24,10 @@ from .manifest import Manifest
 from .runs import RunSet
 from .tables import ALL, STUDY, Tables, coordinate_values, joint_angle_names, normalise_cycle
 
+#: Fig. 1 colours (and the page's): fitted trials, validation trials, role unknown; worse.
+ROLE_COLOURS = {"fitted": "#6a3d9a", "validation": "#2a9d8f", "unknown": "#8c8c8c"}
+WORSE_COLOUR = "#c0162b"
+MAX_PANELS = 12
 SUBJECT_MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h", "p")
 DPI = 110
 
@@ -79,6 +85,61 @@ def render_png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     return buf.getvalue()
+
+
+# ---------------------------------------------------------------------- Fig. 1
+def fig_trials(tables: Tables, manifest: Manifest):
+    """Fig. 1: per subject × model, each trial's RMS change (%) against the baseline; bars
+    coloured by role (fitted / validation), worse trials outlined in red and marked ▲.
+    None when there is no model to compare."""
+    Figure = _require_mpl()
+    from matplotlib.patches import Patch
+    t = tables.trials
+    t = t[(t["model"] != manifest.baseline) & t["model"].isin(manifest.models) & t["rms_change_pct"].notna()]
+    panels = [(s.id, m) for s in manifest.subjects for m in manifest.models
+              if ((t["subject"] == s.id) & (t["model"] == m)).any()]
+    if not panels:
+        return None
+    shown = panels[:MAX_PANELS]
+    ncol = 2 if len(shown) > 1 else 1
+    nrow = math.ceil(len(shown) / ncol)
+    fig = Figure(figsize=(12, 3.1 * nrow + 0.6), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(nrow, ncol, squeeze=False)).ravel()
+    order = {c: i for i, c in enumerate(manifest.conditions)}
+    rank = {"fitted": 0, "validation": 1, "unknown": 2}
+    for ax, (sid, m) in zip(axes, shown):
+        d = t[(t["subject"] == sid) & (t["model"] == m)].copy()
+        keys = [(rank.get(r, 3), order.get(c, 99), n) for r, c, n in zip(d["role"], d["condition"], d["trial"])]
+        d = d.iloc[sorted(range(len(d)), key=keys.__getitem__)]
+        x = np.arange(len(d))
+        y = d["rms_change_pct"].to_numpy(float)
+        worse = d["worse"].to_numpy(bool)
+        cols = [ROLE_COLOURS.get(r, ROLE_COLOURS["unknown"]) for r in d["role"]]
+        ax.bar(x, y, 0.75, color=cols, edgecolor=[WORSE_COLOUR if w else c for w, c in zip(worse, cols)],
+               linewidth=[2.2 if w else 0.5 for w in worse])
+        if worse.any():
+            top = np.nanmax(np.abs(y)) if np.isfinite(y).any() else 1.0
+            ax.scatter(x[worse], y[worse] + 0.04 * top, marker="^", s=40, color=WORSE_COLOUR, zorder=3)
+        ax.axhline(0, color="0.3", lw=0.8)
+        labels = [n[len(sid) + 1:] if n.startswith(sid + "_") else n for n in d["trial"]]
+        ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
+        ax.set_ylabel("RMS change vs baseline (%)")
+        ax.set_xlabel("Trial")
+        n_w = int(worse.sum())
+        ax.set_title(f"{sid}: {m} vs {manifest.baseline}" + (f" — {n_w} trial{'s' if n_w != 1 else ''} worse"
+                                                             if n_w else ""), fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    for ax in axes[len(shown):]:
+        ax.set_visible(False)
+    handles = [Patch(color=ROLE_COLOURS["fitted"], label="fitted trial"),
+               Patch(color=ROLE_COLOURS["validation"], label="validation trial"),
+               Patch(facecolor="white", edgecolor=WORSE_COLOUR, linewidth=2, label="worse than baseline")]
+    if (t["role"] == "unknown").any():
+        handles.insert(2, Patch(color=ROLE_COLOURS["unknown"], label="not validated"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), frameon=False)
+    more = f" (first {MAX_PANELS} of {len(panels)} panels)" if len(panels) > MAX_PANELS else ""
+    fig.suptitle("Fig. 1 — Per-trial RMS change against the baseline: fitted vs validation trials" + more)
+    return fig
 
 
 # ---------------------------------------------------------------------- Fig. 2
@@ -234,8 +295,15 @@ def _out(name: str, fig, caption: str) -> FigureOut:
 
 
 def build_figures(runs: RunSet, tables: Tables, manifest: Manifest) -> list[FigureOut]:
-    """Render Fig. 2, Fig. 3 (if a sweep) and one Fig. 4 per subject."""
-    out = [_out("fig2_errors", fig_errors(tables, manifest),
+    """Render Fig. 1 (if a model is compared), Fig. 2, Fig. 3 (if a sweep) and one Fig. 4 per subject."""
+    out = []
+    f1 = fig_trials(tables, manifest)
+    if f1 is not None:
+        out.append(_out("fig1_trials", f1, "Each bar: 100·(RMS_model − RMS_baseline)/RMS_baseline on one trial "
+                                           "(mean over its IK frames). Purple: a trial the model was fitted on; teal: "
+                                           "a validation trial; red outline and ▲: the model is worse than the "
+                                           "baseline on that trial."))
+    out += [_out("fig2_errors", fig_errors(tables, manifest),
                 "Bars: mean ± SD across trials (study level pools every subject's trials); "
                 "symbols: each subject's mean. Max error = each trial's peak per-frame maximum.")]
     f3 = fig_sweep(tables, manifest)

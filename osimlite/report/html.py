@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from .figures import FigureOut
+from .figures import ROLE_COLOURS, WORSE_COLOUR, FigureOut
 from .manifest import Manifest
 from .runs import RunSet
 from .tables import ALL, STUDY, Tables
@@ -27,7 +27,15 @@ td:first-child,th:first-child{text-align:left}
 .meta{color:#555;font-size:.9em}.neg{color:#1a7f37}.pos{color:#b42318}
 figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:.85em;color:#444}
 code{background:#f5f5f5;padding:0 3px}.warn{color:#8a5a00}
-"""
+.scroll{max-width:100%;overflow-x:auto}
+.chip{display:inline-block;padding:0 .45em;border-radius:.6em;font-size:.8em;color:#fff;white-space:nowrap}
+.chip.fitted{background:FITTED}.chip.validation{background:VALIDATION}.chip.unknown{background:UNKNOWN}
+td.fitted{background:#efe8f6}td.validation{background:#e3f4f1}
+.worse{color:WORSE;font-weight:600;white-space:nowrap}.ok{color:#1a7f37}
+table.summary td,table.summary th{padding:3px 8px}
+nav.toc{font-size:.9em}nav.toc span{margin-right:1em}
+""".replace("FITTED", ROLE_COLOURS["fitted"]).replace("VALIDATION", ROLE_COLOURS["validation"]).replace(
+    "UNKNOWN", ROLE_COLOURS["unknown"]).replace("WORSE", WORSE_COLOUR)
 
 
 @dataclass
@@ -57,7 +65,8 @@ def _fmt_table(df: pd.DataFrame, index: bool = False) -> str:
                 formatters[c] = lambda v: "" if pd.isna(v) else f"{v:.2f}"
             else:
                 formatters[c] = lambda v: "" if pd.isna(v) else f"{v:.2f}"
-    return df.to_html(index=index, escape=True, border=0, formatters=formatters, na_rep="")
+    return ('<div class="scroll">' + df.to_html(index=index, escape=True, border=0, formatters=formatters, na_rep="")
+            + "</div>")
 
 
 def _img(fig: FigureOut) -> str:
@@ -135,27 +144,123 @@ def _conditions_wide(cond: pd.DataFrame, models: list[str], baseline: str) -> pd
     return pd.DataFrame(rows)
 
 
+def _mm(v) -> str:
+    return "–" if v is None or pd.isna(v) else f"{v:.2f}"
+
+
+def _before_after(r, role: str) -> str:
+    n = int(r[f"{role}_n"])
+    if n == 0:
+        return "<td>–</td>"
+    ch = r[f"{role}_rms_change_pct"]
+    cls = "neg" if ch < 0 else "pos"
+    return (f"<td class='{role}'>{_mm(r[f'{role}_rms_before_mm'])} → {_mm(r[f'{role}_rms_after_mm'])} mm "
+            f"<span class='{cls}'>({ch:+.1f} %)</span> <span class='meta'>n={n}</span></td>")
+
+
+def _summary(tables: Tables, manifest: Manifest) -> str:
+    """Per subject × model: RMS before → after on fitted and validation trials, trials worse."""
+    e = html.escape
+    v = tables.validation
+    if v is None or v.empty:
+        return (f"<p>Only the baseline model <b>{e(manifest.baseline)}</b> was run: nothing to compare.</p>")
+    rows = ["<div class='scroll'><table class='summary'><thead><tr><th>subject</th><th>model</th><th>fitted on</th>"
+            f"<th><span class='chip fitted'>fitted</span> trials: RMS {e(manifest.baseline)} → model</th>"
+            f"<th><span class='chip validation'>validation</span> trials: RMS {e(manifest.baseline)} → model</th>"
+            "<th>trials worse than the baseline</th></tr></thead><tbody>"]
+    for _, r in v.iterrows():
+        if int(r["worse"]):
+            worse = (f"<span class='worse'>▲ {int(r['worse'])} worse</span> "
+                     f"<span class='meta'>{e(str(r['worse_trials']))}</span>")
+        else:
+            worse = "<span class='ok'>none</span>"
+        fitted = e(str(r["fitted_on"])) if r["fitted_on"] else "<em>unknown</em>"
+        val = _before_after(r, "validation") if r["validated"] else "<td><em>not validated</em></td>"
+        rows.append(f"<tr><td>{e(str(r['subject']))}</td><td>{e(str(r['model']))}</td><td>{fitted}</td>"
+                    f"{_before_after(r, 'fitted')}{val}<td>{worse}</td></tr>")
+    rows.append("</tbody></table></div>")
+    n_worse = int(v["worse"].sum())
+    note = (f"<p class='worse'>▲ {n_worse} trial{'s' if n_worse != 1 else ''} got worse than with the baseline model "
+            "(flagged in Fig. 1 and in the per-trial table).</p>" if n_worse else
+            "<p class='ok'>No trial got worse than with the baseline model.</p>")
+    unval = v[~v["validated"]]
+    if len(unval):
+        note += ("<p class='meta'>Not validated: " + e(", ".join(f"{a} {b}" for a, b in zip(unval["subject"], unval["model"])))
+                 + " — the manifest names no trial the model was not fitted on (<code>fitted_on</code> / "
+                 "<code>refinement_trial</code>, docs/report.md).</p>")
+    return "".join(rows) + note
+
+
+def _trials_roles(trials: pd.DataFrame, models: list[str], baseline: str) -> str:
+    """The per-trial table: RMS and max per model, each non-baseline model's role (fitted /
+    validation) as the cell colour, its change vs the baseline, and the worse flag."""
+    e = html.escape
+    if trials.empty:
+        return "<p><em>(empty)</em></p>"
+    ms = [m for m in models if (trials["model"] == m).any()]
+    idx = trials.set_index(["subject", "trial", "model"])
+    head = "".join(f"<th>{e(m)} RMS (mm)</th><th>{e(m)} max (mm)</th>" +
+                   ("" if m == baseline else f"<th>{e(m)} RMS Δ (%)</th>") for m in ms)
+    out = [f"<div class='scroll'><table class='trials'><thead><tr><th>subject</th><th>trial</th><th>condition</th>"
+           f"{head}</tr></thead><tbody>"]
+    keys = list(dict.fromkeys(zip(trials["subject"], trials["trial"], trials["condition"])))
+    for sid, tr, cond in keys:
+        cells = [f"<td>{e(sid)}</td><td>{e(tr)}</td><td>{e(cond)}</td>"]
+        for m in ms:
+            if (sid, tr, m) not in idx.index:
+                cells.append("<td></td><td></td>" + ("" if m == baseline else "<td></td>"))
+                continue
+            r = idx.loc[(sid, tr, m)]
+            role = str(r["role"])
+            cls = f" class='{role}'" if role in ("fitted", "validation") else ""
+            cells.append(f"<td{cls}>{_mm(r['mean_rms_mm'])}</td><td{cls}>{_mm(r['max_error_mm'])}</td>")
+            if m != baseline:
+                ch = r["rms_change_pct"]
+                flag = " <span class='worse'>▲ worse</span>" if bool(r["worse"]) else ""
+                chip = f"<span class='chip {role}'>{e(role if role != 'unknown' else 'not validated')}</span> "
+                cells.append(f"<td{cls}>{chip}{'' if pd.isna(ch) else f'{ch:+.1f}'}{flag}</td>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out.append("</tbody></table></div>")
+    return "".join(out)
+
+
 def _level_name(level: str) -> str:
     return "Study (all subjects' trials pooled)" if level == STUDY else f"Subject {level}"
 
 
 def render_html(manifest: Manifest, runs: RunSet, tables: Tables, figures: list[FigureOut], info: PageInfo) -> str:
-    """The whole report page as a string."""
+    """The whole report page as a string: summary, then figures, then tables."""
     e = html.escape
     figs = {f.name: f for f in figures}
     now = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(manifest.title)}</title>"
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+             f"<meta name='viewport' content='width=device-width, initial-scale=1'><title>{e(manifest.title)}</title>"
              f"<style>{CSS}</style></head><body>",
              f"<h1>{e(manifest.title)}</h1>",
              f"<p class='meta'>osimlite {e(info.version)} · manifest <code>{e(info.manifest_name)}</code> · {now} · "
              f"{len(runs.results)} IK runs ({len(runs.computed)} computed, {len(runs.cached)} from cache, "
              f"{len(runs.failed)} failed) on {runs.jobs} process(es) · {info.seconds:.1f} s · baseline model "
              f"<b>{e(manifest.baseline)}</b> · subjects {e(', '.join(s.id for s in manifest.subjects))}</p>",
-             _headline(tables, manifest)]
-    if not tables.failures.empty:
-        parts += ["<h2>Failed runs</h2>", _fmt_table(tables.failures)]
+             "<nav class='toc'><span>1. Summary</span><span>2. Figures</span><span>3. Tables</span></nav>"]
 
-    parts.append("<h2>Marker error by condition</h2>")
+    # ------------------------------------------------------------ 1. summary
+    parts += ["<h2 id='summary'>1. Summary</h2>", _headline(tables, manifest), _summary(tables, manifest)]
+    if not tables.failures.empty:
+        parts += ["<h3 class='worse'>Failed runs</h3>", _fmt_table(tables.failures)]
+
+    # ------------------------------------------------------------ 2. figures
+    parts.append("<h2 id='figures'>2. Figures</h2>")
+    for name in ("fig1_trials", "fig2_errors", "fig3_sweep"):
+        if name in figs:
+            parts.append(_img(figs[name]))
+    for s in manifest.subjects:
+        f = figs.get(f"fig4_angles_{s.id}")
+        if f is not None:
+            parts.append(_img(f))
+
+    # ------------------------------------------------------------ 3. tables
+    parts.append("<h2 id='tables'>3. Tables</h2>")
+    parts.append("<h3>Marker error by condition</h3>")
     parts.append("<p>Per trial: mean over IK frames of the marker RMS, and the trial's peak marker error. "
                  "Mean ± SD across trials; <code>change_pct</code> = 100·(mean<sub>model</sub> − mean<sub>baseline</sub>)"
                  "/mean<sub>baseline</sub>; <code>var_change_pct</code> = the same on the across-trial sample variances; "
@@ -164,24 +269,26 @@ def render_html(manifest: Manifest, runs: RunSet, tables: Tables, figures: list[
                  "(full precision in <code>conditions.csv</code>).</p>")
     cond = tables.conditions
     for level in dict.fromkeys(cond["level"]):
-        parts += [f"<h3>{e(_level_name(level))}</h3>",
+        parts += [f"<h4>{e(_level_name(level))}</h4>",
                   _fmt_table(_conditions_wide(cond[cond["level"] == level], manifest.models, manifest.baseline))]
-    if "fig2_errors" in figs:
-        parts.append(_img(figs["fig2_errors"]))
 
+    if not tables.validation.empty:
+        parts += ["<h3>Fitted and validation trials</h3>",
+                  "<p>Per subject and model: mean RMS (mm) of the baseline (<code>before</code>) and of the model "
+                  "(<code>after</code>) over the trials it was fitted on and over its validation trials; "
+                  "<code>worse</code>: trials where the model's RMS exceeds the baseline's.</p>",
+                  _fmt_table(tables.validation)]
     if not tables.refinement.empty:
-        parts += ["<h2>Refinement trial vs the other trials</h2>",
+        parts += ["<h3>Refinement trial vs the other trials</h3>",
                   "<p>RMS change on the trial the model was refined on, and over the other trials "
                   "(<code>others_rms_trial_change_pct</code>: mean of per-trial changes; "
                   "<code>others_rms_change_pct</code>: change of the mean; <code>others_worse</code>: trials "
                   "where the model's RMS exceeds the baseline's).</p>", _fmt_table(tables.refinement)]
 
     if not tables.sweep.empty:
-        parts += ["<h2>Threshold sweep</h2>", _fmt_table(tables.sweep)]
-        if "fig3_sweep" in figs:
-            parts.append(_img(figs["fig3_sweep"]))
+        parts += ["<h3>Threshold sweep</h3>", _fmt_table(tables.sweep)]
 
-    parts.append("<h2>Per-marker error</h2>")
+    parts.append("<h3>Per-marker error</h3>")
     parts.append(f"<p>Mean over trials of each marker's mean distance (mm) over the frames where it was observed. "
                  f"Tracking markers: names matching {e(', '.join(manifest.tracking))}; all others anatomical.</p>")
     parts.append(_fmt_table(tables.marker_classes))
@@ -190,30 +297,32 @@ def render_html(manifest: Manifest, runs: RunSet, tables: Tables, figures: list[
         for cls in ("anatomical", "tracking"):
             w = _markers_wide(mk, level, cls, manifest.models, manifest.baseline)
             if len(w):
-                parts += [f"<h3>{e(_level_name(level))}: {cls} markers</h3>", _fmt_table(w)]
+                parts += [f"<h4>{e(_level_name(level))}: {cls} markers</h4>", _fmt_table(w)]
 
-    parts.append("<h2>Joint angles</h2>")
-    for s in manifest.subjects:
-        f = figs.get(f"fig4_angles_{s.id}")
-        if f is not None:
-            parts.append(_img(f))
     if not tables.angles.empty:
-        parts += [f"<p>Mean and peak |q<sub>model</sub> − q<sub>{e(manifest.baseline)}</sub>| over frames "
+        parts += ["<h3>Joint angles</h3>",
+                  f"<p>Mean and peak |q<sub>model</sub> − q<sub>{e(manifest.baseline)}</sub>| over frames "
                   "and trials (deg; mm for translations).</p>", _fmt_table(tables.angles)]
 
-    parts += ["<h2>Per trial</h2>", _fmt_table(_trials_wide(tables.trials, manifest.models))]
+    parts += ["<h3>Per trial</h3>",
+              "<p>Cell colour: <span class='chip fitted'>fitted</span> a trial the model was fitted on, "
+              "<span class='chip validation'>validation</span> a trial it was not; "
+              "<span class='worse'>▲ worse</span>: the model's RMS exceeds the baseline's on that trial.</p>",
+              _trials_roles(tables.trials, manifest.models, manifest.baseline)]
     msgs: dict[str, list[str]] = {}
     for r in runs.results.values():
         for w in r.warnings:
             msgs.setdefault(w, []).append(f"{r.spec.subject}/{r.spec.trial}/{r.spec.model}")
     if msgs:
-        parts.append("<h2>IK warnings</h2><ul>")
+        parts.append("<h3>IK warnings</h3><ul>")
         for w, where in list(msgs.items())[:50]:
             parts.append(f"<li class='warn'>{e(w)} <span class='meta'>({e(', '.join(where[:6]))}"
                          f"{' …' if len(where) > 6 else ''})</span></li>")
         parts.append("</ul>")
+    if not tables.runs.empty:
+        parts += ["<details><summary>IK runs (wall time, cache)</summary>", _fmt_table(tables.runs), "</details>"]
     if info.outputs:
-        parts += ["<h2>Files written with this page</h2><p class='meta'>",
+        parts += ["<h3>Files written with this page</h3><p class='meta'>",
                   e(", ".join(info.outputs)), "</p>"]
     parts.append("</body></html>")
     return "\n".join(parts)

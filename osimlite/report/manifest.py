@@ -53,6 +53,17 @@ class SubjectSpec:
     refinement_trial: str | None = None
     sweep: list[SweepPoint] = field(default_factory=list)
     sweep_only: set[str] = field(default_factory=set)   # model labels run on sweep-condition trials only
+    fitted_on: dict[str, tuple[str, ...]] = field(default_factory=dict)   # model label -> trials it was fitted on
+
+    def fitted_trials(self, model: str, baseline: str) -> tuple[str, ...] | None:
+        """The trials ``model`` was fitted on: its ``fitted_on`` entry, else the subject's
+        ``refinement_trial`` for every model but the baseline; None when unknown (the model
+        is then "not validated": no trial is a validation trial)."""
+        if model in self.fitted_on:
+            return self.fitted_on[model]
+        if model != baseline and self.refinement_trial is not None:
+            return (self.refinement_trial,)
+        return None
 
     def trial(self, name: str) -> TrialSpec:
         for t in self.trials:
@@ -132,7 +143,7 @@ def _subject(d: Any, i: int, mdir: Path) -> SubjectSpec:
     where = f"subjects[{i}]"
     if not isinstance(d, dict):
         raise ManifestError(f"{where}: expected a table")
-    _check_keys(d, {"id", "root", "models", "trials", "refinement_trial", "sweep"}, where)
+    _check_keys(d, {"id", "root", "models", "trials", "refinement_trial", "sweep", "fitted_on"}, where)
     sid = d.get("id")
     if not isinstance(sid, str) or not sid:
         raise ManifestError(f"{where}: 'id' (a non-empty string) is required")
@@ -192,7 +203,22 @@ def _subject(d: Any, i: int, mdir: Path) -> SubjectSpec:
             sweep_only.add(label)
         secs = s.get("seconds")
         sweep.append(SweepPoint(thr, label, None if secs is None else float(secs)))
-    return SubjectSpec(sid, models, trials, ref, sorted(sweep, key=lambda p: p.threshold_mm), sweep_only)
+    fitted: dict[str, tuple[str, ...]] = {}
+    fo = d.get("fitted_on", {}) or {}
+    if not isinstance(fo, dict):
+        raise ManifestError(f"{where}: 'fitted_on' must be a table of model label = [trial names]")
+    for label, lst in fo.items():
+        fw = f"{where}: fitted_on.{label}"
+        if label not in models:
+            raise ManifestError(f"{fw}: {label!r} is not one of the subject's models ({', '.join(models)})")
+        tr = _str_list(lst, fw)
+        bad = [t for t in tr if t not in names]
+        if bad:
+            raise ManifestError(f"{fw}: {', '.join(map(repr, bad))} is not one of the subject's trials")
+        if len(set(tr)) != len(tr):
+            raise ManifestError(f"{fw}: a trial is listed twice")
+        fitted[str(label)] = tr
+    return SubjectSpec(sid, models, trials, ref, sorted(sweep, key=lambda p: p.threshold_mm), sweep_only, fitted)
 
 
 def parse_manifest(data: dict, path: Path | None = None) -> Manifest:

@@ -12,6 +12,12 @@ a condition, or every subject's at study level) and a model M against the baseli
   across G's trials (the paper's variance change).
 * ``*_trial_change_pct`` = mean over G of 100 · (x_t(M) − x_t(B)) / x_t(B)   (paired).
 Changes use the trials of G solved with both models.
+
+Fitted and validation trials (``fitted_on`` in the manifest, else ``refinement_trial``): a
+model's trial is ``fitted`` if the model was fitted on it, ``validation`` otherwise;
+``baseline`` for the baseline model and ``unknown`` when the manifest does not say what a
+model was fitted on. A trial is ``worse`` when the model's mean RMS exceeds the baseline's
+on that trial.
 """
 from __future__ import annotations
 
@@ -35,6 +41,7 @@ class Tables:
     trials: pd.DataFrame          # one row per subject × trial × model
     conditions: pd.DataFrame      # per level (subject or study) × condition (and 'all') × model
     refinement: pd.DataFrame      # refinement trial vs the other trials, per subject and study
+    validation: pd.DataFrame      # per subject × model: fitted vs validation trials, before/after, worse
     markers: pd.DataFrame         # per level × marker × model: mean error (mm)
     marker_classes: pd.DataFrame  # per level × class (anatomical / tracking) × model
     angles: pd.DataFrame          # per level × coordinate × model: |q − q_baseline| (deg)
@@ -44,6 +51,7 @@ class Tables:
 
     def as_dict(self) -> dict[str, pd.DataFrame]:
         return {"trials": self.trials, "conditions": self.conditions, "refinement": self.refinement,
+                "validation": self.validation,
                 "markers": self.markers, "marker_classes": self.marker_classes, "angles": self.angles,
                 "sweep": self.sweep, "failures": self.failures, "runs": self.runs}
 
@@ -206,6 +214,65 @@ def refinement_table(trials: pd.DataFrame, manifest: Manifest) -> pd.DataFrame:
     return out
 
 
+# ---------------------------------------------------------------------- fitted vs validation
+ROLES = ("fitted", "validation", "baseline", "unknown")
+
+
+def annotate_roles(trials: pd.DataFrame, manifest: Manifest) -> pd.DataFrame:
+    """``trials`` plus ``role`` (see the module doc), ``baseline_rms_mm``, ``rms_change_pct``
+    (vs the baseline on the same trial) and ``worse`` (RMS above the baseline's)."""
+    out = trials.copy()
+    subj = {s.id: s for s in manifest.subjects}
+    base = out[out["model"] == manifest.baseline].set_index(["subject", "trial"])["mean_rms_mm"]
+    roles, brms = [], []
+    for sid, tr, m in zip(out["subject"], out["trial"], out["model"]):
+        s = subj.get(sid)
+        fitted = s.fitted_trials(m, manifest.baseline) if s is not None else None
+        roles.append("baseline" if m == manifest.baseline else "unknown" if fitted is None
+                     else "fitted" if tr in fitted else "validation")
+        brms.append(float(base.get((sid, tr), np.nan)))
+    out["role"] = pd.Series(roles, index=out.index, dtype=object)
+    out["baseline_rms_mm"] = np.array(brms, dtype=float)
+    b = out["baseline_rms_mm"].to_numpy()
+    x = out["mean_rms_mm"].to_numpy(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["rms_change_pct"] = np.where((out["model"] != manifest.baseline) & (b > 0), 100 * (x - b) / b, np.nan)
+    out["worse"] = (out["model"] != manifest.baseline) & np.isfinite(b) & (x > b)
+    return out
+
+
+def validation_table(trials: pd.DataFrame, manifest: Manifest) -> pd.DataFrame:
+    """Per subject × model (not the baseline): mean RMS (mm) of the baseline ("before") and of
+    the model ("after") over its fitted trials and over its validation trials, the % change
+    of the means, and the trials made worse (names joined by spaces)."""
+    rows = []
+    for s in manifest.subjects:
+        for m in manifest.models:
+            if m == manifest.baseline:
+                continue
+            d = trials[(trials["subject"] == s.id) & (trials["model"] == m) & trials["baseline_rms_mm"].notna()]
+            if d.empty:
+                continue
+            fitted = s.fitted_trials(m, manifest.baseline)
+            row: dict = dict(subject=s.id, model=m, fitted_on=" ".join(fitted) if fitted is not None else "",
+                             validated=bool(fitted is not None and (d["role"] == "validation").any()))
+            for role in ("fitted", "validation"):
+                g = d[d["role"] == role]
+                before, after = g["baseline_rms_mm"].to_numpy(), g["mean_rms_mm"].to_numpy()
+                row[f"{role}_n"] = int(len(g))
+                row[f"{role}_rms_before_mm"] = float(before.mean()) if len(g) else float("nan")
+                row[f"{role}_rms_after_mm"] = float(after.mean()) if len(g) else float("nan")
+                row[f"{role}_rms_change_pct"] = percent_change(after.mean(), before.mean()) if len(g) else float("nan")
+                row[f"{role}_worse"] = int(g["worse"].sum())
+            row["worse"] = int(d["worse"].sum())
+            row["worse_trials"] = " ".join(d.loc[d["worse"], "trial"])
+            rows.append(row)
+    cols = ["subject", "model", "fitted_on", "validated"] + [
+        f"{r}_{k}" for r in ("fitted", "validation")
+        for k in ("n", "rms_before_mm", "rms_after_mm", "rms_change_pct", "worse")] + ["worse", "worse_trials"]
+    return pd.DataFrame(rows, columns=cols)
+
+
 # ---------------------------------------------------------------------- markers
 def _levels(manifest, df) -> list:
     """(level, rows): each subject's rows, then all of them as the study when there are several."""
@@ -358,12 +425,13 @@ def sweep_table(trials: pd.DataFrame, manifest: Manifest) -> pd.DataFrame:
 # ---------------------------------------------------------------------- all
 def build_tables(runs: RunSet, manifest: Manifest) -> Tables:
     """Every table of the report from the runs."""
-    trials = trial_table(runs)
+    trials = annotate_roles(trial_table(runs), manifest)
     compared = trials[trials["model"].isin(manifest.models)]
     conditions = condition_table(compared, manifest.baseline, manifest.models, manifest.conditions,
                                  study=len(manifest.subjects) > 1)
     markers = marker_table(runs, manifest)
     return Tables(trials=trials, conditions=conditions, refinement=refinement_table(compared, manifest),
+                  validation=validation_table(compared, manifest),
                   markers=markers, marker_classes=marker_class_table(markers, manifest.baseline),
                   angles=angle_table(runs, manifest), sweep=sweep_table(trials, manifest),
                   failures=failure_table(runs), runs=run_table(runs))

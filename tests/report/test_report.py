@@ -165,7 +165,7 @@ def test_figures_are_nonblank_and_labelled(small):
     from matplotlib.image import imread
     _, _, rep = small
     names = [f.name for f in rep.figures]
-    assert names == ["fig2_errors", "fig3_sweep", "fig4_angles_S01"]
+    assert names == ["fig1_trials", "fig2_errors", "fig3_sweep", "fig4_angles_S01"]
     for f in rep.figures:
         img = imread(io.BytesIO(f.png), format="png")
         assert img.ndim == 3 and img.shape[0] > 200 and float(img[..., :3].var()) > 0, f.name
@@ -173,10 +173,14 @@ def test_figures_are_nonblank_and_labelled(small):
         assert t["suptitle"] and t["suptitle"][0].startswith("Fig."), f.name
         assert all(t["titles"]) and all(t["xlabels"]) and all(t["ylabels"]), f.name
         assert t["legend"], f.name
-        assert all(re.search(r"\((mm|deg|s)\)", y) for y in t["ylabels"]), (f.name, t["ylabels"])
-    fig2 = rep.figures[0].texts
+        assert all(re.search(r"\((mm|deg|s|%)\)", y) for y in t["ylabels"]), (f.name, t["ylabels"])
+    fig1 = rep.figures[0].texts
+    assert fig1["legend"][:3] == ["fitted trial", "validation trial", "worse than baseline"]
+    # the refined model is worse than the manual one on S01_M20_T03 (a validation trial)
+    assert fig1["titles"] == ["S01: refined_1mm vs manual — 1 trial worse"]
+    fig2 = rep.figures[1].texts
     assert "manual" in fig2["legend"] and "refined_1mm" in fig2["legend"] and "subject S01" in fig2["legend"]
-    assert all("(%)" in x for x in rep.figures[2].texts["xlabels"])
+    assert all("(%)" in x for x in rep.figures[3].texts["xlabels"])
 
 
 def test_html_is_self_contained(small):
@@ -222,3 +226,54 @@ def test_cli(small, tmp_path):
     bad.write_text("title = 'x'\n")
     assert cli_main([str(bad), "-o", str(tmp_path / "bad.html"), "-q"]) == 1
     assert not (tmp_path / "bad.html").exists()
+
+
+# ---------------------------------------------------------------------- fitted vs validation (issue 9 item 6)
+def test_fitted_and_validation_trials_and_the_worse_flag(small):
+    d, man, rep = small
+    v = rep.tables.validation
+    assert len(v) == 1
+    r = v.iloc[0]
+    t = rep.tables.trials.set_index(["trial", "model"])
+    # refinement_trial = S01_PSF_T06 means the refined model was fitted on it; the other trial validates
+    assert r["fitted_on"] == "S01_PSF_T06" and r["validated"] and r["fitted_n"] == 1 and r["validation_n"] == 1
+    assert t.at[("S01_PSF_T06", "refined_1mm"), "role"] == "fitted"
+    assert t.at[("S01_M20_T03", "refined_1mm"), "role"] == "validation"
+    assert t.at[("S01_M20_T03", "manual"), "role"] == "baseline"
+    assert r["validation_rms_before_mm"] == t.at[("S01_M20_T03", "manual"), "mean_rms_mm"]
+    assert r["validation_rms_after_mm"] == t.at[("S01_M20_T03", "refined_1mm"), "mean_rms_mm"]
+    worse = t.at[("S01_M20_T03", "refined_1mm"), "mean_rms_mm"] > t.at[("S01_M20_T03", "manual"), "mean_rms_mm"]
+    assert worse and r["worse"] == 1 and r["worse_trials"] == "S01_M20_T03" and r["validation_worse"] == 1
+    assert bool(t.at[("S01_M20_T03", "refined_1mm"), "worse"]) and not t.at[("S01_PSF_T06", "refined_1mm"), "worse"]
+    page = rep.html_path.read_text(encoding="utf-8")
+    # summary first, then figures, then tables
+    assert page.index("<h2 id='summary'>") < page.index("<h2 id='figures'>") < page.index("<img") < \
+        page.index("<h2 id='tables'>")
+    summary = page[page.index("<h2 id='summary'>"):page.index("<h2 id='figures'>")]
+    assert "▲ 1 worse" in summary and "S01_M20_T03" in summary and "chip fitted" in summary
+    rows = page[page.index("<table class='trials'>"):]
+    assert "<td class='validation'>" in rows and "<td class='fitted'>" in rows and "▲ worse" in rows
+    doc = json.loads((files_dir(rep.html_path) / "report.json").read_text())
+    assert doc["tables"]["validation"][0]["worse"] == 1
+
+
+def test_fitted_on_in_the_manifest(small, shared, tmp_path):
+    d, man, _ = small
+    text = man.read_text()
+    both = text + '\n[subjects.fitted_on]\nrefined_1mm = ["S01_PSF_T06", "S01_M20_T03"]\n'
+    m2 = tmp_path / "fitted.toml"
+    m2.write_text(both)
+    rep = build_report(m2, tmp_path / "f.html", jobs=1, cache_dir=d / "cache")
+    assert rep.n_computed == 0
+    r = rep.tables.validation.iloc[0]
+    assert r["fitted_n"] == 2 and r["validation_n"] == 0 and not r["validated"]
+    assert set(rep.tables.trials.loc[rep.tables.trials.model == "refined_1mm", "role"]) == {"fitted"}
+    assert "not validated" in rep.html_path.read_text(encoding="utf-8")
+    for bad, msg in (('nope = ["S01_PSF_T06"]', "'nope' is not one of the subject's models"),
+                     ('refined_1mm = ["S01_XX"]', "'S01_XX' is not one of the subject's trials"),
+                     ('refined_1mm = ["S01_PSF_T06", "S01_PSF_T06"]', "listed twice"),
+                     ('refined_1mm = 3', "expected a list of strings")):
+        m3 = tmp_path / "bad.toml"
+        m3.write_text(text + f"\n[subjects.fitted_on]\n{bad}\n")
+        with pytest.raises(ManifestError, match=re.escape(msg)):
+            load_manifest(m3)
