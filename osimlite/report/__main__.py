@@ -1,4 +1,4 @@
-"""Command line of ``python -m osimlite.report MANIFEST [-o report.html] [--jobs N] [--cache DIR] [--scheduler ADDRESS] [-q]``."""
+"""Command line of ``python -m osimlite.report MANIFEST [-o report.html] [--jobs N] [--cache DIR] [--scheduler ADDRESS] [--screenshot] [-q]``."""
 from __future__ import annotations
 
 import argparse
@@ -24,6 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the IK on a Dask distributed cluster: scheduler address (tcp://host:8786) or "
                         "scheduler file (.json); needs pip install 'osimlite[dask]' (see docs/report.md)")
     p.add_argument("--no-cache", action="store_true", help="recompute every run and store nothing")
+    p.add_argument("--screenshot", action="store_true",
+                   help="also render the page in headless Chromium at 1280 px and save <stem>_files/screenshot.png "
+                        "(a warning if Chromium is not installed)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     return p
 
@@ -44,6 +47,16 @@ def main(argv=None) -> int:
     for sid, trial, model in rep.runs.failed:
         print(f"error: IK failed for {sid} {trial} with model {model}: {rep.runs.results[(sid, trial, model)].error}",
               file=sys.stderr)
+    if args.screenshot:
+        from . import files_dir
+        from .browser import BrowserError, screenshot
+        try:
+            info = screenshot(args.output, files_dir(Path(args.output)) / "screenshot.png")
+            if not args.quiet:
+                print(f"screenshot: {info['screenshot']} (1280 x {info['screenshot_height']} px; "
+                      f"{len(info['broken'])} broken images, page {info['scroll_width']} px wide)")
+        except BrowserError as exc:
+            print(f"warning: no screenshot: {exc}", file=sys.stderr)
     if not args.quiet:
         out = Path(args.output)
         print(f"{len(rep.runs.results)} IK runs ({rep.n_computed} computed, {rep.n_cached} from cache, "
