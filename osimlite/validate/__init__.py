@@ -19,7 +19,7 @@ from .findings import GROUPS, RULES, Finding, Reporter, Rule, expand_patterns, s
 
 __all__ = ["validate_paths", "run", "Report", "Finding", "Rule", "RULES", "GROUPS"]
 
-DATA_SUFFIXES = (".osim", ".trc", ".mot", ".sto", ".xml")
+DATA_SUFFIXES = (".osim", ".trc", ".mot", ".sto", ".xml", ".c3d")
 _SKIP_DIRS = {".git", ".hg", ".svn", "__pycache__", "node_modules", ".venv", "venv", ".tox", ".mypy_cache"}
 
 
@@ -107,16 +107,16 @@ class Session:
         return res
 
     def trial(self, path: Path, given: str | None = None):
-        from .rules_trc import check_motion, check_trc
+        from .rules_trc import check_c3d, check_motion, check_trc
         k = self.key(path)
-        cache = self.trials if path.suffix.lower() == ".trc" else self.motions
+        cache = self.trials if path.suffix.lower() in (".trc", ".c3d") else self.motions
         if k in cache:
             return cache[k]
         file = self.label(path, given)
         res = None
         with self.rep.guard(file, "trial"):
             res = check_trc(path, file, self.rep) if path.suffix.lower() == ".trc" else \
-                check_motion(path, file, self.rep)
+                check_c3d(path, file, self.rep) if path.suffix.lower() == ".c3d" else check_motion(path, file, self.rep)
         cache[k] = res
         return res
 
@@ -179,7 +179,7 @@ class Session:
         suf = path.suffix.lower()
         if suf == ".osim":
             self.model(path, given)
-        elif suf in (".trc", ".mot", ".sto"):
+        elif suf in (".trc", ".mot", ".sto", ".c3d"):
             self.trial(path, given)
         elif suf == ".xml":
             self.xml(path, given, explicit)

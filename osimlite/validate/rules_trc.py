@@ -169,6 +169,24 @@ def check_trc(path: Path, file: str, rep: Reporter) -> TrialResult:
     return res
 
 
+def check_c3d(path: Path, file: str, rep: Reporter) -> TrialResult:
+    """A .c3d trial, read as OpenSim's C3DFileAdapter reads it (``formats/c3d.py``), then the
+    time checks; its markers are checked against models and setups like a .trc's."""
+    from ..formats.c3d import read_c3d
+    res = TrialResult(file, path, "trc", names_line=None)
+    if not size_ok(path, file, rep):
+        return res
+    try:
+        trc = read_c3d(path)
+    except ReadError as exc:
+        rep.add("OSL801", f"{exc.reason} (the trial cannot be read; data checks skipped)", file)
+        return res
+    res.trc, res.factor, res.units = trc, TRC_UNITS[trc.units], trc.units
+    with rep.guard(file, "c3d_time"):
+        _check_time(trc.times, res, rep)
+    return res
+
+
 def _check_time(times: np.ndarray, res: TrialResult, rep: Reporter) -> None:
     d = np.diff(times)
     bad = np.flatnonzero(~(d > 0))

@@ -339,3 +339,26 @@ def test_marker_rotation_setup_property(t06, t06_c3d, tmp_path):
     assert read_ik_setup(rot).marker_rotation == "x:-90"
     a, b = run_ik_setup(plain, write=False), run_ik_setup(rot, write=False)
     np.testing.assert_allclose(a.coordinates, b.coordinates, atol=1e-9, rtol=0)
+
+
+# ------------------------------------------------------------------ the validator
+@requires_shared
+def test_validator_reads_c3d_trials_and_setups(t06, tmp_path):
+    from osimlite import validate
+    renamed = TRCData.from_arrays(t06.times, ["Sternum_X" if n == "Sternum" else n for n in t06.marker_names],
+                                  t06.positions, rate=t06.rate)
+    c3d = tmp_path / "T06.c3d"
+    write_c3d(c3d, renamed)
+    setup = tmp_path / "T06_setup.xml"
+    setup.write_text((S01 / "ik_setup" / "S01_PSF_T06_IK_Settings.xml").read_text()
+                     .replace("../trc/S01_PSF_T06.trc", str(c3d))
+                     .replace("../models/", str(S01 / "models") + "/"))
+    rep = validate.run([c3d, setup])
+    assert not [f for f in rep.findings if f.rule == "OSL801"]
+    # the trial was read and checked against the model the setup names: the renamed marker is seen
+    assert any("Sternum" in f.message for f in rep.findings), [f.message for f in rep.findings]
+    bad = tmp_path / "bad.c3d"
+    bad.write_bytes(b"\0" * 600)
+    rep = validate.run([bad])
+    f801 = [f for f in rep.findings if f.rule == "OSL801"]
+    assert len(f801) == 1 and f801[0].severity == "error" and "not a readable C3D file" in f801[0].message
