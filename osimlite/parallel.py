@@ -18,13 +18,14 @@ its own filesystem).
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 from .errors import OsimliteError
 
-__all__ = ["imap_unordered", "scheduler_client", "default_jobs", "SchedulerError", "DASK_EXTRA"]
+__all__ = ["DASK_EXTRA", "SchedulerError", "default_jobs", "imap_unordered", "scheduler_client"]
 
 #: The pip extra that installs the Dask client.
 DASK_EXTRA = "dask"

@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import ReadError
 from .trc import TRC_UNITS, TRCData
 
-__all__ = ["read_c3d", "parse_rotation", "rotation_matrix", "rotate_markers", "C3D_EXTRA"]
+__all__ = ["C3D_EXTRA", "parse_rotation", "read_c3d", "rotate_markers", "rotation_matrix"]
 
 #: The pip extra that installs the C3D reader.
 C3D_EXTRA = "c3d"
@@ -128,15 +128,19 @@ def read_c3d(path: str | os.PathLike, *, rotate: str | None = None) -> TRCData:
             raise ReadError(f"duplicate marker label {n!r} (POINT {seen[n] + 1} and {i + 1})", path=path)
         seen[n] = i
     pos = np.transpose(points[:3][:, keep, :], (2, 1, 0)) * TRC_UNITS[units]   # (T, M, 3) metres
-    resid = c3d["data"].get("meta_points", {}).get("residuals") if hasattr(c3d["data"], "get") else None
-    if resid is not None and np.size(resid):
-        r = np.asarray(resid, dtype=np.float64)[0][keep, :].T                     # (T, M)
-        pos[r < 0] = np.nan
+    try:
+        resid = np.asarray(c3d["data"]["meta_points"]["residuals"], dtype=np.float64)   # (1, P, T)
+    except (KeyError, TypeError):
+        resid = np.zeros(0)
+    if resid.shape == (1, n_points, n_frames):
+        pos[resid[0][keep, :].T < 0] = np.nan        # the C3D "invalid point" flag
     pos[~np.isfinite(pos).all(axis=2)] = np.nan
     times = np.arange(n_frames, dtype=np.float64) / rate
-    header = c3d["header"]["points"] if "points" in c3d["header"] else {}
-    first = int(header.get("first_frame", 0)) + 1 if header else 1   # ezc3d counts from 0, the C3D header from 1
-    r_s = "%.16g" % rate
+    try:
+        first = int(c3d["header"]["points"]["first_frame"]) + 1   # ezc3d counts from 0, the C3D header from 1
+    except (KeyError, TypeError, ValueError):
+        first = 1
+    r_s = f"{rate:.16g}"
     metadata = {"DataRate": r_s, "CameraRate": r_s, "OrigDataRate": r_s, "OrigDataStartFrame": "0",
                 "OrigNumFrames": str(n_frames), "C3DFirstFrame": str(first)}
     trc = TRCData.from_arrays(times, names, pos, rate=rate, units=units, metadata=metadata)

@@ -11,7 +11,7 @@ from .c3d import parse_rotation, read_c3d, rotate_markers
 from .storage import read_mot
 from .trc import TRCData, markers_from_table, read_trc
 
-__all__ = ["read_markers", "MARKER_SUFFIXES"]
+__all__ = ["MARKER_SUFFIXES", "read_markers"]
 
 #: File suffixes accepted as marker data (lower case).
 MARKER_SUFFIXES = (".trc", ".c3d", ".sto", ".mot")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from ..errors import OsimliteError
 
-__all__ = ["BrowserError", "find_chromium", "inspect_page", "screenshot", "CHROMIUM_FLAGS"]
+__all__ = ["CHROMIUM_FLAGS", "BrowserError", "find_chromium", "inspect_page", "screenshot"]
 
 #: Flags of every Chromium run (plus a fresh ``--user-data-dir``).
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -114,7 +114,7 @@ def inspect_page(page: str | os.PathLike, width: int = 1280, height: int = 900, 
         copy.write_text(probe, encoding="utf-8")
         proc = _run([f"--window-size={int(width)},{int(height)}", "--virtual-time-budget=15000", "--dump-dom",
                      copy.as_uri()], exe, timeout)
-    m = re.search(r'<pre id="%s">(.*?)</pre>' % _PROBE_ID, proc.stdout, re.S)
+    m = re.search(r'<pre id="%s">(.*?)</pre>' % _PROBE_ID, proc.stdout, re.DOTALL)
     if m is None:
         tail = (proc.stderr or "").strip().splitlines()[-5:]
         raise BrowserError(f"{page}: Chromium rendered no result (exit {proc.returncode}): " + " | ".join(tail))

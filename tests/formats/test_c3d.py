@@ -20,7 +20,7 @@ from osimlite.formats.c3d import parse_rotation, read_c3d, rotation_matrix
 from osimlite.formats.markers import read_markers
 from osimlite.formats.trc import TRC_UNITS, TRCData, read_trc
 
-from ..conftest import REPO, oracle, requires_shared, SHARED
+from ..conftest import REPO, SHARED, oracle, requires_shared
 from ..oracle_util import run_opensim
 
 ezc3d = pytest.importorskip("ezc3d", reason="ezc3d (the optional 'c3d' extra) is not installed")

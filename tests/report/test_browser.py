@@ -7,7 +7,12 @@ import sys
 
 import pytest
 
-from osimlite.report.browser import BrowserError, find_chromium, inspect_page, screenshot
+from osimlite.report.browser import (
+    BrowserError,
+    find_chromium,
+    inspect_page,
+    screenshot,
+)
 
 
 def _skip(reason: str):
@@ -45,6 +50,7 @@ def test_the_check_sees_broken_images_and_overflow(chromium, tmp_path):
 
 def test_report_page_in_chromium(chromium, study):
     from matplotlib.image import imread
+
     from osimlite.report import files_dir
     _, rep = study
     page = rep.html_path

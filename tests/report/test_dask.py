@@ -3,7 +3,6 @@ byte-identical tables to the local run (``distributed.LocalCluster`` of 2 worker
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 
