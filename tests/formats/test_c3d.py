@@ -314,6 +314,13 @@ def test_ik_on_c3d_equals_ik_on_trc(t06, tmp_path):
     np.testing.assert_array_equal(a.rows, b.rows)
     np.testing.assert_allclose(a.coordinates, b.coordinates, atol=1e-9, rtol=0)
     np.testing.assert_allclose(a.marker_error_rms, b.marker_error_rms, atol=1e-9, rtol=0)
+    # the refinement reads its trials' marker files the same way
+    from osimlite import read_model
+    from osimlite.refine import Trial, evaluate_trials
+    tc, tt = Trial.from_setup(tmp_path / "c3d_IK_Setup.xml"), Trial.from_setup(tmp_path / "trc_IK_Setup.xml")
+    assert Path(tc.markers).suffix == ".c3d"
+    sc, st_ = evaluate_trials(read_model(model), [tc, tt])
+    assert abs(sc.rms_mm - st_.rms_mm) < 1e-9
 
 
 @requires_shared
@@ -339,6 +346,10 @@ def test_marker_rotation_setup_property(t06, t06_c3d, tmp_path):
     assert read_ik_setup(rot).marker_rotation == "x:-90"
     a, b = run_ik_setup(plain, write=False), run_ik_setup(rot, write=False)
     np.testing.assert_allclose(a.coordinates, b.coordinates, atol=1e-9, rtol=0)
+    # a refinement trial takes the rotation from its IK setup
+    from osimlite.refine import Trial
+    tr = Trial.from_setup(rot)
+    np.testing.assert_array_equal(tr.markers.positions, read_markers(t06_c3d).positions)
 
 
 # ------------------------------------------------------------------ the validator
