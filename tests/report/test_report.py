@@ -277,3 +277,29 @@ def test_fitted_on_in_the_manifest(small, shared, tmp_path):
         m3.write_text(text + f"\n[subjects.fitted_on]\n{bad}\n")
         with pytest.raises(ManifestError, match=re.escape(msg)):
             load_manifest(m3)
+
+
+def test_manifest_markers_may_be_c3d(shared, tmp_path):
+    """A trial's ``markers`` override may be a .c3d (read like the IK reads it)."""
+    pytest.importorskip("ezc3d", reason="ezc3d (the optional 'c3d' extra) is not installed")
+    from osimlite.formats.trc import read_trc
+    from tests.formats.test_c3d import write_c3d
+    root = shared / "price2019" / "S01"
+    c3d = tmp_path / "T06.c3d"
+    write_c3d(c3d, read_trc(root / "trc" / "S01_PSF_T06.trc"))
+    man = tmp_path / "c3d.toml"
+    man.write_text(f'''title = "c3d"
+[[subjects]]
+id = "S01"
+root = "{root}"
+trials = [ {{ name = "T06", condition = "PSF", setup = "ik_setup/S01_PSF_T06_IK_Settings.xml", markers = "{c3d}" }} ]
+[subjects.models]
+manual = "{MANUAL}"
+''')
+    rep = build_report(man, None, jobs=1, use_cache=False)
+    assert rep.ok, [r.error for r in rep.runs.results.values()]
+    direct = run_ik_setup(root / "ik_setup" / "S01_PSF_T06_IK_Settings.xml", model=str(root / MANUAL),
+                          markers=str(c3d), write=False)
+    got = rep.tables.trials.iloc[0]
+    assert got["frames"] == len(direct.times)
+    assert got["mean_rms_mm"] == float(direct.marker_error_rms.mean()) * 1000.0
