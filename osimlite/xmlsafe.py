@@ -24,6 +24,8 @@ def parse_xml_bytes(data: bytes, path: str | Path | None = None) -> etree._Eleme
     Raises :class:`ReadError` naming ``path`` and the line for malformed XML or for a
     document that declares entities.
     """
+    if not data.strip(b" \t\r\n\x00"):
+        raise ReadError("the file is empty; expected an XML document (<OpenSimDocument ...>)", path=path, line=1)
     m = _ENTITY_DECL.search(data)
     if m is not None:
         line = data.count(b"\n", 0, m.start()) + 1

@@ -271,7 +271,7 @@ def _read_rows(path: Path, lines: list[str], start: int, n_labels: int, tab: boo
         else:
             row = ln.split()
         if len(row) != n_labels:
-            raise ReadError(f"expected {n_labels} fields (one per column label), got {len(row)}",
+            raise ReadError(f"expected {n_labels} fields (one per column label), got {len(row)} in this row",
                             path=path, line=j + 1)
         if width > 1:
             cells = row[1:]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -149,7 +150,12 @@ def _check_names(names: list[str]) -> None:
 
 
 # ====================================================================== reading
-from ..fileio import read_text_lines  # noqa: E402  (one reader for every text data file)
+from ..fileio import read_text_lines_info  # noqa: E402  (one reader for every text data file)
+
+# The numeric prefix OpenSim's TRC reader (std::stod) takes from a malformed cell.
+_NUM_PREFIX = re.compile(r"^\s*[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+_MISSING_TOKENS = {"", "nan", "-nan", "+nan", "NaN", "NAN", "-NaN", "nan(ind)", "-nan(ind)", "1.#QNAN",
+                   "-1.#IND"}
 
 
 def _fields(line: str) -> list[str]:
@@ -166,12 +172,27 @@ def read_trc(path: str | os.PathLike) -> TRCData:
     :class:`TRCWarning` for tolerated deviations from OpenSim's layout.
     """
     path = Path(path)
-    lines = read_text_lines(path)
-    if len(lines) < 5 or not any(ln.strip() for ln in lines[:5]):
-        raise ReadError("not a .trc file: fewer than 5 header lines", path=path, line=min(len(lines), 5))
+    lines, encoding = read_text_lines_info(path)
 
     def err(msg: str, line: int) -> ReadError:
         return ReadError(msg, path=path, line=line)
+
+    if not any(ln.strip() for ln in lines):
+        raise err("the file is empty; expected a .trc header starting with 'PathFileType'", 1)
+    if lines and lines[-1] == "":
+        lines = lines[:-1]          # the final newline
+    if len(lines) < 5:
+        raise err(f"the file ends after {len(lines)} line(s): fewer than 5 header lines (PathFileType, keys, "
+                  "values, names, X/Y/Z) and no data rows; expected a complete .trc file (truncated?)", max(1, len(lines)))
+    if encoding == "utf-8-sig":
+        warnings.warn(f"{path}:1: the file starts with a UTF-8 byte-order mark; osimlite ignores it but OpenSim 4.6 "
+                      "rejects the file (TRCFileAdapter: line 1 must start with 'PathFileType'): save it without "
+                      "a BOM", TRCWarning, stacklevel=2)
+    elif encoding == "latin-1":
+        k = next((i for i, ln in enumerate(lines) if any(ord(c) > 127 for c in ln)), 0)
+        warnings.warn(f"{path}:{k + 1}: the file is not valid UTF-8 and was read as Latin-1; OpenSim 4.6 compares "
+                      "marker names byte by byte, so non-ASCII names will not match a UTF-8 model: save it as "
+                      "UTF-8", TRCWarning, stacklevel=2)
 
     # line 1: PathFileType ...
     first = lines[0].split()
@@ -241,8 +262,13 @@ def read_trc(path: str | os.PathLike) -> TRCData:
 
     n_fields = 2 + 3 * n_markers
     data_lines = lines[start:stop]
+    if not data_lines:
+        raise err(f"the header is complete but there are no data rows; expected rows of 2+3*{n_markers} = "
+                  f"{n_fields} tab-separated fields after line 5 (OpenSim 4.6 hangs on such a file)",
+                  max(1, min(start + 1, len(lines))))
     tokens: list[str] = []
     space_rows = extra_tabs = 0
+    first_space = None
     for k, ln in enumerate(data_lines):
         if "\t" in ln:
             row = ln.split("\t")
@@ -253,12 +279,14 @@ def read_trc(path: str | os.PathLike) -> TRCData:
         else:
             row = ln.split()
             space_rows += 1
+            first_space = start + k + 1 if first_space is None else first_space
         if len(row) != n_fields:
-            raise err(f"expected 2+3*{n_markers} = {n_fields} fields, got {len(row)}", start + k + 1)
+            raise err(f"expected 2+3*{n_markers} = {n_fields} fields, got {len(row)} in this row (Frame#, Time "
+                      f"and X Y Z of each of the {n_markers} markers)", start + k + 1)
         tokens.extend(row)
     if space_rows:
-        warnings.warn(f"{path}: {space_rows} data row(s) are space-separated; OpenSim needs tabs",
-                      TRCWarning, stacklevel=2)
+        warnings.warn(f"{path}:{first_space}: {space_rows} data row(s) are space-separated (first at line "
+                      f"{first_space}); osimlite reads them but OpenSim needs tabs", TRCWarning, stacklevel=2)
     if extra_tabs:
         warnings.warn(f"{path}: {extra_tabs} data row(s) end in more than one tab; the extra empty "
                       "fields are ignored (OpenSim rejects such rows)", TRCWarning, stacklevel=2)
@@ -268,7 +296,10 @@ def read_trc(path: str | os.PathLike) -> TRCData:
         warnings.warn(f"{path}:3: NumFrames is {declared!r} but the file has {n_rows} data rows; "
                       f"read {n_rows} (OpenSim ignores NumFrames)", TRCWarning, stacklevel=2)
 
-    table = _parse_tokens(tokens, n_rows, n_fields)
+    table, bad_cells = _parse_tokens(tokens, n_rows, n_fields)
+    bad_cells = [i for i in bad_cells if i % n_fields >= 2]     # Frame# and Time are checked below
+    if bad_cells:
+        _warn_cells(path, bad_cells, tokens, table, names, n_fields, start)
     # time must be numeric
     times = table[:, 1] if n_rows else np.zeros(0)
     bad_t = np.flatnonzero(~np.isfinite(times)) if n_rows else []
@@ -297,10 +328,12 @@ def _to_float(tok: str) -> float:
         return math.nan
 
 
-def _parse_tokens(tokens: list[str], n_rows: int, n_fields: int) -> np.ndarray:
-    """Tokens -> (n_rows, n_fields) floats; empty or non-numeric tokens -> NaN."""
+def _parse_tokens(tokens: list[str], n_rows: int, n_fields: int) -> tuple[np.ndarray, list[int]]:
+    """Tokens -> (n_rows, n_fields) floats, and the indices of malformed tokens (not a number,
+    not empty, not a NaN spelling); empty or non-numeric tokens -> NaN."""
     if not tokens:
-        return np.zeros((n_rows, n_fields))
+        return np.zeros((n_rows, n_fields)), []
+    bad: list[int] = []
     try:
         flat = np.fromiter(map(float, tokens), dtype=np.float64, count=len(tokens))
     except ValueError:
@@ -308,7 +341,27 @@ def _parse_tokens(tokens: list[str], n_rows: int, n_fields: int) -> np.ndarray:
             flat = np.array([t if t.strip() else "nan" for t in tokens], dtype=np.float64)
         except ValueError:
             flat = np.array([_to_float(t) for t in tokens], dtype=np.float64)
-    return flat.reshape(n_rows, n_fields)
+            bad = [i for i in np.flatnonzero(np.isnan(flat)).tolist() if tokens[i].strip() not in _MISSING_TOKENS]
+    bad += np.flatnonzero(np.isinf(flat)).tolist()
+    return flat.reshape(n_rows, n_fields), sorted(bad)
+
+
+def _warn_cells(path: Path, bad: list[int], tokens: list[str], table: np.ndarray, names: list[str],
+                n_fields: int, start: int) -> None:
+    """One TRCWarning for the malformed or infinite cells ``bad`` (token indices), naming the first."""
+    i = bad[0]
+    r, c = divmod(i, n_fields)
+    tok = tokens[i].strip()
+    col = "Frame#" if c == 0 else "Time" if c == 1 else f"{names[(c - 2) // 3]} {'XYZ'[(c - 2) % 3]}"
+    more = f" ({len(bad)} such cells)" if len(bad) > 1 else ""
+    if np.isinf(table.flat[i]):
+        what = f"{col} = {tok[:40]!r} is infinite{more}; expected a finite number or an empty cell (IK cannot use it)"
+    else:
+        m = _NUM_PREFIX.match(tok)
+        theirs = f"OpenSim 4.6 reads {float(m.group(0)):.10g}" if m else "OpenSim 4.6 reads it as missing too"
+        what = (f"{col} = {tok[:40]!r} is not a number{more}; osimlite reads the marker as missing, {theirs}: "
+                "expected a number or an empty cell")
+    warnings.warn(f"{path}:{start + r + 1}: {what}", TRCWarning, stacklevel=3)
 
 
 # ====================================================================== writing

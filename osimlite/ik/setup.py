@@ -201,10 +201,13 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
             setup.results_directory = val or "./"
         elif tag == "time_range":
             parts = val.split()
-            if len(parts) != 2:
+            if not parts:                   # <time_range/>: OpenSim solves the whole file
+                setup.time_range = (-math.inf, math.inf)
+            elif len(parts) != 2:
                 raise ReadError(f"<time_range> must hold two numbers (start end), got {val!r}", path=path,
                                 line=el.sourceline, element="/InverseKinematicsTool/time_range")
-            setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
+            else:
+                setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
         elif tag in ("accuracy", "constraint_weight"):
             if val:
                 setattr(setup, tag, _float(val, tag, el, path))

@@ -86,6 +86,9 @@ _R = [
          "Only models, IK setups, .trc trials and .mot/.sto motions are checked in depth."),
     Rule("OSL109", "document", "error", "model cannot be loaded by osimlite",
          "Fix the reported problem; kinematic checks (marker distances, units) need a loadable model."),
+    Rule("OSL110", "document", "warning", "absurdly long attribute value",
+         "Names and attributes are a few dozen characters; a value this long is an export or copy-paste accident "
+         "(OpenSim loads it): shorten it."),
     # security
     Rule("OSL151", "security", "error", "XML entity declarations",
          "Remove the <!DOCTYPE ...> block with <!ENTITY>; OpenSim files never need entities and "
@@ -108,8 +111,9 @@ _R = [
          "Give every body, joint, coordinate, marker, frame, constraint, force and task a unique name."),
     Rule("OSL302", "structure", "error", "body not connected to ground by joints",
          "Give the body a joint whose parent chain reaches ground."),
-    Rule("OSL303", "structure", "error", "kinematic loop",
-         "Each body must be the child of exactly one joint; close loops with a constraint, not a joint."),
+    Rule("OSL303", "structure", "warning", "kinematic loop",
+         "OpenSim 4.6 closes a joint loop itself (it splits the body and welds the halves), but osimlite evaluates "
+         "tree-structured models only: use OpenSim for this model, or close the loop with a constraint."),
     Rule("OSL304", "structure", "error", "collinear or degenerate CustomJoint axes",
          "Use three non-parallel rotation axes and three non-parallel translation axes (OpenSim refuses "
          "collinear axes)."),
@@ -188,6 +192,17 @@ _R = [
          "OpenSim aborts ('Marker data does not correspond to any model markers'); check names and model."),
     Rule("OSL810", "trial", "info", "model markers with no data in the trial",
          "These model markers take no part in IK for this trial."),
+    Rule("OSL811", "trial", "error", "trial has no data rows",
+         "Export the trial again with its frames; OpenSim 4.6 hangs on a .trc whose header is complete but has no "
+         "rows."),
+    Rule("OSL812", "trial", "error", "malformed or infinite number in the data",
+         "Write plain numbers (12.34) and leave missing values empty or NaN; OpenSim reads only the numeric prefix of "
+         "a cell such as 12.3.4, osimlite reads it as missing."),
+    Rule("OSL813", "trial", "error", "text encoding OpenSim reads differently",
+         "Save the file as UTF-8 without a byte-order mark (not UTF-16, not Latin-1)."),
+    Rule("OSL814", "trial", "warning", "motion without inDegrees",
+         "Add inDegrees=yes (or no) to the header; without it OpenSim's Storage takes rotations as radians while "
+         "motion files are usually in degrees."),
     # setup
     Rule("OSL901", "setup", "error", "invalid IK setup property",
          "Fix the value (numbers for accuracy/weights/time_range, true/false for flags, a known value_type)."),
@@ -197,8 +212,9 @@ _R = [
          "Add <time_range>start end</time_range>; without it OpenSim stops at t = 2 s."),
     Rule("OSL904", "setup", "warning", "task weight zero or negative",
          "Give applied tasks a positive weight (weight defaults to 0 when omitted)."),
-    Rule("OSL905", "setup", "warning", "no applied marker task",
-         "Enable (apply=true) the marker tasks; with none applied OpenSim uses every TRC marker with weight 1."),
+    Rule("OSL905", "setup", "error", "no usable marker task",
+         "Enable (apply=true) marker tasks with positive weights; with every task disabled OpenSim silently tracks "
+         "every TRC marker with weight 1, and with every weight 0 its IK fails."),
     Rule("OSL906", "setup", "error", "model_file does not resolve",
          "Point model_file at the .osim (relative to the setup folder or the working directory)."),
     Rule("OSL907", "setup", "error", "marker_file does not resolve",
@@ -210,6 +226,9 @@ _R = [
          "folder or use a path relative to where you run it."),
     Rule("OSL910", "setup", "warning", "coordinate task on a locked coordinate",
          "OpenSim drops tasks on locked coordinates and keeps the default value; unlock it or remove the task."),
+    Rule("OSL911", "setup", "error", "output folder does not exist",
+         "Create the folder, or point output_motion_file at an existing folder: OpenSim 4.6 runs IK but cannot "
+         "write the motion, and the result is lost."),
 ]
 
 RULES: dict[str, Rule] = {r.id: r for r in _R}

@@ -290,11 +290,13 @@ def check_graph(mx: ModelXml, rep: Reporter) -> None:
     tree, loops, self_loops, inboard, children, reached, used = _graph(mx)
     for j, a in self_loops:
         rep.add("OSL303", f"joint {j.comp.name!r} connects {a} to itself (parent and child frames are both on it); "
-                "expected frames on two different bodies", f, j.comp.el.sourceline, j.comp.path)
+                "expected frames on two different bodies (OpenSim cannot build such a joint either)", f,
+                j.comp.el.sourceline, j.comp.path, severity="error")
     for j, a, b in loops:
         rep.add("OSL303", f"joint {j.comp.name!r} ({a} -> {b}) closes a kinematic loop: both bodies are already "
-                "connected through other joints; expected a tree (each body the child of one joint)", f,
-                j.comp.el.sourceline, j.comp.path)
+                "connected through other joints. This can be a valid OpenSim model (OpenSim 4.6 cuts the loop with a "
+                "weld constraint), but it is not evaluable by osimlite, which needs a tree (each body the child of one "
+                "joint)", f, j.comp.el.sourceline, j.comp.path)
     hidden = _names_in_unresolved_joints(mx)
     for b in mx.bodies:
         if b.path in reached:

@@ -178,6 +178,8 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
         where = f"{_TOOL}/{tag}"
         if tag in ("model_file", "marker_file", "coordinate_file", "output_motion_file", "results_directory"):
             res.raw[tag] = txt
+        elif tag == "time_range" and not txt:
+            res.time_range = (-math.inf, math.inf)          # <time_range/>: OpenSim solves the whole file
         elif tag == "time_range":
             v = numbers(txt)
             if v is None or len(v) != 2 or any(math.isnan(x) for x in v):
@@ -227,11 +229,9 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
         except ReadError as exc:
             if not rep.has(file, "OSL9", "error") and not rep.has(file, "OSL3"):
                 rep.add("OSL901", exc.reason, file, exc.line, exc.element)
-    if not any(t.apply for t in res.marker_tasks):
-        n = len(res.marker_tasks)
-        msg = (f"all {n} IKMarkerTask(s) have apply=false" if n else "the setup has no IKMarkerTask") + \
-            "; expected applied marker tasks (OpenSim then uses every TRC marker with weight 1)"
-        rep.add("OSL905", msg, file, res.lines.get("IKTaskSet"), f"{_TOOL}/IKTaskSet")
+    _check_marker_tasks(res, rep)
+    with rep.guard(file, "setup_outputs"):
+        _check_output_folder(res, rep)
     with rep.guard(file, "setup_paths"):
         res.model_path = _resolve(res, "model_file", "OSL906", rep, True)
         if res.model_path is not None:
@@ -245,6 +245,43 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
         if from_file:
             res.coordinate_path = _resolve(res, "coordinate_file", "OSL908", rep, True)
     return res
+
+
+def _check_marker_tasks(res: SetupResult, rep: Reporter) -> None:
+    """OSL905: IK needs at least one applied marker task with a positive weight."""
+    n = len(res.marker_tasks)
+    applied = [t for t in res.marker_tasks if t.apply]
+    where, line = f"{_TOOL}/IKTaskSet", res.lines.get("IKTaskSet")
+    if not n:
+        rep.add("OSL905", "the setup has no IKMarkerTask; OpenSim 4.6 then tracks every TRC marker with weight 1 "
+                "(osimlite does the same); expected explicit marker tasks", res.file, line, where, severity="warning")
+    elif not applied:
+        rep.add("OSL905", f"all {n} IKMarkerTask(s) have apply=false, so IK has no marker to track as set up: "
+                "OpenSim 4.6 (and osimlite, to agree with it) then silently tracks every TRC marker with weight 1, "
+                "ignoring the tasks; expected at least one task with apply=true", res.file, line, where)
+    elif not any(t.weight > 0 for t in applied):
+        rep.add("OSL905", f"all {len(applied)} applied IKMarkerTask(s) have weight 0 (or less), so the IK objective "
+                "is identically zero: OpenSim 4.6's IK fails ('calcGoal() ... returned a non-finite value') and "
+                "osimlite's IK skips every frame (no weighted marker); expected at least one positive weight", res.file, line,
+                where)
+
+
+def _check_output_folder(res: SetupResult, rep: Reporter) -> None:
+    """OSL911: the folder of output_motion_file must exist (OpenSim does not create it)."""
+    raw = res.raw.get("output_motion_file")
+    if raw is None or raw.strip() in UNASSIGNED:
+        return
+    out = Path(raw.strip())
+    if not out.is_absolute():
+        out = res.doc.path.parent / out          # OpenSim runs in the setup's folder
+    folder = out.parent
+    if folder.is_dir():
+        return
+    what = "is a file, not a folder" if folder.exists() else "does not exist"
+    rep.add("OSL911", f"<output_motion_file> {raw.strip()!r}: its folder {str(folder)!r} {what}; OpenSim 4.6 runs IK "
+            "but cannot open the motion file ('failed to open'), so the result is lost (osimlite's IK creates the "
+            "folder); expected an existing folder", res.file, res.lines.get("output_motion_file"),
+            f"{_TOOL}/output_motion_file")
 
 
 def check_setup_links(res: SetupResult, model_res, trial_res, coord_res, rep: Reporter) -> None:

@@ -118,16 +118,44 @@ def _warning_finding(w, res: TrialResult, rep: Reporter) -> None:
     if m and m.group("path").endswith(res.path.name):
         text = m.group("msg")
         line = int(m.group("line")) if m.group("line") else None
-    sev = "warning"
-    if "space-separated" in text and res.kind == "trc":
-        sev = "error"
-        text += " (OpenSim rejects such rows: expected tab-separated fields)"
-    elif "more than one tab" in text:
-        sev = "error"
-        text += " (OpenSim rejects such rows: 'Unexpected number of columns'; expected at most one trailing tab)"
-    elif "NumFrames" in text or "Frame#" in text:
-        sev = "info"
-    rep.add("OSL802", text, res.file, line, severity=sev)
+    rule, sev = _warning_rule(text, res.kind)
+    if rule == "OSL802" and sev == "error" and "space-separated" in text:
+        text += " (OpenSim 4.6 rejects such rows: 'Unexpected number of columns'; expected tab-separated fields)"
+    elif rule == "OSL802" and sev == "error":
+        text += " (OpenSim 4.6 rejects such rows: 'Unexpected number of columns'; expected at most one trailing tab)"
+    rep.add(rule, text, res.file, line, severity=sev)
+
+
+def _warning_rule(text: str, kind: str) -> tuple[str, str]:
+    """(rule, severity) of a reader warning, by what happens downstream (see docs/validate.md)."""
+    if "byte-order mark" in text:
+        return "OSL813", "error"                 # OpenSim's TRCFileAdapter rejects line 1
+    if "not valid UTF-8" in text:
+        return "OSL813", "warning"               # runs, but non-ASCII names do not match
+    if "is not a number" in text or "is infinite" in text:
+        return "OSL812", "error"                 # OpenSim reads another number than osimlite (or inf)
+    if "space-separated" in text and kind == "trc":
+        return "OSL802", "error"
+    if "more than one tab" in text:
+        return "OSL802", "error"
+    if "Frame#" in text:
+        return "OSL802", "info"                  # neither OpenSim nor osimlite uses Frame#
+    return "OSL802", "warning"                   # NumFrames/nRows disagree, blank line inside the data, ...
+
+
+def _read_error_rule(msg: str) -> str:
+    """The rule of a reader's ReadError message."""
+    if "duplicate marker names" in msg:
+        return "OSL301"
+    if msg.startswith("Units"):
+        return "OSL752"
+    if "no data rows" in msg:
+        return "OSL811"
+    if "is not a number" in msg:
+        return "OSL812"
+    if "-encoded text" in msg or "NUL bytes" in msg:
+        return "OSL813"
+    return "OSL801"
 
 
 def check_trc(path: Path, file: str, rep: Reporter) -> TrialResult:
@@ -148,8 +176,7 @@ def check_trc(path: Path, file: str, rep: Reporter) -> TrialResult:
             trc = _read_with_units(path, raw, replace_unit) if replace_unit else read_trc(path)
         except ReadError as exc:
             msg = exc.reason
-            rule = "OSL301" if "duplicate marker names" in msg else "OSL752" if msg.startswith("Units") else "OSL801"
-            rep.add(rule, f"{msg} (the trial cannot be read; data checks skipped)", file, exc.line)
+            rep.add(_read_error_rule(msg), f"{msg} (the trial cannot be read; data checks skipped)", file, exc.line)
             return res
         except Exception as exc:  # the reader should not raise anything else
             rep.add("OSL801", f"cannot read the trial: {type(exc).__name__}: {exc}", file)
@@ -311,7 +338,7 @@ def check_motion(path: Path, file: str, rep: Reporter) -> TrialResult:
         try:
             df = read_mot(path)
         except ReadError as exc:
-            rep.add("OSL801", f"{exc.reason} (the motion cannot be read)", file, exc.line)
+            rep.add(_read_error_rule(exc.reason), f"{exc.reason} (the motion cannot be read)", file, exc.line)
             return res
         except Exception as exc:
             rep.add("OSL801", f"cannot read the motion: {type(exc).__name__}: {exc}", file)
@@ -320,10 +347,32 @@ def check_motion(path: Path, file: str, rep: Reporter) -> TrialResult:
         if issubclass(w.category, StorageWarning):
             _warning_finding(w, res, rep)
     res.table = df
+    if df.attrs.get("inDegrees") is None and path.suffix.lower() == ".mot" and df.attrs.get("format") != "headerless":
+        line = _endheader_line(path)
+        rep.add("OSL814", "the header has no inDegrees line, so whether rotations are in degrees or radians is "
+                "ambiguous: OpenSim 4.6's Storage takes them as radians (isInDegrees false), while osimlite reports "
+                "inDegrees=None; expected inDegrees=yes or inDegrees=no before endheader", file, line, "inDegrees")
+    if len(df) == 0:
+        rep.add("OSL811", "the motion has a header and column labels but no data rows; expected at least one row",
+                file, None)
     if "time" in df.columns and len(df) > 1:
         with rep.guard(file, "motion_time"):
             _check_time(df["time"].to_numpy(dtype=float), res, rep)
     return res
+
+
+def _endheader_line(path: Path) -> int | None:
+    """1-based line of ``endheader`` in a motion file (None if not found in the first 10,000 lines)."""
+    try:
+        with open(path, "rb") as fh:
+            for k, raw in enumerate(fh, 1):
+                if raw.strip() == b"endheader":
+                    return k
+                if k >= 10_000:
+                    break
+    except OSError:
+        pass
+    return None
 
 
 # ====================================================================== trial vs model

@@ -216,6 +216,27 @@ def element_path(el: Any) -> str:
     return "/" + "/".join(reversed(parts))
 
 
+MAX_ATTRIBUTE_CHARS = 4096
+"""Attribute values longer than this are reported (OSL110)."""
+
+
+def _long_values(root: Any, file: str, rep: Reporter, limit: int = 5) -> None:
+    """OSL110 for the first ``limit`` attribute values longer than :data:`MAX_ATTRIBUTE_CHARS`."""
+    n = 0
+    for el in root.iter():
+        if not isinstance(el.tag, str) or not el.attrib:
+            continue
+        for k, v in el.attrib.items():
+            if len(v) > MAX_ATTRIBUTE_CHARS:
+                rep.add("OSL110", f"attribute {k}= of <{el.tag}> is {len(v):,} characters long ({v[:24]!r}...); "
+                        f"expected at most {MAX_ATTRIBUTE_CHARS:,} (OpenSim and osimlite load it, but it is surely "
+                        "not meant)", file, el.sourceline, element_path(el) if k != "name" else
+                        element_path(el.getparent()) if el.getparent() is not None else None)
+                n += 1
+                if n >= limit:
+                    return
+
+
 def classify(root: Any) -> tuple[str, Any]:
     """(kind, top element) of a parsed document."""
     if root.tag == "InverseKinematicsTool":
@@ -251,7 +272,8 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
         if "entities" in exc.reason or "entity" in exc.reason.lower() and "amplification" in exc.reason.lower():
             rep.add("OSL151", exc.reason + "; expected no entities", file, exc.line)
         else:
-            rep.add("OSL102", exc.reason + "; expected well-formed XML", file, exc.line)
+            rep.add("OSL102", exc.reason + ("" if "expected" in exc.reason else "; expected well-formed XML"), file,
+                    exc.line)
         return None
     root = tree.getroot()
     for el in root.iter():
@@ -260,6 +282,7 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
                     "checked further", file, el.sourceline, element_path(el.getparent()) if el.getparent()
                     is not None else None)
             return None
+    _long_values(root, file, rep)
     kind, top = classify(root)
     version = None
     vraw = root.get("Version") if root.tag == "OpenSimDocument" else None

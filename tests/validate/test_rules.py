@@ -185,6 +185,8 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL107": (model(patch=tiny_limit), model()),
     "OSL108": (Case({"scale.xml": SCALE_TOOL}, ["scale.xml"]), setup()),
     "OSL109": (model(patch=unloadable), model()),
+    "OSL110": (model(sub(MODEL, '<Body name="femur">', '<Body name="femur" note="' + "x" * 5000 + '">'),
+                     element="/bodyset/femur"), model()),
     "OSL151": (model(sub(MODEL, "<OpenSimDocument", '<!DOCTYPE x [<!ENTITY a "aaaa">]>\n<OpenSimDocument')), model()),
     "OSL152": (model(sub(MODEL, "<OpenSimDocument", '<!DOCTYPE OpenSimDocument SYSTEM "http://x/y.dtd">\n'
                                                     "<OpenSimDocument")), model()),
@@ -206,7 +208,8 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL303": (model(sub(MODEL, "\t\t\t</objects>\n\t\t</JointSet>",
                          "<WeldJoint name=\"extra\"><socket_parent_frame>/ground</socket_parent_frame>"
                          "<socket_child_frame>/bodyset/tibia</socket_child_frame></WeldJoint>"
-                         "\t\t\t</objects>\n\t\t</JointSet>"), element="/jointset/extra"), model()),
+                         "\t\t\t</objects>\n\t\t</JointSet>"), element="/jointset/extra", severity="warning"),
+               model()),
     "OSL304": (model(sub(MODEL, "<axis>1 0 0</axis>", "<axis>0 0 2</axis>"),
                      element="/jointset/ground_pelvis/SpatialTransform/rotation2"), model()),
     "OSL305": (model(sub(MODEL, "<ConstraintSet name=\"constraintset\">\n\t\t\t<objects />",
@@ -269,12 +272,17 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL808": (pair(trc_variant(names=NAMES[:5] + ["EXTRA"]), severity="info"), pair()),
     "OSL809": (pair(trc_variant(names=[n.lower() for n in NAMES])), pair()),
     "OSL810": (pair(trc_variant(lambda p: p[:, :5], names=NAMES[:5]), severity="info"), pair()),
+    "OSL811": (trial("\n".join(TRIAL.split("\n")[:6]) + "\n", severity="error"), trial(TRIAL)),
+    "OSL812": (trial(sub(TRIAL, "\t53.33\t", "\t12.3.4\t"), element="ASIS X", severity="error"), trial(TRIAL)),
+    "OSL813": (trial("\ufeff" + TRIAL, severity="error"), trial(TRIAL)),
+    "OSL814": (Case({"m.mot": MOT.replace("inDegrees=yes\n", "")}, ["m.mot"], element="inDegrees"),
+               Case({"m.mot": MOT}, ["m.mot"])),
     "OSL901": (setup(sub(SETUP, "<accuracy>1e-05</accuracy>", "<accuracy>abc</accuracy>")), setup()),
     "OSL902": (setup(sub(SETUP, "<time_range>0 0.4</time_range>", "<time_range>5 6</time_range>"), severity="error"),
                setup()),
     "OSL903": (setup(sub(SETUP, "<time_range>0 0.4</time_range>", ""), trial=trc_variant(times=T * 10)), setup()),
     "OSL904": (setup(sub(SETUP, "<weight>10</weight>", "<weight>0</weight>"), element="ASIS"), setup()),
-    "OSL905": (setup(SETUP.replace("<apply>true</apply>", "<apply>false</apply>")), setup()),
+    "OSL905": (setup(SETUP.replace("<apply>true</apply>", "<apply>false</apply>"), severity="error"), setup()),
     "OSL906": (setup(sub(SETUP, "<model_file>minimal.osim</model_file>", "<model_file>nope.osim</model_file>"),
                      element="/InverseKinematicsTool/model_file"), setup()),
     "OSL907": (setup(sub(SETUP, "<marker_file>trial.trc</marker_file>", "<marker_file>nope.trc</marker_file>")),
@@ -286,6 +294,8 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL909": (setup(severity="info"), Case({}, [], setups=["ik_setup.xml"])),
     "OSL910": (setup(model_text=sub(MODEL, "<range>-2.0 0.1</range>", "<range>-2.0 0.1</range><locked>true</locked>")),
                setup()),
+    "OSL911": (setup(sub(SETUP, "<output_motion_file>trial_ik.mot", "<output_motion_file>nodir/trial_ik.mot"),
+                     element="/InverseKinematicsTool/output_motion_file", severity="error"), setup()),
 }
 
 
@@ -401,6 +411,12 @@ def test_time_range_partly_outside_is_warning(tmp_path):
     hits = _matching(setup(sub(SETUP, "<time_range>0 0.4</time_range>", "<time_range>0 10</time_range>")).run(tmp_path),
                      "OSL902")
     assert hits and hits[0].severity == "warning"
+
+
+def test_every_weight_zero_is_error(tmp_path):
+    import re
+    hits = _matching(setup(re.sub(r"<weight>[\d.]+</weight>", "<weight>0</weight>", SETUP)).run(tmp_path), "OSL905")
+    assert hits and hits[0].severity == "error" and "weight 0" in hits[0].message
 
 
 def test_negative_weight_is_error(tmp_path):
