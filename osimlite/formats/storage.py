@@ -116,7 +116,8 @@ def read_mot(path: str | os.PathLike, labels: Sequence[str] | None = None) -> pd
 
     first = next((i for i, ln in enumerate(lines) if ln.strip()), None)
     if first is None:
-        raise ReadError("file is empty", path=path)
+        raise ReadError("file is empty; expected a Storage header ending in 'endheader', or rows of numbers",
+                        path=path, line=1)
     end = next((i for i, ln in enumerate(lines) if _ENDHEADER.match(ln)), None)
     if end is None:
         if all(_is_float(t) for t in lines[first].split()):
@@ -289,8 +290,10 @@ def _read_rows(path: Path, lines: list[str], start: int, n_labels: int, tab: boo
         for k, tok in enumerate(tokens):
             if not _is_float(tok):
                 j = rows[k // n_fields][0]
-                raise ReadError(f"field {k % n_fields + 1} is not a number: {tok!r}", path=path,
-                                line=j + 1) from None
+                m = re.match(r"\s*[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?", tok)
+                theirs = f"OpenSim 4.6 reads {float(m.group(0)):.10g}" if m else "OpenSim 4.6 reads NaN"
+                raise ReadError(f"field {k % n_fields + 1} is not a number: {tok[:40]!r} ({theirs}); expected a number",
+                                path=path, line=j + 1) from None
         raise  # pragma: no cover
     return flat.reshape(len(rows), n_fields), first
 

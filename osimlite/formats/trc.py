@@ -154,6 +154,8 @@ from ..fileio import read_text_lines_info  # noqa: E402  (one reader for every t
 
 # The numeric prefix OpenSim's TRC reader (std::stod) takes from a malformed cell.
 _NUM_PREFIX = re.compile(r"^\s*[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+OUT_OF_RANGE = 1e9
+"""A data cell with |value| >= this (in the file's units: 1000 km in mm) is reported as out of range."""
 _MISSING_TOKENS = {"", "nan", "-nan", "+nan", "NaN", "NAN", "-NaN", "nan(ind)", "-nan(ind)", "1.#QNAN",
                    "-1.#IND"}
 
@@ -199,6 +201,12 @@ def read_trc(path: str | os.PathLike) -> TRCData:
     if not first or first[0] != "PathFileType":
         raise err(f"line 1 must start with 'PathFileType', found {lines[0][:40]!r}", 1)
     metadata: dict[str, str] = {}
+    for k in (1, 2, 3):
+        if "\t" not in lines[k] and len(lines[k].split()) > 1:
+            warnings.warn(f"{path}:{k + 1}: header line {k + 1} is space-separated; osimlite reads it but OpenSim 4.6 "
+                          "splits header lines on tabs only and rejects the file ('Incorrect number of keys')",
+                          TRCWarning, stacklevel=2)
+            break
 
     # line 2 & 3: the 8 keys and their values
     keys = _fields(lines[1])
@@ -342,7 +350,8 @@ def _parse_tokens(tokens: list[str], n_rows: int, n_fields: int) -> tuple[np.nda
         except ValueError:
             flat = np.array([_to_float(t) for t in tokens], dtype=np.float64)
             bad = [i for i in np.flatnonzero(np.isnan(flat)).tolist() if tokens[i].strip() not in _MISSING_TOKENS]
-    bad += np.flatnonzero(np.isinf(flat)).tolist()
+    with np.errstate(invalid="ignore"):
+        bad += np.flatnonzero(~(np.abs(flat) < OUT_OF_RANGE) & ~np.isnan(flat)).tolist()
     return flat.reshape(n_rows, n_fields), sorted(bad)
 
 
@@ -356,6 +365,9 @@ def _warn_cells(path: Path, bad: list[int], tokens: list[str], table: np.ndarray
     more = f" ({len(bad)} such cells)" if len(bad) > 1 else ""
     if np.isinf(table.flat[i]):
         what = f"{col} = {tok[:40]!r} is infinite{more}; expected a finite number or an empty cell (IK cannot use it)"
+    elif np.isfinite(table.flat[i]):
+        what = (f"{col} = {tok[:40]!r} is out of range{more}: |value| >= {OUT_OF_RANGE:g} in the file's units is no "
+                "marker position; expected a plausible number or an empty cell")
     else:
         m = _NUM_PREFIX.match(tok)
         theirs = f"OpenSim 4.6 reads {float(m.group(0)):.10g}" if m else "OpenSim 4.6 reads it as missing too"

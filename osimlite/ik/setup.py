@@ -154,11 +154,16 @@ def _tasks(taskset, setup: IKSetup, path) -> None:
     if taskset.get("file"):
         # OpenSim lets a set live in its own file: <IKTaskSet file="tasks.xml"/>
         sub = setup.resolve_path(taskset.get("file"), "IKTaskSet")
+        if path is not None and sub is not None and Path(sub).resolve() == Path(path).resolve():
+            raise ReadError(f"<IKTaskSet file={taskset.get('file')!r}> names this setup file itself; expected a "
+                            "separate file holding an <IKTaskSet>", path=path, line=taskset.sourceline,
+                            element="/InverseKinematicsTool/IKTaskSet")
         _, tree = read_xml(sub)
         root = tree.getroot()
         taskset = root if root.tag == "IKTaskSet" else child(root, "IKTaskSet")
         if taskset is None:
-            raise ReadError("expected an <IKTaskSet>", path=sub)
+            raise ReadError(f"expected an <IKTaskSet> as the root (or below <{root.tag}>)", path=sub,
+                            line=root.sourceline)
         path = sub
     objs = child(taskset, "objects")
     for el in children(objs) if objs is not None else []:

@@ -211,7 +211,11 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
                     sub = resolve_input(el.get("file"), doc.path, "IKTaskSet", "InverseKinematicsTool",
                                         must_exist=False)
                     sub = sub if sub is not None and sub.exists() else None
-                    if sub is None:
+                    if sub is not None and sub.resolve() == doc.path.resolve():
+                        rep.add("OSL901", f"<IKTaskSet file={el.get('file')!r}> names this setup file itself; "
+                                "expected a separate file holding an <IKTaskSet>", file, el.sourceline, where)
+                        ts = None
+                    elif sub is None:
                         rep.add("OSL901", f"<IKTaskSet file={el.get('file')!r}>: file not found; expected the task "
                                 "set file next to the setup", file, el.sourceline, where)
                         ts = None

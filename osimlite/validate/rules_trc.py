@@ -119,9 +119,9 @@ def _warning_finding(w, res: TrialResult, rep: Reporter) -> None:
         text = m.group("msg")
         line = int(m.group("line")) if m.group("line") else None
     rule, sev = _warning_rule(text, res.kind)
-    if rule == "OSL802" and sev == "error" and "space-separated" in text:
+    if rule == "OSL802" and sev == "error" and "data row(s) are space-separated" in text:
         text += " (OpenSim 4.6 rejects such rows: 'Unexpected number of columns'; expected tab-separated fields)"
-    elif rule == "OSL802" and sev == "error":
+    elif rule == "OSL802" and sev == "error" and "more than one tab" in text:
         text += " (OpenSim 4.6 rejects such rows: 'Unexpected number of columns'; expected at most one trailing tab)"
     rep.add(rule, text, res.file, line, severity=sev)
 
@@ -132,7 +132,7 @@ def _warning_rule(text: str, kind: str) -> tuple[str, str]:
         return "OSL813", "error"                 # OpenSim's TRCFileAdapter rejects line 1
     if "not valid UTF-8" in text:
         return "OSL813", "warning"               # runs, but non-ASCII names do not match
-    if "is not a number" in text or "is infinite" in text:
+    if "is not a number" in text or "is infinite" in text or "is out of range" in text:
         return "OSL812", "error"                 # OpenSim reads another number than osimlite (or inf)
     if "space-separated" in text and kind == "trc":
         return "OSL802", "error"
@@ -149,7 +149,7 @@ def _read_error_rule(msg: str) -> str:
         return "OSL301"
     if msg.startswith("Units"):
         return "OSL752"
-    if "no data rows" in msg:
+    if "there are no data rows" in msg:
         return "OSL811"
     if "is not a number" in msg:
         return "OSL812"
@@ -201,7 +201,8 @@ def _check_time(times: np.ndarray, res: TrialResult, rep: Reporter) -> None:
     bad = np.flatnonzero(~(d > 0))
     if bad.size:
         k = int(bad[0])
-        line = res.data_line + k + 1 if res.data_line is not None and res.kind == "trc" else None
+        line = res.data_line + k + 1 if res.data_line is not None and res.kind == "trc" else \
+            _motion_row_line(res.path, k + 1) if res.kind == "motion" else None
         rep.add("OSL803", f"time goes from {times[k]:.6g} s to {times[k + 1]:.6g} s at row {k + 2} "
                 f"({bad.size} such step(s)); expected strictly increasing times", res.file, line, "Time")
 
@@ -355,10 +356,40 @@ def check_motion(path: Path, file: str, rep: Reporter) -> TrialResult:
     if len(df) == 0:
         rep.add("OSL811", "the motion has a header and column labels but no data rows; expected at least one row",
                 file, None)
+    with rep.guard(file, "motion_values"):
+        vals = df.to_numpy(dtype=float)
+        inf_rows = np.flatnonzero(np.isinf(vals).any(axis=1)) if vals.size else []
+        if len(inf_rows):
+            r = int(inf_rows[0])
+            col = df.columns[int(np.flatnonzero(np.isinf(vals[r]))[0])]
+            rep.add("OSL812", f"column {col!r} is infinite in row {r + 1} ({len(inf_rows)} such row(s)); expected "
+                    "finite numbers (IK cannot track an infinite coordinate)", file, _motion_row_line(path, r), col)
     if "time" in df.columns and len(df) > 1:
         with rep.guard(file, "motion_time"):
             _check_time(df["time"].to_numpy(dtype=float), res, rep)
     return res
+
+
+def _motion_row_line(path: Path, row: int) -> int | None:
+    """1-based line of data row ``row`` (0-based) of a motion file with a header (None if not found)."""
+    start = _endheader_line(path)
+    if start is None:
+        return None
+    try:
+        with open(path, "rb") as fh:
+            k, seen_labels, n = 0, False, -1
+            for k, raw in enumerate(fh, 1):
+                if k <= start or not raw.strip():
+                    continue
+                if not seen_labels:
+                    seen_labels = True
+                    continue
+                n += 1
+                if n == row:
+                    return k
+    except OSError:
+        pass
+    return None
 
 
 def _endheader_line(path: Path) -> int | None:

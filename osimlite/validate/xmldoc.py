@@ -131,6 +131,15 @@ def _scan_bytes(data: bytes) -> bytes:
         return data
 
 
+def _wide_xml(data: bytes) -> str | None:
+    """"UTF-16"/"UTF-32" when an XML document is in a wide encoding."""
+    if data.startswith((b"\xff\xfe\x00\x00", b"\x00\x00\xfe\xff", b"\x00\x00\x00<", b"<\x00\x00\x00")):
+        return "UTF-32"
+    if data.startswith((b"\xff\xfe", b"\xfe\xff", b"\x00<\x00", b"<\x00")):
+        return "UTF-16"
+    return None
+
+
 _QTAG = re.compile(rb"(</?)([A-Za-z_][\w.\-]*)::(?=[A-Za-z_])")
 
 
@@ -265,6 +274,10 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
         return None
     if not security_ok(data, file, rep):
         return None
+    wide = _wide_xml(data)
+    if wide:
+        rep.add("OSL813", f"the document is {wide}-encoded; osimlite reads it but OpenSim 4.6 fails to load it "
+                "(measured: 'The given Node was not an Element'); expected UTF-8", file, 1)
     data = qualified_tags(data)
     try:
         tree = parse_xml_bytes(data, file)
