@@ -155,11 +155,16 @@ def _tasks(taskset, setup: IKSetup, path) -> None:
     if taskset.get("file"):
         # OpenSim lets a set live in its own file: <IKTaskSet file="tasks.xml"/>
         sub = setup.resolve_path(taskset.get("file"), "IKTaskSet")
+        if path is not None and sub is not None and Path(sub).resolve() == Path(path).resolve():
+            raise ReadError(f"<IKTaskSet file={taskset.get('file')!r}> names this setup file itself; expected a "
+                            "separate file holding an <IKTaskSet>", path=path, line=taskset.sourceline,
+                            element="/InverseKinematicsTool/IKTaskSet")
         _, tree = read_xml(sub)
         root = tree.getroot()
         taskset = root if root.tag == "IKTaskSet" else child(root, "IKTaskSet")
         if taskset is None:
-            raise ReadError("expected an <IKTaskSet>", path=sub)
+            raise ReadError(f"expected an <IKTaskSet> as the root (or below <{root.tag}>)", path=sub,
+                            line=root.sourceline)
         path = sub
     objs = child(taskset, "objects")
     for el in children(objs) if objs is not None else []:
@@ -204,10 +209,13 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
             setup.results_directory = val or "./"
         elif tag == "time_range":
             parts = val.split()
-            if len(parts) != 2:
+            if not parts:                   # <time_range/>: OpenSim solves the whole file
+                setup.time_range = (-math.inf, math.inf)
+            elif len(parts) != 2:
                 raise ReadError(f"<time_range> must hold two numbers (start end), got {val!r}", path=path,
                                 line=el.sourceline, element="/InverseKinematicsTool/time_range")
-            setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
+            else:
+                setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
         elif tag in ("accuracy", "constraint_weight"):
             if val:
                 setattr(setup, tag, _float(val, tag, el, path))

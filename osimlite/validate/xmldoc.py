@@ -131,6 +131,15 @@ def _scan_bytes(data: bytes) -> bytes:
         return data
 
 
+def _wide_xml(data: bytes) -> str | None:
+    """"UTF-16"/"UTF-32" when an XML document is in a wide encoding."""
+    if data.startswith((b"\xff\xfe\x00\x00", b"\x00\x00\xfe\xff", b"\x00\x00\x00<", b"<\x00\x00\x00")):
+        return "UTF-32"
+    if data.startswith((b"\xff\xfe", b"\xfe\xff", b"\x00<\x00", b"<\x00")):
+        return "UTF-16"
+    return None
+
+
 _QTAG = re.compile(rb"(</?)([A-Za-z_][\w.\-]*)::(?=[A-Za-z_])")
 
 
@@ -216,6 +225,27 @@ def element_path(el: Any) -> str:
     return "/" + "/".join(reversed(parts))
 
 
+MAX_ATTRIBUTE_CHARS = 4096
+"""Attribute values longer than this are reported (OSL110)."""
+
+
+def _long_values(root: Any, file: str, rep: Reporter, limit: int = 5) -> None:
+    """OSL110 for the first ``limit`` attribute values longer than :data:`MAX_ATTRIBUTE_CHARS`."""
+    n = 0
+    for el in root.iter():
+        if not isinstance(el.tag, str) or not el.attrib:
+            continue
+        for k, v in el.attrib.items():
+            if len(v) > MAX_ATTRIBUTE_CHARS:
+                rep.add("OSL110", f"attribute {k}= of <{el.tag}> is {len(v):,} characters long ({v[:24]!r}...); "
+                        f"expected at most {MAX_ATTRIBUTE_CHARS:,} (OpenSim and osimlite load it, but it is surely "
+                        "not meant)", file, el.sourceline, element_path(el) if k != "name" else
+                        element_path(el.getparent()) if el.getparent() is not None else None)
+                n += 1
+                if n >= limit:
+                    return
+
+
 def classify(root: Any) -> tuple[str, Any]:
     """(kind, top element) of a parsed document."""
     if root.tag == "InverseKinematicsTool":
@@ -244,6 +274,10 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
         return None
     if not security_ok(data, file, rep):
         return None
+    wide = _wide_xml(data)
+    if wide:
+        rep.add("OSL813", f"the document is {wide}-encoded; osimlite reads it but OpenSim 4.6 fails to load it "
+                "(measured: 'The given Node was not an Element'); expected UTF-8", file, 1)
     data = qualified_tags(data)
     try:
         tree = parse_xml_bytes(data, file)
@@ -251,7 +285,8 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
         if "entities" in exc.reason or "entity" in exc.reason.lower() and "amplification" in exc.reason.lower():
             rep.add("OSL151", exc.reason + "; expected no entities", file, exc.line)
         else:
-            rep.add("OSL102", exc.reason + "; expected well-formed XML", file, exc.line)
+            rep.add("OSL102", exc.reason + ("" if "expected" in exc.reason else "; expected well-formed XML"), file,
+                    exc.line)
         return None
     root = tree.getroot()
     for el in root.iter():
@@ -260,6 +295,7 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
                     "checked further", file, el.sourceline, element_path(el.getparent()) if el.getparent()
                     is not None else None)
             return None
+    _long_values(root, file, rep)
     kind, top = classify(root)
     version = None
     vraw = root.get("Version") if root.tag == "OpenSimDocument" else None
