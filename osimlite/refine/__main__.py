@@ -14,7 +14,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m osimlite.refine",
         description="Refine where a model's markers sit on their bodies by minimising IK tracking error over "
                     "dynamic trials (Price et al. 2019), from a <MarkerRefinementTool> setup file.")
-    p.add_argument("setup", nargs="?", help="refinement setup file (.xml); see --print-setup")
+    p.add_argument("setup", nargs="*", help="refinement setup file (.xml); see --print-setup. Several files are "
+                                            "stages run in order (a stage may refine the previous one's output)")
     p.add_argument("--method", choices=("gradient", "pattern"), help="overrides <method>")
     p.add_argument("--threshold", type=float, metavar="MM", help="pattern convergence threshold in mm")
     p.add_argument("--output", help="refined model to write (overrides <output_model_file>)")
@@ -48,8 +49,23 @@ def main(argv=None) -> int:
         build_parser().print_usage(sys.stderr)
         print("error: give a setup file, --demo or --print-setup", file=sys.stderr)
         return 2
-    return run_reporting(lambda: run_refine_setup(args.setup, args.method, args.threshold, args.output, args.report,
-                                                  args.log, quiet=args.quiet),
+    if len(args.setup) > 1:
+        return _run_stages(args)
+    return run_reporting(lambda: run_refine_setup(args.setup[0], args.method, args.threshold, args.output,
+                                                  args.report, args.log, quiet=args.quiet),
+                         quiet=args.quiet, summary=lambda r: r.summary())
+
+
+def _run_stages(args) -> int:
+    """Several setup files: stages in order (``run_refine_stages``); per-stage outputs only."""
+
+    from ..cli import run_reporting
+    from .tool import run_refine_stages
+    if args.output or args.report or args.log:
+        print("error: --output/--report/--log name one stage's outputs; with several stages set them in each "
+              "stage's setup file", file=sys.stderr)
+        return 2
+    return run_reporting(lambda: run_refine_stages(args.setup, args.method, args.threshold, quiet=args.quiet),
                          quiet=args.quiet, summary=lambda r: r.summary())
 
 

@@ -311,12 +311,10 @@ class TrialTerm:
         the analytic gradient."""
         s = self.solver
         T, nz, K = B.shape
-        if self.H0inv is not None and self.H0inv.shape[0] == T:
-            Hinv = self.H0inv  # the Gauss-Newton inverse of a nearby point is a fine preconditioner
-        else:
-            _, _, Hgn = s.normal_equations(Z, frames)
-            Hinv = np.linalg.inv(Hgn + 1e-14 * np.eye(nz))
-        x = warm if warm is not None and warm.shape == B.shape else Hinv @ B
+        Hinv = self._adjoint_preconditioner(Z, frames)
+        x = Hinv @ B
+        if warm is not None and warm.shape == B.shape and np.isfinite(warm).all():
+            x = warm
         bn = np.abs(B).max() + 1e-300
         last = np.inf
         g0 = s.normal_equations(Z, frames, hessian=False)[1] if forward else None
@@ -328,6 +326,30 @@ class TrialTerm:
             last = rn
             x = x + Hinv @ r
         return x
+
+    # ---- IK with a null space (amputee models: knee flexion against a free socket with no
+    # marker on the residual limb between them) -----------------------------------------------
+    NULL_SPACE_RTOL = 1e-9
+
+    def _adjoint_preconditioner(self, Z, frames) -> np.ndarray:
+        """(T, nz, nz) inverse of the Gauss-Newton Hessian, regularised by δ_t = 1e-9·λ_max(H_t).
+
+        Where the IK leaves a direction free (the marker positions do not change along it, so
+        H_t is singular), the marker residuals' ∂r/∂z has no component along it and the adjoint
+        system is consistent; δ_t keeps round-off from being amplified by 1/λ ≈ 1e16 along that
+        direction while changing the solution by < 1e-9/λ_min relative in every observed one.
+        The solver's cached chord-Newton inverse (regularised by 1e-14) is used when the
+        Hessian is well conditioned."""
+        cached = self.H0inv
+        _, _, Hgn = self.solver.normal_equations(Z, frames)
+        ev = np.linalg.eigvalsh(Hgn)
+        lam_max = np.maximum(ev[:, -1], 1e-300)
+        singular = ev[:, 0] < self.NULL_SPACE_RTOL * lam_max
+        if cached is not None and cached.shape[0] == len(frames) and not singular.any():
+            return cached  # the Gauss-Newton inverse of a nearby point is a fine preconditioner
+        nz = Hgn.shape[-1]
+        delta = np.where(singular, self.NULL_SPACE_RTOL * lam_max, 1e-14)
+        return np.linalg.inv(Hgn + delta[:, None, None] * np.eye(nz))
 
     def _hvp(self, Z, frames, V, h: float = 1e-6, g0=None):
         """H_t·V_t (T, nz, K) by central differences of ∇J along each column (forward

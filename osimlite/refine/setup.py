@@ -121,6 +121,11 @@ class RefineSetup:
     report_file: str | None = None
     log_file: str | None = None
     lines: dict = field(default_factory=dict)
+    # ---- stages (amputee workflow, docs/refine.md "Stages"); see _read_stage_settings
+    stages: list = field(default_factory=list)          # stage setup files (Paths), run in order
+    model_from_previous_stage: bool = False             # input = the previous stage's output
+    optimize_zeros: bool = False                        # the toolbox's optZerosFlag
+    zero_penalties: list = field(default_factory=list)  # Penalty, applied only if optimize_zeros
 
     @property
     def directory(self) -> Path:
@@ -227,4 +232,73 @@ def read_refine_setup(path) -> RefineSetup:
     s.output_model_file = text(tool, "output_model_file") or None
     s.report_file = text(tool, "report_file") or None
     s.log_file = text(tool, "log_file") or None
+    _read_stage_settings(tool, s, path)
     return s
+
+
+# ====================================================================== stages (amputee workflow)
+TOOLBOX_JOINT_AXES = {"JOINT_CENTER": ("tx", "ty", "tz"), "JOINT_ORIENT": ("rx", "ry", "rz")}
+
+
+def toolbox_lock_name(entry: str, frames: dict | None = None) -> str:
+    """The toolbox's joint pseudo-coordinate names ("socket_JOINT_CENTER z", "socket_JOINT_ORIENT
+    x": the joint frame's location / body-fixed XYZ orientation in the joint's owner body) as
+    osimlite's "socket/<frame> tz" / "socket/<frame> rx", <frame> that of the joint's
+    ``<JointPlacement>`` (``frames``: joint → frame; default child); other entries unchanged."""
+    parts = entry.rsplit(" ", 1)
+    if len(parts) == 2 and parts[1] in ("x", "y", "z"):
+        for key, names in TOOLBOX_JOINT_AXES.items():
+            if parts[0].endswith("_" + key):
+                joint = parts[0][:-len(key) - 1]
+                return f"{joint}/{(frames or {}).get(joint, 'child')} {names['xyz'.index(parts[1])]}"
+    return entry
+
+
+def _penalty(p, path) -> Penalty:
+    frames = (text(p, "frames", "") or "").split()
+    try:
+        fr = [int(x) for x in frames] or None
+    except ValueError:
+        raise ReadError(f"<frames> must be integers, got {frames}", path=path, line=p.sourceline) from None
+    return Penalty(p.get("name", ""), _num(p, "weight", 0.0, path), fr, _num(p, "target", 0.0, path))
+
+
+def _bool(tool, tag, default, path) -> bool:
+    c = child(tool, tag)
+    if c is None or not (c.text or "").strip():
+        return default
+    v = c.text.strip().lower()
+    if v not in ("true", "false"):
+        raise ReadError(f"<{tag}> must be true or false, got {c.text.strip()!r}", path=path, line=c.sourceline,
+                        element=f"/MarkerRefinementTool/{tag}")
+    return v == "true"
+
+
+def _read_stage_settings(tool, s: RefineSetup, path) -> None:
+    """The multi-stage elements: ``<stages>`` (stage setup files run in order),
+    ``<model_from_previous_stage>``, ``<optimize_zeros>`` with its ``<zero_penalties>``, and the
+    toolbox's pseudo-coordinate names in ``<locked_marker_coordinates>``."""
+    st = child(tool, "stages")
+    for el in children(st) if st is not None else []:
+        if el.tag != "stage_file":
+            raise ReadError(f"<stages> holds <stage_file> elements, got <{el.tag}>", path=path, line=el.sourceline,
+                            element="/MarkerRefinementTool/stages")
+        f = resolve_input((el.text or "").strip(), path, "stage_file", "MarkerRefinementTool", el.sourceline)
+        if f is None:
+            raise ReadError("empty <stage_file>", path=path, line=el.sourceline, element="/MarkerRefinementTool/stages")
+        s.stages.append(f)
+    s.model_from_previous_stage = _bool(tool, "model_from_previous_stage", False, path)
+    s.optimize_zeros = _bool(tool, "optimize_zeros", False, path)
+    zp = child(tool, "zero_penalties")
+    s.zero_penalties = [_penalty(p, path) for p in children(zp, "CoordinatePenalty")] if zp is not None else []
+    if s.optimize_zeros and not s.zero_penalties:
+        raise ReadError("<optimize_zeros> is true but <zero_penalties> lists no <CoordinatePenalty>", path=path,
+                        line=s.lines.get("optimize_zeros"), element="/MarkerRefinementTool/optimize_zeros")
+    frames = {j.joint: j.frame for j in s.joints}
+    s.locked = [toolbox_lock_name(e, frames) for e in s.locked]
+
+
+def active_penalties(s: RefineSetup) -> list:
+    """The stage's coordinate penalties: ``<penalties>`` plus, when ``<optimize_zeros>`` is true,
+    ``<zero_penalties>`` (the toolbox's SOCKETcost)."""
+    return list(s.penalties) + (list(s.zero_penalties) if s.optimize_zeros else [])
