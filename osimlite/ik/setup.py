@@ -201,6 +201,11 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
             setup.results_directory = val or "./"
         elif tag == "time_range":
             parts = val.split()
+            if not parts:
+                # <time_range/> reads as an empty list; OpenSim 4.6 then uses its default range,
+                # exactly as for a missing element (measured: both stop at the frame nearest 2 s)
+                setup.time_range = None
+                continue
             if len(parts) != 2:
                 raise ReadError(f"<time_range> must hold two numbers (start end), got {val!r}", path=path,
                                 line=el.sourceline, element="/InverseKinematicsTool/time_range")

@@ -180,6 +180,8 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
             res.raw[tag] = txt
         elif tag == "time_range":
             v = numbers(txt)
+            if not txt:
+                continue  # <time_range/>: OpenSim's default range, as when the element is missing
             if v is None or len(v) != 2 or any(math.isnan(x) for x in v):
                 rep.add("OSL901", f"<time_range> must hold two numbers (start end), got {txt!r}", file,
                         el.sourceline, where)
