@@ -136,6 +136,37 @@ class _Reader:
                 e.args = (f"{e.path}:{e.line}, {where}: {e.reason}" if e.path else f"{where}: {e.reason}",)
             raise
 
+    def cname(self, el) -> str:
+        """A component's name as OpenSim 4.6 sees it: below Version 30500 whitespace is removed
+        from names and a missing name becomes the lower-case class name (``Component::
+        updateFromXMLNode``); an empty name becomes the lower-case class name in any version
+        (``Component::finalizeFromProperties``)."""
+        name = el.get("name")
+        if name is not None and self.version < 30500:
+            name = "".join(name.split())
+        return name if name else str(el.tag).lower()
+
+    def name_joints(self, jels) -> None:
+        """Names of the joints in JointSet order. Nameless joints (old files) get the lower-case
+        class name, made unique as OpenSim does (the second ``pinjoint`` becomes ``pinjoint_0``,
+        then ``pinjoint_1`` … — ``Component::finalizeFromProperties``). A name the file repeats
+        explicitly is left alone, and refused later as a duplicate."""
+        self.joint_names = {}
+        seen = {self.cname(j) for j in jels if "".join((j.get("name") or "").split())}
+        for jel in jels:
+            base = uniq = self.cname(jel)
+            if "".join((jel.get("name") or "").split()):
+                continue
+            k = 0
+            while uniq in seen:
+                uniq = f"{base}_{k}"
+                k += 1
+            seen.add(uniq)
+            self.joint_names[jel] = uniq
+
+    def jname(self, jel) -> str:
+        return self.joint_names.get(jel) or self.cname(jel)
+
     # ---------------------------------------------------------------- top level
     def read(self) -> Model:
         root = self.root
@@ -148,14 +179,14 @@ class _Reader:
         model_el = child(root, "Model")
         if model_el is None:
             raise self.err("no <Model> element inside <OpenSimDocument>", root)
-        if version < 30000:
-            raise self.err(f"unsupported OpenSim document version {version}: osimlite reads 3.x (30000+) and 4.x",
-                           root)
+        if version < 10901:  # OpenSim 4.6 refuses these too (Model.cpp)
+            raise self.err(f"unsupported OpenSim document version {version}: OpenSim 4.6 and osimlite read "
+                           "Version 10901 and later; open the model and save it in OpenSim 3.3 to upgrade it", root)
         self.version = version
         self.model_el = model_el
         self.name = model_el.get("name", "")
         self.length_units = text(model_el, "length_units", "meters") or "meters"
-        if version < 30505 or child(model_el, "JointSet") is None and self._has_nested_joints(model_el):
+        if child(model_el, "JointSet") is None and (version < 30505 or self._has_nested_joints(model_el)):
             model = self.read_3x(model_el)
         else:
             model = self.read_4x(model_el)
@@ -193,7 +224,7 @@ class _Reader:
 
     # ---------------------------------------------------------------- coordinates
     def coordinate(self, el, joint_name, where) -> Coordinate:
-        name = el.get("name") or ""
+        name = self.cname(el)
         if not name:
             raise self.err("a Coordinate has no name", el, where)
         w = f"{where}/{name}"
@@ -221,7 +252,7 @@ class _Reader:
     # ---------------------------------------------------------------- joints
     def joint(self, jel, parent_frame, child_frame, where) -> tuple[Joint, list[Coordinate]]:
         kind = jel.tag
-        name = jel.get("name") or ""
+        name = self.jname(jel)
         if kind not in JOINT_TYPES:
             raise self.err(f"unknown joint type <{kind}>; supported: {', '.join(JOINT_TYPES)}", jel, where)
         coord_els = self.joint_coordinates(jel, where)
@@ -269,6 +300,11 @@ class _Reader:
                             fn_el = c
                             break
                 fn = None if fn_el is None else self.function(fn_el, w)
+                if fn is None and fn_el is not None and cname is not None:
+                    # an empty <function/> leaves the property empty, and OpenSim then gives an axis
+                    # with one coordinate a LinearFunction(1, 0) (SpatialTransform::connectToJoint);
+                    # a missing <function> keeps the default Constant(0)
+                    fn = IDENTITY
                 if fn is not None and getattr(fn, "nargs", 1) != 1:
                     raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, a TransformAxis "
                                    "function takes 1 (a LinearFunction needs exactly 2 coefficients: slope, intercept)",
@@ -334,7 +370,7 @@ class _Reader:
                 self.unsupported.append(UnsupportedComponent(mel.tag, mel.get("name", ""), "/markerset", mel.sourceline,
                                                              False))
                 continue
-            name = mel.get("name") or ""
+            name = self.cname(mel)
             where = f"/markerset/{name}"
             items.append((name, mel, where))
             if self.version < 30501 or child(mel, "body") is not None and child(mel, "socket_parent_frame") is None:
@@ -428,6 +464,13 @@ class _Reader:
             where = f"/bodyset/{bel.get('name')}"
             bodies.append(self.bodies_basic(bel, where))
         self.frame_paths = {"/ground"} | {b.path for b in bodies}
+        jels_in_order = []
+        for bel in body_els:
+            jwrap = child(bel, "Joint")
+            jels = children(jwrap) if jwrap is not None and bel.get("name") != "ground" else []
+            if jels:
+                jels_in_order.append(jels[0])
+        self.name_joints(jels_in_order)
         for bel in body_els:
             bname = bel.get("name")
             if bname == "ground":
@@ -437,7 +480,7 @@ class _Reader:
             if not jels:
                 continue  # a body without a joint (reported by the kinematic check)
             jel = jels[0]
-            jname = jel.get("name") or ""
+            jname = self.jname(jel)
             where = f"/jointset/{jname}"
             pname = text(jel, "parent_body", "") or ""
             if pname != "ground" and f"/bodyset/{pname}" not in self.frame_paths:
@@ -512,10 +555,15 @@ class _Reader:
         for bel in body_els:
             collect(child(bel, "components"), f"/bodyset/{bel.get('name')}")
         joint_els = self._set_objects(model_el, "JointSet")
+        self.name_joints(joint_els)
         for jel in joint_els:
-            collect(child(jel, "frames"), f"/jointset/{jel.get('name')}")
+            collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
-        self.frame_paths = {"/ground"} | {b.path for b in bodies} | {p for p, _ in pending}
+        legacy = {}  # 30500..30504: joint name -> (parent frame path, child frame path)
+        if self.version < 30505:
+            for jel in joint_els:
+                legacy[self.jname(jel)] = self._legacy_joint_frames(jel, frames)
+        self.frame_paths = {"/ground"} | {b.path for b in bodies} | {p for p, _ in pending} | set(frames)
         for p, el in pending:
             w = p
             ref_el = child(el, "socket_parent")
@@ -533,12 +581,14 @@ class _Reader:
                                   "translation", "orientation")
         joints, coords = [], []
         for jel in joint_els:
-            jname = jel.get("name") or ""
+            jname = self.jname(jel)
             where = f"/jointset/{jname}"
             if jel.tag not in JOINT_TYPES:
                 raise self.err(f"unknown joint type <{jel.tag}>; supported: {', '.join(JOINT_TYPES)}", jel, where)
             refs = []
-            for side in ("parent_frame", "child_frame"):
+            if jname in legacy:
+                refs = list(legacy[jname])
+            for side in ("parent_frame", "child_frame") if not refs else ():
                 ref_el = None
                 for tag in (f"socket_{side}", f"socket_{side}_connectee_name", f"connector_{side}_connectee_name"):
                     ref_el = child(jel, tag)
@@ -555,6 +605,43 @@ class _Reader:
             joints.append(j)
             coords.extend(jc)
         return self._model(model_el, bodies, frames, joints, coords, self.resolve)
+
+    def _legacy_joint_frames(self, jel, frames) -> tuple[str, str]:
+        """A 30500..30504 joint (``<connectors>`` naming bodies, ``location_in_parent`` & co.)
+        converted as OpenSim 4.6 does (``Joint::updateFromXMLNode``): the connectee names are cut
+        to their last path element P and C, and the joint gets PhysicalOffsetFrames
+        ``/jointset/J/P_offset`` and ``/jointset/J/C_offset`` whose numbers are printed with 6
+        significant digits. Returns the (parent, child) frame paths; ``frames`` gets the frames."""
+        jname = self.jname(jel)
+        where = f"/jointset/{jname}"
+        names = {}
+        conns = child(jel, "connectors")
+        for c in children(conns) if conns is not None else []:
+            role = {"parent_body": "parent", "parent_frame": "parent", "child_body": "child",
+                    "child_frame": "child"}.get(c.get("name") or "")
+            if role is not None and role not in names:
+                names[role] = (text(c, "connectee_name", "") or "").strip().rstrip("/").split("/")[-1]
+        out = []
+        for role, tl, to, alt_l, alt_o in (("parent", "location_in_parent", "orientation_in_parent", None, None),
+                                           ("child", "location_in_child", "orientation_in_child", "location",
+                                            "orientation")):
+            name = names.get(role)
+            if not name:
+                raise self.err(f"joint has no <connectors> entry for its {role} body", jel, where)
+            base = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
+            if base != "/ground" and base not in {f"/bodyset/{b.get('name')}" for b in
+                                                  self._set_objects(self.model_el, "BodySet")}:
+                raise self.err(f"joint {jname!r} connects to {name!r}, which is not a body of the model", jel, where)
+            if child(jel, tl) is None and alt_l is not None and child(jel, alt_l) is not None:
+                tl, to = alt_l, alt_o  # below 30500 the child side is <location>/<orientation>
+            t = np.array([_g6(v) for v in self.floats(jel, tl, 3, default=(0, 0, 0), where=where)])
+            o = np.array([_g6(v) for v in self.floats(jel, to, 3, default=(0, 0, 0), where=where)])
+            fname = f"{name}_offset"
+            fpath = f"{where}/{fname}"
+            frames[fpath] = OffsetFrame(fname, fpath, base, t, o, jel.sourceline, source=(tl, to))
+            self.doc.frames[fpath] = (child(jel, tl), child(jel, to), t.copy(), o.copy(), jel, tl, to)
+            out.append(fpath)
+        return out[0], out[1]
 
     def _model(self, model_el, bodies, frames, joints, coords, resolver) -> Model:
         """The Model from its parts (shared by the 3.x and 4.x readers): names checked,
