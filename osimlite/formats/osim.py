@@ -136,6 +136,22 @@ class _Reader:
                 e.args = (f"{e.path}:{e.line}, {where}: {e.reason}" if e.path else f"{where}: {e.reason}",)
             raise
 
+    @staticmethod
+    def socket(el, name):
+        """The element holding socket ``name``'s connectee path, in any layout OpenSim 4.6 reads:
+        ``<socket_N>`` (30517+), ``<socket_N_connectee_name>`` (30510..30516),
+        ``<connector_N_connectee_name>`` (30508, 30509) or ``<connectors><Connector_X_ name="N">
+        <connectee_name>`` (30500..30507). None if absent."""
+        for tag in (f"socket_{name}", f"socket_{name}_connectee_name", f"connector_{name}_connectee_name"):
+            c = child(el, tag)
+            if c is not None:
+                return c
+        conns = child(el, "connectors")
+        for c in children(conns) if conns is not None else []:
+            if c.get("name") == name:
+                return child(c, "connectee_name")
+        return None
+
     def cname(self, el) -> str:
         """A component's name as OpenSim 4.6 sees it: below Version 30500 whitespace is removed
         from names and a missing name becomes the lower-case class name (``Component::
@@ -378,12 +394,7 @@ class _Reader:
                 ref = "/ground" if body in ("ground", self.ground_name) else f"/bodyset/{body}"
                 elem_parent = child(mel, "body")
             else:
-                ref_el = None
-                for tag in ("socket_parent_frame", "socket_parent_frame_connectee_name",
-                            "connector_parent_frame_connectee_name"):
-                    ref_el = child(mel, tag)
-                    if ref_el is not None:
-                        break
+                ref_el = self.socket(mel, "parent_frame")
                 if ref_el is None:
                     raise self.err("marker has no <socket_parent_frame>", mel, where)
                 ref = resolve(where, (ref_el.text or "").strip(), mel, where)
@@ -566,11 +577,7 @@ class _Reader:
         self.frame_paths = {"/ground"} | {b.path for b in bodies} | {p for p, _ in pending} | set(frames)
         for p, el in pending:
             w = p
-            ref_el = child(el, "socket_parent")
-            if ref_el is None:
-                ref_el = child(el, "socket_parent_connectee_name")
-            if ref_el is None:  # (lxml elements without children are falsy: no `or` here)
-                ref_el = child(el, "connector_parent_connectee_name")
+            ref_el = self.socket(el, "parent")
             if ref_el is None:
                 raise self.err("PhysicalOffsetFrame has no <socket_parent>", el, w)
             parent = self.resolve(p, (ref_el.text or "").strip(), el, w)
@@ -589,11 +596,7 @@ class _Reader:
             if jname in legacy:
                 refs = list(legacy[jname])
             for side in ("parent_frame", "child_frame") if not refs else ():
-                ref_el = None
-                for tag in (f"socket_{side}", f"socket_{side}_connectee_name", f"connector_{side}_connectee_name"):
-                    ref_el = child(jel, tag)
-                    if ref_el is not None:
-                        break
+                ref_el = self.socket(jel, side)
                 if ref_el is None:
                     raise self.err(f"joint has no <socket_{side}>", jel, where)
                 refs.append(self.resolve(where, (ref_el.text or "").strip(), ref_el, where))

@@ -1,0 +1,64 @@
+"""Old OpenSim documents (1.x/2.x, 4.0 pre-releases) read as OpenSim 4.6 converts them.
+
+FK of these fixtures against the oracle at random poses (≤ 1e-9 m) is in
+tests/model/test_kinematics.py (every fixture model); here: what the conversion produces.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import osimlite
+from osimlite.errors import ReadError
+from osimlite.formats.osim import read_model_bytes
+from tests.conftest import FIXTURES, oracle
+from tests.oracle_util import run_opensim
+
+V2 = FIXTURES / "models" / "legacy_20302.osim"
+V30501 = FIXTURES / "models" / "legacy_30501.osim"
+
+
+def test_2x_names_functions_and_frames():
+    m = osimlite.read_model(V2)
+    assert m.joint_names == ["ground_pelvis", "pinjoint", "pinjoint_0"]   # nameless joints, made unique
+    assert "hipflexion" in m.coordinate_names                              # whitespace removed below 30500
+    axes = {a.name: a for a in m.joint("ground_pelvis").axes}
+    assert axes["rotation1"].function.value(0.3) == pytest.approx(0.3)    # empty <function/>: LinearFunction(1, 0)
+    assert axes["translation3"].function is None                          # no <function>: Constant(0)
+    f = m.frames["/jointset/ground_pelvis/pelvis_offset"]
+    assert f.translation.tolist() == [0.01, -0.02, 0.0312346]             # 6 significant digits
+    assert m.joint("pinjoint_0").parent_frame == "/jointset/pinjoint_0/shank_offset"  # reverse swaps
+
+
+def test_30501_connectors_become_offset_frames():
+    m = osimlite.read_model(V30501)
+    j = m.joint("shoulder")
+    assert (j.parent_frame, j.child_frame) == ("/jointset/shoulder/ground_offset", "/jointset/shoulder/rod1_offset")
+    assert m.frames[j.parent_frame].translation.tolist() == [0.0123457, 1.2, 0.0]
+    assert m.frames[j.child_frame].translation.tolist() == [0.0, 0.5, 0.00987654]
+    w = m.joint("wrist")
+    assert (w.parent_frame, w.child_frame) == ("/jointset/wrist/rod2_offset", "/jointset/wrist/rod3_offset")
+    assert [mk.parent_frame for mk in m.markers] == ["/bodyset/rod1", "/bodyset/rod2", "/bodyset/rod3"]
+
+
+def test_versions_opensim_refuses_are_refused():
+    data = V2.read_bytes().replace(b'Version="20302"', b'Version="10900"')
+    with pytest.raises(ReadError, match="10901 and later"):
+        read_model_bytes(data)
+
+
+ORACLE_NAMES = """
+m = osim.Model({path!r}); m.initSystem()
+js = m.getJointSet()
+print(json.dumps([[js.get(i).getName(), js.get(i).getParentFrame().getAbsolutePathString(),
+                   js.get(i).getChildFrame().getAbsolutePathString()] for i in range(js.getSize())]))
+"""
+
+
+@oracle
+@pytest.mark.parametrize("path", [V2, V30501], ids=lambda p: p.name)
+def test_joint_names_and_frames_match_opensim(path, tmp_path):
+    out = run_opensim(ORACLE_NAMES.format(path=str(path)), cwd=tmp_path)
+    m = osimlite.read_model(path)
+    assert [[j.name, j.parent_frame, j.child_frame] for j in m.joints] == out
+    assert np.isfinite(m.marker_positions(m.default_coordinates())).all()
