@@ -70,7 +70,7 @@ def parent_tag(model, name: str, data: bytes) -> str:
     root = etree.fromstring(data, etree.XMLParser(resolve_entities=False, no_network=True))
     mel = root.xpath("/OpenSimDocument/Model/MarkerSet/objects/Marker[@name=$m]", m=name)[0]
     for tag in ("socket_parent_frame", "socket_parent_frame_connectee_name", "connector_parent_frame_connectee_name",
-                "body"):
+                "body", "connectors/Connector_PhysicalFrame_[@name='parent_frame']/connectee_name"):
         if mel.find(tag) is not None:
             return tag
     raise AssertionError(f"marker {name} has no parent element")
@@ -83,8 +83,10 @@ def frame_lines(model, path: str, data: bytes) -> tuple[int, int]:
     ``location``/``orientation`` for ``<child>_offset``); 4.x frames are where their path says."""
     root = etree.fromstring(data, etree.XMLParser(resolve_entities=False, no_network=True))
     parts = path.strip("/").split("/")
-    if model.version < 30505:
-        jel = root.xpath("/OpenSimDocument/Model/BodySet/objects/Body/Joint/*[@name=$j]", j=parts[1])[0]
+    if model.version < 30505:  # the k-th joint of the file (nameless joints get OpenSim's names)
+        k = model.joint_names.index(parts[1])
+    if model.version < 30505 and not root.xpath("/OpenSimDocument/Model/JointSet"):
+        jel = [j for j in root.xpath("/OpenSimDocument/Model/BodySet/objects/Body/Joint/*")][k]
         child_body = jel.getparent().getparent().get("name")
         parent_body = jel.findtext("parent_body").strip()
         if parts[2] == f"{parent_body}_offset":
@@ -93,6 +95,11 @@ def frame_lines(model, path: str, data: bytes) -> tuple[int, int]:
             assert parts[2] == f"{child_body}_offset", path
             tags = ("location", "orientation")
         return tuple(jel.find(tag).sourceline for tag in tags)
+    if model.version < 30505:  # 30500..30504: offsets are properties of the JointSet's joint
+        jel = root.xpath("/OpenSimDocument/Model/JointSet/objects/*")[k]
+        parent = jel.xpath("connectors/*[@name='parent_body' or @name='parent_frame']/connectee_name")[0]
+        side = "parent" if parts[2] == parent.text.strip().split("/")[-1] + "_offset" else "child"
+        return tuple(jel.find(f"{q}_in_{side}").sourceline for q in ("location", "orientation"))
     if parts[0] == "ground":
         x, rest = "/OpenSimDocument/Model/Ground", parts[1:]
     elif parts[0] == "bodyset":
@@ -377,7 +384,8 @@ def test_set_marker_parent_changes_only_the_parent_element(path):
     assert changed_lines(src, out) == [parent_line]
     new_line = out.split(b"\n")[parent_line - 1].decode()
     want = target if tag == "body" else m.resolve_frame(target)
-    assert re.search(rf"<{tag}>\s*{re.escape(want)}\s*</{tag}>", new_line), new_line
+    leaf = tag.split("/")[-1]
+    assert re.search(rf"<{leaf}>\s*{re.escape(want)}\s*</{leaf}>", new_line), new_line
     back = read_model_bytes(out)
     assert back.marker(name).parent_frame == m.resolve_frame(target)
     assert bits(back.marker_location(name)).tolist() == bits(m.marker_location(name)).tolist()
