@@ -546,17 +546,21 @@ class _Reader:
             bodies.append(self.bodies_basic(bel, f"/bodyset/{bel.get('name')}"))
         frames: dict[str, OffsetFrame] = {}
         pending = []  # (frame path, element)
+        sdfs = []     # StationDefinedFrames: (path, element)
+        self.stations = {}  # Station path -> element
 
         def collect(container, owner_path):
             if container is None:
                 return
             for el in children(container):
-                if el.tag == "PhysicalOffsetFrame":
+                if el.tag in ("PhysicalOffsetFrame", "StationDefinedFrame"):
                     p = f"{owner_path}/{el.get('name')}"
-                    if p in dict(pending):
+                    if p in dict(pending) or p in dict(sdfs):
                         raise self.err(f"duplicate frame {p}", el, p)
-                    pending.append((p, el))
+                    (pending if el.tag == "PhysicalOffsetFrame" else sdfs).append((p, el))
                     collect(child(el, "components"), p)
+                elif el.tag == "Station":
+                    self.stations[f"{owner_path}/{el.get('name')}"] = el
                 elif isinstance(el.tag, str) and el.tag.endswith("Frame") and el.tag != "FrameGeometry":
                     self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path,
                                                                  el.sourceline, True))
@@ -574,7 +578,8 @@ class _Reader:
         if self.version < 30505:
             for jel in joint_els:
                 legacy[self.jname(jel)] = self._legacy_joint_frames(jel, frames)
-        self.frame_paths = {"/ground"} | {b.path for b in bodies} | {p for p, _ in pending} | set(frames)
+        self.frame_paths = ({"/ground"} | {b.path for b in bodies} | {p for p, _ in pending} | set(frames)
+                            | {p for p, _ in sdfs})
         for p, el in pending:
             w = p
             ref_el = self.socket(el, "parent")
@@ -586,6 +591,7 @@ class _Reader:
             frames[p] = OffsetFrame(el.get("name"), p, parent, t, o, el.sourceline, source=("translation", "orientation"))
             self.doc.frames[p] = (child(el, "translation"), child(el, "orientation"), t.copy(), o.copy(), el,
                                   "translation", "orientation")
+        self._station_defined_frames(sdfs, frames)
         joints, coords = [], []
         for jel in joint_els:
             jname = self.jname(jel)
@@ -608,6 +614,89 @@ class _Reader:
             joints.append(j)
             coords.extend(jc)
         return self._model(model_el, bodies, frames, joints, coords, self.resolve)
+
+    def _station_defined_frames(self, sdfs, frames) -> None:
+        """StationDefinedFrames as OpenSim 4.6 computes them (``StationDefinedFrame::
+        calcTransformInBaseFrame``): with the stations a, b, c and the origin o expressed in their
+        common base frame, ab = unit(b − a), ab×ac = unit(ab × unit(c − a)) and ab×(ab×ac) are
+        placed, signed, in the columns named by ``ab_axis`` (default ``+x``) and ``ab_x_ac_axis``
+        (default ``+y``; the third column completes a right-handed frame), the origin is o. The
+        frame becomes an offset frame of its base frame holding that exact rotation."""
+        from ..model.kinematics import rotation_xyz
+
+        def in_base(path, seen=()):
+            if path == "/ground" or path.startswith("/bodyset/") and path.count("/") == 2:
+                return path, np.eye(3), np.zeros(3)
+            if path not in frames:
+                return None
+            f = frames[path]
+            up = in_base(f.parent)
+            if up is None:
+                return None
+            base, R0, p0 = up
+            R1 = f.rotation if f.rotation is not None else rotation_xyz(f.orientation)
+            return base, R0 @ R1, p0 + R0 @ np.asarray(f.translation, float)
+
+        def station(owner, sock, el, w):
+            ref_el = self.socket(el, sock)
+            if ref_el is None:
+                raise self.err(f"StationDefinedFrame has no <socket_{sock}>", el, w)
+            ref = (ref_el.text or "").strip()
+            cands = [normpath(ref)] if ref.startswith("/") else [normpath(owner + "/" + ref)]
+            path = next((c for c in cands if c in self.stations), None)
+            if path is None:
+                raise self.err(f"socket_{sock} {ref!r} does not name a Station of the model", ref_el, w)
+            sel = self.stations[path]
+            pref = self.socket(sel, "parent_frame")
+            if pref is None:
+                raise self.err("Station has no <socket_parent_frame>", sel, path)
+            parent = self.resolve(path, (pref.text or "").strip(), sel, path)
+            return parent, self.floats(sel, "location", 3, default=(0, 0, 0), where=path)
+
+        def direction(el, tag, default, w):
+            raw = (text(el, tag, default) or default).strip()
+            sign = -1.0 if raw.startswith("-") else 1.0
+            ax = raw.lstrip("+-").lower()
+            if ax not in ("x", "y", "z"):
+                raise self.err(f"<{tag}> must be an axis such as +x, -y or z, got {raw!r}", child(el, tag), w)
+            return "xyz".index(ax), sign
+
+        todo = list(sdfs)
+        while todo:
+            progress = False
+            for p, el in list(todo):
+                pts = [station(p, k, el, p) for k in ("point_a", "point_b", "point_c", "origin_point")]
+                located = [in_base(par) for par, _ in pts]
+                if any(x is None for x in located):
+                    continue  # a station sits on a frame not placed yet
+                bases = {x[0] for x in located}
+                if len(bases) != 1:
+                    raise self.err(f"StationDefinedFrame stations lie on different base frames {sorted(bases)}; "
+                                   "OpenSim requires one", el, p)
+                a, b, c, o = (R @ loc + pp for (_, R, pp), (_, loc) in zip(located, pts))
+                if np.array_equal(a, b) or np.array_equal(a, c) or np.array_equal(b, c):
+                    raise self.err("StationDefinedFrame points a, b and c must be three different points", el, p)
+                unit = lambda v: v / np.linalg.norm(v)  # noqa: E731
+                ab = unit(b - a)
+                abxac = unit(np.cross(ab, unit(c - a)))
+                third = unit(np.cross(ab, abxac))
+                (i1, s1), (i2, s2) = direction(el, "ab_axis", "+x", p), direction(el, "ab_x_ac_axis", "+y", p)
+                if i1 == i2:  # OpenSim falls back to the next axis, with a warning
+                    i2, s2 = (i1 + 1) % 3, 1.0
+                i3 = 3 - i1 - i2
+                e = np.eye(3)
+                s3 = float(np.cross(s1 * e[i1], s2 * e[i2]) @ e[i3])
+                R = np.empty((3, 3))
+                R[:, i1], R[:, i2], R[:, i3] = s1 * ab, s2 * abxac, s3 * third
+                name = el.get("name")
+                frames[p] = OffsetFrame(name, p, bases.pop(), o, np.zeros(3), el.sourceline,
+                                        source="StationDefinedFrame", rotation=R)
+                todo.remove((p, el))
+                progress = True
+            if not progress:
+                p, el = todo[0]
+                raise self.err("StationDefinedFrame's stations cannot be placed (they sit on frames that depend on "
+                               "each other)", el, p)
 
     def _legacy_joint_frames(self, jel, frames) -> tuple[str, str]:
         """A 30500..30504 joint (``<connectors>`` naming bodies, ``location_in_parent`` & co.)

@@ -182,7 +182,8 @@ class Kinematics:
             seen.add(path)
             f = self.model.frames[path]
             base, R0, p0 = self.frame_in_base(f.parent, seen)
-            R1 = rotation_xyz(f.orientation)
+            # -- hook (models branch): a StationDefinedFrame carries its exact rotation matrix
+            R1 = rotation_xyz(f.orientation) if getattr(f, "rotation", None) is None else f.rotation
             out = (base, R0 @ R1, p0 + R0 @ np.asarray(f.translation, float))
         else:
             raise ModelError(f"no body or frame {path!r}")

@@ -45,6 +45,7 @@ class OffsetFrame:
     orientation: np.ndarray
     line: int | None = None
     source: Any = None
+    rotation: np.ndarray | None = None   # exact R of the frame in its parent (StationDefinedFrame); overrides orientation
 
 
 @dataclass
@@ -281,6 +282,9 @@ class Model:
         if path not in self.frames:
             raise ModelError(f"joint {joint!r}: its {which} frame {path} is a body, not an offset frame")
         f = self.frames[path]
+        if f.rotation is not None:
+            raise ModelError(f"joint {joint!r}: its {which} frame {path} is a StationDefinedFrame (defined by "
+                             "stations); move the stations instead")
 
         def value(v):
             v = np.asarray(v, float).reshape(3).copy()

@@ -600,7 +600,7 @@ def check_unsupported(mx: ModelXml, rep: Reporter) -> None:
             rep.add("OSL305", f"{c.tag} {c.name!r} is enforced and constrains the kinematics, but osimlite does not "
                     "evaluate it (IK results will differ from OpenSim's)", f, c.el.sourceline, c.path)
     for c in mx.frames:
-        if c.tag != "PhysicalOffsetFrame":
+        if c.tag not in ("PhysicalOffsetFrame", "StationDefinedFrame"):
             rep.add("OSL305", f"frame {c.name!r} is a <{c.tag}>, which osimlite does not evaluate; components "
                     "attached to it cannot be placed", f, c.el.sourceline, c.path)
     ignored: dict[str, dict[str, int]] = {}

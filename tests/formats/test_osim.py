@@ -110,8 +110,8 @@ def frame_lines(model, path: str, data: bytes) -> tuple[int, int]:
         rest = rest[1:]
     else:
         x, rest = "/OpenSimDocument/Model", parts
-    for name in rest:
-        x += f"/components/PhysicalOffsetFrame[@name='{name}']"
+    for i, name in enumerate(rest):  # frames may sit inside a StationDefinedFrame's components
+        x += f"/components/{'PhysicalOffsetFrame' if i == len(rest) - 1 else '*'}[@name='{name}']"
     return xml_line(data, x + "/translation"), xml_line(data, x + "/orientation")
 
 
@@ -328,7 +328,7 @@ def _joints_with_offset_frames(model):
     out = []
     for j in model.joints:
         for which, p in (("parent", j.parent_frame), ("child", j.child_frame)):
-            if p in model.frames:
+            if p in model.frames and model.frames[p].rotation is None:  # not a StationDefinedFrame
                 out.append((j.name, which, p))
     return out
 

@@ -62,3 +62,19 @@ def test_joint_names_and_frames_match_opensim(path, tmp_path):
     m = osimlite.read_model(path)
     assert [[j.name, j.parent_frame, j.child_frame] for j in m.joints] == out
     assert np.isfinite(m.marker_positions(m.default_coordinates())).all()
+
+
+def test_station_defined_frames_are_fixed_frames_that_refuse_edits():
+    """FK against the oracle is in tests/model/test_kinematics.py (station_frames.osim); here the
+    construction: a right-handed rotation, its origin at the origin station, no joint-frame edits."""
+    m = osimlite.read_model(FIXTURES / "models" / "station_frames.osim")
+    f = m.frames["/hip_sdf"]
+    assert f.parent == "/ground"
+    np.testing.assert_allclose(f.rotation @ f.rotation.T, np.eye(3), atol=1e-15)
+    assert np.linalg.det(f.rotation) == pytest.approx(1.0)
+    np.testing.assert_array_equal(f.translation, [0.3, 1.1, -0.05])          # origin_point = g_b
+    ab = np.array([0.2, 0.1, -0.07]) / np.linalg.norm([0.2, 0.1, -0.07])
+    np.testing.assert_allclose(f.rotation[:, 2], -ab, atol=1e-15)               # ab_axis -z
+    assert m.frames["/bodyset/thigh/nested_sdf"].parent == "/bodyset/thigh"
+    with pytest.raises(osimlite.ModelError, match="StationDefinedFrame"):
+        m.set_joint_frame("hip", "parent", translation=[0, 1, 0])
