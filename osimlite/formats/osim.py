@@ -25,7 +25,7 @@ from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, Coordinate,
 from ..xmlsafe import child, children, read_xml, text
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
-               "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint")
+               "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint", "ScapulothoracicJoint")
 
 # Axes of the non-Custom joint types: (kind, axis, index of the joint coordinate), see §2.4.
 _EX, _EY, _EZ = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
@@ -282,7 +282,21 @@ class _Reader:
             order.append(c.name)
         axes: list[TransformAxis] = []
         radii = None
-        if kind == "CustomJoint":
+        params = None
+        if kind == "ScapulothoracicJoint":  # evaluated by osimlite/model/joints.py
+            if len(order) > 4:
+                raise self.err(f"{kind} {name!r} has {len(order)} coordinates, expected 4", jel, where)
+            for k in range(len(order), 4):
+                cn = f"{name}_coord_{k}"
+                coords[cn] = Coordinate(name=cn, joint=name, line=jel.sourceline)
+                order.append(cn)
+            params = {"radii": self.floats(jel, "thoracic_ellipsoid_radii_x_y_z", 3, where=where),
+                      "winging_origin": self.floats(jel, "scapula_winging_axis_origin", 2, default=(0, 0), where=where),
+                      "winging_direction": self.number(jel, "scapula_winging_axis_direction", 0.0, where)}
+            if not np.all(np.isfinite(params["radii"])):
+                raise self.err("<thoracic_ellipsoid_radii_x_y_z> must hold three finite numbers", jel, where)
+            coord_order = order
+        elif kind == "CustomJoint":
             st = child(jel, "SpatialTransform")
             if st is None:
                 raise self.err("CustomJoint has no <SpatialTransform>", jel, where)
@@ -361,7 +375,7 @@ class _Reader:
             coord_order = order
         j = Joint(name=name, kind=kind, path=f"/jointset/{name}", parent_frame=parent_frame,
                   child_frame=child_frame, coordinates=list(coord_order), axes=axes, radii=radii,
-                  line=jel.sourceline)
+                  line=jel.sourceline, params=params)
         return j, [coords[c] for c in coord_order]
 
     @staticmethod

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
+from .joints import mobility_for
 
 GROUND = -1
 
@@ -95,6 +96,7 @@ class _Step:
     radii: np.ndarray | None
     R_PF_is_I: bool = False
     R_BM_is_I: bool = False
+    mobility: object = None  # a joint of osimlite/model/joints.py (own X_FM), else None
 
 
 class Kinematics:
@@ -126,7 +128,11 @@ class Kinematics:
                     continue  # a coordinate without a function has no effect (OpenSim: Constant 0)
                 axes.append(_Axis(kind, a, K, K @ K, c, ax.function, const))
             coords = sorted({a.coord for a in axes if a.coord >= 0})
-            joints.append((j, pb, bb, R_PF, p_PF, R_BM, p_BM, axes, coords))
+            # -- hook (models branch): joints with their own X_FM(q), see osimlite/model/joints.py
+            mob = mobility_for(j)
+            if mob is not None:
+                axes, coords = [], [cidx[c] for c in j.coordinates]
+            joints.append((j, pb, bb, R_PF, p_PF, R_BM, p_BM, axes, coords, mob))
         # order the joints from ground outward
         placed = {GROUND}
         steps: list[_Step] = []
@@ -141,7 +147,7 @@ class Kinematics:
                 if pb in placed or bb in placed:
                     rev = pb not in placed
                     steps.append(_Step(j.name, pb if rev else bb, bb if rev else pb, rev, *rec[3:7], rec[7], rec[8],
-                                       None if j.radii is None else np.asarray(j.radii, float)))
+                                       None if j.radii is None else np.asarray(j.radii, float), mobility=rec[9]))
                     placed.add(pb if rev else bb)
                     remaining.remove(rec)
                     progress = True
@@ -267,6 +273,13 @@ class Kinematics:
                 S[i, ax.coord] += -1.0 if self.steps[j].reversed else 1.0
         self._slot_scatter = S
         self._ellipsoids = [j for j, st in enumerate(self.steps) if st.radii is not None]
+        self._mobilities = [(j, st.mobility, np.array(st.coords, dtype=int))
+                            for j, st in enumerate(self.steps) if st.mobility is not None]
+        for j, _, _ in self._mobilities:
+            if self.steps[j].reversed:  # OpenSim builds these from the parent frame's body outward only
+                raise ModelError(f"joint {self.steps[j].name!r}: a {type(self.steps[j].mobility).__name__[:-8]}"
+                                 "Joint's child body is nearer ground than its parent; osimlite (like OpenSim's "
+                                 "implementation) evaluates it only from parent to child")
         pos = self._rot_pos
         self._pos_groups = (np.flatnonzero(pos == 0), np.flatnonzero(pos == 1), np.flatnonzero(pos == 2))
 
@@ -321,6 +334,7 @@ class Kinematics:
         pFM = (F[:, nr:] @ self._tra_A).reshape(T, ns, 3)
         for j in self._ellipsoids:  # EllipsoidJoint: p = radii * (M's z axis in F)
             pFM[:, j] = self.steps[j].radii * RFM[:, j, :, 2]
+        mob_out = self._mobility_transforms(Q, RFM, pFM, twists)  # -- hook (models branch)
         Rb = np.empty((T, self.nb, 3, 3))
         pb = np.empty((T, self.nb, 3))
         if twists:
@@ -380,7 +394,28 @@ class Kinematics:
         Sr, St = self._slot_scatter[:nr], self._slot_scatter[nr:]
         Xi[:, :3] = np.swapaxes(w_r, 1, 2) @ Sr
         Xi[:, 3:] = np.swapaxes(v_r, 1, 2) @ Sr + np.swapaxes(v_t, 1, 2) @ St
+        self._mobility_twists(Xi, mob_out, RGF, pGM)  # -- hook (models branch)
         return Rb, pb, Xi
+
+    # -- hook (models branch): joints with their own X_FM(q) (osimlite/model/joints.py) -------------
+    def _mobility_transforms(self, Q, RFM, pFM, twists):
+        """Overwrite RFM/pFM of the joints evaluated by a mobility object; their F-frame twists."""
+        out = []
+        for j, mob, cols in self._mobilities:
+            res = mob.evaluate(Q[:, cols], twists)
+            RFM[:, j], pFM[:, j] = res[0], res[1]
+            if twists:
+                out.append((j, cols, res[2], res[3]))
+        return out
+
+    def _mobility_twists(self, Xi, mob_out, RGF, pGM):
+        """Ground twists (ω; v0 = R_GF·∂p − ω × p_GM) of those joints' coordinates, added to Xi."""
+        for j, cols, W, D in mob_out:
+            sign = -1.0 if self.steps[j].reversed else 1.0
+            w = np.einsum("tij,tkj->tki", RGF[:, j], W)
+            v = np.einsum("tij,tkj->tki", RGF[:, j], D) - _cross3(w, pGM[:, j, None, :])
+            Xi[:, :3, cols] += sign * np.swapaxes(w, 1, 2)
+            Xi[:, 3:, cols] += sign * np.swapaxes(v, 1, 2)
 
     @staticmethod
     def _as2d(Q):

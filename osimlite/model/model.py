@@ -92,6 +92,7 @@ class Joint:
     axes: list[TransformAxis]
     radii: np.ndarray | None = None
     line: int | None = None
+    params: dict | None = None   # parameters of the joint types of model/joints.py (e.g. ScapulothoracicJoint)
 
 
 @dataclass
