@@ -310,13 +310,11 @@ class _Reader:
                                               None, None, None))
                     continue
                 cnames = (text(ta, "coordinates", "") or "").split()
-                if len(cnames) > 1:
-                    raise self.err(f"TransformAxis {an} names {len(cnames)} coordinates {cnames}; osimlite supports "
-                                   "at most one coordinate per axis", ta, w)
+                for cn in cnames:
+                    if cn not in coords:
+                        raise self.err(f"TransformAxis {an} names coordinate {cn!r}, which joint {name!r} does not "
+                                       f"define (its coordinates: {order})", ta, w)
                 cname = cnames[0] if cnames else None
-                if cname is not None and cname not in coords:
-                    raise self.err(f"TransformAxis {an} names coordinate {cname!r}, which joint {name!r} does not "
-                                   f"define (its coordinates: {order})", ta, w)
                 axis = self.floats(ta, "axis", 3, default=_EX if i in (0, 3) else _EY if i in (1, 4) else _EZ,
                                    where=w)
                 norm = float(np.linalg.norm(axis))
@@ -335,13 +333,23 @@ class _Reader:
                     # with one coordinate a LinearFunction(1, 0) (SpatialTransform::connectToJoint);
                     # a missing <function> keeps the default Constant(0)
                     fn = IDENTITY
-                if fn is not None and getattr(fn, "nargs", 1) != 1:
-                    raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, a TransformAxis "
-                                   "function takes 1 (a LinearFunction needs exactly 2 coefficients: slope, intercept)",
-                                   fn_el, w)
-                axes.append(TransformAxis(an, axis / norm, cname, fn, ta.sourceline))
-                if cname is not None and cname not in coord_order:
-                    coord_order.append(cname)
+                nargs = max(1, len(cnames))
+                if len(cnames) > 1 and fn is None:
+                    raise self.err(f"TransformAxis {an} names {len(cnames)} coordinates {cnames} but has no function "
+                                   "(OpenSim refuses it: a multi-coordinate axis needs a function of as many "
+                                   "arguments)", ta, w)
+                if fn is not None and fn.kind != "Constant" and getattr(fn, "nargs", 1) != nargs:
+                    if nargs == 1:
+                        raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, a TransformAxis "
+                                       "function takes 1 (a LinearFunction needs exactly 2 coefficients: slope, "
+                                       "intercept)", fn_el, w)
+                    raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, but the axis names "
+                                   f"{nargs} coordinates {cnames}", fn_el, w)
+                axes.append(TransformAxis(an, axis / norm, cname, fn, ta.sourceline,
+                                          coordinates=list(cnames) if len(cnames) > 1 else None))
+                for cn in cnames:
+                    if cn not in coord_order:
+                        coord_order.append(cn)
             # collinear axes make OpenSim refuse the model
             for trip in ((0, 1, 2), (3, 4, 5)):
                 for a in range(3):
@@ -382,7 +390,7 @@ class _Reader:
     def _custom_motion_type(cname, axes) -> int:
         found = None
         for i, ax in enumerate(axes):
-            if ax.coordinate != cname:
+            if cname not in (ax.coordinates or [ax.coordinate]):
                 continue
             slope = getattr(ax.function, "linear_slope", None) if ax.function is not None else None
             if slope is not None and abs(slope) == 1.0:

@@ -32,7 +32,8 @@ from ..errors import ReadError
 __all__ = [
     "Function", "Constant", "LinearFunction", "PolynomialFunction", "SimmSpline", "GCVSpline",
     "PiecewiseLinearFunction", "PiecewiseConstantFunction", "MultiplierFunction", "Sine",
-    "StepFunction", "read_function", "read_function_property", "FUNCTION_TAGS", "simm_spline_coefficients",
+    "StepFunction", "MultivariatePolynomialFunction", "read_function", "read_function_property", "FUNCTION_TAGS",
+    "simm_spline_coefficients",
     "TINY", "ROUNDOFF",
 ]
 
@@ -758,6 +759,92 @@ class StepFunction(Function):
 
 
 # --------------------------------------------------------------------------------------------------
+# MultivariatePolynomialFunction
+# --------------------------------------------------------------------------------------------------
+
+def _mvp_exponents(dimension: int, order: int) -> np.ndarray:
+    """(n_terms, dimension) exponents in OpenSim's coefficient order
+    (``MultivariatePolynomial::generateCombinations``: the first variable's exponent varies
+    slowest, each from 0 up to what the order leaves)."""
+    out: list[list[int]] = []
+
+    def rec(cur: list[int], total: int) -> None:
+        if len(cur) == dimension:
+            out.append(list(cur))
+            return
+        for i in range(order - total + 1):
+            rec(cur + [i], total + i)
+
+    rec([], 0)
+    return np.array(out, dtype=int).reshape(len(out), dimension)
+
+
+@dataclass(frozen=True, eq=False)
+class MultivariatePolynomialFunction(Function):
+    """f(x_0..x_{d-1}) = Σ_k c_k Π_j x_j^{e_kj} over every monomial of total degree ≤ ``order``
+    (OpenSim 4.5+; the k-th coefficient belongs to the k-th exponent tuple of
+    :func:`_mvp_exponents`). OpenSim evaluates a Horner scheme of the same polynomial, so values
+    agree to round-off. Takes ``dimension`` arguments (value_n/gradient_n)."""
+
+    coefficients: tuple[float, ...] = ()
+    dimension: int = 1
+    order: int = 0
+    kind: str = "MultivariatePolynomialFunction"
+
+    def __post_init__(self) -> None:
+        c = tuple(float(v) for v in np.asarray(self.coefficients, dtype=np.float64).reshape(-1))
+        object.__setattr__(self, "coefficients", c)
+        if self.dimension < 1 or self.order < 0:
+            raise ValueError(f"{self.kind}: dimension must be >= 1 and order >= 0, got {self.dimension}, "
+                             f"{self.order}")
+        e = _mvp_exponents(self.dimension, self.order)
+        if len(c) != len(e):
+            raise ValueError(f"{self.kind}: dimension {self.dimension} and order {self.order} need {len(e)} "
+                             f"coefficients, got {len(c)}")
+        object.__setattr__(self, "_exp", e)
+
+    @property
+    def nargs(self) -> int:  # type: ignore[override]
+        return self.dimension
+
+    def _X(self, X: ArrayLike) -> np.ndarray:
+        X = _arr(X)
+        if (X.shape[-1] if X.ndim else 0) != self.dimension:
+            raise ValueError(f"{self.kind} takes {self.dimension} arguments, X has shape {X.shape}")
+        return X
+
+    def value_n(self, X: ArrayLike) -> np.ndarray:
+        X = self._X(X)
+        e = self._exp                                                     # (K, d)
+        terms = np.prod(X[..., None, :] ** e, axis=-1)                    # (..., K)
+        return _out(terms @ np.asarray(self.coefficients))
+
+    def gradient_n(self, X: ArrayLike) -> np.ndarray:
+        X = self._X(X)
+        e = self._exp
+        c = np.asarray(self.coefficients)
+        g = np.empty(X.shape)
+        for j in range(self.dimension):
+            ej = e.copy()
+            ej[:, j] = np.maximum(e[:, j] - 1, 0)
+            terms = e[:, j] * np.prod(X[..., None, :] ** ej, axis=-1)
+            g[..., j] = terms @ c
+        return _out(g)
+
+    def value(self, x: ArrayLike) -> np.ndarray:
+        if self.dimension != 1:
+            raise ValueError(f"{self.kind} has {self.dimension} arguments; use value_n/gradient_n")
+        a = _arr(x)
+        return self.value_n(a[..., None])
+
+    def derivative(self, x: ArrayLike) -> np.ndarray:
+        if self.dimension != 1:
+            raise ValueError(f"{self.kind} has {self.dimension} arguments; use value_n/gradient_n")
+        a = _arr(x)
+        return _out(np.asarray(self.gradient_n(a[..., None]))[..., 0])
+
+
+# --------------------------------------------------------------------------------------------------
 # XML reading
 # --------------------------------------------------------------------------------------------------
 
@@ -765,6 +852,7 @@ _SPLINE_TAGS = ("SimmSpline", "NaturalCubicSpline", "natCubicSpline")
 FUNCTION_TAGS: tuple[str, ...] = (
     "Constant", "LinearFunction", "PolynomialFunction", *_SPLINE_TAGS, "GCVSpline",
     "PiecewiseLinearFunction", "PiecewiseConstantFunction", "MultiplierFunction", "Sine", "StepFunction",
+    "MultivariatePolynomialFunction",
 )
 """XML tags read_function understands (``NaturalCubicSpline`` and ``natCubicSpline`` are SimmSplines)."""
 
@@ -848,6 +936,12 @@ def _build(fel: Any, path: Any) -> Function:
         if not c:
             raise _err("<LinearFunction> has no coefficients", fel, path)
         return LinearFunction(tuple(c), kind=tag)
+    if tag == "MultivariatePolynomialFunction":
+        d = _scalar(fel, "dimension", path, 0.0)
+        o = _scalar(fel, "order", path, 0.0)
+        if d != int(d) or o != int(o):
+            raise _err(f"<{tag}>: dimension and order must be integers, got {d:g}, {o:g}", fel, path)
+        return MultivariatePolynomialFunction(tuple(_array(fel, "coefficients", path, [])), int(d), int(o), kind=tag)
     if tag == "PolynomialFunction":
         return PolynomialFunction(tuple(_array(fel, "coefficients", path, [1.0])), kind=tag)
     if tag in _SPLINE_TAGS:

@@ -79,6 +79,7 @@ class _Axis:
     coord: int          # coordinate index, or -1 for a constant axis
     function: object    # None = Constant(0)
     const: float = 0.0  # value when coord == -1
+    multi: object = None  # (k,) coordinate indices of an axis driven by several coordinates (hook)
 
 
 @dataclass
@@ -126,8 +127,12 @@ class Kinematics:
                         continue  # identity factor
                 elif ax.function is None:
                     continue  # a coordinate without a function has no effect (OpenSim: Constant 0)
-                axes.append(_Axis(kind, a, K, K @ K, c, ax.function, const))
-            coords = sorted({a.coord for a in axes if a.coord >= 0})
+                multi = None  # -- hook (models branch): a TransformAxis with several coordinates
+                if len(getattr(ax, "coordinates", None) or ()) > 1:
+                    multi = np.array([cidx[n] for n in ax.coordinates], dtype=int)
+                axes.append(_Axis(kind, a, K, K @ K, c, ax.function, const, multi))
+            coords = sorted({a.coord for a in axes if a.coord >= 0}
+                            | {int(i) for a in axes if a.multi is not None for i in a.multi})
             # -- hook (models branch): joints with their own X_FM(q), see osimlite/model/joints.py
             mob = mobility_for(j)
             if mob is not None:
@@ -240,6 +245,8 @@ class Kinematics:
         for i, (_, _, ax) in enumerate(slots):
             fn = ax.function
             coef = getattr(fn, "coefficients", None)
+            if ax.multi is not None:  # -- hook (models branch): evaluated in _multi_values
+                continue
             if ax.coord < 0:
                 const.append(i)
                 const_v.append(ax.const)
@@ -269,8 +276,10 @@ class Kinematics:
         # scatter of slot twists onto coordinates, with the joint's direction sign
         S = np.zeros((len(slots), self.n_coords))
         for i, (j, _, ax) in enumerate(slots):
-            if ax.coord >= 0:
+            if ax.coord >= 0 and ax.multi is None:
                 S[i, ax.coord] += -1.0 if self.steps[j].reversed else 1.0
+        self._multi = [(i, ax.multi, ax.function, -1.0 if self.steps[j].reversed else 1.0)
+                       for i, (j, _, ax) in enumerate(slots) if ax.multi is not None]
         self._slot_scatter = S
         self._ellipsoids = [j for j, st in enumerate(self.steps) if st.radii is not None]
         self._mobilities = [(j, st.mobility, np.array(st.coords, dtype=int))
@@ -321,6 +330,7 @@ class Kinematics:
         T, nc = Q.shape
         ns, nr = len(self.steps), self._nr
         F, dF = self._slot_values(Q, twists)
+        multi = self._multi_values(Q, F, dF, twists)  # -- hook (models branch)
         # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
         Fr = F[:, :nr]
         sn, cs = np.sin(Fr), np.cos(Fr)
@@ -395,7 +405,31 @@ class Kinematics:
         Xi[:, :3] = np.swapaxes(w_r, 1, 2) @ Sr
         Xi[:, 3:] = np.swapaxes(v_r, 1, 2) @ Sr + np.swapaxes(v_t, 1, 2) @ St
         self._mobility_twists(Xi, mob_out, RGF, pGM)  # -- hook (models branch)
+        self._multi_twists(Xi, multi, w_r, v_r, v_t)  # -- hook (models branch)
         return Rb, pb, Xi
+
+    # -- hook (models branch): TransformAxes driven by several coordinates ----------------------------
+    def _multi_values(self, Q, F, dF, twists):
+        """Slot values f(q_a, q_b, …) of multi-coordinate axes; their slot derivative is set to 1
+        so that the slot twist is per unit f, and ∂f/∂q (T, k) is returned for the scatter."""
+        out = []
+        for i, cols, fn, sign in self._multi:
+            X = Q[:, cols]
+            F[:, i] = fn.value_n(X)
+            if twists:
+                dF[:, i] = 1.0
+                out.append((i, cols, sign * np.asarray(fn.gradient_n(X), float).reshape(len(Q), -1)))
+        return out
+
+    def _multi_twists(self, Xi, multi, w_r, v_r, v_t):
+        """Scatter the unit-f twists of multi-coordinate slots onto their coordinates: ξ_c += ξ_slot ∂f/∂q_c."""
+        nr = self._nr
+        for i, cols, G in multi:
+            if i < nr:
+                Xi[:, :3, cols] += w_r[:, i, :, None] * G[:, None, :]
+                Xi[:, 3:, cols] += v_r[:, i, :, None] * G[:, None, :]
+            else:
+                Xi[:, 3:, cols] += v_t[:, i - nr, :, None] * G[:, None, :]
 
     # -- hook (models branch): joints with their own X_FM(q) (osimlite/model/joints.py) -------------
     def _mobility_transforms(self, Q, RFM, pFM, twists):

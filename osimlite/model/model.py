@@ -58,6 +58,7 @@ class TransformAxis:
     coordinate: str | None
     function: Any
     line: int | None = None
+    coordinates: list[str] | None = None   # every coordinate of an axis driven by several (``coordinate`` = the first)
 
 
 @dataclass

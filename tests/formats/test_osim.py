@@ -128,8 +128,11 @@ def summary(model) -> dict:
     xs = np.linspace(-2.5, 2.5, 11)
     for j in model.joints:
         for ax in j.axes:
-            fns.append((j.name, ax.name, ax.coordinate, tuple(bits(ax.axis)),
-                        None if ax.function is None else tuple(bits(ax.function.value(xs)))))
+            n = len(ax.coordinates or [ax.coordinate])
+            vals = None if ax.function is None else (ax.function.value(xs) if n == 1 else
+                                                     ax.function.value_n(np.stack([xs] * n, axis=-1)))
+            fns.append((j.name, ax.name, ax.coordinate, tuple(ax.coordinates or ()), tuple(bits(ax.axis)),
+                        None if vals is None else tuple(bits(vals))))
     return dict(
         name=model.name, version=model.version,
         bodies=[(b.name, b.path, b.mass, tuple(bits(b.mass_center)), tuple(bits(b.inertia))) for b in model.bodies],

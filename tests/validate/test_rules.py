@@ -382,7 +382,7 @@ def test_joint_parent_missing(tmp_path):
 
 
 def test_unknown_joint_type_is_error(tmp_path):
-    text = MODEL.replace("PinJoint", "ScapulothoracicJoint")
+    text = MODEL.replace("PinJoint", "MysteryJoint")
     hits = _matching(model(text).run(tmp_path), "OSL305")
     assert hits and hits[0].severity == "error" and hits[0].element == "/jointset/hip"
 
