@@ -25,7 +25,7 @@ from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, Coordinate,
 from ..xmlsafe import child, children, read_xml, text
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
-               "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint")
+               "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint", "ScapulothoracicJoint")
 
 # Axes of the non-Custom joint types: (kind, axis, index of the joint coordinate), see §2.4.
 _EX, _EY, _EZ = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
@@ -136,6 +136,53 @@ class _Reader:
                 e.args = (f"{e.path}:{e.line}, {where}: {e.reason}" if e.path else f"{where}: {e.reason}",)
             raise
 
+    @staticmethod
+    def socket(el, name):
+        """The element holding socket ``name``'s connectee path, in any layout OpenSim 4.6 reads:
+        ``<socket_N>`` (30517+), ``<socket_N_connectee_name>`` (30510..30516),
+        ``<connector_N_connectee_name>`` (30508, 30509) or ``<connectors><Connector_X_ name="N">
+        <connectee_name>`` (30500..30507). None if absent."""
+        for tag in (f"socket_{name}", f"socket_{name}_connectee_name", f"connector_{name}_connectee_name"):
+            c = child(el, tag)
+            if c is not None:
+                return c
+        conns = child(el, "connectors")
+        for c in children(conns) if conns is not None else []:
+            if c.get("name") == name:
+                return child(c, "connectee_name")
+        return None
+
+    def cname(self, el) -> str:
+        """A component's name as OpenSim 4.6 sees it: below Version 30500 whitespace is removed
+        from names and a missing name becomes the lower-case class name (``Component::
+        updateFromXMLNode``); an empty name becomes the lower-case class name in any version
+        (``Component::finalizeFromProperties``)."""
+        name = el.get("name")
+        if name is not None and self.version < 30500:
+            name = "".join(name.split())
+        return name if name else str(el.tag).lower()
+
+    def name_joints(self, jels) -> None:
+        """Names of the joints in JointSet order. Nameless joints (old files) get the lower-case
+        class name, made unique as OpenSim does (the second ``pinjoint`` becomes ``pinjoint_0``,
+        then ``pinjoint_1`` … — ``Component::finalizeFromProperties``). A name the file repeats
+        explicitly is left alone, and refused later as a duplicate."""
+        self.joint_names = {}
+        seen = {self.cname(j) for j in jels if "".join((j.get("name") or "").split())}
+        for jel in jels:
+            base = uniq = self.cname(jel)
+            if "".join((jel.get("name") or "").split()):
+                continue
+            k = 0
+            while uniq in seen:
+                uniq = f"{base}_{k}"
+                k += 1
+            seen.add(uniq)
+            self.joint_names[jel] = uniq
+
+    def jname(self, jel) -> str:
+        return self.joint_names.get(jel) or self.cname(jel)
+
     # ---------------------------------------------------------------- top level
     def read(self) -> Model:
         root = self.root
@@ -148,14 +195,14 @@ class _Reader:
         model_el = child(root, "Model")
         if model_el is None:
             raise self.err("no <Model> element inside <OpenSimDocument>", root)
-        if version < 30000:
-            raise self.err(f"unsupported OpenSim document version {version}: osimlite reads 3.x (30000+) and 4.x",
-                           root)
+        if version < 10901:  # OpenSim 4.6 refuses these too (Model.cpp)
+            raise self.err(f"unsupported OpenSim document version {version}: OpenSim 4.6 and osimlite read "
+                           "Version 10901 and later; open the model and save it in OpenSim 3.3 to upgrade it", root)
         self.version = version
         self.model_el = model_el
         self.name = model_el.get("name", "")
         self.length_units = text(model_el, "length_units", "meters") or "meters"
-        if version < 30505 or child(model_el, "JointSet") is None and self._has_nested_joints(model_el):
+        if child(model_el, "JointSet") is None and (version < 30505 or self._has_nested_joints(model_el)):
             model = self.read_3x(model_el)
         else:
             model = self.read_4x(model_el)
@@ -193,7 +240,7 @@ class _Reader:
 
     # ---------------------------------------------------------------- coordinates
     def coordinate(self, el, joint_name, where) -> Coordinate:
-        name = el.get("name") or ""
+        name = self.cname(el)
         if not name:
             raise self.err("a Coordinate has no name", el, where)
         w = f"{where}/{name}"
@@ -221,7 +268,7 @@ class _Reader:
     # ---------------------------------------------------------------- joints
     def joint(self, jel, parent_frame, child_frame, where) -> tuple[Joint, list[Coordinate]]:
         kind = jel.tag
-        name = jel.get("name") or ""
+        name = self.jname(jel)
         if kind not in JOINT_TYPES:
             raise self.err(f"unknown joint type <{kind}>; supported: {', '.join(JOINT_TYPES)}", jel, where)
         coord_els = self.joint_coordinates(jel, where)
@@ -235,7 +282,21 @@ class _Reader:
             order.append(c.name)
         axes: list[TransformAxis] = []
         radii = None
-        if kind == "CustomJoint":
+        params = None
+        if kind == "ScapulothoracicJoint":  # evaluated by osimlite/model/joints.py
+            if len(order) > 4:
+                raise self.err(f"{kind} {name!r} has {len(order)} coordinates, expected 4", jel, where)
+            for k in range(len(order), 4):
+                cn = f"{name}_coord_{k}"
+                coords[cn] = Coordinate(name=cn, joint=name, line=jel.sourceline)
+                order.append(cn)
+            params = {"radii": self.floats(jel, "thoracic_ellipsoid_radii_x_y_z", 3, where=where),
+                      "winging_origin": self.floats(jel, "scapula_winging_axis_origin", 2, default=(0, 0), where=where),
+                      "winging_direction": self.number(jel, "scapula_winging_axis_direction", 0.0, where)}
+            if not np.all(np.isfinite(params["radii"])):
+                raise self.err("<thoracic_ellipsoid_radii_x_y_z> must hold three finite numbers", jel, where)
+            coord_order = order
+        elif kind == "CustomJoint":
             st = child(jel, "SpatialTransform")
             if st is None:
                 raise self.err("CustomJoint has no <SpatialTransform>", jel, where)
@@ -249,13 +310,11 @@ class _Reader:
                                               None, None, None))
                     continue
                 cnames = (text(ta, "coordinates", "") or "").split()
-                if len(cnames) > 1:
-                    raise self.err(f"TransformAxis {an} names {len(cnames)} coordinates {cnames}; osimlite supports "
-                                   "at most one coordinate per axis", ta, w)
+                for cn in cnames:
+                    if cn not in coords:
+                        raise self.err(f"TransformAxis {an} names coordinate {cn!r}, which joint {name!r} does not "
+                                       f"define (its coordinates: {order})", ta, w)
                 cname = cnames[0] if cnames else None
-                if cname is not None and cname not in coords:
-                    raise self.err(f"TransformAxis {an} names coordinate {cname!r}, which joint {name!r} does not "
-                                   f"define (its coordinates: {order})", ta, w)
                 axis = self.floats(ta, "axis", 3, default=_EX if i in (0, 3) else _EY if i in (1, 4) else _EZ,
                                    where=w)
                 norm = float(np.linalg.norm(axis))
@@ -269,13 +328,28 @@ class _Reader:
                             fn_el = c
                             break
                 fn = None if fn_el is None else self.function(fn_el, w)
-                if fn is not None and getattr(fn, "nargs", 1) != 1:
-                    raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, a TransformAxis "
-                                   "function takes 1 (a LinearFunction needs exactly 2 coefficients: slope, intercept)",
-                                   fn_el, w)
-                axes.append(TransformAxis(an, axis / norm, cname, fn, ta.sourceline))
-                if cname is not None and cname not in coord_order:
-                    coord_order.append(cname)
+                if fn is None and fn_el is not None and cname is not None:
+                    # an empty <function/> leaves the property empty, and OpenSim then gives an axis
+                    # with one coordinate a LinearFunction(1, 0) (SpatialTransform::connectToJoint);
+                    # a missing <function> keeps the default Constant(0)
+                    fn = IDENTITY
+                nargs = max(1, len(cnames))
+                if len(cnames) > 1 and fn is None:
+                    raise self.err(f"TransformAxis {an} names {len(cnames)} coordinates {cnames} but has no function "
+                                   "(OpenSim refuses it: a multi-coordinate axis needs a function of as many "
+                                   "arguments)", ta, w)
+                if fn is not None and fn.kind != "Constant" and getattr(fn, "nargs", 1) != nargs:
+                    if nargs == 1:
+                        raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, a TransformAxis "
+                                       "function takes 1 (a LinearFunction needs exactly 2 coefficients: slope, "
+                                       "intercept)", fn_el, w)
+                    raise self.err(f"TransformAxis {an}: its {fn.kind} takes {fn.nargs} arguments, but the axis names "
+                                   f"{nargs} coordinates {cnames}", fn_el, w)
+                axes.append(TransformAxis(an, axis / norm, cname, fn, ta.sourceline,
+                                          coordinates=list(cnames) if len(cnames) > 1 else None))
+                for cn in cnames:
+                    if cn not in coord_order:
+                        coord_order.append(cn)
             # collinear axes make OpenSim refuse the model
             for trip in ((0, 1, 2), (3, 4, 5)):
                 for a in range(3):
@@ -309,14 +383,14 @@ class _Reader:
             coord_order = order
         j = Joint(name=name, kind=kind, path=f"/jointset/{name}", parent_frame=parent_frame,
                   child_frame=child_frame, coordinates=list(coord_order), axes=axes, radii=radii,
-                  line=jel.sourceline)
+                  line=jel.sourceline, params=params)
         return j, [coords[c] for c in coord_order]
 
     @staticmethod
     def _custom_motion_type(cname, axes) -> int:
         found = None
         for i, ax in enumerate(axes):
-            if ax.coordinate != cname:
+            if cname not in (ax.coordinates or [ax.coordinate]):
                 continue
             slope = getattr(ax.function, "linear_slope", None) if ax.function is not None else None
             if slope is not None and abs(slope) == 1.0:
@@ -334,7 +408,7 @@ class _Reader:
                 self.unsupported.append(UnsupportedComponent(mel.tag, mel.get("name", ""), "/markerset", mel.sourceline,
                                                              False))
                 continue
-            name = mel.get("name") or ""
+            name = self.cname(mel)
             where = f"/markerset/{name}"
             items.append((name, mel, where))
             if self.version < 30501 or child(mel, "body") is not None and child(mel, "socket_parent_frame") is None:
@@ -342,12 +416,7 @@ class _Reader:
                 ref = "/ground" if body in ("ground", self.ground_name) else f"/bodyset/{body}"
                 elem_parent = child(mel, "body")
             else:
-                ref_el = None
-                for tag in ("socket_parent_frame", "socket_parent_frame_connectee_name",
-                            "connector_parent_frame_connectee_name"):
-                    ref_el = child(mel, tag)
-                    if ref_el is not None:
-                        break
+                ref_el = self.socket(mel, "parent_frame")
                 if ref_el is None:
                     raise self.err("marker has no <socket_parent_frame>", mel, where)
                 ref = resolve(where, (ref_el.text or "").strip(), mel, where)
@@ -428,6 +497,13 @@ class _Reader:
             where = f"/bodyset/{bel.get('name')}"
             bodies.append(self.bodies_basic(bel, where))
         self.frame_paths = {"/ground"} | {b.path for b in bodies}
+        jels_in_order = []
+        for bel in body_els:
+            jwrap = child(bel, "Joint")
+            jels = children(jwrap) if jwrap is not None and bel.get("name") != "ground" else []
+            if jels:
+                jels_in_order.append(jels[0])
+        self.name_joints(jels_in_order)
         for bel in body_els:
             bname = bel.get("name")
             if bname == "ground":
@@ -437,7 +513,7 @@ class _Reader:
             if not jels:
                 continue  # a body without a joint (reported by the kinematic check)
             jel = jels[0]
-            jname = jel.get("name") or ""
+            jname = self.jname(jel)
             where = f"/jointset/{jname}"
             pname = text(jel, "parent_body", "") or ""
             if pname != "ground" and f"/bodyset/{pname}" not in self.frame_paths:
@@ -492,17 +568,21 @@ class _Reader:
             bodies.append(self.bodies_basic(bel, f"/bodyset/{bel.get('name')}"))
         frames: dict[str, OffsetFrame] = {}
         pending = []  # (frame path, element)
+        sdfs = []     # StationDefinedFrames: (path, element)
+        self.stations = {}  # Station path -> element
 
         def collect(container, owner_path):
             if container is None:
                 return
             for el in children(container):
-                if el.tag == "PhysicalOffsetFrame":
+                if el.tag in ("PhysicalOffsetFrame", "StationDefinedFrame"):
                     p = f"{owner_path}/{el.get('name')}"
-                    if p in dict(pending):
+                    if p in dict(pending) or p in dict(sdfs):
                         raise self.err(f"duplicate frame {p}", el, p)
-                    pending.append((p, el))
+                    (pending if el.tag == "PhysicalOffsetFrame" else sdfs).append((p, el))
                     collect(child(el, "components"), p)
+                elif el.tag == "Station":
+                    self.stations[f"{owner_path}/{el.get('name')}"] = el
                 elif isinstance(el.tag, str) and el.tag.endswith("Frame") and el.tag != "FrameGeometry":
                     self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path,
                                                                  el.sourceline, True))
@@ -512,17 +592,19 @@ class _Reader:
         for bel in body_els:
             collect(child(bel, "components"), f"/bodyset/{bel.get('name')}")
         joint_els = self._set_objects(model_el, "JointSet")
+        self.name_joints(joint_els)
         for jel in joint_els:
-            collect(child(jel, "frames"), f"/jointset/{jel.get('name')}")
+            collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
-        self.frame_paths = {"/ground"} | {b.path for b in bodies} | {p for p, _ in pending}
+        legacy = {}  # 30500..30504: joint name -> (parent frame path, child frame path)
+        if self.version < 30505:
+            for jel in joint_els:
+                legacy[self.jname(jel)] = self._legacy_joint_frames(jel, frames)
+        self.frame_paths = ({"/ground"} | {b.path for b in bodies} | {p for p, _ in pending} | set(frames)
+                            | {p for p, _ in sdfs})
         for p, el in pending:
             w = p
-            ref_el = child(el, "socket_parent")
-            if ref_el is None:
-                ref_el = child(el, "socket_parent_connectee_name")
-            if ref_el is None:  # (lxml elements without children are falsy: no `or` here)
-                ref_el = child(el, "connector_parent_connectee_name")
+            ref_el = self.socket(el, "parent")
             if ref_el is None:
                 raise self.err("PhysicalOffsetFrame has no <socket_parent>", el, w)
             parent = self.resolve(p, (ref_el.text or "").strip(), el, w)
@@ -531,19 +613,18 @@ class _Reader:
             frames[p] = OffsetFrame(el.get("name"), p, parent, t, o, el.sourceline, source=("translation", "orientation"))
             self.doc.frames[p] = (child(el, "translation"), child(el, "orientation"), t.copy(), o.copy(), el,
                                   "translation", "orientation")
+        self._station_defined_frames(sdfs, frames)
         joints, coords = [], []
         for jel in joint_els:
-            jname = jel.get("name") or ""
+            jname = self.jname(jel)
             where = f"/jointset/{jname}"
             if jel.tag not in JOINT_TYPES:
                 raise self.err(f"unknown joint type <{jel.tag}>; supported: {', '.join(JOINT_TYPES)}", jel, where)
             refs = []
-            for side in ("parent_frame", "child_frame"):
-                ref_el = None
-                for tag in (f"socket_{side}", f"socket_{side}_connectee_name", f"connector_{side}_connectee_name"):
-                    ref_el = child(jel, tag)
-                    if ref_el is not None:
-                        break
+            if jname in legacy:
+                refs = list(legacy[jname])
+            for side in ("parent_frame", "child_frame") if not refs else ():
+                ref_el = self.socket(jel, side)
                 if ref_el is None:
                     raise self.err(f"joint has no <socket_{side}>", jel, where)
                 refs.append(self.resolve(where, (ref_el.text or "").strip(), ref_el, where))
@@ -555,6 +636,126 @@ class _Reader:
             joints.append(j)
             coords.extend(jc)
         return self._model(model_el, bodies, frames, joints, coords, self.resolve)
+
+    def _station_defined_frames(self, sdfs, frames) -> None:
+        """StationDefinedFrames as OpenSim 4.6 computes them (``StationDefinedFrame::
+        calcTransformInBaseFrame``): with the stations a, b, c and the origin o expressed in their
+        common base frame, ab = unit(b − a), ab×ac = unit(ab × unit(c − a)) and ab×(ab×ac) are
+        placed, signed, in the columns named by ``ab_axis`` (default ``+x``) and ``ab_x_ac_axis``
+        (default ``+y``; the third column completes a right-handed frame), the origin is o. The
+        frame becomes an offset frame of its base frame holding that exact rotation."""
+        from ..model.kinematics import rotation_xyz
+
+        def in_base(path, seen=()):
+            if path == "/ground" or path.startswith("/bodyset/") and path.count("/") == 2:
+                return path, np.eye(3), np.zeros(3)
+            if path not in frames:
+                return None
+            f = frames[path]
+            up = in_base(f.parent)
+            if up is None:
+                return None
+            base, R0, p0 = up
+            R1 = f.rotation if f.rotation is not None else rotation_xyz(f.orientation)
+            return base, R0 @ R1, p0 + R0 @ np.asarray(f.translation, float)
+
+        def station(owner, sock, el, w):
+            ref_el = self.socket(el, sock)
+            if ref_el is None:
+                raise self.err(f"StationDefinedFrame has no <socket_{sock}>", el, w)
+            ref = (ref_el.text or "").strip()
+            cands = [normpath(ref)] if ref.startswith("/") else [normpath(owner + "/" + ref)]
+            path = next((c for c in cands if c in self.stations), None)
+            if path is None:
+                raise self.err(f"socket_{sock} {ref!r} does not name a Station of the model", ref_el, w)
+            sel = self.stations[path]
+            pref = self.socket(sel, "parent_frame")
+            if pref is None:
+                raise self.err("Station has no <socket_parent_frame>", sel, path)
+            parent = self.resolve(path, (pref.text or "").strip(), sel, path)
+            return parent, self.floats(sel, "location", 3, default=(0, 0, 0), where=path)
+
+        def direction(el, tag, default, w):
+            raw = (text(el, tag, default) or default).strip()
+            sign = -1.0 if raw.startswith("-") else 1.0
+            ax = raw.lstrip("+-").lower()
+            if ax not in ("x", "y", "z"):
+                raise self.err(f"<{tag}> must be an axis such as +x, -y or z, got {raw!r}", child(el, tag), w)
+            return "xyz".index(ax), sign
+
+        todo = list(sdfs)
+        while todo:
+            progress = False
+            for p, el in list(todo):
+                pts = [station(p, k, el, p) for k in ("point_a", "point_b", "point_c", "origin_point")]
+                located = [in_base(par) for par, _ in pts]
+                if any(x is None for x in located):
+                    continue  # a station sits on a frame not placed yet
+                bases = {x[0] for x in located}
+                if len(bases) != 1:
+                    raise self.err(f"StationDefinedFrame stations lie on different base frames {sorted(bases)}; "
+                                   "OpenSim requires one", el, p)
+                a, b, c, o = (R @ loc + pp for (_, R, pp), (_, loc) in zip(located, pts))
+                if np.array_equal(a, b) or np.array_equal(a, c) or np.array_equal(b, c):
+                    raise self.err("StationDefinedFrame points a, b and c must be three different points", el, p)
+                unit = lambda v: v / np.linalg.norm(v)  # noqa: E731
+                ab = unit(b - a)
+                abxac = unit(np.cross(ab, unit(c - a)))
+                third = unit(np.cross(ab, abxac))
+                (i1, s1), (i2, s2) = direction(el, "ab_axis", "+x", p), direction(el, "ab_x_ac_axis", "+y", p)
+                if i1 == i2:  # OpenSim falls back to the next axis, with a warning
+                    i2, s2 = (i1 + 1) % 3, 1.0
+                i3 = 3 - i1 - i2
+                e = np.eye(3)
+                s3 = float(np.cross(s1 * e[i1], s2 * e[i2]) @ e[i3])
+                R = np.empty((3, 3))
+                R[:, i1], R[:, i2], R[:, i3] = s1 * ab, s2 * abxac, s3 * third
+                name = el.get("name")
+                frames[p] = OffsetFrame(name, p, bases.pop(), o, np.zeros(3), el.sourceline,
+                                        source="StationDefinedFrame", rotation=R)
+                todo.remove((p, el))
+                progress = True
+            if not progress:
+                p, el = todo[0]
+                raise self.err("StationDefinedFrame's stations cannot be placed (they sit on frames that depend on "
+                               "each other)", el, p)
+
+    def _legacy_joint_frames(self, jel, frames) -> tuple[str, str]:
+        """A 30500..30504 joint (``<connectors>`` naming bodies, ``location_in_parent`` & co.)
+        converted as OpenSim 4.6 does (``Joint::updateFromXMLNode``): the connectee names are cut
+        to their last path element P and C, and the joint gets PhysicalOffsetFrames
+        ``/jointset/J/P_offset`` and ``/jointset/J/C_offset`` whose numbers are printed with 6
+        significant digits. Returns the (parent, child) frame paths; ``frames`` gets the frames."""
+        jname = self.jname(jel)
+        where = f"/jointset/{jname}"
+        names = {}
+        conns = child(jel, "connectors")
+        for c in children(conns) if conns is not None else []:
+            role = {"parent_body": "parent", "parent_frame": "parent", "child_body": "child",
+                    "child_frame": "child"}.get(c.get("name") or "")
+            if role is not None and role not in names:
+                names[role] = (text(c, "connectee_name", "") or "").strip().rstrip("/").split("/")[-1]
+        out = []
+        for role, tl, to, alt_l, alt_o in (("parent", "location_in_parent", "orientation_in_parent", None, None),
+                                           ("child", "location_in_child", "orientation_in_child", "location",
+                                            "orientation")):
+            name = names.get(role)
+            if not name:
+                raise self.err(f"joint has no <connectors> entry for its {role} body", jel, where)
+            base = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
+            if base != "/ground" and base not in {f"/bodyset/{b.get('name')}" for b in
+                                                  self._set_objects(self.model_el, "BodySet")}:
+                raise self.err(f"joint {jname!r} connects to {name!r}, which is not a body of the model", jel, where)
+            if child(jel, tl) is None and alt_l is not None and child(jel, alt_l) is not None:
+                tl, to = alt_l, alt_o  # below 30500 the child side is <location>/<orientation>
+            t = np.array([_g6(v) for v in self.floats(jel, tl, 3, default=(0, 0, 0), where=where)])
+            o = np.array([_g6(v) for v in self.floats(jel, to, 3, default=(0, 0, 0), where=where)])
+            fname = f"{name}_offset"
+            fpath = f"{where}/{fname}"
+            frames[fpath] = OffsetFrame(fname, fpath, base, t, o, jel.sourceline, source=(tl, to))
+            self.doc.frames[fpath] = (child(jel, tl), child(jel, to), t.copy(), o.copy(), jel, tl, to)
+            out.append(fpath)
+        return out[0], out[1]
 
     def _model(self, model_el, bodies, frames, joints, coords, resolver) -> Model:
         """The Model from its parts (shared by the 3.x and 4.x readers): names checked,

@@ -209,13 +209,15 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
             setup.results_directory = val or "./"
         elif tag == "time_range":
             parts = val.split()
-            if not parts:                   # <time_range/>: OpenSim solves the whole file
-                setup.time_range = (-math.inf, math.inf)
-            elif len(parts) != 2:
+            if not parts:
+                # <time_range/> reads as an empty list; OpenSim 4.6 then uses its default range,
+                # exactly as for a missing element (measured: both stop at the frame nearest 2 s)
+                setup.time_range = None
+                continue
+            if len(parts) != 2:
                 raise ReadError(f"<time_range> must hold two numbers (start end), got {val!r}", path=path,
                                 line=el.sourceline, element="/InverseKinematicsTool/time_range")
-            else:
-                setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
+            setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
         elif tag in ("accuracy", "constraint_weight"):
             if val:
                 setattr(setup, tag, _float(val, tag, el, path))

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
+from .joints import mobility_for
 
 GROUND = -1
 
@@ -78,6 +79,7 @@ class _Axis:
     coord: int          # coordinate index, or -1 for a constant axis
     function: object    # None = Constant(0)
     const: float = 0.0  # value when coord == -1
+    multi: object = None  # (k,) coordinate indices of an axis driven by several coordinates (hook)
 
 
 @dataclass
@@ -95,6 +97,7 @@ class _Step:
     radii: np.ndarray | None
     R_PF_is_I: bool = False
     R_BM_is_I: bool = False
+    mobility: object = None  # a joint of osimlite/model/joints.py (own X_FM), else None
 
 
 class Kinematics:
@@ -124,9 +127,17 @@ class Kinematics:
                         continue  # identity factor
                 elif ax.function is None:
                     continue  # a coordinate without a function has no effect (OpenSim: Constant 0)
-                axes.append(_Axis(kind, a, K, K @ K, c, ax.function, const))
-            coords = sorted({a.coord for a in axes if a.coord >= 0})
-            joints.append((j, pb, bb, R_PF, p_PF, R_BM, p_BM, axes, coords))
+                multi = None  # -- hook (models branch): a TransformAxis with several coordinates
+                if len(getattr(ax, "coordinates", None) or ()) > 1:
+                    multi = np.array([cidx[n] for n in ax.coordinates], dtype=int)
+                axes.append(_Axis(kind, a, K, K @ K, c, ax.function, const, multi))
+            coords = sorted({a.coord for a in axes if a.coord >= 0}
+                            | {int(i) for a in axes if a.multi is not None for i in a.multi})
+            # -- hook (models branch): joints with their own X_FM(q), see osimlite/model/joints.py
+            mob = mobility_for(j)
+            if mob is not None:
+                axes, coords = [], [cidx[c] for c in j.coordinates]
+            joints.append((j, pb, bb, R_PF, p_PF, R_BM, p_BM, axes, coords, mob))
         # order the joints from ground outward
         placed = {GROUND}
         steps: list[_Step] = []
@@ -141,7 +152,7 @@ class Kinematics:
                 if pb in placed or bb in placed:
                     rev = pb not in placed
                     steps.append(_Step(j.name, pb if rev else bb, bb if rev else pb, rev, *rec[3:7], rec[7], rec[8],
-                                       None if j.radii is None else np.asarray(j.radii, float)))
+                                       None if j.radii is None else np.asarray(j.radii, float), mobility=rec[9]))
                     placed.add(pb if rev else bb)
                     remaining.remove(rec)
                     progress = True
@@ -182,7 +193,8 @@ class Kinematics:
             seen.add(path)
             f = self.model.frames[path]
             base, R0, p0 = self.frame_in_base(f.parent, seen)
-            R1 = rotation_xyz(f.orientation)
+            # -- hook (models branch): a StationDefinedFrame carries its exact rotation matrix
+            R1 = rotation_xyz(f.orientation) if getattr(f, "rotation", None) is None else f.rotation
             out = (base, R0 @ R1, p0 + R0 @ np.asarray(f.translation, float))
         else:
             raise ModelError(f"no body or frame {path!r}")
@@ -233,6 +245,8 @@ class Kinematics:
         for i, (_, _, ax) in enumerate(slots):
             fn = ax.function
             coef = getattr(fn, "coefficients", None)
+            if ax.multi is not None:  # -- hook (models branch): evaluated in _multi_values
+                continue
             if ax.coord < 0:
                 const.append(i)
                 const_v.append(ax.const)
@@ -262,10 +276,19 @@ class Kinematics:
         # scatter of slot twists onto coordinates, with the joint's direction sign
         S = np.zeros((len(slots), self.n_coords))
         for i, (j, _, ax) in enumerate(slots):
-            if ax.coord >= 0:
+            if ax.coord >= 0 and ax.multi is None:
                 S[i, ax.coord] += -1.0 if self.steps[j].reversed else 1.0
+        self._multi = [(i, ax.multi, ax.function, -1.0 if self.steps[j].reversed else 1.0)
+                       for i, (j, _, ax) in enumerate(slots) if ax.multi is not None]
         self._slot_scatter = S
         self._ellipsoids = [j for j, st in enumerate(self.steps) if st.radii is not None]
+        self._mobilities = [(j, st.mobility, np.array(st.coords, dtype=int))
+                            for j, st in enumerate(self.steps) if st.mobility is not None]
+        for j, _, _ in self._mobilities:
+            if self.steps[j].reversed:  # OpenSim builds these from the parent frame's body outward only
+                raise ModelError(f"joint {self.steps[j].name!r}: a {type(self.steps[j].mobility).__name__[:-8]}"
+                                 "Joint's child body is nearer ground than its parent; osimlite (like OpenSim's "
+                                 "implementation) evaluates it only from parent to child")
         pos = self._rot_pos
         self._pos_groups = (np.flatnonzero(pos == 0), np.flatnonzero(pos == 1), np.flatnonzero(pos == 2))
 
@@ -307,6 +330,7 @@ class Kinematics:
         T, nc = Q.shape
         ns, nr = len(self.steps), self._nr
         F, dF = self._slot_values(Q, twists)
+        multi = self._multi_values(Q, F, dF, twists)  # -- hook (models branch)
         # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
         Fr = F[:, :nr]
         sn, cs = np.sin(Fr), np.cos(Fr)
@@ -320,6 +344,7 @@ class Kinematics:
         pFM = (F[:, nr:] @ self._tra_A).reshape(T, ns, 3)
         for j in self._ellipsoids:  # EllipsoidJoint: p = radii * (M's z axis in F)
             pFM[:, j] = self.steps[j].radii * RFM[:, j, :, 2]
+        mob_out = self._mobility_transforms(Q, RFM, pFM, twists)  # -- hook (models branch)
         Rb = np.empty((T, self.nb, 3, 3))
         pb = np.empty((T, self.nb, 3))
         if twists:
@@ -379,7 +404,52 @@ class Kinematics:
         Sr, St = self._slot_scatter[:nr], self._slot_scatter[nr:]
         Xi[:, :3] = np.swapaxes(w_r, 1, 2) @ Sr
         Xi[:, 3:] = np.swapaxes(v_r, 1, 2) @ Sr + np.swapaxes(v_t, 1, 2) @ St
+        self._mobility_twists(Xi, mob_out, RGF, pGM)  # -- hook (models branch)
+        self._multi_twists(Xi, multi, w_r, v_r, v_t)  # -- hook (models branch)
         return Rb, pb, Xi
+
+    # -- hook (models branch): TransformAxes driven by several coordinates ----------------------------
+    def _multi_values(self, Q, F, dF, twists):
+        """Slot values f(q_a, q_b, …) of multi-coordinate axes; their slot derivative is set to 1
+        so that the slot twist is per unit f, and ∂f/∂q (T, k) is returned for the scatter."""
+        out = []
+        for i, cols, fn, sign in self._multi:
+            X = Q[:, cols]
+            F[:, i] = fn.value_n(X)
+            if twists:
+                dF[:, i] = 1.0
+                out.append((i, cols, sign * np.asarray(fn.gradient_n(X), float).reshape(len(Q), -1)))
+        return out
+
+    def _multi_twists(self, Xi, multi, w_r, v_r, v_t):
+        """Scatter the unit-f twists of multi-coordinate slots onto their coordinates: ξ_c += ξ_slot ∂f/∂q_c."""
+        nr = self._nr
+        for i, cols, G in multi:
+            if i < nr:
+                Xi[:, :3, cols] += w_r[:, i, :, None] * G[:, None, :]
+                Xi[:, 3:, cols] += v_r[:, i, :, None] * G[:, None, :]
+            else:
+                Xi[:, 3:, cols] += v_t[:, i - nr, :, None] * G[:, None, :]
+
+    # -- hook (models branch): joints with their own X_FM(q) (osimlite/model/joints.py) -------------
+    def _mobility_transforms(self, Q, RFM, pFM, twists):
+        """Overwrite RFM/pFM of the joints evaluated by a mobility object; their F-frame twists."""
+        out = []
+        for j, mob, cols in self._mobilities:
+            res = mob.evaluate(Q[:, cols], twists)
+            RFM[:, j], pFM[:, j] = res[0], res[1]
+            if twists:
+                out.append((j, cols, res[2], res[3]))
+        return out
+
+    def _mobility_twists(self, Xi, mob_out, RGF, pGM):
+        """Ground twists (ω; v0 = R_GF·∂p − ω × p_GM) of those joints' coordinates, added to Xi."""
+        for j, cols, W, D in mob_out:
+            sign = -1.0 if self.steps[j].reversed else 1.0
+            w = np.einsum("tij,tkj->tki", RGF[:, j], W)
+            v = np.einsum("tij,tkj->tki", RGF[:, j], D) - _cross3(w, pGM[:, j, None, :])
+            Xi[:, :3, cols] += sign * np.swapaxes(w, 1, 2)
+            Xi[:, 3:, cols] += sign * np.swapaxes(v, 1, 2)
 
     @staticmethod
     def _as2d(Q):

@@ -45,6 +45,7 @@ class OffsetFrame:
     orientation: np.ndarray
     line: int | None = None
     source: Any = None
+    rotation: np.ndarray | None = None   # exact R of the frame in its parent (StationDefinedFrame); overrides orientation
 
 
 @dataclass
@@ -57,6 +58,7 @@ class TransformAxis:
     coordinate: str | None
     function: Any
     line: int | None = None
+    coordinates: list[str] | None = None   # every coordinate of an axis driven by several (``coordinate`` = the first)
 
 
 @dataclass
@@ -91,6 +93,7 @@ class Joint:
     axes: list[TransformAxis]
     radii: np.ndarray | None = None
     line: int | None = None
+    params: dict | None = None   # parameters of the joint types of model/joints.py (e.g. ScapulothoracicJoint)
 
 
 @dataclass
@@ -281,6 +284,9 @@ class Model:
         if path not in self.frames:
             raise ModelError(f"joint {joint!r}: its {which} frame {path} is a body, not an offset frame")
         f = self.frames[path]
+        if f.rotation is not None:
+            raise ModelError(f"joint {joint!r}: its {which} frame {path} is a StationDefinedFrame (defined by "
+                             "stations); move the stations instead")
 
         def value(v):
             v = np.asarray(v, float).reshape(3).copy()
