@@ -23,11 +23,13 @@ class SolverOptions:
     """Stopping rules of the batched Levenberg-Marquardt (per frame)."""
     xtol: float = 1e-7         # max |step| (rad / m) of an accepted step (error ≲ 1e-8 rad)
     ftol: float = 1e-14        # relative change of J below which steps are round-off
-    secant: bool = True        # add the SR1 estimate of the residual curvature near the optimum
+    secant: bool = False       # add an SR1 estimate of the (remaining) residual curvature near the optimum
     secant_radius: float = 1e-2  # ... once the last accepted step was below this (rad / m)
     max_iterations: int = 100
     lambda0: float = 1e-4      # cold start; warm starts use lambda0 * 1e-4
     max_step: float = 0.5      # largest change of any coordinate in one step (rad / m)
+    newton: bool = True        # add the markers' residual curvature to the Gauss-Newton Hessian ...
+    newton_radius: float = 5e-2  # ... once the last accepted step was below this (rad / m)
 
 
 class BatchSolver:
@@ -43,12 +45,16 @@ class BatchSolver:
         self.evaluations = 0
 
     # ---------------------------------------------------------------- objective
-    def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True):
-        """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``."""
+    def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True, curvature: bool = False):
+        """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``
+        (with ``curvature``, plus the markers' residual-curvature term: a Newton Hessian)."""
         pr = self.problem
         Q, D = pr.expand(Z, derivative=True)
         w = self._w[frames]
-        cost, g, H, _ = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian)
+        out = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian,
+                                               curvature=curvature and hessian)
+        cost, g, H = out[:3]
+        C = out[4] if curvature and hessian else None
         self.evaluations += len(frames)
         if pr.task_coords.size:
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
@@ -59,9 +65,13 @@ class BatchSolver:
         if D is None:
             gz = g[:, pr.free]
             Hz = H[:, pr.free][:, :, pr.free] if hessian else None
+            Cz = C[:, pr.free][:, :, pr.free] if C is not None else None
         else:
             gz = np.einsum("tc,tcz->tz", g, D)
             Hz = np.swapaxes(D, 1, 2) @ H @ D if hessian else None
+            Cz = np.swapaxes(D, 1, 2) @ C @ D if C is not None else None
+        if curvature:
+            return cost, gz, Hz, Cz
         return cost, gz, Hz
 
     def objective(self, Z: np.ndarray, frames: np.ndarray) -> np.ndarray:
@@ -107,7 +117,13 @@ class BatchSolver:
             return Z
         lam = np.full(n, opt.lambda0 * (1e-4 if warm else 1.0))
         active = np.arange(n)
-        cost, g, H = self.normal_equations(Z, frames)
+        newton = opt.newton
+        ev = self.normal_equations(Z, frames, curvature=newton)
+        cost, g, H = ev[:3]
+        C = ev[3] if newton else None
+        # a frame uses the curvature term once it is near its optimum (warm starts: at once)
+        near = np.full(n, bool(warm and newton))
+        prev = np.full(n, np.inf)   # last accepted step of each frame
         S = np.zeros_like(H)
         bounded = np.isfinite(pr.lower) | np.isfinite(pr.upper)
         eye = np.eye(nz)
@@ -117,9 +133,13 @@ class BatchSolver:
             self.iterations += 1
             Ha, ga, Za = H[active], g[active], Z[active]
             diag = np.diagonal(Ha, axis1=1, axis2=2)
-            A = Ha + S[active] + lam[active, None, None] * (
-                eye * (diag[:, None, :] + 1e-12 * (1 + diag.max(axis=1))[:, None, None]))
+            damp = lam[active, None, None] * (eye * (diag[:, None, :] + 1e-12 * (1 + diag.max(axis=1))[:, None, None]))
+            A = Ha + S[active] + damp
+            nr_ = near[active]
+            if newton and nr_.any():
+                A = A + C[active] * nr_[:, None, None]
             rhs = -ga
+            hold = None
             if bounded.any():  # active set: variables on a bound pushed outward stay there
                 at_lo = (Za <= pr.lower) & (ga > 0)
                 at_hi = (Za >= pr.upper) & (ga < 0)
@@ -127,22 +147,42 @@ class BatchSolver:
                 if hold.any():
                     A = np.where(hold[:, :, None] | hold[:, None, :], 0.0, A) + hold[:, :, None] * eye
                     rhs = np.where(hold, 0.0, rhs)
-            try:
-                step = np.linalg.solve(A, rhs[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                step = np.stack([np.linalg.lstsq(a, b, rcond=None)[0] for a, b in zip(A, rhs)])
+                else:
+                    hold = None
+            step = _solve(A, rhs)
+            if newton and nr_.any():  # an indefinite Newton model: take the Gauss-Newton step instead
+                bad = nr_ & ~(np.einsum("ti,ti->t", step, ga) < 0)
+                if bad.any():
+                    Ab = Ha[bad] + damp[bad]
+                    rb = rhs[bad]
+                    if hold is not None:
+                        hb = hold[bad]
+                        Ab = np.where(hb[:, :, None] | hb[:, None, :], 0.0, Ab) + hb[:, :, None] * eye
+                    step[bad] = _solve(Ab, rb)
+                    near[active[bad]] = False
             big = np.abs(step).max(axis=1)
             step *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))[:, None]
             Zn = np.clip(Za + step, pr.lower, pr.upper)
-            cn, gn, Hn = self.normal_equations(Zn, frames[active])
+            ev = self.normal_equations(Zn, frames[active], curvature=newton)
+            cn, gn, Hn = ev[:3]
             ok = cn < cost[active]
             same = cn == cost[active]
             dstep = np.abs(Zn - Za).max(axis=1)
             rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
             acc = active[ok]
-            if acc.size and opt.secant:  # SR1 update of the residual-curvature estimate
+            if newton:
+                Cn = ev[3]
+                # frames whose accepted step was small switch to the Newton model (their secant
+                # estimate, of the Gauss-Newton remainder, restarts)
+                switch = ok & ~near[active] & (dstep < opt.newton_radius)
+                if switch.any():
+                    S[active[switch]] = 0.0
+            if acc.size and opt.secant:  # SR1 update of the remaining residual-curvature estimate
                 sv = Zn[ok] - Za[ok]
-                yS = gn[ok] - ga[ok] - np.einsum("tij,tj->ti", Hn[ok], sv)
+                Hm = Hn[ok]
+                if newton:
+                    Hm = Hm + Cn[ok] * (near[acc] | switch[ok])[:, None, None]
+                yS = gn[ok] - ga[ok] - np.einsum("tij,tj->ti", Hm, sv)
                 r = yS - np.einsum("tij,tj->ti", S[acc], sv)
                 den = np.einsum("ti,ti->t", r, sv)
                 good = (np.abs(den) > 1e-8 * np.linalg.norm(r, axis=1) * np.linalg.norm(sv, axis=1)) \
@@ -151,9 +191,20 @@ class BatchSolver:
                     S[acc[good]] += r[good, :, None] * r[good, None, :] / den[good, None, None]
             S[active[~ok]] = 0.0
             Z[acc], cost[acc], g[acc], H[acc] = Zn[ok], cn[ok], gn[ok], Hn[ok]
+            if newton:
+                C[acc] = Cn[ok]
+                near[active[switch]] = True
+                near[active[~ok]] = False
             lam[acc] = np.maximum(lam[acc] / 5.0, 1e-12)
             lam[active[~ok]] *= 8.0
-            done = (ok & (dstep <= opt.xtol)) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
+            # converged: the accepted step, or the error left after it as estimated from the rate
+            # of the last two accepted steps (r = s_k / s_{k-1} < 1/2: error ≲ r·s_k / (1 - r)),
+            # is below xtol
+            r = dstep / prev[active]
+            left = np.where((r < 0.5) & np.isfinite(prev[active]), r * dstep / (1.0 - r), np.inf)
+            small = (dstep <= opt.xtol) | (left <= opt.xtol)
+            prev[acc] = dstep[ok]
+            done = (ok & small) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
             active = active[~done]
         return Z
 
@@ -348,6 +399,14 @@ class BatchSolver:
             return self.solve()
         self.refresh()
         return self.solve(self.Z)
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched A x = b (n, k, k), (n, k); least squares for frames whose A is singular."""
+    try:
+        return np.linalg.solve(A, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.stack([np.linalg.lstsq(a, r, rcond=None)[0] for a, r in zip(A, b)])
 
 
 def _interpolate(knots: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:

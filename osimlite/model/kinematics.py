@@ -27,6 +27,10 @@ import numpy as np
 from ..errors import ModelError
 
 GROUND = -1
+# the 6 unique entries of a symmetric 3×3 (xx, yy, zz, xy, xz, yz) and their full layout
+_SYM_I = np.array([0, 1, 2, 0, 0, 1])
+_SYM_J = np.array([0, 1, 2, 1, 2, 2])
+_SYM_FULL = np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])
 
 
 def rotation_xyz(angles) -> np.ndarray:
@@ -499,7 +503,8 @@ class Kinematics:
             self._ctree = (step_of, anc, strict)
         return self._ctree
 
-    def marker_normal_equations(self, Q, markers, observed, weights, hessian: bool = True, evaluated=None):
+    def marker_normal_equations(self, Q, markers, observed, weights, hessian: bool = True, evaluated=None,
+                                curvature: bool = False):
         """Gauss-Newton normal equations of the weighted marker fit, for every frame.
 
         Cost per frame: c(q) = ½ Σ_m w_m ‖x_m(q) − o_m‖² over the markers ``markers``
@@ -513,6 +518,14 @@ class Kinematics:
         g_c = ξ_cᵀ Σₘ wₘ(xₘ × eₘ; eₘ) and H_ac = ξ_aᵀ (Σₘ wₘ AₘᵀAₘ) ξ_c, the sums running
         over the markers moved by both coordinates (the subtree of the deeper joint).
         ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
+
+        ``curvature``: also return (as a fifth element) the residual-curvature term
+        C = Σₘ wₘ eₘ·∂²xₘ/∂q_a∂q_c (T, nc, nc), so that H + C is a Newton Hessian. For a coordinate a at or before c on the chain,
+        ∂J_c/∂q_a = ω_a × J_c (twists of a product of exponentials), so the term is
+        ω_aᵀ N_c with N_c = Σₘ wₘ J_mc × eₘ = v_c × Ē + (P̄ − tr P̄ I) ω_c, P̄ = Σ w x eᵀ and
+        Ē = Σ w e over c's subtree. Left out (they only slow convergence): second derivatives
+        of nonlinear axis functions (f''), and within-joint terms between a coordinate's
+        translation and rotation slots.
         """
         R, p, Xi = self.evaluate(Q, twists=True) if evaluated is None else evaluated
         X = self._marker_points(R, p, markers)
@@ -521,43 +534,89 @@ class Kinematics:
         e[~np.isfinite(e)] = 0.0
         we = weights[..., None] * e
         cost = 0.5 * np.einsum("tmi,tmi->t", we, e)
-        bodies = self.marker_body[markers]
-        onehot = np.zeros((self.nb, len(bodies)))
-        ng = bodies != GROUND
-        onehot[bodies[ng], np.flatnonzero(ng)] = 1.0
-        # per-body wrench of the weighted errors about the ground origin: (Σ w x×e ; Σ w e)
-        F = np.empty((T, self.nb, 6))
-        F[:, :, :3] = onehot @ _cross3(X, we)
-        F[:, :, 3:] = onehot @ we
+        curvature = curvature and hessian
+        # per-marker moments, summed over each coordinate's subtree in one product:
+        # [x×we, we | w, w x, w x xᵀ (6 unique) | w x eᵀ (9)]
+        K = 6 + (10 if hessian else 0) + (9 if curvature else 0)
+        Dm = np.empty((T, len(markers), K))
+        Dm[..., 0:3] = _cross3(X, we)
+        Dm[..., 3:6] = we
         if hessian:
             wX = weights[..., None] * X
-            S0 = weights @ onehot.T                                   # (T, nb)
-            S1 = onehot @ wX                                          # (T, nb, 3)
-            S2 = (onehot @ (wX[..., :, None] * X[..., None, :]).reshape(T, -1, 9)).reshape(T, self.nb, 3, 3)
-            M = np.zeros((T, self.nb, 6, 6))
-            tr = np.trace(S2, axis1=-2, axis2=-1)
-            M[..., :3, :3] = tr[..., None, None] * np.eye(3) - S2
-            sx, sy, sz = S1[..., 0], S1[..., 1], S1[..., 2]
-            K = np.zeros((T, self.nb, 3, 3))
-            K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -sz, sy, -sx
-            K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = sz, -sy, sx
-            M[..., :3, 3:] = K
-            M[..., 3:, :3] = -K
-            M[..., 3:, 3:] = S0[..., None, None] * np.eye(3)
-        # composite sums over subtrees, leaves first
-        for st in reversed(self.steps):
-            if st.known != GROUND:
-                F[:, st.known] += F[:, st.moving]
-                if hessian:
-                    M[:, st.known] += M[:, st.moving]
-        # per coordinate c (moved by step j(c)): g_c = ξ_cᵀ F̄_j(c); H_ac = ξ_aᵀ M̄_j(c) ξ_c for a at or above c
-        _, anc, strict = self._coord_tree()
-        bodies_c = self._coord_body
-        xi = np.swapaxes(Xi, 1, 2)                                        # (T, nc, 6)
-        g = np.einsum("tck,tck->tc", xi, F[:, bodies_c])
+            Dm[..., 6] = weights
+            Dm[..., 7:10] = wX
+            Dm[..., 10:16] = wX[..., _SYM_I] * X[..., _SYM_J]
+            if curvature:
+                Dm[..., 16:25] = (wX[..., :, None] * e[..., None, :]).reshape(T, -1, 9)
+        sub, cbody = self._subtree_sums(markers)
+        Sc = (sub @ Dm)[:, cbody]                                         # (T, nc, K)
+        xi = np.ascontiguousarray(np.swapaxes(Xi, 1, 2))                  # (T, nc, 6)
+        g = np.einsum("tck,tck->tc", xi, Sc[..., :6])
         H = None
-        if hessian:
-            B = (M[:, bodies_c] @ xi[..., None])[..., 0]                  # (T, nc, 6): M̄_j(c) ξ_c
-            G = xi @ np.swapaxes(B, 1, 2)                                 # (T, nc, nc): ξ_aᵀ M̄_j(c) ξ_c
-            H = G * anc + np.swapaxes(G * strict, 1, 2)
+        if not hessian:
+            return cost, g, H, X
+        # B_c = M̄_c ξ_c with M̄ = Σ w AᵀA, A = [−[x]×, I]: (tr S2 ω − S2 ω + S1 × v; S0 v − S1 × ω)
+        w_, v_ = xi[..., :3], xi[..., 3:]
+        S0, S1 = Sc[..., 6], Sc[..., 7:10]
+        S2 = Sc[..., 10:16][..., _SYM_FULL]                               # (T, nc, 3, 3)
+        tr2 = Sc[..., 10] + Sc[..., 11] + Sc[..., 12]
+        B = np.empty_like(xi)
+        B[..., :3] = tr2[..., None] * w_ - (S2 @ w_[..., None])[..., 0] + _cross3(S1, v_)
+        B[..., 3:] = S0[..., None] * v_ - _cross3(S1, w_)
+        _, anc, strict = self._coord_tree()
+        G = xi @ np.swapaxes(B, 1, 2)                                     # (T, nc, nc): ξ_aᵀ M̄_c ξ_c
+        H = G * anc + np.swapaxes(G * strict, 1, 2)
+        if curvature:
+            before, before_strict = self._chain_order()
+            P = Sc[..., 16:25].reshape(T, -1, 3, 3)                       # Σ w x eᵀ
+            trP = Sc[..., 16] + Sc[..., 20] + Sc[..., 24]
+            N = _cross3(v_, Sc[..., 3:6]) + (P @ w_[..., None])[..., 0] - trP[..., None] * w_
+            C = w_ @ np.swapaxes(N, 1, 2)                                 # (T, nc, nc): ω_aᵀ N_c
+            return cost, g, H, X, C * before + np.swapaxes(C * before_strict, 1, 2)
         return cost, g, H, X
+
+    def _subtree_sums(self, markers):
+        """(nu, m) 0/1 matrix: marker m lies in the subtree of the u-th distinct body that a
+        coordinate's joint moves, and each coordinate's row in it (markers on ground: none)."""
+        key = np.asarray(markers).tobytes()
+        cache = getattr(self, "_subcache", None)
+        if cache is not None and cache[0] == key and cache[1] is self.marker_body:
+            return cache[2], cache[3]
+        self._coord_tree()
+        ubody, cbody = np.unique(self._coord_body, return_inverse=True)
+        bodies = self.marker_body[markers]
+        sub = np.zeros((len(ubody), len(bodies)))
+        for k, b in enumerate(ubody):
+            # markers on b or on a body below it: the bodies whose path to ground passes b
+            below = {b}
+            for st in self.steps:
+                if st.known in below:
+                    below.add(st.moving)
+            sub[k] = [bb in below for bb in bodies]
+        self._subcache = (key, self.marker_body, sub, cbody)
+        return sub, cbody
+
+    def _chain_order(self):
+        """``before[a, c]`` = 1 when coordinate a acts before (nearer ground than) or with c on
+        the chain: a's joint is a strict ancestor of c's, or the same joint with a's first
+        rotation slot not after c's (translations first; reversed joints in reverse order);
+        ``before_strict`` without the diagonal."""
+        if getattr(self, "_corder", None) is None:
+            step_of, _, strict = self._coord_tree()
+            nc = self.n_coords
+            pos = np.full(nc, -1.0)       # first rotation slot of each coordinate; -1: translations only
+            for i in range(self._nr):
+                for c in np.flatnonzero(self._slot_scatter[i]):
+                    k = float(self._rot_pos[i])
+                    pos[c] = k if pos[c] < 0 else min(pos[c], k)
+            before = strict.copy()
+            for a in range(nc):
+                for c in range(nc):
+                    if step_of[a] >= 0 and step_of[a] == step_of[c]:
+                        pa, pc = pos[a], pos[c]
+                        if self.steps[step_of[a]].reversed:
+                            pa, pc = -pa, -pc
+                        if pa <= pc:
+                            before[a, c] = 1.0
+            self._corder = (before, before * (1.0 - np.eye(nc)))
+        return self._corder
