@@ -78,6 +78,7 @@ class BatchSolver:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
         pr = self.problem
         Q, _ = pr.expand(Z)
+        self.evaluations += len(frames)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
@@ -133,11 +134,12 @@ class BatchSolver:
             self.iterations += 1
             Ha, ga, Za = H[active], g[active], Z[active]
             diag = np.diagonal(Ha, axis1=1, axis2=2)
-            damp = lam[active, None, None] * (eye * (diag[:, None, :] + 1e-12 * (1 + diag.max(axis=1))[:, None, None]))
-            A = Ha + S[active] + damp
+            dd = lam[active, None] * (diag + 1e-12 * (1 + diag.max(axis=1))[:, None])   # Marquardt damping
+            A = Ha + S[active] if opt.secant else Ha.copy()
+            A.reshape(len(active), -1)[:, ::nz + 1] += dd
             nr_ = near[active]
             if newton and nr_.any():
-                A = A + C[active] * nr_[:, None, None]
+                A += C[active] * nr_[:, None, None]
             rhs = -ga
             hold = None
             if bounded.any():  # active set: variables on a bound pushed outward stay there
@@ -153,7 +155,8 @@ class BatchSolver:
             if newton and nr_.any():  # an indefinite Newton model: take the Gauss-Newton step instead
                 bad = nr_ & ~(np.einsum("ti,ti->t", step, ga) < 0)
                 if bad.any():
-                    Ab = Ha[bad] + damp[bad]
+                    Ab = Ha[bad].copy()
+                    Ab.reshape(len(Ab), -1)[:, ::nz + 1] += dd[bad]
                     rb = rhs[bad]
                     if hold is not None:
                         hb = hold[bad]
@@ -163,48 +166,58 @@ class BatchSolver:
             big = np.abs(step).max(axis=1)
             step *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))[:, None]
             Zn = np.clip(Za + step, pr.lower, pr.upper)
-            ev = self.normal_equations(Zn, frames[active], curvature=newton)
-            cn, gn, Hn = ev[:3]
-            ok = cn < cost[active]
-            same = cn == cost[active]
             dstep = np.abs(Zn - Za).max(axis=1)
+            # converged once this step is accepted: the step, or the error left after it as
+            # estimated from the rate of the last two steps (r = s_k / s_{k-1} < 1/2: error ≲
+            # r·s_k / (1 - r)), is below xtol. Those frames need only J at the new point.
+            pa = prev[active]
+            r = dstep / pa
+            left = np.where((r < 0.5) & np.isfinite(pa), r * dstep / (1.0 - r), np.inf)
+            final = (dstep <= opt.xtol) | (left <= opt.xtol)
+            full = np.flatnonzero(~final)
+            cn = np.empty(active.size)
+            if final.any():
+                fi = np.flatnonzero(final)
+                cn[fi] = self.objective(Zn[fi], frames[active[fi]])
+            ok = np.zeros(active.size, dtype=bool)
+            if full.size:
+                af = active[full]
+                ev = self.normal_equations(Zn[full], frames[af], curvature=newton)
+                cn[full] = ev[0]
+                okf = ev[0] < cost[af]
+                ok[full] = okf
+                accf, gn, Hn = af[okf], ev[1][okf], ev[2][okf]
+                if newton:
+                    Cn = ev[3][okf]
+                    # frames whose accepted step was small switch to the Newton model
+                    switch = ~near[accf] & (dstep[full][okf] < opt.newton_radius)
+                    S[accf[switch]] = 0.0
+                if accf.size and opt.secant:  # SR1 update of the remaining residual-curvature estimate
+                    sv = Zn[full][okf] - Z[accf]
+                    Hm = Hn + Cn * (near[accf] | switch)[:, None, None] if newton else Hn
+                    yS = gn - g[accf] - np.einsum("tij,tj->ti", Hm, sv)
+                    rr = yS - np.einsum("tij,tj->ti", S[accf], sv)
+                    den = np.einsum("ti,ti->t", rr, sv)
+                    good = (np.abs(den) > 1e-8 * np.linalg.norm(rr, axis=1) * np.linalg.norm(sv, axis=1)) \
+                        & (np.abs(sv).max(axis=1) < opt.secant_radius)
+                    if good.any():
+                        S[accf[good]] += rr[good, :, None] * rr[good, None, :] / den[good, None, None]
+                g[accf], H[accf] = gn, Hn
+                if newton:
+                    C[accf] = Cn
+                    near[accf[switch]] = True
+            ok[final] = cn[final] < cost[active[final]]
+            same = cn == cost[active]
             rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
             acc = active[ok]
-            if newton:
-                Cn = ev[3]
-                # frames whose accepted step was small switch to the Newton model (their secant
-                # estimate, of the Gauss-Newton remainder, restarts)
-                switch = ok & ~near[active] & (dstep < opt.newton_radius)
-                if switch.any():
-                    S[active[switch]] = 0.0
-            if acc.size and opt.secant:  # SR1 update of the remaining residual-curvature estimate
-                sv = Zn[ok] - Za[ok]
-                Hm = Hn[ok]
-                if newton:
-                    Hm = Hm + Cn[ok] * (near[acc] | switch[ok])[:, None, None]
-                yS = gn[ok] - ga[ok] - np.einsum("tij,tj->ti", Hm, sv)
-                r = yS - np.einsum("tij,tj->ti", S[acc], sv)
-                den = np.einsum("ti,ti->t", r, sv)
-                good = (np.abs(den) > 1e-8 * np.linalg.norm(r, axis=1) * np.linalg.norm(sv, axis=1)) \
-                    & (np.abs(sv).max(axis=1) < opt.secant_radius)
-                if good.any():
-                    S[acc[good]] += r[good, :, None] * r[good, None, :] / den[good, None, None]
-            S[active[~ok]] = 0.0
-            Z[acc], cost[acc], g[acc], H[acc] = Zn[ok], cn[ok], gn[ok], Hn[ok]
-            if newton:
-                C[acc] = Cn[ok]
-                near[active[switch]] = True
-                near[active[~ok]] = False
+            Z[acc], cost[acc] = Zn[ok], cn[ok]
+            rej = active[~ok]
+            S[rej] = 0.0
+            near[rej] = False
             lam[acc] = np.maximum(lam[acc] / 5.0, 1e-12)
-            lam[active[~ok]] *= 8.0
-            # converged: the accepted step, or the error left after it as estimated from the rate
-            # of the last two accepted steps (r = s_k / s_{k-1} < 1/2: error ≲ r·s_k / (1 - r)),
-            # is below xtol
-            r = dstep / prev[active]
-            left = np.where((r < 0.5) & np.isfinite(prev[active]), r * dstep / (1.0 - r), np.inf)
-            small = (dstep <= opt.xtol) | (left <= opt.xtol)
+            lam[rej] *= 8.0
             prev[acc] = dstep[ok]
-            done = (ok & small) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
+            done = (ok & final) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
             active = active[~done]
         return Z
 
