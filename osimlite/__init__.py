@@ -8,15 +8,16 @@ from .errors import ModelError, OsimliteError, ReadError, WriteError
 from .formats.osim import read_model, write_model
 from .formats.storage import read_mot, read_sto, write_mot, write_sto
 from .formats.trc import TRCData, read_trc, write_trc
-from .ik import CoordinateTask, IKError, IKResult, IKSetup, IKWarning, read_ik_setup, run_ik_setup, solve_ik
+from .ik import (CoordinateTask, IKError, IKResult, IKSetup, IKTrial, IKWarning, read_ik_setup, run_ik_setup, solve_ik,
+                 solve_ik_many)
 from .model import Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame
 from .refine import Penalty, RefineError, RefineResult, Trial, evaluate_trials, refine_markers
 from .version import __version__  # noqa: F401
 
 __all__ = [
-    "Body", "Coordinate", "CoordinateCoupler", "CoordinateTask", "IKError", "IKResult", "IKSetup", "IKWarning",
+    "Body", "Coordinate", "CoordinateCoupler", "CoordinateTask", "IKError", "IKResult", "IKSetup", "IKTrial", "IKWarning",
     "Joint", "Marker", "Model", "ModelError", "OffsetFrame", "OsimliteError", "Penalty", "ReadError",
     "RefineError", "RefineResult", "TRCData", "Trial", "WriteError", "evaluate_trials", "read_ik_setup",
     "read_model", "read_mot", "read_sto", "read_trc", "refine_markers", "run_ik_setup", "solve_ik",
-    "write_model", "write_mot", "write_sto", "write_trc",
+    "solve_ik_many",    "write_model", "write_mot", "write_sto", "write_trc",
 ]

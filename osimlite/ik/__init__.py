@@ -7,11 +7,11 @@ targets); :mod:`.solver` solves every frame at once; :mod:`.result` holds
 files; ``python -m osimlite.ik`` is :mod:`.__main__`.
 """
 from .problem import CoordinateTask, IKError, IKProblem, IKWarning, build_problem
-from .result import IKResult, solve_ik
+from .result import IKResult, IKTrial, solve_ik, solve_ik_many
 from .setup import IKSetup, read_ik_setup
 from .solver import BatchSolver, SolverOptions
 from .tool import run_ik_setup, setup_tasks, write_ik_outputs
 
-__all__ = ["BatchSolver", "CoordinateTask", "IKError", "IKProblem", "IKResult", "IKSetup", "IKWarning",
+__all__ = ["BatchSolver", "CoordinateTask", "IKError", "IKProblem", "IKResult", "IKSetup", "IKTrial", "IKWarning",
            "SolverOptions", "build_problem", "read_ik_setup", "run_ik_setup", "setup_tasks", "solve_ik",
-           "write_ik_outputs"]
+           "solve_ik_many", "write_ik_outputs"]

@@ -1,5 +1,6 @@
-"""The IK result with OpenSim's reported errors, and :func:`solve_ik`: one trial solved to
-its optimum (every frame at once, by :class:`osimlite.ik.solver.BatchSolver`)."""
+"""The IK result with OpenSim's reported errors, :func:`solve_ik` (one trial solved to its
+optimum, every frame at once, by :class:`osimlite.ik.solver.BatchSolver`) and
+:func:`solve_ik_many` (several trials of one model in one batched solve)."""
 from __future__ import annotations
 
 import sys
@@ -156,3 +157,85 @@ def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None =
     return res
 
 
+
+
+@dataclass
+class IKTrial:
+    """One trial for :func:`solve_ik_many`: the arguments :func:`solve_ik` takes besides the model."""
+    markers: object
+    marker_weights: Mapping[str, float] | None = None
+    coordinate_tasks: Sequence[CoordinateTask] = ()
+    time_range: tuple[float, float] | None = None
+    coordinate_data: object = None
+    name: str = ""
+
+
+def _stack_problems(problems: list[IKProblem]):
+    """One problem holding every trial's frames (markers: the union of the trials' markers in
+    use; a marker or coordinate task a trial does not use has weight 0 in its frames), with the
+    per-frame weights and the trials' frame ranges."""
+    p0 = problems[0]
+    for p in problems[1:]:
+        if not (np.array_equal(p.free, p0.free) and np.array_equal(p.fixed, p0.fixed)):
+            raise ValueError("solve_ik_many: the trials must use one model (same free coordinates)")
+    mk = list(dict.fromkeys(int(i) for p in problems for i in p.marker_index))
+    tc = list(dict.fromkeys(int(i) for p in problems for i in p.task_coords))
+    T = sum(p.n_frames for p in problems)
+    observed = np.full((T, len(mk), 3), np.nan)
+    w = np.zeros((T, len(mk)))
+    targets = np.zeros((T, len(tc)))
+    tw = np.zeros((T, len(tc)))
+    segments = []
+    t0 = 0
+    for p in problems:
+        t1 = t0 + p.n_frames
+        cols = [mk.index(int(i)) for i in p.marker_index]
+        observed[t0:t1, cols] = p.observed
+        w[t0:t1, cols] = p.frame_weights()
+        tcols = [tc.index(int(i)) for i in p.task_coords]
+        targets[t0:t1, tcols] = p.task_targets
+        tw[t0:t1, tcols] = p.task_weights
+        segments.append((t0, t1))
+        t0 = t1
+    model = p0.model
+    stacked = IKProblem(model=model, times=np.concatenate([p.times for p in problems]),
+                        rows=np.concatenate([p.rows for p in problems]),
+                        marker_names=[model.markers[i].name for i in mk], marker_index=np.array(mk, dtype=int),
+                        weights=np.ones(len(mk)), observed=observed, task_coords=np.array(tc, dtype=int),
+                        task_weights=np.ones(len(tc)), task_targets=targets, free=p0.free, fixed=p0.fixed,
+                        fixed_values=p0.fixed_values, couplers=p0.couplers, lower=p0.lower, upper=p0.upper)
+    return stacked, w, tw, segments
+
+
+def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: SolverOptions | None = None
+                  ) -> list[IKResult]:
+    """Inverse kinematics of several trials of one model in one batched solve.
+
+    ``trials``: :class:`IKTrial` objects (or mappings with the same keys: ``markers``,
+    ``marker_weights``, ``coordinate_tasks``, ``time_range``, ``coordinate_data``, ``name``).
+    Every trial is solved exactly as :func:`solve_ik` would solve it alone (each from its own
+    first frame, with its own markers, weights and tasks) — the frames of all trials only
+    share the batched array operations, which amortises their per-call cost. Returns one
+    :class:`IKResult` per trial, in order (``seconds``: the batch's time split evenly).
+    """
+    t0 = time.perf_counter()
+    trials = [t if isinstance(t, IKTrial) else IKTrial(**t) for t in trials]
+    if not trials:
+        return []
+    problems = [build_problem(model, t.markers, t.marker_weights, t.coordinate_tasks, t.time_range,
+                              t.coordinate_data) for t in trials]
+    stacked, w, tw, segments = _stack_problems(problems)
+    solver = BatchSolver(stacked, options, frame_weights=w, task_weights=tw, segments=segments)
+    Z = solver.solve()
+    seconds = (time.perf_counter() - t0) / len(trials)
+    out = []
+    for t, p, (a, b) in zip(trials, problems, segments):
+        res = _result(p, BatchSolver(p, options), Z[a:b], seconds, t.name)
+        if len(res.skipped_times):
+            msg = (f"{len(res.skipped_times)} frame(s) of trial {t.name or '?'} have no observed weighted marker "
+                   f"and were skipped (OpenSim would abort the whole run): "
+                   f"t = {', '.join(f'{x:.5g}' for x in res.skipped_times[:10])}")
+            warnings.warn(msg, IKWarning, stacklevel=2)
+            res.warnings.append(msg)
+        out.append(res)
+    return out

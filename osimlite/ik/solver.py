@@ -30,19 +30,34 @@ class SolverOptions:
     max_step: float = 0.5      # largest change of any coordinate in one step (rad / m)
     newton: bool = True        # add the markers' residual curvature to the Gauss-Newton Hessian ...
     newton_radius: float = 5e-2  # ... once the last accepted step was below this (rad / m)
+    starts: int = 7            # perturbed starts besides the default pose for a run's first frame
+    perturbation: float = 0.6  # rad, size of those perturbations of the rotational coordinates
+    start_iterations: int = 12  # iterations every start gets before the best one is finished
+    stride: int = 8            # coarse frames: every stride-th frame, solved before the others
 
 
 class BatchSolver:
     """Solves an :class:`IKProblem` for all frames at once and keeps the solution for warm
     re-solves (e.g. after a marker moved on the model)."""
 
-    def __init__(self, problem: IKProblem, options: SolverOptions | None = None):
+    def __init__(self, problem: IKProblem, options: SolverOptions | None = None,
+                 frame_weights: np.ndarray | None = None, task_weights: np.ndarray | None = None,
+                 segments: list[tuple[int, int]] | None = None):
+        """``frame_weights`` (T, m) and ``task_weights`` (T, k) override the problem's (for
+        several trials stacked in one problem, see :func:`osimlite.ik.solve_ik_many`);
+        ``segments``: (start, stop) frame ranges solved as separate trials (default: one)."""
         self.problem = problem
         self.options = options or SolverOptions()
         self.kin = problem.model.kinematics
         self.Z: np.ndarray | None = None
         self.iterations = 0
         self.evaluations = 0
+        self._w_override = frame_weights
+        T = problem.n_frames
+        self._tw = (np.broadcast_to(problem.task_weights, (T, len(problem.task_coords)))
+                    if task_weights is None else np.asarray(task_weights, float))
+        self.segments = [(0, T)] if segments is None else list(segments)
+        self.restarts = 0          # frames whose solution came from a start other than the default
 
     # ---------------------------------------------------------------- objective
     def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True, curvature: bool = False):
@@ -57,11 +72,12 @@ class BatchSolver:
         C = out[4] if curvature and hessian else None
         self.evaluations += len(frames)
         if pr.task_coords.size:
+            tw = self._tw[frames]
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
-            cost = cost + 0.5 * (pr.task_weights * d * d).sum(axis=1)
-            g[:, pr.task_coords] += pr.task_weights * d
+            cost = cost + 0.5 * (tw * d * d).sum(axis=1)
+            g[:, pr.task_coords] += tw * d
             if hessian:
-                H[:, pr.task_coords, pr.task_coords] += pr.task_weights
+                H[:, pr.task_coords, pr.task_coords] += tw
         if D is None:
             gz = g[:, pr.free]
             Hz = H[:, pr.free][:, :, pr.free] if hessian else None
@@ -85,13 +101,13 @@ class BatchSolver:
         cost = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
         if pr.task_coords.size:
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
-            cost = cost + 0.5 * (pr.task_weights * d * d).sum(axis=1)
+            cost = cost + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
         return cost
 
     @property
     def _w(self) -> np.ndarray:
         if getattr(self, "_wcache", None) is None:
-            self._wcache = self.problem.frame_weights()
+            self._wcache = self.problem.frame_weights() if self._w_override is None else self._w_override
         return self._wcache
 
     def refresh(self) -> None:
@@ -100,7 +116,7 @@ class BatchSolver:
         self._wcache = None
 
     # ---------------------------------------------------------------- LM
-    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False) -> np.ndarray:
+    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None) -> np.ndarray:
         """Levenberg-Marquardt from ``Z`` (n, nz) for ``frames``; returns the solution.
 
         The model Hessian is the Gauss-Newton JᵀJ plus an SR1 secant estimate S of the
@@ -128,7 +144,7 @@ class BatchSolver:
         S = np.zeros_like(H)
         bounded = np.isfinite(pr.lower) | np.isfinite(pr.upper)
         eye = np.eye(nz)
-        for it in range(opt.max_iterations):
+        for it in range(opt.max_iterations if max_iterations is None else max_iterations):
             if active.size == 0:
                 break
             self.iterations += 1
@@ -147,11 +163,24 @@ class BatchSolver:
                 at_hi = (Za >= pr.upper) & (ga < 0)
                 hold = at_lo | at_hi
                 if hold.any():
+                    A_free = A
                     A = np.where(hold[:, :, None] | hold[:, None, :], 0.0, A) + hold[:, :, None] * eye
                     rhs = np.where(hold, 0.0, rhs)
                 else:
                     hold = None
             step = _solve(A, rhs)
+            if hold is not None:
+                # release a held coordinate whose multiplier says the model decreases into the
+                # feasible side (its gradient pushed outward only before the others moved)
+                mu = ga + np.einsum("tij,tj->ti", A_free, step)
+                free_ = hold & np.where(Za <= pr.lower, mu < 0, mu > 0)
+                rel_ = free_.any(axis=1)
+                if rel_.any():
+                    h2 = hold[rel_] & ~free_[rel_]
+                    A2 = np.where(h2[:, :, None] | h2[:, None, :], 0.0, A_free[rel_]) + h2[:, :, None] * eye
+                    rhs[rel_] = np.where(h2, 0.0, -ga[rel_])
+                    step[rel_] = _solve(A2, rhs[rel_])
+                    hold[rel_] = h2
             if newton and nr_.any():  # an indefinite Newton model: take the Gauss-Newton step instead
                 bad = nr_ & ~(np.einsum("ti,ti->t", step, ga) < 0)
                 if bad.any():
@@ -219,6 +248,7 @@ class BatchSolver:
             prev[acc] = dstep[ok]
             done = (ok & final) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
             active = active[~done]
+        self.unconverged = active   # rows still iterating when the iteration limit was reached
         return Z
 
     def exact_hessian(self, Z: np.ndarray, frames: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -269,65 +299,178 @@ class BatchSolver:
         return Z, conv, it
 
     def solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
-        """Solve every frame. Without ``Z0``: frame 1 from the default pose, every 8th frame
-        from frame 1's solution, the others from the interpolation of those (blocks of 1000
-        frames on long trials), then any frame whose solution breaks continuity is re-solved
-        from its predecessor (OpenSim's warm-start semantics). ``progress(n)`` is called as
-        frames complete. Returns Z (T, nz)."""
+        """Solve every frame. Without ``Z0``, per run of solvable frames (each segment, split
+        at frames with no observed marker): the run's first frame from several starts (the
+        default pose, as OpenSim, and bounds-respecting perturbations of it; the best is kept),
+        every 8th frame from that solution, the others from the cubic interpolation of those
+        (blocks of 1000 frames on long runs, each seeded by the previous block), all runs of all
+        segments batched together; then each frame is checked against its neighbours'
+        solutions (see :meth:`_check_neighbours`). ``progress(n)`` is called as frames
+        complete. Returns Z (T, nz)."""
         pr = self.problem
         T = pr.n_frames
-        solvable = np.flatnonzero(self._w.sum(axis=1) > 0)
+        ok = self._w.sum(axis=1) > 0
         Z = np.full((T, len(pr.free)), np.nan)
-        if solvable.size == 0:
+        if not ok.any():
             self.Z = Z
             return Z
+        solvable = np.flatnonzero(ok)
         if Z0 is not None:
             Z[solvable] = self._lm(np.asarray(Z0, float)[solvable], solvable, warm=True)
             self.Z = Z
             return Z
-        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :])
-        z0 = q0[:, pr.free]
-        first = solvable[:1]
-        Z[first] = self._lm(z0, first)
+        runs = []
+        for a, b in self.segments:
+            idx = np.flatnonzero(ok[a:b]) + a
+            if idx.size:
+                runs += np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+        firsts = np.array([r[0] for r in runs])
+        Z[firsts] = self._global_start(firsts)
         if progress is not None:
-            progress(1)
-        rest = solvable[1:]
-        block = 1000  # long trials go block by block, each seeded by the last solved frame
-        for b0 in range(0, rest.size, block):
-            blk = rest[b0:b0 + block]
-            seed = first if b0 == 0 else rest[b0 - 1:b0]
-            # every `stride`-th frame from the seed's solution, then the others from the
-            # interpolation of those: each frame starts close to its own optimum
-            stride = 8
-            coarse = blk[stride - 1::stride]
-            if coarse.size == 0 or coarse[-1] != blk[-1]:
-                coarse = np.append(coarse, blk[-1])
-            Z[coarse] = self._lm(np.repeat(Z[seed], coarse.size, axis=0), coarse)
-            knots = np.concatenate([seed, coarse])
-            fine = np.setdiff1d(blk, coarse)
+            progress(len(firsts))
+        block, stride = 1000, self.options.stride
+        rests = [r[1:] for r in runs]
+        for b0 in range(0, max(len(r) for r in rests), block):
+            seeds, coarse_l, fine_l, knots_l = [], [], [], []
+            for r, rest in zip(runs, rests):
+                blk = rest[b0:b0 + block]
+                if blk.size == 0:
+                    continue
+                seed = r[0] if b0 == 0 else rest[b0 - 1]
+                coarse = blk[stride - 1::stride]
+                if coarse.size == 0 or coarse[-1] != blk[-1]:
+                    coarse = np.append(coarse, blk[-1])
+                seeds.append(np.full(coarse.size, seed))
+                coarse_l.append(coarse)
+                knots_l.append(np.concatenate([[seed], coarse]))
+                fine_l.append(np.setdiff1d(blk, coarse))
+            if not coarse_l:
+                continue
+            coarse = np.concatenate(coarse_l)
+            Z[coarse] = self._lm(Z[np.concatenate(seeds)], coarse)
+            fine = np.concatenate(fine_l)
             if fine.size:
-                Z[fine] = self._lm(_interpolate(knots, Z[knots], fine), fine, warm=True)
+                Z[fine] = self._lm(np.concatenate([_interpolate(k, Z[k], f) for k, f in zip(knots_l, fine_l) if f.size]),
+                                   fine, warm=True)
             if progress is not None:
-                progress(blk.size)
-        if rest.size:
-            Z = self._repair_continuity(Z, solvable)
+                progress(coarse.size + fine.size)
+        Z = self._check_neighbours(Z, runs)
         self.Z = Z
         return Z
 
-    def _repair_continuity(self, Z: np.ndarray, solvable: np.ndarray) -> np.ndarray:
-        """Re-solve, from the previous frame, frames whose solution jumps away from it."""
-        if solvable.size < 3:
+    def start_poses(self, n_perturbed: int | None = None) -> np.ndarray:
+        """(1 + n, nz) starts for a first frame: the default pose (OpenSim's start) and ``n``
+        perturbations of it that respect the bounds. Rotational coordinates move by
+        ±``perturbation`` rad in sign patterns of a Hadamard matrix (every pair of coordinates
+        sees all four sign combinations across the starts); clamped ones stay inside their
+        range and move off a bound their default sits on; translations are left to the data."""
+        pr = self.problem
+        n = self.options.starts if n_perturbed is None else n_perturbed
+        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :])
+        z0 = q0[0, pr.free]
+        if n <= 0:
+            return z0[None, :]
+        from ..model.model import ROTATIONAL
+        rot = pr.model.motion_types()[pr.free] == ROTATIONAL
+        k = 1
+        while k < max(n + 1, len(z0) + 1):
+            k *= 2
+        Hd = np.ones((1, 1))
+        while Hd.shape[0] < k:
+            Hd = np.block([[Hd, Hd], [Hd, -Hd]])
+        signs = Hd[1:n + 1, 1:len(z0) + 1]                                   # (n, nz) of ±1
+        Zs = z0 + signs * self.options.perturbation * rot
+        lo, hi = pr.lower, pr.upper
+        span = np.where(np.isfinite(hi - lo), hi - lo, np.inf)
+        inner_lo = np.where(np.isfinite(span), lo + 0.1 * span, lo)
+        inner_hi = np.where(np.isfinite(span), hi - 0.1 * span, hi)
+        Zs = np.clip(Zs, inner_lo, inner_hi)
+        return np.vstack([np.clip(z0, lo, hi)[None, :], Zs])
+
+    def _global_start(self, frames: np.ndarray) -> np.ndarray:
+        """Solve ``frames`` (each the first of a run) from every start of :meth:`start_poses`
+        in one batched solve and keep, per frame, the lowest objective (the default start unless
+        another is lower by more than 1e-9·(1 + J))."""
+        starts = self.start_poses()
+        k = len(starts)
+        if k == 1:
+            return self._lm(np.repeat(starts, len(frames), axis=0), frames)
+        rows = np.repeat(frames, k)
+        # every start gets a few iterations more than the default start needed, then the best
+        # start of each frame (by J) is finished if it had not converged yet
+        Zs = self._lm(np.tile(starts, (len(frames), 1)), rows, max_iterations=self.options.start_iterations)
+        open_ = np.zeros(len(rows), dtype=bool)
+        open_[self.unconverged] = True
+        J = self.objective(Zs, rows).reshape(len(frames), k)
+        Zs = Zs.reshape(len(frames), k, -1)
+        best = J.argmin(axis=1)
+        keep_default = J[np.arange(len(frames)), best] >= J[:, 0] - 1e-9 * (1 + np.abs(J[:, 0]))
+        best[keep_default] = 0
+        self.restarts += int((best > 0).sum())
+        out = Zs[np.arange(len(frames)), best]
+        unfinished = open_.reshape(len(frames), k)[np.arange(len(frames)), best]
+        if unfinished.any():
+            out[unfinished] = self._lm(out[unfinished], frames[unfinished])
+        return out
+
+    def _check_neighbours(self, Z: np.ndarray, runs: list, passes: int = 50) -> np.ndarray:
+        """Per frame, the objective must not be above what its neighbours' solutions give:
+        a frame whose J at the previous (or next) frame's solution is lower than at its own,
+        or whose solution jumps away from its predecessor's, is re-solved from that neighbour
+        and keeps the better result. Repeated (all flagged frames batched) until no frame
+        changes, so a better basin spreads along the run."""
+        pairs = [(r[1:], r[:-1]) for r in runs if len(r) > 1] + [(r[:-1], r[1:]) for r in runs if len(r) > 1]
+        if not pairs:
             return Z
-        d = np.abs(np.diff(Z[solvable], axis=0))
-        scale = np.median(d, axis=0) * 20 + 0.02
-        jumps = np.flatnonzero((d > scale).any(axis=1)) + 1
-        for k in jumps:
-            f = solvable[k]
-            prev = solvable[k - 1]
-            z = self._lm(Z[prev][None, :], np.array([f]), warm=True)
-            if self.objective(z, np.array([f]))[0] <= self.objective(Z[f][None, :], np.array([f]))[0] + 1e-15:
-                Z[f] = z[0]
+        f_all = np.concatenate([p[0] for p in pairs])
+        n_all = np.concatenate([p[1] for p in pairs])
+        fwd = np.concatenate([p[0] for p in pairs[:len(pairs) // 2]])
+        d = np.abs(np.diff(Z[np.concatenate(runs)], axis=0))
+        scale = np.median(d, axis=0) * 20 + 0.02 if len(d) else 0.02
+        for _ in range(passes):
+            Jown, Jn = self._objective_pairs(Z, f_all, n_all)
+            tol = 1e-9 * (1 + np.abs(Jown))
+            flag = Jn < Jown - tol
+            jump = (np.abs(Z[f_all] - Z[n_all]) > scale).any(axis=1)
+            flag |= jump & (np.arange(len(f_all)) < len(fwd))
+            if not flag.any():
+                break
+            fr, nb = f_all[flag], n_all[flag]
+            zs = self._lm(Z[nb], fr, warm=True)
+            Jz = self.objective(zs, fr)
+            # one candidate per frame: the lowest
+            order = np.lexsort((Jz, fr))
+            fr, zs, Jz = fr[order], zs[order], Jz[order]
+            first = np.r_[True, fr[1:] != fr[:-1]]
+            fr, zs, Jz = fr[first], zs[first], Jz[first]
+            cur = self.objective(Z[fr], fr)
+            better = Jz < cur - 1e-9 * (1 + np.abs(cur))
+            if not better.any():
+                break
+            Z[fr[better]] = zs[better]
+            self.restarts += int(better.sum())
         return Z
+
+    def _objective_pairs(self, Z: np.ndarray, frames: np.ndarray, sources: np.ndarray):
+        """J of ``frames`` at their own solutions and at the solutions of ``sources`` (one
+        forward-kinematics evaluation per distinct pose)."""
+        pr = self.problem
+        poses = np.unique(np.concatenate([frames, sources]))
+        pos = np.searchsorted(poses, frames), np.searchsorted(poses, sources)
+        Q, _ = pr.expand(Z[poses])
+        self.evaluations += len(poses)
+        X = self.kin.marker_positions(Q, pr.marker_index)
+        w = self._w[frames]
+        obs = np.nan_to_num(pr.observed[frames])
+        out = []
+        for p in pos:
+            e = np.where(w[..., None] > 0, X[p] - obs, 0.0)
+            J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
+            if pr.task_coords.size:
+                d = Q[p][:, pr.task_coords] - pr.task_targets[frames]
+                J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
+            out.append(J)
+        return out[0], out[1]
 
     def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change

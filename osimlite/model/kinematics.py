@@ -563,17 +563,63 @@ class Kinematics:
         B = np.empty_like(xi)
         B[..., :3] = tr2[..., None] * w_ - (S2 @ w_[..., None])[..., 0] + _cross3(S1, v_)
         B[..., 3:] = S0[..., None] * v_ - _cross3(S1, w_)
-        _, anc, strict = self._coord_tree()
+        # H_ac = ξ_aᵀ M̄_c ξ_c for a at or before c on the chain (rank order: joints from ground
+        # outward, translations then rotations within a joint), mirrored below the diagonal
+        upper, upper_strict = self._chain_order()
         G = xi @ np.swapaxes(B, 1, 2)                                     # (T, nc, nc): ξ_aᵀ M̄_c ξ_c
-        H = G * anc + np.swapaxes(G * strict, 1, 2)
+        H = G * upper
+        H += np.swapaxes(G * upper_strict, 1, 2)
         if curvature:
-            before, before_strict = self._chain_order()
             P = Sc[..., 16:25].reshape(T, -1, 3, 3)                       # Σ w x eᵀ
             trP = Sc[..., 16] + Sc[..., 20] + Sc[..., 24]
             N = _cross3(v_, Sc[..., 3:6]) + (P @ w_[..., None])[..., 0] - trP[..., None] * w_
             C = w_ @ np.swapaxes(N, 1, 2)                                 # (T, nc, nc): ω_aᵀ N_c
-            return cost, g, H, X, C * before + np.swapaxes(C * before_strict, 1, 2)
+            Cs = C * upper
+            Cs += np.swapaxes(C * upper_strict, 1, 2)
+            return cost, g, H, X, Cs
         return cost, g, H, X
+
+    def _subtree_sums(self, markers):
+        """(nu, m) 0/1 matrix: marker m lies in the subtree of the u-th distinct body that a
+        coordinate's joint moves, and each coordinate's row in it (markers on ground: none)."""
+        key = np.asarray(markers).tobytes()
+        cache = getattr(self, "_subcache", None)
+        if cache is not None and cache[0] == key and cache[1] is self.marker_body:
+            return cache[2], cache[3]
+        self._coord_tree()
+        ubody, cbody = np.unique(self._coord_body, return_inverse=True)
+        bodies = self.marker_body[markers]
+        sub = np.zeros((len(ubody), len(bodies)))
+        for k, b in enumerate(ubody):
+            # markers on b or on a body below it: the bodies whose path to ground passes b
+            below = {b}
+            for st in self.steps:
+                if st.known in below:
+                    below.add(st.moving)
+            sub[k] = [bb in below for bb in bodies]
+        self._subcache = (key, self.marker_body, sub, cbody)
+        return sub, cbody
+
+    def _chain_order(self):
+        """``upper[a, c]`` = 1 when coordinate a acts at or before c on the chain: a's joint is
+        c's or one of its ancestors, and a's rank is not after c's (rank: joints from ground
+        outward; within a joint, translations first, then rotations in order, reversed for a
+        reversed joint); ``upper_strict`` without the diagonal. Within a joint M̄ is the same
+        for both coordinates, so G is symmetric there and mirroring it is exact; for the
+        curvature term the rank is the order in which the joint's slots act."""
+        if getattr(self, "_corder", None) is None:
+            step_of, anc, _ = self._coord_tree()
+            nc = self.n_coords
+            pos = np.full(nc, -1.0)       # first rotation slot of each coordinate; -1: translations only
+            for i in range(self._nr):
+                for c in np.flatnonzero(self._slot_scatter[i]):
+                    k = float(self._rot_pos[i])
+                    pos[c] = k if pos[c] < 0 else min(pos[c], k)
+            rev = np.array([self.steps[k].reversed if k >= 0 else False for k in step_of])
+            rank = step_of * 10.0 + np.where(rev, -pos, pos) + np.arange(nc) * 1e-3
+            upper = anc * (rank[:, None] <= rank[None, :])
+            self._corder = (upper, upper * (1.0 - np.eye(nc)))
+        return self._corder
 
     def _subtree_sums(self, markers):
         """(nu, m) 0/1 matrix: marker m lies in the subtree of the u-th distinct body that a
