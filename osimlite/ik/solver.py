@@ -200,8 +200,9 @@ class BatchSolver:
             # estimated from the rate of the last two steps (r = s_k / s_{k-1} < 1/2: error ≲
             # r·s_k / (1 - r)), is below xtol. Those frames need only J at the new point.
             pa = prev[active]
-            r = dstep / pa
-            left = np.where((r < 0.5) & np.isfinite(pa), r * dstep / (1.0 - r), np.inf)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r = np.where(np.isfinite(pa) & (pa > 0), dstep / pa, np.inf)
+                left = np.where(r < 0.5, r * dstep / (1.0 - r), np.inf)
             final = (dstep <= opt.xtol) | (left <= opt.xtol)
             full = np.flatnonzero(~final)
             cn = np.empty(active.size)
@@ -381,9 +382,10 @@ class BatchSolver:
         signs = Hd[1:n + 1, 1:len(z0) + 1]                                   # (n, nz) of ±1
         Zs = z0 + signs * self.options.perturbation * rot
         lo, hi = pr.lower, pr.upper
-        span = np.where(np.isfinite(hi - lo), hi - lo, np.inf)
-        inner_lo = np.where(np.isfinite(span), lo + 0.1 * span, lo)
-        inner_hi = np.where(np.isfinite(span), hi - 0.1 * span, hi)
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        span = np.where(finite, hi - lo, 0.0)
+        inner_lo = np.where(finite, lo + 0.1 * span, lo)
+        inner_hi = np.where(finite, hi - 0.1 * span, hi)
         Zs = np.clip(Zs, inner_lo, inner_hi)
         return np.vstack([np.clip(z0, lo, hi)[None, :], Zs])
 
