@@ -23,64 +23,91 @@ class SolverOptions:
     """Stopping rules of the batched Levenberg-Marquardt (per frame)."""
     xtol: float = 1e-7         # max |step| (rad / m) of an accepted step (error ≲ 1e-8 rad)
     ftol: float = 1e-14        # relative change of J below which steps are round-off
-    secant: bool = True        # add the SR1 estimate of the residual curvature near the optimum
+    secant: bool = False       # add an SR1 estimate of the (remaining) residual curvature near the optimum
     secant_radius: float = 1e-2  # ... once the last accepted step was below this (rad / m)
     max_iterations: int = 100
     lambda0: float = 1e-4      # cold start; warm starts use lambda0 * 1e-4
     max_step: float = 0.5      # largest change of any coordinate in one step (rad / m)
+    newton: bool = True        # add the markers' residual curvature to the Gauss-Newton Hessian ...
+    newton_radius: float = 5e-2  # ... once the last accepted step was below this (rad / m)
+    starts: int = 7            # perturbed starts besides the default pose for a run's first frame
+    perturbation: float = 0.6  # rad, size of those perturbations of the rotational coordinates
+    start_iterations: int = 12  # iterations every start gets before the best one is finished
+    stride: int = 8            # coarse frames: every stride-th frame, solved before the others
 
 
 class BatchSolver:
     """Solves an :class:`IKProblem` for all frames at once and keeps the solution for warm
     re-solves (e.g. after a marker moved on the model)."""
 
-    def __init__(self, problem: IKProblem, options: SolverOptions | None = None):
+    def __init__(self, problem: IKProblem, options: SolverOptions | None = None,
+                 frame_weights: np.ndarray | None = None, task_weights: np.ndarray | None = None,
+                 segments: list[tuple[int, int]] | None = None):
+        """``frame_weights`` (T, m) and ``task_weights`` (T, k) override the problem's (for
+        several trials stacked in one problem, see :func:`osimlite.ik.solve_ik_many`);
+        ``segments``: (start, stop) frame ranges solved as separate trials (default: one)."""
         self.problem = problem
         self.options = options or SolverOptions()
         self.kin = problem.model.kinematics
         self.Z: np.ndarray | None = None
         self.iterations = 0
         self.evaluations = 0
+        self._w_override = frame_weights
+        T = problem.n_frames
+        self._tw = (np.broadcast_to(problem.task_weights, (T, len(problem.task_coords)))
+                    if task_weights is None else np.asarray(task_weights, float))
+        self.segments = [(0, T)] if segments is None else list(segments)
+        self.restarts = 0          # frames whose solution came from a start other than the default
 
     # ---------------------------------------------------------------- objective
-    def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True):
-        """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``."""
+    def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True, curvature: bool = False):
+        """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``
+        (with ``curvature``, plus the markers' residual-curvature term: a Newton Hessian)."""
         pr = self.problem
         Q, D = pr.expand(Z, derivative=True)
         w = self._w[frames]
-        cost, g, H, _ = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian)
+        out = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian,
+                                               curvature=curvature and hessian)
+        cost, g, H = out[:3]
+        C = out[4] if curvature and hessian else None
         self.evaluations += len(frames)
         if pr.task_coords.size:
+            tw = self._tw[frames]
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
-            cost = cost + 0.5 * (pr.task_weights * d * d).sum(axis=1)
-            g[:, pr.task_coords] += pr.task_weights * d
+            cost = cost + 0.5 * (tw * d * d).sum(axis=1)
+            g[:, pr.task_coords] += tw * d
             if hessian:
-                H[:, pr.task_coords, pr.task_coords] += pr.task_weights
+                H[:, pr.task_coords, pr.task_coords] += tw
         if D is None:
             gz = g[:, pr.free]
             Hz = H[:, pr.free][:, :, pr.free] if hessian else None
+            Cz = C[:, pr.free][:, :, pr.free] if C is not None else None
         else:
             gz = np.einsum("tc,tcz->tz", g, D)
             Hz = np.swapaxes(D, 1, 2) @ H @ D if hessian else None
+            Cz = np.swapaxes(D, 1, 2) @ C @ D if C is not None else None
+        if curvature:
+            return cost, gz, Hz, Cz
         return cost, gz, Hz
 
     def objective(self, Z: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
         pr = self.problem
         Q, _ = pr.expand(Z)
+        self.evaluations += len(frames)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
         cost = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
         if pr.task_coords.size:
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
-            cost = cost + 0.5 * (pr.task_weights * d * d).sum(axis=1)
+            cost = cost + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
         return cost
 
     @property
     def _w(self) -> np.ndarray:
         if getattr(self, "_wcache", None) is None:
-            self._wcache = self.problem.frame_weights()
+            self._wcache = self.problem.frame_weights() if self._w_override is None else self._w_override
         return self._wcache
 
     def refresh(self) -> None:
@@ -89,7 +116,7 @@ class BatchSolver:
         self._wcache = None
 
     # ---------------------------------------------------------------- LM
-    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False) -> np.ndarray:
+    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None) -> np.ndarray:
         """Levenberg-Marquardt from ``Z`` (n, nz) for ``frames``; returns the solution.
 
         The model Hessian is the Gauss-Newton JᵀJ plus an SR1 secant estimate S of the
@@ -107,54 +134,122 @@ class BatchSolver:
             return Z
         lam = np.full(n, opt.lambda0 * (1e-4 if warm else 1.0))
         active = np.arange(n)
-        cost, g, H = self.normal_equations(Z, frames)
+        newton = opt.newton
+        ev = self.normal_equations(Z, frames, curvature=newton)
+        cost, g, H = ev[:3]
+        C = ev[3] if newton else None
+        # a frame uses the curvature term once it is near its optimum (warm starts: at once)
+        near = np.full(n, bool(warm and newton))
+        prev = np.full(n, np.inf)   # last accepted step of each frame
         S = np.zeros_like(H)
         bounded = np.isfinite(pr.lower) | np.isfinite(pr.upper)
         eye = np.eye(nz)
-        for it in range(opt.max_iterations):
+        for it in range(opt.max_iterations if max_iterations is None else max_iterations):
             if active.size == 0:
                 break
             self.iterations += 1
             Ha, ga, Za = H[active], g[active], Z[active]
             diag = np.diagonal(Ha, axis1=1, axis2=2)
-            A = Ha + S[active] + lam[active, None, None] * (
-                eye * (diag[:, None, :] + 1e-12 * (1 + diag.max(axis=1))[:, None, None]))
+            dd = lam[active, None] * (diag + 1e-12 * (1 + diag.max(axis=1))[:, None])   # Marquardt damping
+            A = Ha + S[active] if opt.secant else Ha.copy()
+            A.reshape(len(active), -1)[:, ::nz + 1] += dd
+            nr_ = near[active]
+            if newton and nr_.any():
+                A += C[active] * nr_[:, None, None]
             rhs = -ga
+            hold = None
             if bounded.any():  # active set: variables on a bound pushed outward stay there
                 at_lo = (Za <= pr.lower) & (ga > 0)
                 at_hi = (Za >= pr.upper) & (ga < 0)
                 hold = at_lo | at_hi
                 if hold.any():
+                    A_free = A
                     A = np.where(hold[:, :, None] | hold[:, None, :], 0.0, A) + hold[:, :, None] * eye
                     rhs = np.where(hold, 0.0, rhs)
-            try:
-                step = np.linalg.solve(A, rhs[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                step = np.stack([np.linalg.lstsq(a, b, rcond=None)[0] for a, b in zip(A, rhs)])
+                else:
+                    hold = None
+            step = _solve(A, rhs)
+            if hold is not None:
+                # release a held coordinate whose multiplier says the model decreases into the
+                # feasible side (its gradient pushed outward only before the others moved)
+                mu = ga + np.einsum("tij,tj->ti", A_free, step)
+                free_ = hold & np.where(Za <= pr.lower, mu < 0, mu > 0)
+                rel_ = free_.any(axis=1)
+                if rel_.any():
+                    h2 = hold[rel_] & ~free_[rel_]
+                    A2 = np.where(h2[:, :, None] | h2[:, None, :], 0.0, A_free[rel_]) + h2[:, :, None] * eye
+                    rhs[rel_] = np.where(h2, 0.0, -ga[rel_])
+                    step[rel_] = _solve(A2, rhs[rel_])
+                    hold[rel_] = h2
+            if newton and nr_.any():  # an indefinite Newton model: take the Gauss-Newton step instead
+                bad = nr_ & ~(np.einsum("ti,ti->t", step, ga) < 0)
+                if bad.any():
+                    Ab = Ha[bad].copy()
+                    Ab.reshape(len(Ab), -1)[:, ::nz + 1] += dd[bad]
+                    rb = rhs[bad]
+                    if hold is not None:
+                        hb = hold[bad]
+                        Ab = np.where(hb[:, :, None] | hb[:, None, :], 0.0, Ab) + hb[:, :, None] * eye
+                    step[bad] = _solve(Ab, rb)
+                    near[active[bad]] = False
             big = np.abs(step).max(axis=1)
             step *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))[:, None]
             Zn = np.clip(Za + step, pr.lower, pr.upper)
-            cn, gn, Hn = self.normal_equations(Zn, frames[active])
-            ok = cn < cost[active]
-            same = cn == cost[active]
             dstep = np.abs(Zn - Za).max(axis=1)
+            # converged once this step is accepted: the step, or the error left after it as
+            # estimated from the rate of the last two steps (r = s_k / s_{k-1} < 1/2: error ≲
+            # r·s_k / (1 - r)), is below xtol. Those frames need only J at the new point.
+            pa = prev[active]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r = np.where(np.isfinite(pa) & (pa > 0), dstep / pa, np.inf)
+                left = np.where(r < 0.5, r * dstep / (1.0 - r), np.inf)
+            final = (dstep <= opt.xtol) | (left <= opt.xtol)
+            full = np.flatnonzero(~final)
+            cn = np.empty(active.size)
+            if final.any():
+                fi = np.flatnonzero(final)
+                cn[fi] = self.objective(Zn[fi], frames[active[fi]])
+            ok = np.zeros(active.size, dtype=bool)
+            if full.size:
+                af = active[full]
+                ev = self.normal_equations(Zn[full], frames[af], curvature=newton)
+                cn[full] = ev[0]
+                okf = ev[0] < cost[af]
+                ok[full] = okf
+                accf, gn, Hn = af[okf], ev[1][okf], ev[2][okf]
+                if newton:
+                    Cn = ev[3][okf]
+                    # frames whose accepted step was small switch to the Newton model
+                    switch = ~near[accf] & (dstep[full][okf] < opt.newton_radius)
+                    S[accf[switch]] = 0.0
+                if accf.size and opt.secant:  # SR1 update of the remaining residual-curvature estimate
+                    sv = Zn[full][okf] - Z[accf]
+                    Hm = Hn + Cn * (near[accf] | switch)[:, None, None] if newton else Hn
+                    yS = gn - g[accf] - np.einsum("tij,tj->ti", Hm, sv)
+                    rr = yS - np.einsum("tij,tj->ti", S[accf], sv)
+                    den = np.einsum("ti,ti->t", rr, sv)
+                    good = (np.abs(den) > 1e-8 * np.linalg.norm(rr, axis=1) * np.linalg.norm(sv, axis=1)) \
+                        & (np.abs(sv).max(axis=1) < opt.secant_radius)
+                    if good.any():
+                        S[accf[good]] += rr[good, :, None] * rr[good, None, :] / den[good, None, None]
+                g[accf], H[accf] = gn, Hn
+                if newton:
+                    C[accf] = Cn
+                    near[accf[switch]] = True
+            ok[final] = cn[final] < cost[active[final]]
+            same = cn == cost[active]
             rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
             acc = active[ok]
-            if acc.size and opt.secant:  # SR1 update of the residual-curvature estimate
-                sv = Zn[ok] - Za[ok]
-                yS = gn[ok] - ga[ok] - np.einsum("tij,tj->ti", Hn[ok], sv)
-                r = yS - np.einsum("tij,tj->ti", S[acc], sv)
-                den = np.einsum("ti,ti->t", r, sv)
-                good = (np.abs(den) > 1e-8 * np.linalg.norm(r, axis=1) * np.linalg.norm(sv, axis=1)) \
-                    & (np.abs(sv).max(axis=1) < opt.secant_radius)
-                if good.any():
-                    S[acc[good]] += r[good, :, None] * r[good, None, :] / den[good, None, None]
-            S[active[~ok]] = 0.0
-            Z[acc], cost[acc], g[acc], H[acc] = Zn[ok], cn[ok], gn[ok], Hn[ok]
+            Z[acc], cost[acc] = Zn[ok], cn[ok]
+            rej = active[~ok]
+            S[rej] = 0.0
+            near[rej] = False
             lam[acc] = np.maximum(lam[acc] / 5.0, 1e-12)
-            lam[active[~ok]] *= 8.0
-            done = (ok & (dstep <= opt.xtol)) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
+            lam[rej] *= 8.0
+            prev[acc] = dstep[ok]
+            done = (ok & final) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
             active = active[~done]
+        self.unconverged = active   # rows still iterating when the iteration limit was reached
         return Z
 
     def exact_hessian(self, Z: np.ndarray, frames: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -205,65 +300,179 @@ class BatchSolver:
         return Z, conv, it
 
     def solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
-        """Solve every frame. Without ``Z0``: frame 1 from the default pose, every 8th frame
-        from frame 1's solution, the others from the interpolation of those (blocks of 1000
-        frames on long trials), then any frame whose solution breaks continuity is re-solved
-        from its predecessor (OpenSim's warm-start semantics). ``progress(n)`` is called as
-        frames complete. Returns Z (T, nz)."""
+        """Solve every frame. Without ``Z0``, per run of solvable frames (each segment, split
+        at frames with no observed marker): the run's first frame from several starts (the
+        default pose, as OpenSim, and bounds-respecting perturbations of it; the best is kept),
+        every 8th frame from that solution, the others from the cubic interpolation of those
+        (blocks of 1000 frames on long runs, each seeded by the previous block), all runs of all
+        segments batched together; then each frame is checked against its neighbours'
+        solutions (see :meth:`_check_neighbours`). ``progress(n)`` is called as frames
+        complete. Returns Z (T, nz)."""
         pr = self.problem
         T = pr.n_frames
-        solvable = np.flatnonzero(self._w.sum(axis=1) > 0)
+        ok = self._w.sum(axis=1) > 0
         Z = np.full((T, len(pr.free)), np.nan)
-        if solvable.size == 0:
+        if not ok.any():
             self.Z = Z
             return Z
+        solvable = np.flatnonzero(ok)
         if Z0 is not None:
             Z[solvable] = self._lm(np.asarray(Z0, float)[solvable], solvable, warm=True)
             self.Z = Z
             return Z
-        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :])
-        z0 = q0[:, pr.free]
-        first = solvable[:1]
-        Z[first] = self._lm(z0, first)
+        runs = []
+        for a, b in self.segments:
+            idx = np.flatnonzero(ok[a:b]) + a
+            if idx.size:
+                runs += np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
+        firsts = np.array([r[0] for r in runs])
+        Z[firsts] = self._global_start(firsts)
         if progress is not None:
-            progress(1)
-        rest = solvable[1:]
-        block = 1000  # long trials go block by block, each seeded by the last solved frame
-        for b0 in range(0, rest.size, block):
-            blk = rest[b0:b0 + block]
-            seed = first if b0 == 0 else rest[b0 - 1:b0]
-            # every `stride`-th frame from the seed's solution, then the others from the
-            # interpolation of those: each frame starts close to its own optimum
-            stride = 8
-            coarse = blk[stride - 1::stride]
-            if coarse.size == 0 or coarse[-1] != blk[-1]:
-                coarse = np.append(coarse, blk[-1])
-            Z[coarse] = self._lm(np.repeat(Z[seed], coarse.size, axis=0), coarse)
-            knots = np.concatenate([seed, coarse])
-            fine = np.setdiff1d(blk, coarse)
+            progress(len(firsts))
+        block, stride = 1000, self.options.stride
+        rests = [r[1:] for r in runs]
+        for b0 in range(0, max(len(r) for r in rests), block):
+            seeds, coarse_l, fine_l, knots_l = [], [], [], []
+            for r, rest in zip(runs, rests):
+                blk = rest[b0:b0 + block]
+                if blk.size == 0:
+                    continue
+                seed = r[0] if b0 == 0 else rest[b0 - 1]
+                coarse = blk[stride - 1::stride]
+                if coarse.size == 0 or coarse[-1] != blk[-1]:
+                    coarse = np.append(coarse, blk[-1])
+                seeds.append(np.full(coarse.size, seed))
+                coarse_l.append(coarse)
+                knots_l.append(np.concatenate([[seed], coarse]))
+                fine_l.append(np.setdiff1d(blk, coarse))
+            if not coarse_l:
+                continue
+            coarse = np.concatenate(coarse_l)
+            Z[coarse] = self._lm(Z[np.concatenate(seeds)], coarse)
+            fine = np.concatenate(fine_l)
             if fine.size:
-                Z[fine] = self._lm(_interpolate(knots, Z[knots], fine), fine, warm=True)
+                Z[fine] = self._lm(np.concatenate([_interpolate(k, Z[k], f) for k, f in zip(knots_l, fine_l) if f.size]),
+                                   fine, warm=True)
             if progress is not None:
-                progress(blk.size)
-        if rest.size:
-            Z = self._repair_continuity(Z, solvable)
+                progress(coarse.size + fine.size)
+        Z = self._check_neighbours(Z, runs)
         self.Z = Z
         return Z
 
-    def _repair_continuity(self, Z: np.ndarray, solvable: np.ndarray) -> np.ndarray:
-        """Re-solve, from the previous frame, frames whose solution jumps away from it."""
-        if solvable.size < 3:
+    def start_poses(self, n_perturbed: int | None = None) -> np.ndarray:
+        """(1 + n, nz) starts for a first frame: the default pose (OpenSim's start) and ``n``
+        perturbations of it that respect the bounds. Rotational coordinates move by
+        ±``perturbation`` rad in sign patterns of a Hadamard matrix (every pair of coordinates
+        sees all four sign combinations across the starts); clamped ones stay inside their
+        range and move off a bound their default sits on; translations are left to the data."""
+        pr = self.problem
+        n = self.options.starts if n_perturbed is None else n_perturbed
+        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :])
+        z0 = q0[0, pr.free]
+        if n <= 0:
+            return z0[None, :]
+        from ..model.model import ROTATIONAL
+        rot = pr.model.motion_types()[pr.free] == ROTATIONAL
+        k = 1
+        while k < max(n + 1, len(z0) + 1):
+            k *= 2
+        Hd = np.ones((1, 1))
+        while Hd.shape[0] < k:
+            Hd = np.block([[Hd, Hd], [Hd, -Hd]])
+        signs = Hd[1:n + 1, 1:len(z0) + 1]                                   # (n, nz) of ±1
+        Zs = z0 + signs * self.options.perturbation * rot
+        lo, hi = pr.lower, pr.upper
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        span = np.where(finite, hi - lo, 0.0)
+        inner_lo = np.where(finite, lo + 0.1 * span, lo)
+        inner_hi = np.where(finite, hi - 0.1 * span, hi)
+        Zs = np.clip(Zs, inner_lo, inner_hi)
+        return np.vstack([np.clip(z0, lo, hi)[None, :], Zs])
+
+    def _global_start(self, frames: np.ndarray) -> np.ndarray:
+        """Solve ``frames`` (each the first of a run) from every start of :meth:`start_poses`
+        in one batched solve and keep, per frame, the lowest objective (the default start unless
+        another is lower by more than 1e-9·(1 + J))."""
+        starts = self.start_poses()
+        k = len(starts)
+        if k == 1:
+            return self._lm(np.repeat(starts, len(frames), axis=0), frames)
+        rows = np.repeat(frames, k)
+        # every start gets a few iterations more than the default start needed, then the best
+        # start of each frame (by J) is finished if it had not converged yet
+        Zs = self._lm(np.tile(starts, (len(frames), 1)), rows, max_iterations=self.options.start_iterations)
+        open_ = np.zeros(len(rows), dtype=bool)
+        open_[self.unconverged] = True
+        J = self.objective(Zs, rows).reshape(len(frames), k)
+        Zs = Zs.reshape(len(frames), k, -1)
+        best = J.argmin(axis=1)
+        keep_default = J[np.arange(len(frames)), best] >= J[:, 0] - 1e-9 * (1 + np.abs(J[:, 0]))
+        best[keep_default] = 0
+        self.restarts += int((best > 0).sum())
+        out = Zs[np.arange(len(frames)), best]
+        unfinished = open_.reshape(len(frames), k)[np.arange(len(frames)), best]
+        if unfinished.any():
+            out[unfinished] = self._lm(out[unfinished], frames[unfinished])
+        return out
+
+    def _check_neighbours(self, Z: np.ndarray, runs: list, passes: int = 50) -> np.ndarray:
+        """Per frame, the objective must not be above what its neighbours' solutions give:
+        a frame whose J at the previous (or next) frame's solution is lower than at its own,
+        or whose solution jumps away from its predecessor's, is re-solved from that neighbour
+        and keeps the better result. Repeated (all flagged frames batched) until no frame
+        changes, so a better basin spreads along the run."""
+        pairs = [(r[1:], r[:-1]) for r in runs if len(r) > 1] + [(r[:-1], r[1:]) for r in runs if len(r) > 1]
+        if not pairs:
             return Z
-        d = np.abs(np.diff(Z[solvable], axis=0))
-        scale = np.median(d, axis=0) * 20 + 0.02
-        jumps = np.flatnonzero((d > scale).any(axis=1)) + 1
-        for k in jumps:
-            f = solvable[k]
-            prev = solvable[k - 1]
-            z = self._lm(Z[prev][None, :], np.array([f]), warm=True)
-            if self.objective(z, np.array([f]))[0] <= self.objective(Z[f][None, :], np.array([f]))[0] + 1e-15:
-                Z[f] = z[0]
+        f_all = np.concatenate([p[0] for p in pairs])
+        n_all = np.concatenate([p[1] for p in pairs])
+        fwd = np.concatenate([p[0] for p in pairs[:len(pairs) // 2]])
+        d = np.abs(np.diff(Z[np.concatenate(runs)], axis=0))
+        scale = np.median(d, axis=0) * 20 + 0.02 if len(d) else 0.02
+        for _ in range(passes):
+            Jown, Jn = self._objective_pairs(Z, f_all, n_all)
+            tol = 1e-9 * (1 + np.abs(Jown))
+            flag = Jn < Jown - tol
+            jump = (np.abs(Z[f_all] - Z[n_all]) > scale).any(axis=1)
+            flag |= jump & (np.arange(len(f_all)) < len(fwd))
+            if not flag.any():
+                break
+            fr, nb = f_all[flag], n_all[flag]
+            zs = self._lm(Z[nb], fr, warm=True)
+            Jz = self.objective(zs, fr)
+            # one candidate per frame: the lowest
+            order = np.lexsort((Jz, fr))
+            fr, zs, Jz = fr[order], zs[order], Jz[order]
+            first = np.r_[True, fr[1:] != fr[:-1]]
+            fr, zs, Jz = fr[first], zs[first], Jz[first]
+            cur = self.objective(Z[fr], fr)
+            better = Jz < cur - 1e-9 * (1 + np.abs(cur))
+            if not better.any():
+                break
+            Z[fr[better]] = zs[better]
+            self.restarts += int(better.sum())
         return Z
+
+    def _objective_pairs(self, Z: np.ndarray, frames: np.ndarray, sources: np.ndarray):
+        """J of ``frames`` at their own solutions and at the solutions of ``sources`` (one
+        forward-kinematics evaluation per distinct pose)."""
+        pr = self.problem
+        poses = np.unique(np.concatenate([frames, sources]))
+        pos = np.searchsorted(poses, frames), np.searchsorted(poses, sources)
+        Q, _ = pr.expand(Z[poses])
+        self.evaluations += len(poses)
+        X = self.kin.marker_positions(Q, pr.marker_index)
+        w = self._w[frames]
+        obs = np.nan_to_num(pr.observed[frames])
+        out = []
+        for p in pos:
+            e = np.where(w[..., None] > 0, X[p] - obs, 0.0)
+            J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
+            if pr.task_coords.size:
+                d = Q[p][:, pr.task_coords] - pr.task_targets[frames]
+                J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
+            out.append(J)
+        return out[0], out[1]
 
     def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
@@ -348,6 +557,14 @@ class BatchSolver:
             return self.solve()
         self.refresh()
         return self.solve(self.Z)
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched A x = b (n, k, k), (n, k); least squares for frames whose A is singular."""
+    try:
+        return np.linalg.solve(A, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.stack([np.linalg.lstsq(a, r, rcond=None)[0] for a, r in zip(A, b)])
 
 
 def _interpolate(knots: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
