@@ -32,7 +32,7 @@ code{background:#f5f5f5;padding:0 3px}.warn{color:#8a5a00}
 .chip.fitted{background:FITTED}.chip.validation{background:VALIDATION}.chip.unknown{background:UNKNOWN}
 td.fitted{background:#efe8f6}td.validation{background:#e3f4f1}
 .worse{color:WORSE;font-weight:600;white-space:nowrap}.ok{color:#1a7f37}
-table.summary td,table.summary th{padding:3px 8px}
+table.summary td,table.summary th{padding:3px 8px}table.summary td:nth-child(-n+3),table.trials td:nth-child(-n+3){text-align:left}
 nav.toc{font-size:.9em}nav.toc span{margin-right:1em}
 """.replace("FITTED", ROLE_COLOURS["fitted"]).replace("VALIDATION", ROLE_COLOURS["validation"]).replace(
     "UNKNOWN", ROLE_COLOURS["unknown"]).replace("WORSE", WORSE_COLOUR)
