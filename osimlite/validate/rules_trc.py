@@ -178,8 +178,10 @@ def check_c3d(path: Path, file: str, rep: Reporter) -> TrialResult:
         return res
     try:
         trc = read_c3d(path)
-    except ReadError as exc:
-        rep.add("OSL801", f"{exc.reason} (the trial cannot be read; data checks skipped)", file)
+    except ReadError as exc:   # a missing optional reader (ezc3d) is a warning, not the file's fault
+        missing = "ezc3d package, which is not installed" in exc.reason
+        rep.add("OSL801", f"{exc.reason} (the trial cannot be read; data checks skipped)", file,
+                severity="warning" if missing else None)
         return res
     res.trc, res.factor, res.units = trc, TRC_UNITS[trc.units], trc.units
     with rep.guard(file, "c3d_time"):

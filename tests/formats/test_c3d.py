@@ -373,3 +373,12 @@ def test_validator_reads_c3d_trials_and_setups(t06, tmp_path):
     rep = validate.run([bad])
     f801 = [f for f in rep.findings if f.rule == "OSL801"]
     assert len(f801) == 1 and f801[0].severity == "error" and "not a readable C3D file" in f801[0].message
+
+
+def test_validator_without_ezc3d_warns(tmp_path, monkeypatch):
+    from osimlite import validate
+    p = tmp_path / "any.c3d"
+    write_c3d(p, TRCData.from_arrays([0, 0.01], ["A"], np.ones((2, 1, 3)), rate=100))
+    monkeypatch.setitem(sys.modules, "ezc3d", None)
+    f = [f for f in validate.run([p]).findings if f.rule == "OSL801"]
+    assert len(f) == 1 and f[0].severity == "warning" and "osimlite[c3d]" in f[0].message
