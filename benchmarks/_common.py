@@ -3,10 +3,13 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:  # benchmark the checkout this file is in, not another installed copy
+    sys.path.insert(0, str(REPO))
 SHARED = Path(os.environ.get("OSIMLITE_SHARED_DATA", REPO.parent / "shared" / "data")).resolve()
 S01 = SHARED / "price2019" / "S01"
 HAVE_OPENSIM = importlib.util.find_spec("opensim") is not None
@@ -20,3 +23,20 @@ def best_of(fn, repeat: int = 5) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best
+
+
+def read_ik_setup_lenient(path):
+    """An IK setup; an empty ``<time_range />`` is read as absent (OpenSim solves the whole file),
+    for setups the reader refuses for that reason."""
+    from osimlite.errors import ReadError
+    from osimlite.ik.setup import find_tool, parse_ik_tool, read_ik_setup
+    try:
+        return read_ik_setup(path)
+    except ReadError:
+        tool, version = find_tool(path, "InverseKinematicsTool")
+        empty = [el for el in tool.findall("time_range") if not (el.text or "").strip()]
+        if not empty:
+            raise
+        for el in empty:
+            tool.remove(el)
+        return parse_ik_tool(tool, path, version)

@@ -9,10 +9,10 @@ import warnings
 
 import numpy as np
 
+from _common import HAVE_OPENSIM, S01, best_of  # noqa: I001 (puts the repo on sys.path)
 import osimlite
 from osimlite.formats.storage import read_mot
 from osimlite.model.model import ROTATIONAL
-from _common import HAVE_OPENSIM, S01, best_of
 
 
 def main() -> None:

@@ -1,11 +1,21 @@
-"""IK on S01 (trial S01_PSF_T06, its setup, 267 frames): OpenSim 4.6's InverseKinematicsTool,
-osimlite's cold solve, the ratio, and a warm re-solve after moving one marker 1 mm.
+"""IK speed, osimlite vs OpenSim 4.6, in one run:
 
-    python benchmarks/bench_ik.py
+* S01_PSF_T06 (its setup, 267 frames): OpenSim's InverseKinematicsTool vs osimlite's cold
+  ``solve_ik`` (model and marker file already read; median of 5 each);
+* all 15 S01 trials: OpenSim one after the other vs osimlite sequentially (``solve_ik`` per
+  trial) and batched (``solve_ik_many``, one solve for the 15);
+* each case of ``../shared/data/opensim-pipelines`` (median of 3 for OpenSim, 5 for osimlite);
+* evaluations per frame, and the objective check: osimlite's J ≤ J of OpenSim's output (at the
+  setup's accuracy, written by the runs above) + 1e-9 on every frame;
+* the warm re-solve of the refinement after moving one marker 1 mm.
+
+    python benchmarks/bench_ik.py [--quick]      (--quick: S01_PSF_T06 only)
 """
 from __future__ import annotations
 
 import os
+import statistics
+import sys
 import tempfile
 import time
 import warnings
@@ -13,67 +23,172 @@ from pathlib import Path
 
 import numpy as np
 
+from _common import HAVE_OPENSIM, S01, SHARED, read_ik_setup_lenient  # noqa: I001 (puts the repo on sys.path)
 import osimlite
-from osimlite.ik.solver import BatchSolver
+from osimlite.formats.storage import read_mot
 from osimlite.ik.problem import build_problem
+from osimlite.ik.solver import BatchSolver
 from osimlite.ik.tool import setup_tasks
-from osimlite.ik.result import solve_ik
-from osimlite.ik.setup import read_ik_setup
-from _common import HAVE_OPENSIM, S01, best_of
+from osimlite.model.model import ROTATIONAL
 
 
-def main() -> None:
-    setup_path = S01 / "ik_setup" / "S01_PSF_T06_IK_Settings.xml"
-    setup = read_ik_setup(setup_path)
-    model = osimlite.read_model(setup.resolve_path(setup.model_file, "model_file"))
-    trc = osimlite.read_trc(setup.resolve_path(setup.marker_file, "marker_file"))
-    w, ct = setup_tasks(setup)
-    solve_ik(model, trc, w, ct, setup.time_range)  # warm the caches of the interpreter, not of the solver
-    t_cold = best_of(lambda: solve_ik(model, trc, w, ct, setup.time_range), 5)
-    res = solve_ik(model, trc, w, ct, setup.time_range)
-    print(f"osimlite IK cold solve: {len(res.times)} frames in {t_cold * 1e3:.1f} ms "
-          f"(mean RMS {res.marker_error_rms.mean() * 1e3:.3f} mm)")
-    pr = build_problem(model, trc, w, ct, setup.time_range)
+def median_time(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+class Case:
+    """One IK setup: the model, the markers and the tasks read once (imports and file reading
+    are not timed)."""
+
+    def __init__(self, setup_path: Path, name: str | None = None):
+        self.setup_path = setup_path
+        st = read_ik_setup_lenient(setup_path)
+        self.name = name or st.name
+        self.setup = st
+        self.model = osimlite.read_model(st.resolve_path(st.model_file, "model_file"))
+        self.trc = osimlite.read_trc(st.resolve_path(st.marker_file, "marker_file"))
+        self.weights, self.tasks = setup_tasks(st)
+        self.time_range = st.time_range
+
+    def trial(self) -> osimlite.IKTrial:
+        return osimlite.IKTrial(self.trc, self.weights, self.tasks, self.time_range, name=self.name)
+
+    def solve(self):
+        return osimlite.solve_ik(self.model, self.trc, self.weights, self.tasks, self.time_range)
+
+    def problem(self):
+        return build_problem(self.model, self.trc, self.weights, self.tasks, self.time_range)
+
+    def evaluations(self) -> tuple[float, float]:
+        """Normal-equation and J-only evaluations per frame of one cold solve."""
+        pr = self.problem()
+        s = BatchSolver(pr)
+        s.solve()
+        return s.evaluations / pr.n_frames, s.cost_evaluations / pr.n_frames
+
+    def opensim(self, out_dir: Path, repeat: int) -> tuple[float, Path]:
+        """Median wall time of OpenSim's InverseKinematicsTool on the setup (run from its folder,
+        as OpenSim resolves model_file against the working directory); the motion it wrote."""
+        import opensim as osim
+        mot = out_dir / f"{self.name}_opensim_ik.mot"
+        cwd = os.getcwd()
+        os.chdir(self.setup_path.parent)
+        try:
+            def run():
+                tool = osim.InverseKinematicsTool(str(self.setup_path))
+                tool.setResultsDir(str(out_dir))
+                tool.setOutputMotionFileName(str(mot))
+                tool.run()
+            t = median_time(run, repeat)
+        finally:
+            os.chdir(cwd)
+        return t, mot
+
+    def excess_over(self, mot: Path, result) -> float:
+        """max over frames of J(osimlite) − J(OpenSim's output)."""
+        pr = self.problem()
+        ref = read_mot(mot)
+        Q = ref[self.model.coordinate_names].to_numpy(float).copy()
+        rot = self.model.motion_types() == ROTATIONAL
+        Q[:, rot] = np.deg2rad(Q[:, rot])
+        J_os = BatchSolver(pr).objective(Q[:, pr.free], np.arange(len(Q)))
+        return float((result.objective - J_os).max())
+
+
+def warm_resolve(case: Case) -> None:
+    """The refinement's pattern: from the solved trial, move one marker 1 mm, re-solve."""
+    pr = case.problem()
     solver = BatchSolver(pr)
     Z_solved = solver.solve().copy()
-    name = "R.Thigh.Lower.Ant"
+    model, name = case.model, "R.Thigh.Lower.Ant"
     loc0 = model.marker_location(name)
     times = []
-    for k in range(21):  # the refinement's pattern: from the solved trial, move one marker 1 mm, re-solve
+    for k in range(21):
         model.set_marker_location(name, loc0 + np.array([0.001 * (1 if k % 2 else -1), 0, 0]))
         t = time.perf_counter()
         solver.warm_resolve(Z_solved)
         times.append(time.perf_counter() - t)
-    model.set_marker_location(name, loc0)
-    # check the warm result against a full solve of the moved model
     model.set_marker_location(name, loc0 + np.array([0.001, 0, 0]))
     Z_warm = solver.warm_resolve(Z_solved)
     Z_full = BatchSolver(pr).solve()
     model.set_marker_location(name, loc0)
-    print(f"osimlite IK warm re-solve after moving {name} 1 mm: {np.median(times[1:]) * 1e3:.1f} ms "
-          f"(median of {len(times) - 1}; first call, which builds the cached Hessian, {times[0] * 1e3:.0f} ms; "
-          f"max |Δq| vs a full solve {np.degrees(np.abs(Z_warm - Z_full).max()):.1e} deg)")
-    if not HAVE_OPENSIM:
-        print("OpenSim not installed (pip install 'osimlite[oracle]'): no ratio")
+    print(f"warm re-solve after moving {name} 1 mm ({pr.n_frames} frames): {np.median(times[1:]) * 1e3:.1f} ms "
+          f"(median of {len(times) - 1}; the first call, which builds the cached Hessian, {times[0] * 1e3:.0f} ms); "
+          f"max |Δq| vs a full solve {np.degrees(np.abs(Z_warm - Z_full).max()):.1e} deg")
+
+
+def main(quick: bool = False) -> None:
+    if HAVE_OPENSIM:
+        import opensim as osim
+        osim.Logger.setLevelString("Off")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_ik_"))
+    t06 = Case(S01 / "ik_setup" / "S01_PSF_T06_IK_Settings.xml")
+    t06.solve()  # warm the interpreter's caches (imports, lazily built tables), not the solver
+    t_ours = median_time(t06.solve, 5)
+    res = t06.solve()
+    ev, cev = t06.evaluations()
+    print(f"S01_PSF_T06: {len(res.times)} frames, {len(t06.model.coordinates)} coordinates, "
+          f"{len(res.marker_names)} markers")
+    print(f"  osimlite cold solve_ik  {t_ours * 1e3:8.1f} ms (median of 5); {ev:.2f} normal-equation "
+          f"+ {cev:.2f} J-only evaluations per frame")
+    if HAVE_OPENSIM:
+        t_os, mot = t06.opensim(tmp, 5)
+        print(f"  OpenSim 4.6 IK tool     {t_os * 1e3:8.1f} ms (median of 5)")
+        print(f"  ratio OpenSim/osimlite  {t_os / t_ours:8.1f}x")
+        print(f"  objective check: max_frame J(osimlite) - J(OpenSim) = {t06.excess_over(mot, res):.2e} "
+              f"(must be <= 1e-9)")
+    warm_resolve(t06)
+    if quick:
         return
-    import opensim as osim
-    cwd = os.getcwd()
-    with tempfile.TemporaryDirectory() as tmp:
-        os.chdir(setup_path.parent)
-        try:
-            def run():
-                tool = osim.InverseKinematicsTool(str(setup_path))
-                tool.setResultsDir(tmp)
-                tool.setOutputMotionFileName(str(Path(tmp) / "out.mot"))
-                tool.run()
-            t_os = best_of(run, 3)
-        finally:
-            os.chdir(cwd)
-    print(f"OpenSim 4.6 InverseKinematicsTool: {t_os * 1e3:.0f} ms")
-    print(f"ratio OpenSim/osimlite cold = {t_os / t_cold:.1f}x")
+
+    cases = [Case(p) for p in sorted((S01 / "ik_setup").glob("*_IK_Settings.xml"))]
+    frames = 0
+    for c in cases:
+        frames += len(c.solve().times)  # also warms each
+    t_seq = median_time(lambda: [c.solve() for c in cases], 3)
+    model = cases[0].model
+    trials = [c.trial() for c in cases]
+    osimlite.solve_ik_many(model, trials)
+    t_many = median_time(lambda: osimlite.solve_ik_many(model, trials), 3)
+    batched = osimlite.solve_ik_many(model, trials)
+    print(f"\nS01, all {len(cases)} trials ({frames} frames):")
+    print(f"  osimlite sequential     {t_seq * 1e3:8.1f} ms ({t_seq / len(cases) * 1e3:.1f} ms per trial; median of 3)")
+    print(f"  osimlite solve_ik_many  {t_many * 1e3:8.1f} ms ({t_many / len(cases) * 1e3:.1f} ms per trial; median of 3)")
+    if HAVE_OPENSIM:
+        t_os = 0.0
+        worst = -np.inf
+        for c, r in zip(cases, batched):
+            t, mot = c.opensim(tmp, 1)
+            t_os += t
+            worst = max(worst, c.excess_over(mot, r))
+        print(f"  OpenSim 4.6 sequential  {t_os * 1e3:8.1f} ms ({t_os / len(cases) * 1e3:.1f} ms per trial; one run each)")
+        print(f"  ratio OpenSim/osimlite  sequential {t_os / t_seq:.1f}x, batched {t_os / t_many:.1f}x per trial")
+        print(f"  objective check (batched): max over trials and frames J(osimlite) - J(OpenSim) = {worst:.2e}")
+
+    pipes = sorted((SHARED / "opensim-pipelines").glob("*/ik_setup.xml"))
+    if pipes:
+        print("\nopensim-pipelines (OpenSim median of 3, osimlite median of 5):")
+    for p in pipes:
+        c = Case(p, name=p.parent.name)
+        r = c.solve()
+        t_ours = median_time(c.solve, 5)
+        ev, cev = c.evaluations()
+        line = (f"  {c.name:16s} {len(r.times):4d} frames {len(c.model.coordinates):3d} coords "
+                f"{len(r.marker_names):3d} markers: osimlite {t_ours * 1e3:7.1f} ms ({ev:.2f} + {cev:.2f} evals/frame)")
+        if HAVE_OPENSIM:
+            t_os, mot = c.opensim(tmp, 3)
+            line += f", OpenSim {t_os * 1e3:7.1f} ms, ratio {t_os / t_ours:5.1f}x, check {c.excess_over(mot, r):.1e}"
+        print(line)
+    if not HAVE_OPENSIM:
+        print("OpenSim not installed (pip install 'osimlite[oracle]'): no ratios")
 
 
 if __name__ == "__main__":
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        main()
+        main(quick="--quick" in sys.argv)

@@ -30,7 +30,7 @@ class SolverOptions:
     max_step: float = 0.5      # largest change of any coordinate in one step (rad / m)
     newton: bool = True        # add the markers' residual curvature to the Gauss-Newton Hessian ...
     newton_radius: float = 5e-2  # ... once the last accepted step was below this (rad / m)
-    starts: int = 7            # perturbed starts besides the default pose for a run's first frame
+    starts: int = 3            # perturbed starts besides the default pose for a run's first frame
     perturbation: float = 0.6  # rad, size of those perturbations of the rotational coordinates
     start_iterations: int = 12  # iterations every start gets before the best one is finished
     stride: int = 8            # coarse frames: every stride-th frame, solved before the others
@@ -51,7 +51,8 @@ class BatchSolver:
         self.kin = problem.model.kinematics
         self.Z: np.ndarray | None = None
         self.iterations = 0
-        self.evaluations = 0
+        self.evaluations = 0       # frames × normal-equation evaluations (J, gradient, Hessian)
+        self.cost_evaluations = 0  # frames × evaluations of J alone (forward kinematics only)
         self._w_override = frame_weights
         T = problem.n_frames
         self._tw = (np.broadcast_to(problem.task_weights, (T, len(problem.task_coords)))
@@ -94,7 +95,7 @@ class BatchSolver:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
         pr = self.problem
         Q, _ = pr.expand(Z)
-        self.evaluations += len(frames)
+        self.cost_evaluations += len(frames)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
@@ -460,7 +461,7 @@ class BatchSolver:
         poses = np.unique(np.concatenate([frames, sources]))
         pos = np.searchsorted(poses, frames), np.searchsorted(poses, sources)
         Q, _ = pr.expand(Z[poses])
-        self.evaluations += len(poses)
+        self.cost_evaluations += len(poses)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         obs = np.nan_to_num(pr.observed[frames])

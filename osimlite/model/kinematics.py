@@ -101,6 +101,79 @@ class _Step:
     R_BM_is_I: bool = False
 
 
+class _SplineTable:
+    """Every axis driven by a SimmSpline of its coordinate (possibly inside a
+    MultiplierFunction) evaluated in one set of array operations: knots padded to a common
+    length, OpenSim's segment choice reproduced (on a knot, the bisection's segment, as
+    :class:`~osimlite.model.functions.SimmSpline` does), the same cubic and the same end rules."""
+
+    def __init__(self, slots, coords, splines, scales):
+        from ..model.functions import ROUNDOFF
+        self.slots = np.array(slots, dtype=int)
+        self.coords = np.array(coords, dtype=int)
+        self.roundoff = ROUNDOFF
+        S = len(splines)
+        n = max(len(sp.x) for sp in splines)
+        self.X = np.full((S, n), np.inf)
+        self.Y, self.B, self.C, self.D = (np.zeros((S, n)) for _ in range(4))
+        self.at_knot = np.zeros((S, n), dtype=np.intp)
+        self.last = np.array([len(sp.x) - 1 for sp in splines])
+        self.small = np.array([len(sp.x) < 3 for sp in splines])
+        for k, sp in enumerate(splines):
+            m = len(sp.x)
+            self.X[k, :m], self.Y[k, :m], self.B[k, :m], self.C[k, :m], self.D[k, :m] = sp.x, sp.y, sp.b, sp.c, sp.d
+            self.at_knot[k, :m] = sp._search.at_knot
+        r = np.arange(S)
+        self.x0, self.xn = self.X[:, 0], self.X[r, self.last]
+        self.y0, self.yn = self.Y[:, 0], self.Y[r, self.last]
+        self.b0, self.bn = self.B[:, 0], self.B[r, self.last]
+        self.scale = np.array(scales, float)
+        self.offset = r * n
+
+    @classmethod
+    def build(cls, other):
+        from ..model.functions import MultiplierFunction, SimmSpline
+        rows = []
+        for i, c, fn in other:
+            scale = 1.0
+            inner = fn
+            if isinstance(fn, MultiplierFunction) and isinstance(fn.function, SimmSpline):
+                inner, scale = fn.function, fn.scale
+            if isinstance(inner, SimmSpline) and getattr(inner, "_search", None) is not None:
+                rows.append((i, c, inner, scale))
+        if len(rows) < 2:
+            return None
+        return cls(*zip(*rows))
+
+    def __call__(self, A: np.ndarray, jac: bool):
+        """Values (and derivatives) (T, S) at coordinate values ``A`` (T, S)."""
+        X = self.X
+        with np.errstate(all="ignore"):
+            m = (A[..., None] >= X).sum(axis=-1) - 1                     # last knot <= a
+            m = np.clip(m, 0, self.last)
+            flat_m = m + self.offset
+            on_knot = X.ravel()[flat_m] == A
+            k = np.where(on_knot, self.at_knot.ravel()[flat_m], np.minimum(m, np.maximum(self.last - 1, 0)))
+            k = np.where(self.small, 0, k)
+            fk = k + self.offset
+            dx = A - X.ravel()[fk]
+            bk, ck, dk = self.B.ravel()[fk], self.C.ravel()[fk], self.D.ravel()[fk]
+            v = self.Y.ravel()[fk] + dx * (bk + dx * (ck + dx * dk))
+            at_hi = np.abs(A - self.xn) <= self.roundoff
+            at_lo = np.abs(A - self.x0) <= self.roundoff
+            hi, lo = A > self.xn, A < self.x0
+            v = np.where(at_hi, self.yn, v)
+            v = np.where(at_lo, self.y0, v)
+            v = np.where(hi, self.yn + (A - self.xn) * self.bn, v)
+            v = np.where(lo, self.y0 + (A - self.x0) * self.b0, v)
+            if not jac:
+                return v * self.scale, None
+            dv = bk + dx * (2.0 * ck + 3.0 * dx * dk)
+            dv = np.where(hi | at_hi, self.bn, dv)
+            dv = np.where(lo | at_lo, self.b0, dv)
+        return v * self.scale, dv * self.scale
+
+
 class Kinematics:
     """The compiled kinematic tree of a model; evaluates poses and Jacobians for many frames."""
 
@@ -251,7 +324,9 @@ class Kinematics:
                 other.append((i, ax.coord, fn))
         self._lin = (np.array(lin, dtype=int), np.array(lin_c, dtype=int), np.array(lin_a), np.array(lin_b))
         self._const = (np.array(const, dtype=int), np.array(const_v))
-        self._other = other
+        self._splines = _SplineTable.build(other)
+        done = set() if self._splines is None else set(self._splines.slots.tolist())
+        self._other = [o for o in other if o[0] not in done]
         # per step: indices of its up-to-three rotation slots (nr = identity padding)
         idx = np.full((ns, 3), nr, dtype=int)
         for i, (j, k, _) in enumerate(rot):
@@ -288,6 +363,12 @@ class Kinematics:
             F[:, ci] = cv
             if jac:
                 dF[:, ci] = 0.0
+        if self._splines is not None:
+            sp = self._splines
+            v, d = sp(Q[:, sp.coords], jac)
+            F[:, sp.slots] = v
+            if jac:
+                dF[:, sp.slots] = d
         for i, c, fn in self._other:
             q = Q[:, c]
             if jac and hasattr(fn, "value_and_derivative"):
