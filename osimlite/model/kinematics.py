@@ -238,6 +238,7 @@ class Kinematics:
             self.body_coord_mask[st.moving, st.coords] = True
             self.step_of_body[st.moving] = k
         self._compile_axes()
+        self._compile_levels()
         missing = [b.name for i, b in enumerate(model.bodies) if i not in placed]
         if missing:
             raise ModelError(f"bodies {missing} have no joint connecting them to ground")
@@ -332,6 +333,8 @@ class Kinematics:
         for i, (j, k, _) in enumerate(rot):
             idx[j, k] = i
         self._rot_idx = idx
+        self._rot2 = np.flatnonzero(idx[:, 1] < nr)
+        self._rot3 = np.flatnonzero(idx[:, 2] < nr)
         # translation: p_FM (T, ns*3) = F_t (T, nt) @ A_t
         nt = len(tra)
         At = np.zeros((nt, ns * 3))
@@ -379,18 +382,50 @@ class Kinematics:
                 dF[:, i] = fn.derivative(q)
         return F, dF
 
+    def _compile_levels(self) -> None:
+        """Constant per-joint data for the batched chain: every joint's F and M frames stacked
+        (with the joints whose R_PF, R_BM, p_BM are not identity / zero listed, so that only
+        those pay for the products), the joints grouped by tree depth (one batched product per
+        depth level; only the first level hangs on ground)."""
+        ns, nb = len(self.steps), self.nb
+        st = self.steps
+        self._RPF = np.array([s.R_PF for s in st]).reshape(ns, 3, 3)
+        self._pPF = np.array([s.p_PF for s in st]).reshape(ns, 3)
+        self._RBM = np.array([s.R_BM for s in st]).reshape(ns, 3, 3)
+        self._pBM = np.array([s.p_BM for s in st]).reshape(ns, 3)
+        self._RBMt = np.swapaxes(self._RBM, 1, 2).copy()
+        self._nzPF = np.array([j for j, s in enumerate(st) if not s.R_PF_is_I], dtype=int)
+        self._nzBM = np.array([j for j, s in enumerate(st) if not s.R_BM_is_I], dtype=int)
+        self._nzpBM = np.array([j for j, s in enumerate(st) if np.any(s.p_BM)], dtype=int)
+        self._rev_idx = np.array([j for j, s in enumerate(st) if s.reversed], dtype=int)
+        self._known = np.array([nb if s.known == GROUND else s.known for s in st], dtype=int)
+        self._on_ground = np.flatnonzero(self._known == nb)
+        self._off_ground = np.flatnonzero(self._known != nb)
+        moving = np.array([s.moving for s in st], dtype=int)
+        depth = np.zeros(ns, dtype=int)
+        body_depth = {GROUND: 0}
+        for j, s in enumerate(st):
+            depth[j] = body_depth[s.known] + 1
+            body_depth[s.moving] = depth[j]
+        levels = [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)] if ns else []
+        self._levels = [(lv, self._known[lv], moving[lv], bool(np.all(self._known[lv] == nb))) for lv in levels]
+
     def evaluate(self, Q, twists: bool = False):
         """Body poses in ground for coordinates ``Q`` (T, n_coords).
 
         Returns R (T, nb, 3, 3) and p (T, nb, 3) (X_GB of each body) and, with ``twists``,
         Xi (T, 6, nc): for each coordinate c the ground-frame twist (ω_c; v0_c) such that a
         point x fixed in any body moved by c has ∂x/∂q_c = v0_c + ω_c × x.
+
+        Every joint's local transform X_PB = X_PF·X_FM(q)·X_BM⁻¹ (inverted for a reversed
+        joint) is computed for all joints at once; the chain is then composed one tree-depth
+        level at a time (all joints of a level in one batched product).
         """
         Q = np.asarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.n_coords:
             raise ModelError(f"coordinates must have shape (T, {self.n_coords}), got {Q.shape}")
         T, nc = Q.shape
-        ns, nr = len(self.steps), self._nr
+        ns, nr, nb = len(self.steps), self._nr, self.nb
         F, dF = self._slot_values(Q, twists)
         # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
         Fr = F[:, :nr]
@@ -398,50 +433,67 @@ class Kinematics:
         Rall = np.empty((T, nr + 1, 3, 3))
         Rall[:, :nr] = np.eye(3) + sn[..., None, None] * self._rot_K + (1.0 - cs)[..., None, None] * self._rot_K2
         Rall[:, nr] = np.eye(3)
-        idx = self._rot_idx
+        idx, j2, j3 = self._rot_idx, self._rot2, self._rot3
         R1 = Rall[:, idx[:, 0]]
-        R12 = R1 @ Rall[:, idx[:, 1]]
-        RFM = R12 @ Rall[:, idx[:, 2]]
+        R12 = R1.copy() if j2.size else R1          # products only for joints with 2 or 3 rotations
+        if j2.size:
+            R12[:, j2] = R1[:, j2] @ Rall[:, idx[j2, 1]]
+        RFM = R12.copy() if j3.size else R12
+        if j3.size:
+            RFM[:, j3] = R12[:, j3] @ Rall[:, idx[j3, 2]]
         pFM = (F[:, nr:] @ self._tra_A).reshape(T, ns, 3)
         for j in self._ellipsoids:  # EllipsoidJoint: p = radii * (M's z axis in F)
             pFM[:, j] = self.steps[j].radii * RFM[:, j, :, 2]
-        Rb = np.empty((T, self.nb, 3, 3))
-        pb = np.empty((T, self.nb, 3))
-        if twists:
-            RGF = np.empty((T, ns, 3, 3))
-            pGM = np.empty((T, ns, 3))
-        for j, st in enumerate(self.steps):
-            R_FM, p_FM = RFM[:, j], pFM[:, j]
-            if st.known == GROUND:
-                if not st.reversed:
-                    R_GF, p_GF = st.R_PF, st.p_PF
-                else:
-                    R_GM, p_GM = st.R_BM, st.p_BM
+        # local transforms of every joint, X_PB = X_PF X_FM X_BM^-1: R = R_PF R_FM R_BMᵀ,
+        # p = p_PF + R_PF p_FM − R p_BM (products only for the joints whose constants need them)
+        nzPF, nzBM, nzpBM, ri = self._nzPF, self._nzBM, self._nzpBM, self._rev_idx
+        pM = self._pPF + pFM                                                # M's origin in P
+        Rloc = RFM
+        if nzPF.size or nzBM.size or ri.size:
+            Rloc = RFM.copy()
+        if nzPF.size:
+            Rloc[:, nzPF] = self._RPF[nzPF] @ RFM[:, nzPF]
+            pM[:, nzPF] = self._pPF[nzPF] + np.einsum("sij,tsj->tsi", self._RPF[nzPF], pFM[:, nzPF])
+        if nzBM.size:
+            Rloc[:, nzBM] = Rloc[:, nzBM] @ self._RBMt[nzBM]
+        ploc = pM
+        if nzpBM.size:
+            ploc = pM.copy()
+            ploc[:, nzpBM] -= np.einsum("tsij,sj->tsi", Rloc[:, nzpBM], self._pBM[nzpBM])
+        if ri.size:  # reversed joints: the known body is B, X_BP = X_PB^-1
+            Rt = np.swapaxes(Rloc[:, ri], -1, -2)
+            Rloc[:, ri] = Rt
+            if ploc is pM:
+                ploc = pM.copy()
+            ploc[:, ri] = -np.einsum("tsij,tsj->tsi", Rt, ploc[:, ri])
+        Rb = np.empty((T, nb, 3, 3))
+        pb = np.empty((T, nb, 3))
+        for lv, kn, mv, from_ground in self._levels:   # only the first level hangs on ground
+            if from_ground:
+                Rb[:, mv] = Rloc[:, lv]
+                pb[:, mv] = ploc[:, lv]
             else:
-                Rk, pk = Rb[:, st.known], pb[:, st.known]
-                if not st.reversed:
-                    R_GF = Rk if st.R_PF_is_I else Rk @ st.R_PF
-                    p_GF = pk + Rk @ st.p_PF
-                else:
-                    R_GM = Rk if st.R_BM_is_I else Rk @ st.R_BM
-                    p_GM = pk + Rk @ st.p_BM
-            if not st.reversed:
-                R_GM = R_GF @ R_FM
-                p_GM = p_GF + (R_GF @ p_FM[:, :, None])[:, :, 0]
-                R = R_GM if st.R_BM_is_I else R_GM @ st.R_BM.T
-                p = p_GM - R @ st.p_BM
-            else:
-                R_GF = R_GM @ np.swapaxes(R_FM, -1, -2)
-                p_GF = p_GM - (R_GF @ p_FM[:, :, None])[:, :, 0]
-                R = R_GF if st.R_PF_is_I else R_GF @ st.R_PF.T
-                p = p_GF - R @ st.p_PF
-            Rb[:, st.moving] = R
-            pb[:, st.moving] = p
-            if twists:
-                RGF[:, j] = R_GF
-                pGM[:, j] = p_GM
+                Rk = Rb[:, kn]
+                Rb[:, mv] = Rk @ Rloc[:, lv]
+                pb[:, mv] = pb[:, kn] + np.einsum("tsij,tsj->tsi", Rk, ploc[:, lv])
         if not twists:
             return Rb, pb
+        # F in ground (R_GF) and M's origin in ground (p_GM) of every joint
+        g, ng, kng = self._on_ground, self._off_ground, self._known[self._off_ground]
+        Rk = np.empty((T, ns, 3, 3))
+        pk = np.empty((T, ns, 3))
+        Rk[:, ng], pk[:, ng] = Rb[:, kng], pb[:, kng]
+        Rk[:, g], pk[:, g] = np.eye(3), 0.0
+        RGF = Rk
+        if nzPF.size:
+            RGF = Rk.copy()
+            RGF[:, nzPF] = Rk[:, nzPF] @ self._RPF[nzPF]
+        pGM = pk + np.einsum("tsij,tsj->tsi", Rk, pM)
+        if ri.size:  # reversed: the known body is B, R_GF = R_GB R_BM R_FMᵀ, p_GM = p_GB + R_GB p_BM
+            if RGF is Rk:
+                RGF = Rk.copy()
+            RGF[:, ri] = (Rk[:, ri] @ self._RBM[ri]) @ np.swapaxes(RFM[:, ri], -1, -2)
+            pGM[:, ri] = pk[:, ri] + np.einsum("tsij,sj->tsi", Rk[:, ri], self._pBM[ri])
         # slot twists in F: rotation slots ω_F = f'·(R1…R_{k-1})â, translation slots ∂p = f'·â
         WF = np.empty((T, nr, 3))
         st_r, ax_r = self._slot_step[:nr], self._slot_axis[:nr]
