@@ -339,7 +339,8 @@ class BatchSolver:
                 if blk.size == 0:
                     continue
                 seed = r[0] if b0 == 0 else rest[b0 - 1]
-                coarse = blk[stride - 1::stride]
+                # a short block: every frame from the seed (a fine stage would cost more calls than it saves)
+                coarse = blk[stride - 1::stride] if blk.size > 2 * stride else blk
                 if coarse.size == 0 or coarse[-1] != blk[-1]:
                     coarse = np.append(coarse, blk[-1])
                 seeds.append(np.full(coarse.size, seed))
