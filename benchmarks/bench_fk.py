@@ -3,13 +3,14 @@ osimlite vs OpenSim (set the state, getLocationInGround for every marker and fra
 
     python benchmarks/bench_fk.py
 """
+# ruff: noqa: I001
 from __future__ import annotations
 
 import warnings
 
 import numpy as np
 
-from _common import HAVE_OPENSIM, S01, best_of  # noqa: I001 (puts the repo on sys.path)
+from _common import HAVE_OPENSIM, S01, best_of  # first: puts this checkout on sys.path
 import osimlite
 from osimlite.formats.storage import read_mot
 from osimlite.model.model import ROTATIONAL

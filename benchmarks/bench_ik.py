@@ -11,6 +11,7 @@
 
     python benchmarks/bench_ik.py [--quick]      (--quick: S01_PSF_T06 only)
 """
+# ruff: noqa: I001
 from __future__ import annotations
 
 import os
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import HAVE_OPENSIM, S01, SHARED, read_ik_setup_lenient  # noqa: I001 (puts the repo on sys.path)
+from _common import HAVE_OPENSIM, S01, SHARED, read_ik_setup_lenient  # first: puts this checkout on sys.path
 import osimlite
 from osimlite.formats.storage import read_mot
 from osimlite.ik.problem import build_problem

@@ -11,9 +11,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .solver import BatchSolver, SolverOptions
 from ..model.model import ROTATIONAL, Model
 from .problem import CoordinateTask, IKProblem, IKWarning, build_problem
+from .solver import BatchSolver, SolverOptions
 
 
 # ====================================================================== result

@@ -17,7 +17,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 import osimlite
 from osimlite.ik.problem import build_problem
@@ -123,7 +122,7 @@ def test_fixture_kinematics_match_opensim():
 def test_objective_not_above_opensim_on_the_far_default_trial(tmp_path):
     """OpenSim 4.6 (accuracy 1e-8, from the default pose) against osimlite on the same trial:
     our objective is ≤ OpenSim's on every frame, and far lower where OpenSim keeps the flipped arm."""
-    model, trc, Q_true = make_trial(tmp_path)
+    model, trc, _ = make_trial(tmp_path)
     tasks = "".join(f'<IKMarkerTask name="{n}"><apply>true</apply><weight>1</weight></IKMarkerTask>'
                     for n in model.marker_names)
     setup = tmp_path / "arm_setup.xml"
