@@ -213,9 +213,10 @@ def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: So
 
     ``trials``: :class:`IKTrial` objects (or mappings with the same keys: ``markers``,
     ``marker_weights``, ``coordinate_tasks``, ``time_range``, ``coordinate_data``, ``name``).
-    Every trial is solved exactly as :func:`solve_ik` would solve it alone (each from its own
-    first frame, with its own markers, weights and tasks) — the frames of all trials only
-    share the batched array operations, which amortises their per-call cost. Returns one
+    Every trial is solved as :func:`solve_ik` would solve it alone (each from its own first
+    frame, with its own markers, weights and tasks; equal to the solver's tolerance) — the
+    frames of all trials only share the batched array operations, which amortises their
+    per-call cost. Returns one
     :class:`IKResult` per trial, in order (``seconds``: the batch's time split evenly).
     """
     t0 = time.perf_counter()
