@@ -1,8 +1,10 @@
 """The batched IK solver: every frame of an :class:`osimlite.ik.IKProblem` at once.
 
-Levenberg–Marquardt on the Gauss–Newton normal equations (assembled from ground twists,
-:meth:`Kinematics.marker_normal_equations`) with an SR1 estimate of the residual curvature;
-frame 1 from the default pose, then coarse frames and cubic-spline guesses between them;
+Levenberg–Marquardt on a Newton model (the Gauss–Newton normal equations assembled from ground
+twists plus the markers' residual curvature, :meth:`Kinematics.marker_normal_equations`); the
+first frame of every run from the default pose and bounds-respecting perturbations of it (best
+kept), then coarse frames and cubic-spline guesses between them, all runs and trials batched;
+a neighbour check so that no frame is worse than its neighbours' solutions would make it;
 chord-Newton warm re-solves with a cached Hessian for small model changes (the refinement's
 inner loop). See ``docs/ik.md``.
 """
@@ -120,13 +122,16 @@ class BatchSolver:
     def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None) -> np.ndarray:
         """Levenberg-Marquardt from ``Z`` (n, nz) for ``frames``; returns the solution.
 
-        The model Hessian is the Gauss-Newton JᵀJ plus an SR1 secant estimate S of the
-        residual-curvature term Σ rᵢ∇²rᵢ (structured quasi-Newton, as in NL2SOL), which turns
-        Gauss-Newton's linear convergence on weakly observed coordinates into superlinear
-        convergence; S is dropped for a frame whenever its step is rejected. Marquardt-scaled
-        damping; steps are capped at ``max_step`` so a weakly observed coordinate cannot jump
-        to another branch (e.g. a full turn); a frame stops when an accepted step is below
-        ``xtol`` or the change of J is at round-off level."""
+        The model Hessian is the Gauss-Newton JᵀJ plus, once a frame's last accepted step is
+        below ``newton_radius``, the analytic residual curvature C (a Newton model: quadratic
+        rather than linear convergence on these large-residual fits; an indefinite model falls
+        back to the Gauss-Newton step), optionally plus an SR1 secant estimate of what C leaves
+        out (``secant``). Marquardt-scaled damping; steps are capped at ``max_step`` so a weakly
+        observed coordinate cannot jump to another branch (e.g. a full turn); bounds by an active
+        set with a multiplier check. A frame stops when its accepted step, or the error left
+        after it as estimated from its last two steps, is below ``xtol``, or when the change of J
+        is at round-off level; ``max_iterations`` overrides the options' limit (rows still
+        iterating then are left in ``self.unconverged``)."""
         opt = self.options
         pr = self.problem
         Z = np.clip(Z.copy(), pr.lower, pr.upper)
