@@ -3,16 +3,17 @@ osimlite vs OpenSim (set the state, getLocationInGround for every marker and fra
 
     python benchmarks/bench_fk.py
 """
+# ruff: noqa: I001
 from __future__ import annotations
 
 import warnings
 
 import numpy as np
 
+from _common import HAVE_OPENSIM, S01, best_of  # first: puts this checkout on sys.path
 import osimlite
 from osimlite.formats.storage import read_mot
 from osimlite.model.model import ROTATIONAL
-from _common import HAVE_OPENSIM, S01, best_of
 
 
 def main() -> None:

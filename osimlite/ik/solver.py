@@ -1,8 +1,10 @@
 """The batched IK solver: every frame of an :class:`osimlite.ik.IKProblem` at once.
 
-Levenberg–Marquardt on the Gauss–Newton normal equations (assembled from ground twists,
-:meth:`Kinematics.marker_normal_equations`) with an SR1 estimate of the residual curvature;
-frame 1 from the default pose, then coarse frames and cubic-spline guesses between them;
+Levenberg–Marquardt on a Newton model (the Gauss–Newton normal equations assembled from ground
+twists plus the markers' residual curvature, :meth:`Kinematics.marker_normal_equations`); the
+first frame of every run from the default pose and bounds-respecting perturbations of it (best
+kept), then coarse frames and cubic-spline guesses between them, all runs and trials batched;
+a neighbour check so that no frame is worse than its neighbours' solutions would make it;
 chord-Newton warm re-solves with a cached Hessian for small model changes (the refinement's
 inner loop). See ``docs/ik.md``.
 """
@@ -30,7 +32,7 @@ class SolverOptions:
     max_step: float = 0.5      # largest change of any coordinate in one step (rad / m)
     newton: bool = True        # add the markers' residual curvature to the Gauss-Newton Hessian ...
     newton_radius: float = 5e-2  # ... once the last accepted step was below this (rad / m)
-    starts: int = 7            # perturbed starts besides the default pose for a run's first frame
+    starts: int = 3            # perturbed starts besides the default pose for a run's first frame
     perturbation: float = 0.6  # rad, size of those perturbations of the rotational coordinates
     start_iterations: int = 12  # iterations every start gets before the best one is finished
     stride: int = 8            # coarse frames: every stride-th frame, solved before the others
@@ -51,7 +53,8 @@ class BatchSolver:
         self.kin = problem.model.kinematics
         self.Z: np.ndarray | None = None
         self.iterations = 0
-        self.evaluations = 0
+        self.evaluations = 0       # frames × normal-equation evaluations (J, gradient, Hessian)
+        self.cost_evaluations = 0  # frames × evaluations of J alone (forward kinematics only)
         self._w_override = frame_weights
         T = problem.n_frames
         self._tw = (np.broadcast_to(problem.task_weights, (T, len(problem.task_coords)))
@@ -94,7 +97,7 @@ class BatchSolver:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
         pr = self.problem
         Q, _ = pr.expand(Z)
-        self.evaluations += len(frames)
+        self.cost_evaluations += len(frames)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
@@ -119,13 +122,16 @@ class BatchSolver:
     def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None) -> np.ndarray:
         """Levenberg-Marquardt from ``Z`` (n, nz) for ``frames``; returns the solution.
 
-        The model Hessian is the Gauss-Newton JᵀJ plus an SR1 secant estimate S of the
-        residual-curvature term Σ rᵢ∇²rᵢ (structured quasi-Newton, as in NL2SOL), which turns
-        Gauss-Newton's linear convergence on weakly observed coordinates into superlinear
-        convergence; S is dropped for a frame whenever its step is rejected. Marquardt-scaled
-        damping; steps are capped at ``max_step`` so a weakly observed coordinate cannot jump
-        to another branch (e.g. a full turn); a frame stops when an accepted step is below
-        ``xtol`` or the change of J is at round-off level."""
+        The model Hessian is the Gauss-Newton JᵀJ plus, once a frame's last accepted step is
+        below ``newton_radius``, the analytic residual curvature C (a Newton model: quadratic
+        rather than linear convergence on these large-residual fits; an indefinite model falls
+        back to the Gauss-Newton step), optionally plus an SR1 secant estimate of what C leaves
+        out (``secant``). Marquardt-scaled damping; steps are capped at ``max_step`` so a weakly
+        observed coordinate cannot jump to another branch (e.g. a full turn); bounds by an active
+        set with a multiplier check. A frame stops when its accepted step, or the error left
+        after it as estimated from its last two steps, is below ``xtol``, or when the change of J
+        is at round-off level; ``max_iterations`` overrides the options' limit (rows still
+        iterating then are left in ``self.unconverged``)."""
         opt = self.options
         pr = self.problem
         Z = np.clip(Z.copy(), pr.lower, pr.upper)
@@ -338,7 +344,8 @@ class BatchSolver:
                 if blk.size == 0:
                     continue
                 seed = r[0] if b0 == 0 else rest[b0 - 1]
-                coarse = blk[stride - 1::stride]
+                # a short block: every frame from the seed (a fine stage would cost more calls than it saves)
+                coarse = blk[stride - 1::stride] if blk.size > 2 * stride else blk
                 if coarse.size == 0 or coarse[-1] != blk[-1]:
                     coarse = np.append(coarse, blk[-1])
                 seeds.append(np.full(coarse.size, seed))
@@ -460,7 +467,7 @@ class BatchSolver:
         poses = np.unique(np.concatenate([frames, sources]))
         pos = np.searchsorted(poses, frames), np.searchsorted(poses, sources)
         Q, _ = pr.expand(Z[poses])
-        self.evaluations += len(poses)
+        self.cost_evaluations += len(poses)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         obs = np.nan_to_num(pr.observed[frames])
