@@ -804,48 +804,6 @@ class Kinematics:
         return sub, cbody
 
     def _chain_order(self):
-        """``upper[a, c]`` = 1 when coordinate a acts at or before c on the chain: a's joint is
-        c's or one of its ancestors, and a's rank is not after c's (rank: joints from ground
-        outward; within a joint, translations first, then rotations in order, reversed for a
-        reversed joint); ``upper_strict`` without the diagonal. Within a joint M̄ is the same
-        for both coordinates, so G is symmetric there and mirroring it is exact; for the
-        curvature term the rank is the order in which the joint's slots act."""
-        if getattr(self, "_corder", None) is None:
-            step_of, anc, _ = self._coord_tree()
-            nc = self.n_coords
-            pos = np.full(nc, -1.0)       # first rotation slot of each coordinate; -1: translations only
-            for i in range(self._nr):
-                for c in np.flatnonzero(self._slot_scatter[i]):
-                    k = float(self._rot_pos[i])
-                    pos[c] = k if pos[c] < 0 else min(pos[c], k)
-            rev = np.array([self.steps[k].reversed if k >= 0 else False for k in step_of])
-            rank = step_of * 10.0 + np.where(rev, -pos, pos) + np.arange(nc) * 1e-3
-            upper = anc * (rank[:, None] <= rank[None, :])
-            self._corder = (upper, upper * (1.0 - np.eye(nc)))
-        return self._corder
-
-    def _subtree_sums(self, markers):
-        """(nu, m) 0/1 matrix: marker m lies in the subtree of the u-th distinct body that a
-        coordinate's joint moves, and each coordinate's row in it (markers on ground: none)."""
-        key = np.asarray(markers).tobytes()
-        cache = getattr(self, "_subcache", None)
-        if cache is not None and cache[0] == key and cache[1] is self.marker_body:
-            return cache[2], cache[3]
-        self._coord_tree()
-        ubody, cbody = np.unique(self._coord_body, return_inverse=True)
-        bodies = self.marker_body[markers]
-        sub = np.zeros((len(ubody), len(bodies)))
-        for k, b in enumerate(ubody):
-            # markers on b or on a body below it: the bodies whose path to ground passes b
-            below = {b}
-            for st in self.steps:
-                if st.known in below:
-                    below.add(st.moving)
-            sub[k] = [bb in below for bb in bodies]
-        self._subcache = (key, self.marker_body, sub, cbody)
-        return sub, cbody
-
-    def _chain_order(self):
         """``before[a, c]`` = 1 when coordinate a acts before (nearer ground than) or with c on
         the chain: a's joint is a strict ancestor of c's, or the same joint with a's first
         rotation slot not after c's (translations first; reversed joints in reverse order);
