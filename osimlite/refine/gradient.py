@@ -1,5 +1,14 @@
 """Gradient refinement: the same objective minimised with exact derivatives (implicit
-differentiation through every frame's IK optimum)."""
+differentiation through every frame's IK optimum), with the two safeguards that keep a
+one-trial fit from chasing that trial's soft-tissue artefact (see ``docs/refine.md``):
+
+* a prior on the marker displacements, ``regularization`` λ: the objective becomes
+  J(u) + λ·J(u₀)·Σᵢ‖dᵢ‖²/(n·(10 mm)²) — λ = 1 means that moving every searched marker by
+  10 mm costs as much as the whole starting objective, whatever the trial's length or error
+  level (J scales as frames × error⁴, so an absolute λ would not transfer between subjects);
+* a per-marker Euclidean bound ``max_move`` (m) on ‖dᵢ‖, enforced exactly by a radial
+  reparametrisation dᵢ = R·tanh(‖vᵢ‖/R)·vᵢ/‖vᵢ‖ (≈ vᵢ for small moves).
+"""
 from __future__ import annotations
 
 from typing import Callable
@@ -7,13 +16,24 @@ from typing import Callable
 import numpy as np
 from .problem import Refinement
 
+PRIOR_SCALE_MM = 10.0
 
-def gradient_search(ref: Refinement, max_displacement: float, log: Callable[[str], None], progress=None,
-              max_iterations: int = 150, rtol: float = 5e-3, window: int = 10) -> list:
-    """L-BFGS-B on the objective with exact gradients (one adjoint per frame, implicit
-    differentiation through IK); bounds keep each variable within ``max_displacement`` of its
-    start (joint orientations within the same number of "rad per 0.1 m" x 0.0873, i.e. 5°
-    per 10 cm). Markers without an applied IK task are left out (they cannot move).
+
+def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str], None], progress=None,
+                    max_iterations: int = 150, rtol: float = 5e-3, window: int = 10,
+                    regularization: float = 0.0, max_displacement: float | None = None,
+                    monitor: Callable[[int, float], bool] | None = None, origin: np.ndarray | None = None,
+                    f_origin: float | None = None, iteration0: int = 0) -> list:
+    """L-BFGS on the objective with exact gradients (one adjoint per frame, implicit
+    differentiation through IK). ``max_move``: bound (m) on each marker's Euclidean
+    displacement (None = unbounded); ``max_displacement``: an optional box bound (m) per axis
+    (joint orientations within 5° per 10 cm). ``regularization``: λ of the displacement prior
+    (module docstring). ``monitor(iteration, objective)`` is called after every iteration at
+    the best point so far (validation tracking); returning True stops the search.
+    Markers without an applied IK task are left out (they cannot move). ``origin`` (all
+    parameters, default: the current values) is where the prior and bounds are centred and
+    ``f_origin`` the objective there (default: the objective at the start of this search):
+    a search continued after adding a trial keeps the first search's prior.
 
     Stops when the best objective improved by less than ``rtol`` (relative, 0.5 %) over the last
     ``window`` iterations, or after ``max_iterations``: the objective of these problems has
@@ -28,15 +48,54 @@ def gradient_search(ref: Refinement, max_displacement: float, log: Callable[[str
     if not free:
         ref.solve()
         return [ref.value()]
-    u0 = u_all[free]
-    width = np.array([max_displacement if ref.params[i].kind == "marker" or ref.params[i].index < 3
-                      else 0.0873 * max_displacement / 0.1 for i in free])
-    bounds = list(zip(-1000.0 * width, 1000.0 * width))
+    u0 = (u_all if origin is None else np.asarray(origin, float))[free]
+    x_start = (u_all[free] - u0) * 1000.0
+    if max_displacement is not None:
+        width = np.array([max_displacement if ref.params[i].kind == "marker" or ref.params[i].index < 3
+                          else 0.0873 * max_displacement / 0.1 for i in free])
+        bounds = list(zip(-1000.0 * width, 1000.0 * width))
+    else:
+        bounds = None
     marker_cols = [j for j, i in enumerate(free) if ref.params[i].kind == "marker"]
     joint_cols = [j for j, i in enumerate(free) if ref.params[i].kind == "joint"]
     mparams = [(ref.model.marker_index(ref.params[free[j]].name), ref.params[free[j]].index) for j in marker_cols]
+    groups: dict[str, list[int]] = {}
+    for j in marker_cols:
+        groups.setdefault(ref.params[free[j]].name, []).append(j)
+    groups_idx = [np.array(g) for g in groups.values()]
+    n_markers = max(1, len(groups_idx))
+    radius = None if max_move is None else 1000.0 * float(max_move)
+    f_start = [f_origin]
     history = []
-    best = {"f": np.inf, "u": u0.copy(), "Z": [t.Z.copy() for t in ref.terms]}
+    best = {"f": np.inf, "u": u_all[free].copy(), "Z": [t.Z.copy() for t in ref.terms]}
+
+    def squash(x):
+        """Search vector x (mm) → displacement d (mm) and the per-marker radial factors."""
+        d = x.copy()
+        if radius is None:
+            return d, None
+        fac = []
+        for g in groups_idx:
+            rho = float(np.linalg.norm(x[g]))
+            if rho < 1e-12:
+                fac.append((1.0, 0.0, rho))
+                continue
+            th = np.tanh(rho / radius)
+            s = radius * th / rho
+            ds = (radius * (1 - th * th) / radius * rho - radius * th) / (rho * rho)  # d s / d rho
+            d[g] = s * x[g]
+            fac.append((s, ds, rho))
+        return d, fac
+
+    def unsquash_grad(x, gd, fac):
+        if fac is None:
+            return gd
+        gx = gd.copy()
+        for g, (s, ds, rho) in zip(groups_idx, fac):
+            if rho < 1e-12:
+                continue
+            gx[g] = s * gd[g] + (ds / rho) * x[g] * float(x[g] @ gd[g])
+        return gx
 
     def set_u(u):
         full = u_all.copy()
@@ -49,14 +108,26 @@ def gradient_search(ref: Refinement, max_displacement: float, log: Callable[[str
             t.Z = t.quick_solve(zb, "gauss-newton")  # step must not leave IK in a poor basin
         ref.evaluations += 1
 
-    def fg(x):  # x in mm (and mrad): L-BFGS-B's first step has unit length in these units
-        u = u0 + x / 1000.0
+    def prior(d):
+        """λ·J₀·Σ‖dᵢ‖²/(n·(10 mm)²) and its gradient in d (mm)."""
+        if not regularization or not marker_cols:
+            return 0.0, 0.0
+        c = regularization * f_start[0] / (n_markers * PRIOR_SCALE_MM ** 2)
+        dm = np.zeros_like(d)
+        dm[marker_cols] = d[marker_cols]
+        return c * float(dm @ dm), 2.0 * c * dm
+
+    def fg(x):  # x in mm (and mrad): L-BFGS's first step has unit length in these units
+        d, fac = squash(x)
+        u = u0 + d / 1000.0
         solve_at(u)
         f, g = 0.0, np.zeros(len(u))
         for t in ref.terms:
             ft, gt = t.gradient(mparams)
             f += ft
             g[marker_cols] += gt
+        if f_start[0] is None:
+            f_start[0] = f
         if joint_cols:  # joint-frame parameters: central differences of F with warm re-solves
             Z0 = [t.Z.copy() for t in ref.terms]
             for j in joint_cols:
@@ -72,27 +143,39 @@ def gradient_search(ref: Refinement, max_displacement: float, log: Callable[[str
             set_u(u)
             for t, z in zip(ref.terms, Z0):
                 t.Z = z
-        history.append(f)
-        if f < best["f"]:
-            best.update(f=f, u=u.copy(), Z=[t.Z.copy() for t in ref.terms])
-        log(f" Eval: {ref.evaluations} Obj: {f:.10g} |grad|: {np.abs(g).max():.3g}")
+        gd = g / 1000.0
+        pf, pg = prior(d)
+        f_total = f + pf
+        gd = gd + pg
+        history.append(f_total)
+        if f_total < best["f"]:
+            best.update(f=f_total, u=u.copy(), Z=[t.Z.copy() for t in ref.terms], x=x.copy())
+        log(f" Eval: {ref.evaluations} Obj: {f_total:.10g} (prior {pf:.6g}) |grad|: {np.abs(g).max():.3g}")
         if progress is not None:
             progress(1)
-        return f, g / 1000.0
+        return f_total, unsquash_grad(x, gd, fac)
 
     bests = []
 
     def stop_when_flat(intermediate_result=None):
         bests.append(best["f"])
+        if monitor is not None:
+            set_u(best["u"])
+            if monitor(iteration0 + len(bests), best["f"]):
+                log(f"stopped by validation after {len(bests)} iterations")
+                raise StopIteration
         if len(bests) > window and bests[-window - 1] - bests[-1] <= rtol * abs(bests[-1]):
             raise StopIteration
 
-    res = minimize(fg, np.zeros(len(u0)), jac=True, method="L-BFGS-B", bounds=bounds, callback=stop_when_flat,
+    if radius is not None:  # the search vector whose squashed image is the current displacement
+        for g in groups_idx:
+            rho = float(np.linalg.norm(x_start[g]))
+            if rho > 0:
+                x_start[g] *= radius * np.arctanh(min(rho / radius, 1 - 1e-9)) / rho
+    res = minimize(fg, x_start, jac=True, method="L-BFGS-B", bounds=bounds, callback=stop_when_flat,
                    options=dict(maxiter=max_iterations, ftol=1e-12, gtol=1e-10, maxcor=30))
     log(f"L-BFGS-B: {res.message} after {res.nit} iterations")
     set_u(best["u"])
     for t, z in zip(ref.terms, best["Z"]):
         t.Z = z
     return history
-
-

@@ -4,10 +4,14 @@
 Two methods minimise the same bilevel objective (see :mod:`osimlite.refine.objective`):
 
 * ``pattern`` — the paper's coordinate-wise search with fixed steps (1 mm, 0.005 rad), its
-  no-effect rule and its convergence rule (``refinement-algorithm.md`` §2);
-* ``gradient`` — a bounded trust-region least-squares (``scipy.optimize.least_squares``)
-  on the residuals with exact derivatives by implicit differentiation through every
-  frame's IK optimum.
+  no-effect rule and its convergence rule (``refinement-algorithm.md`` §2); no bound or
+  prior unless asked for;
+* ``gradient`` — L-BFGS on the objective with exact derivatives by implicit differentiation
+  through every frame's IK optimum, plus a displacement prior and a per-marker bound
+  (:mod:`osimlite.refine.gradient`) so that one trial's soft-tissue artefact is not fitted.
+
+Validation trials are held out of the objective; their RMS is tracked during the search and
+every trial is scored before and after (:mod:`osimlite.refine.validation`).
 
 Entry point for labs: ``python -m osimlite.refine setup.xml`` (see ``docs/refine.md``).
 """
@@ -29,6 +33,16 @@ from .gradient import gradient_search
 from .pattern import pattern_search
 from .problem import (RefineError, RefineResult, Refinement, Trial, TrialStats, build_params,
                       joint_frame_path)
+from .validation import (EVALUATION, FITTED, VALIDATION, RefineWarning, TrialCheck, ValidationReport,
+                         ValidationTracker, score_trials)
+
+#: Defaults of the gradient method (docs/refine.md, "Why these defaults"): a prior
+#: λ·J₀·Σ‖dᵢ‖²/(n·(10 mm)²) with λ = 0.02, and no marker moved more than 80 mm (the largest
+#: move of the paper's exhaustive-search models, a head marker). ``pattern`` uses neither.
+GRADIENT_REGULARIZATION = 0.02
+GRADIENT_MAX_MOVE = 0.08
+EARLY_STOPPING_PATIENCE = 5   # iterations without a better admissible validation iterate
+
 
 # ====================================================================== API
 def evaluate_trials(model: Model, trials: Sequence[Trial]) -> list[TrialStats]:
@@ -50,36 +64,152 @@ def _as_trials(trials) -> list[Trial]:
     return [t if isinstance(t, Trial) else Trial.from_setup(t) for t in trials]
 
 
+def _trial_key(tr: Trial):
+    """Identity of a trial: its marker file and time range (a setup listed twice, or two
+    setups naming the same data and time range, are the same trial)."""
+    m = tr.markers
+    src = getattr(m, "path", None) if not isinstance(m, (str, Path)) else m
+    src = str(Path(src).resolve()) if src else f"id:{id(m)}"
+    tr_ = tuple(round(float(v), 6) for v in tr.time_range) if tr.time_range is not None else None
+    return src, tr_
+
+
+def check_trials(model: Model, roles: dict[str, list[Trial]]) -> None:
+    """Refuse a trial listed twice (in one or two roles) and a trial whose applied marker
+    tasks or marker data do not match the model; errors name the IK setup file."""
+    seen: dict = {}
+    for role, lst in roles.items():
+        for tr in lst:
+            where = str(tr.setup) if tr.setup else tr.name
+            key = _trial_key(tr)
+            if key in seen:
+                raise RefineError(f"{where}: trial {tr.name!r} is listed twice (as {seen[key][0]} trial "
+                                  f"{seen[key][1]} and as {role} trial); list each trial once")
+            seen[key] = (role, where)
+            missing = sorted(n for n, w in tr.marker_weights.items() if w > 0 and n not in model.marker_names)
+            if missing:
+                raise RefineError(f"{where}: {role} trial {tr.name!r} has IK marker tasks for markers the model "
+                                  f"{model.name!r} lacks: {', '.join(missing)}")
+
+
+def _load_data(trials: Sequence[Trial]) -> None:
+    from ..formats.trc import TRCData, read_markers
+    for tr in trials:
+        data = tr.markers if isinstance(tr.markers, TRCData) else read_markers(tr.markers)
+        tr.markers = data
+        if tr.time_range is not None:
+            t0, t1 = tr.time_range
+            if t1 < data.times[0] or t0 > data.times[-1] or t1 < t0:
+                where = f"{tr.setup}: " if tr.setup else ""
+                raise RefineError(f"{where}trial {tr.name}: time range {t0:g}..{t1:g} s lies outside the data "
+                                  f"({data.times[0]:g}..{data.times[-1]:g} s)")
+
+
+def _prior_function(ref: Refinement, u_start: np.ndarray, regularization: float, f0: float):
+    """λ·J₀·Σᵢ‖dᵢ‖²/(n·(10 mm)²) over the searched markers, as a function of the model
+    (the pattern search's version of the gradient method's prior)."""
+    from .gradient import PRIOR_SCALE_MM
+    idx = [k for k, p in enumerate(ref.params) if p.kind == "marker" and not p.locked]
+    n = max(1, len({ref.params[k].name for k in idx}))
+    c = regularization * f0 / (n * PRIOR_SCALE_MM ** 2)
+
+    def prior() -> float:
+        d = (ref.values()[idx] - u_start[idx]) * 1000.0
+        return c * float(d @ d)
+    return prior
+
+
+def _move_worst_to_fit(ref: Refinement, tracker: ValidationTracker, val_list, trial_list, z_before, u_start,
+                       added: list, emit, objective, penalties, trim) -> float:
+    """Move the tracked validation trial that got relatively most worse into the fitted
+    trials (its IK warm-started from its manual-model solution). Returns its objective at the
+    start point (added to the prior's normalisation)."""
+    from .objective import TrialTerm
+    last = tracker.history[-1]
+    rel = (np.array(last["rms_mm"]) - tracker.initial) / tracker.initial
+    k = int(np.argmax(rel))
+    name = tracker.names[k]
+    j = next(i for i, t in enumerate(val_list) if t.name == name)
+    tr = val_list[j]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IKWarning)
+        from ..ik.problem import build_problem
+        pr = build_problem(ref.model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range)
+    term = TrialTerm(pr, objective, penalties, trim, name=tr.name)
+    u_now = ref.values()
+    ref.set_values(u_start)
+    term.solver.Z = term.Z = term.solver.solve(z_before[len(trial_list) + j])
+    f_origin = term.evaluate().total
+    ref.set_values(u_now)
+    term.solve()
+    ref.terms.append(term)
+    tracker.remove(k)
+    added.append(name)
+    emit(f"validation trial {name} got {100 * rel[k]:.1f} % worse: added to the fitted trials")
+    return f_origin
+
+
 def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                    locked: Sequence[str] = ("Sternum x", "Sternum y", "Sternum z"),
                    objective: str = "toolbox", tilt_weight: float = 10.0, method: str = "gradient",
                    threshold: float = 0.005, step: float = 0.001, angle_step: float = 0.005,
                    joints: Sequence[str] = (), penalties: Sequence[Penalty] | None = None,
-                   tilt_coordinate: str = "pelvis_tilt", max_displacement: float = 0.1,
-                   evaluation_trials=(), trim: tuple[int, int] = (3, 2), log: Callable[[str], None] | None = None,
-                   progress: bool = False) -> RefineResult:
+                   tilt_coordinate: str = "pelvis_tilt", max_move: float | None = None,
+                   regularization: float | None = None, max_displacement: float | None = None,
+                   validation_trials=(), evaluation_trials=(), early_stopping: bool | None = None,
+                   validation_stride: int = 8, max_added_trials: int = 0, trim: tuple[int, int] = (3, 2),
+                   log: Callable[[str], None] | None = None, progress: bool = False) -> RefineResult:
     """Refine marker locations (and optionally joint frames) of ``model`` on ``trials``.
 
-    ``trials``: IK setup paths (or :class:`Trial`). ``markers``: names to refine in search
-    order (default: every model marker with an applied IK task in some trial). ``locked``:
-    "<marker> <axis>" entries that stay fixed. ``objective``: "toolbox" (Σ(1000·TSE)² over
-    frames 3…N−3 + k·mean(tilt°²)) or "least_squares". ``tilt_weight``: k (0 disables the
-    tilt penalty; ``penalties`` adds or replaces general coordinate penalties).
-    ``method``: "gradient" or "pattern"; ``threshold``: the pattern search's convergence
-    threshold (m, compared with each coordinate's step count × ``step``).
-    ``max_displacement``: bound (m) on how far the gradient method may move a marker axis.
-    ``evaluation_trials``: more IK setups scored before and after (RMS, max, per marker).
-    The input model is not modified: ``result.model`` is a refined copy.
+    ``trials``: IK setup paths (or :class:`Trial`) the objective is summed over.
+    ``markers``: names to refine in search order (default: every model marker with an applied
+    IK task in some trial). ``locked``: "<marker> <axis>" entries that stay fixed.
+    ``objective``: "toolbox" (Σ(1000·TSE)² over frames 3…N−3 + k·mean(tilt°²)) or
+    "least_squares". ``tilt_weight``: k (0 disables the tilt penalty; ``penalties`` adds or
+    replaces general coordinate penalties). ``method``: "gradient" or "pattern";
+    ``threshold``: the pattern search's convergence threshold (m, compared with each
+    coordinate's step count × ``step``).
+
+    Safeguards against fitting one trial's artefact (docs/refine.md):
+    ``regularization``: λ of the displacement prior λ·J₀·Σᵢ‖dᵢ‖²/(n·(10 mm)²) (J₀ the starting
+    objective, n the searched markers, dᵢ in mm); ``max_move``: bound (m) on each marker's
+    Euclidean displacement. None = the method's default: gradient λ = 0.02 and 0.08 m;
+    pattern neither (the paper's search). 0 disables either. ``max_displacement``: an
+    optional per-axis box bound (m) for the gradient method (the old default, 0.1 m).
+
+    ``validation_trials``: IK setups held out of the objective; their RMS is tracked after
+    every gradient iteration / pattern pass (on every ``validation_stride``-th frame) and
+    scored before and after. ``early_stopping`` (default: on for gradient when validation
+    trials are given): keep the tracked iterate with the lowest mean validation RMS among
+    those where no validation trial is worse than with the manual model.
+    ``max_added_trials``: when the gradient search ends with a validation trial worse than
+    at the start, move the worst one into the fitted trials and continue (at most this many
+    times; the subject mode uses 2).
+    ``evaluation_trials``: more IK setups only scored before and after.
+
+    The input model is not modified: ``result.model`` is a refined copy. ``result.validation``
+    has per-trial before/after RMS by role; ``result.worse_trials`` names every trial (fitted,
+    validation or evaluation) whose RMS got worse — each also raises a :class:`RefineWarning`.
     """
     t_start = time.perf_counter()
     if method not in ("gradient", "pattern"):
         raise RefineError(f"method must be 'gradient' or 'pattern', got {method!r}")
     if objective not in ("toolbox", "least_squares"):
         raise RefineError(f"objective must be 'toolbox' or 'least_squares', got {objective!r}")
+    if max_move is None:
+        max_move = GRADIENT_MAX_MOVE if method == "gradient" else 0.0
+    if regularization is None:
+        regularization = GRADIENT_REGULARIZATION if method == "gradient" else 0.0
+    if max_move < 0 or regularization < 0:
+        raise RefineError(f"max_move and regularization must be ≥ 0, got {max_move!r} and {regularization!r}")
     trial_list = _as_trials(trials)
     if not trial_list:
         raise RefineError("no trials given")
+    val_list = _as_trials(validation_trials) if validation_trials else []
     eval_list = _as_trials(evaluation_trials) if evaluation_trials else []
+    check_trials(model, {FITTED: trial_list, VALIDATION: val_list, EVALUATION: eval_list})
+    if early_stopping is None:
+        early_stopping = method == "gradient" and bool(val_list)
     work = model.copy()
     notes: list[str] = []
     applied = []
@@ -105,15 +235,7 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     for pen in penalties:
         if pen.coordinate not in work.coordinate_names:
             raise RefineError(f"penalty names coordinate {pen.coordinate!r}, which is not in the model")
-    for tr in trial_list:
-        from ..formats.trc import TRCData, read_markers
-        data = tr.markers if isinstance(tr.markers, TRCData) else read_markers(tr.markers)
-        tr.markers = data
-        if tr.time_range is not None:
-            t0, t1 = tr.time_range
-            if t1 < data.times[0] or t0 > data.times[-1] or t1 < t0:
-                raise RefineError(f"trial {tr.name}: time range {t0:g}..{t1:g} s lies outside the data "
-                                  f"({data.times[0]:g}..{data.times[-1]:g} s)")
+    _load_data(trial_list + val_list + eval_list)
     for n in notes:
         warnings.warn(n, IKWarning, stacklevel=2)
     logs: list[str] = []
@@ -128,17 +250,60 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         from tqdm import tqdm
         bar = tqdm(desc=f"refine ({method})", unit="eval", file=sys.stderr)
     tick = (lambda n: bar.update(n)) if bar is not None else None
+    everything = trial_list + val_list + eval_list
+    roles = [FITTED] * len(trial_list) + [VALIDATION] * len(val_list) + [EVALUATION] * len(eval_list)
+    before, z_before = score_trials(model, everything)
+    tracker = (ValidationTracker(work, val_list, validation_stride, z_before[len(trial_list):len(trial_list) +
+                                                                            len(val_list)])
+               if val_list else None)
+    stopped_at = None
+    added: list[str] = []
     try:
         ref = Refinement(work, trial_list, params, objective, penalties, trim)
         f0 = ref.solve(cold=True)
         comp0 = ref.components()
         u_start = ref.values()
+        monitor = None
+        if tracker is not None:
+            tracker.record(0, f0, u_start)
+            emit(f"validation: start mean RMS {tracker.history[-1]['mean_rms_mm']:.4f} mm over {len(val_list)} trials")
+
+            def monitor(iteration: int, f: float) -> bool:
+                h = tracker.record(iteration, f, ref.values())
+                emit(f"validation: iteration {iteration} mean RMS {h['mean_rms_mm']:.4f} mm, "
+                     f"{h['n_worse']} trial(s) worse")
+                if not early_stopping:
+                    return False
+                best = tracker.best()  # stop when the best admissible iterate is 5 iterations old
+                since = tracker.history[getattr(tracker, "round_start", 0)]["iteration"]
+                ref_it = since if best is None else best["iteration"]
+                return iteration - ref_it >= EARLY_STOPPING_PATIENCE
         if method == "pattern":
-            passes, history = pattern_search(ref, threshold / step, emit, tick)
+            prior = _prior_function(ref, u_start, regularization, f0) if regularization else None
+            passes, history = pattern_search(ref, threshold / step, emit, tick, max_move=max_move or None,
+                                             prior=prior, monitor=monitor)
             f_final = history[-1]
         else:
             passes = 0
-            history = gradient_search(ref, max_displacement, emit, tick)
+            history = []
+            f_origin = f0
+            while True:
+                history += gradient_search(ref, max_move or None, emit, tick, regularization=regularization,
+                                           max_displacement=max_displacement, monitor=monitor, origin=u_start,
+                                           f_origin=f_origin,
+                                           iteration0=tracker.history[-1]["iteration"] if tracker else 0)
+                if tracker is None or len(added) >= max_added_trials or not tracker.history[-1]["n_worse"]:
+                    break
+                f_origin += _move_worst_to_fit(ref, tracker, val_list, trial_list, z_before, u_start, added, emit,
+                                               objective, penalties, trim)
+            if tracker is not None and early_stopping:
+                best = tracker.best()
+                last = tracker.history[-1]
+                if best is not None and best is not last and (last["n_worse"] or best["mean_rms_mm"] < last["mean_rms_mm"]):
+                    ref.set_values(best["_u"])
+                    stopped_at = best["iteration"]
+                    emit(f"early stopping: keeping iteration {stopped_at} (validation mean RMS "
+                         f"{best['mean_rms_mm']:.4f} mm, no validation trial worse)")
             f_final = ref.solve()  # polish the IK at the best point and report it
             history.append(f_final)
             if f_final > f0:  # never return something worse than the start
@@ -159,11 +324,24 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         f1, f0_ = work.frames[path], model.frames[path]
         joint_changes[f"{jn}/{which}"] = np.concatenate([f1.translation - f0_.translation,
                                                          f1.orientation - f0_.orientation])
-    before = evaluate_trials(model, trial_list + eval_list)
-    after = evaluate_trials(work, trial_list + eval_list)
+    after, _ = score_trials(work, everything, start=z_before)
+    roles = [FITTED if tr.name in added and role == VALIDATION else role for tr, role in zip(everything, roles)]
+    checks = [TrialCheck(b.name, role, b.rms_mm, a.rms_mm, b.max_mm, a.max_mm, str(tr.setup) if tr.setup else None)
+              for b, a, role, tr in zip(before, after, roles, everything)]
+    report = ValidationReport(checks, tracker.public_history() if tracker else [], stopped_at)
+    for c in checks:
+        if c.worse:
+            msg = (f"{c.role} trial {c.trial} got worse with the refined model: RMS {c.rms_before_mm:.2f} -> "
+                   f"{c.rms_after_mm:.2f} mm ({-c.change_percent:+.1f} %)")
+            notes.append(msg)
+            warnings.warn(msg, RefineWarning, stacklevel=2)
+    if not report.validated:
+        notes.append("not validated: no validation trials were given")
     return RefineResult(model=work, displacements=disp, objective_initial=f0, objective_final=f_final,
                         evaluations=ref.evaluations, seconds=time.perf_counter() - t_start, method=method,
                         history=history, log=logs, passes=passes, joint_changes=joint_changes, before=before,
-                        after=after, warnings=notes, components_initial=comp0, components_final=comp1)
-
-
+                        after=after, warnings=notes, components_initial=comp0, components_final=comp1,
+                        validation=report, settings={"max_move_m": max_move, "regularization": regularization,
+                                                     "max_displacement_m": max_displacement,
+                                                     "early_stopping": bool(early_stopping),
+                                                     "validation_stride": validation_stride})

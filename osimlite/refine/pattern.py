@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import time
+
+import numpy as np
 from typing import Callable
 from .problem import Param, Refinement, get_param, set_param
 
@@ -10,10 +12,17 @@ from .problem import Param, Refinement, get_param, set_param
 
 # ====================================================================== methods
 def pattern_search(ref: Refinement, threshold_steps: float, log: Callable[[str], None], progress=None,
-             max_passes: int = 50) -> tuple[int, list]:
-    """The paper's coordinate-wise pattern search (see module docstring). Returns (passes, history)."""
+                   max_passes: int = 50, max_move: float | None = None, prior: Callable[[], float] | None = None,
+                   monitor: Callable[[int, float], bool] | None = None) -> tuple[int, list]:
+    """The paper's coordinate-wise pattern search (see module docstring). Returns (passes, history).
+
+    Only when asked for (not in the paper): ``max_move`` (m) rejects a step that would move a
+    marker farther than that from its start (Euclidean), as if it were worse; ``prior()`` is
+    added to every objective value. ``monitor(pass, f_best)`` is called after every pass
+    (validation tracking); returning True ends the search."""
     model = ref.model
-    f_best = ref.value()  # the caller solved the start point (evaluation 1)
+    extra = prior if prior is not None else (lambda: 0.0)
+    f_best = ref.value() + extra()  # the caller solved the start point (evaluation 1)
     Zbest = [t.Z.copy() for t in ref.terms]
     history = [f_best]
     t0 = time.perf_counter()
@@ -31,8 +40,19 @@ def pattern_search(ref: Refinement, threshold_steps: float, log: Callable[[str],
     inert = {p.name for p in ref.params if p.kind == "marker"
              and all(p.name not in t.problem.marker_names for t in ref.terms)}
 
+    start_loc = {m.name: m.location.copy() for m in model.markers}
+
+    def too_far(p: Param) -> bool:
+        if max_move is None or p.kind != "marker":
+            return False
+        return float(np.linalg.norm(model.marker(p.name).location - start_loc[p.name])) > max_move + 1e-12
+
     def evaluate(p: Param, value: float) -> float:
         set_param(model, p, value)
+        if too_far(p):
+            log(f" {p.label}: a step to {int(round((value - origin[p.label]) / p.step))} mm would move the marker "
+                f"more than max_move; treated as worse")
+            return np.inf
         ref.evaluations += 1
         it[0] += 1
         if p.kind == "marker" and p.name in inert:
@@ -44,7 +64,7 @@ def pattern_search(ref: Refinement, threshold_steps: float, log: Callable[[str],
                 t.quick_solve(zb)
                 t.Z = t.solver.Z
             comps = ref.components()
-            f = comps["objective"]
+            f = comps["objective"] + extra()
         line(p, int(round((value - origin[p.label]) / p.step)), f, comps if p.name not in inert else None)
         if progress is not None:
             progress(1)
@@ -94,6 +114,9 @@ def pattern_search(ref: Refinement, threshold_steps: float, log: Callable[[str],
                 f"Min obj: {f_best:.10g}")
         worst = max((abs(v) for v in scores.values()), default=0)
         log(f"--- end of pass {passes}: max|convScore| = {worst}, f_min = {f_best:.10g} ---")
+        if monitor is not None and monitor(passes, f_best):
+            log(f"stopped by validation after pass {passes}")
+            break
         if worst <= threshold_steps:
             break
     for t, zb in zip(ref.terms, Zbest):

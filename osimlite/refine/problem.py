@@ -82,6 +82,14 @@ class RefineResult:
     warnings: list = field(default_factory=list)
     components_initial: dict = field(default_factory=dict)
     components_final: dict = field(default_factory=dict)
+    validation: object = None           # ValidationReport: per-trial before/after by role
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def worse_trials(self) -> list[str]:
+        """Trials (fitted, validation or evaluation) whose mean RMS got worse."""
+        return list(self.validation.worse_trials) if self.validation is not None else \
+            [b.name for b, a in zip(self.before, self.after) if a.rms_mm > b.rms_mm]
 
     def report(self) -> dict:
         """JSON-ready report: displacements in mm (body frames), objectives, stats per trial."""
@@ -103,6 +111,12 @@ class RefineResult:
             "before": stats(self.before),
             "after": stats(self.after),
             "warnings": list(self.warnings),
+            "settings": dict(self.settings),
+            "validation": self.validation.as_dict() if self.validation is not None else {"status": "not validated"},
+            "worse_trials": self.worse_trials,
+            "n_worse_trials": len(self.worse_trials),
+            "largest_move_mm": max((float(np.linalg.norm(d)) * 1000 for d in self.displacements.values()),
+                                   default=0.0),
         }
 
     def summary(self) -> str:
@@ -113,10 +127,25 @@ class RefineResult:
         if moved:
             top = ", ".join(f"{k} {np.linalg.norm(v) * 1000:.1f} mm" for k, v in moved[:5])
             lines.append(f"largest marker moves: {top}")
-        for b, a in zip(self.before, self.after):
-            change = 100.0 * (a.rms_mm - b.rms_mm) / b.rms_mm if b.rms_mm else 0.0
-            lines.append(f"  {b.name}: RMS {b.rms_mm:.2f} -> {a.rms_mm:.2f} mm ({change:+.1f} %), "
-                         f"max {b.max_mm:.1f} -> {a.max_mm:.1f} mm")
+        checks = self.validation.trials if self.validation is not None else []
+        if not checks:
+            for b, a in zip(self.before, self.after):
+                change = 100.0 * (a.rms_mm - b.rms_mm) / b.rms_mm if b.rms_mm else 0.0
+                lines.append(f"  {b.name}: RMS {b.rms_mm:.2f} -> {a.rms_mm:.2f} mm ({change:+.1f} %), "
+                             f"max {b.max_mm:.1f} -> {a.max_mm:.1f} mm")
+        for role in ("fitted", "validation", "evaluation"):
+            group = [c for c in checks if c.role == role]
+            if not group:
+                continue
+            lines.append(f"{role} trials (mean RMS reduction {np.mean([c.change_percent for c in group]):.1f} %):")
+            for c in group:
+                lines.append(f"  {c.trial}: RMS {c.rms_before_mm:.2f} -> {c.rms_after_mm:.2f} mm "
+                             f"({-c.change_percent:+.1f} %), max {c.max_before_mm:.1f} -> {c.max_after_mm:.1f} mm"
+                             + ("  WORSE" if c.worse else ""))
+        if self.validation is not None and not self.validation.validated:
+            lines.append("not validated: no validation trials (give <validation_trials> or use --subject)")
+        worse = self.worse_trials
+        lines.append(f"{len(worse)} trial(s) worse than with the input model" + (f": {', '.join(worse)}" if worse else ""))
         return "\n".join(lines)
 
 

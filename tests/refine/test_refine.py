@@ -129,13 +129,25 @@ def test_no_effect_rule_for_markers_without_a_task(demo_dir):
 
 
 def test_multi_trial_objective_is_the_sum(demo_dir):
+    """Two trials (the two halves of the demo walk): the objective is the sum of each alone."""
     model = osimlite.read_model(demo_dir / "demo_manual.osim")
-    one = refine_markers(model, DEMO_SETUP, markers=["R.Thigh.Upper.Ant"], locked=(), tilt_weight=0,
-                         method="gradient")
-    two = refine_markers(model, [DEMO_SETUP, DEMO_SETUP], markers=["R.Thigh.Upper.Ant"], locked=(), tilt_weight=0,
-                         method="gradient")
-    assert two.objective_initial == pytest.approx(2 * one.objective_initial, rel=1e-12)
+    full = Trial.from_setup(DEMO_SETUP)
+    t0, t1 = full.time_range
+    mid = 0.5 * (t0 + t1)
+    halves = [Trial.from_setup(DEMO_SETUP, time_range=(t0, mid)), Trial.from_setup(DEMO_SETUP, time_range=(mid, t1))]
+    kw = dict(markers=["R.Thigh.Upper.Ant"], locked=(), tilt_weight=0, method="gradient")
+    ones = [refine_markers(model, [h], **kw).objective_initial for h in halves]
+    two = refine_markers(model, halves, **kw)
+    assert two.objective_initial == pytest.approx(sum(ones), rel=1e-12)
     assert len(two.before) == 2
+
+
+def test_a_trial_listed_twice_is_refused():
+    model = osimlite.read_model(demo.DEMO_DIR / "demo_manual.osim")
+    with pytest.raises(RefineError, match="demo_walk_IK_Setup.xml.*listed twice"):
+        refine_markers(model, [DEMO_SETUP, DEMO_SETUP], markers=["R.Heel"], locked=())
+    with pytest.raises(RefineError, match="listed twice.*validation"):
+        refine_markers(model, DEMO_SETUP, markers=["R.Heel"], locked=(), validation_trials=[DEMO_SETUP])
 
 
 # ------------------------------------------------------------------ the paper's data

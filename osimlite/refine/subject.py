@@ -1,0 +1,156 @@
+"""Subject mode: refine one subject's model on a few of its trials and validate on the rest.
+
+``refine_subject(setups)`` takes all of a subject's IK setups (a folder, a glob or a list),
+fits the markers on ``n_fit`` trials chosen to span the recorded conditions and validates on
+every other trial (``python -m osimlite.refine --subject DIR_OR_GLOB``; docs/refine.md).
+
+Choosing the fitted trials (:func:`choose_fit_trials`): a trial's *condition* is its name
+without the trailing trial number (``S01_PSF_T06`` → ``S01_PSF``; separators ``_ - . space``;
+the number token is ``T06``, ``trial3``, ``06`` …). With at least ``n_fit`` conditions, one trial
+from each of ``n_fit`` conditions spread over the sorted condition names; with fewer, every
+condition gets one and the rest go to the largest conditions; within a condition the trials
+are taken spread over its trial numbers (one trial: the middle one). With no conditions (all
+names share one), ``n_fit`` trials spread over the trial numbers (recording order).
+"""
+from __future__ import annotations
+
+import glob
+import re
+from pathlib import Path
+from typing import Sequence
+
+from ..model.model import Model
+from .problem import RefineError, RefineResult, Trial
+
+_NUMBER = re.compile(r"^(?:t|tr|trial|run|r)?\d+$", re.IGNORECASE)
+_SPLIT = re.compile(r"[_\-. ]+")
+
+
+def find_subject_setups(spec) -> list[Path]:
+    """IK setup files of a subject: ``spec`` is a folder (its ``*.xml`` files holding an
+    ``<InverseKinematicsTool>``, else those of its ``ik_setup/`` subfolder), a glob pattern,
+    or a list of paths. Raises :class:`RefineError` naming the folder or pattern when empty."""
+    if isinstance(spec, (list, tuple)):
+        paths = [Path(p) for p in spec]
+        if not paths:
+            raise RefineError("subject: no IK setup files given")
+        return paths
+    raw = str(spec)
+    p = Path(raw)
+    if p.is_dir():
+        for d in (p, p / "ik_setup"):
+            found = sorted(f for f in d.glob("*.xml") if _is_ik_setup(f)) if d.is_dir() else []
+            if found:
+                return found
+        raise RefineError(f"subject folder {p}: no IK setup (.xml with an <InverseKinematicsTool>) in it or in "
+                          f"{p / 'ik_setup'}")
+    found = sorted(Path(f) for f in glob.glob(raw) if Path(f).is_file())
+    if not found:
+        raise RefineError(f"subject: the pattern {raw!r} matches no file")
+    return found
+
+
+def _is_ik_setup(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4096)
+    except OSError:
+        return False
+    return b"<InverseKinematicsTool" in head
+
+
+def _natural(s: str):
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", s)]
+
+
+def condition_of(name: str) -> str:
+    """The trial name without its trailing trial-number token (``S01_PSF_T06`` → ``S01_PSF``)."""
+    tokens = [t for t in _SPLIT.split(name) if t]
+    if len(tokens) > 1 and _NUMBER.match(tokens[-1]):
+        tokens = tokens[:-1]
+    return "_".join(tokens)
+
+
+def _spread(n_items: int, k: int) -> list[int]:
+    """k indices spread evenly over range(n_items), centred (k = 1 → the middle one)."""
+    k = min(k, n_items)
+    return sorted({int((2 * j + 1) * n_items // (2 * k)) for j in range(k)})
+
+
+def choose_fit_trials(names: Sequence[str], n_fit: int = 3) -> list[int]:
+    """Indices of the trials to fit on (see the module docstring for the rule)."""
+    if n_fit < 1:
+        raise RefineError(f"subject: n_fit must be ≥ 1, got {n_fit}")
+    order = sorted(range(len(names)), key=lambda i: _natural(names[i]))
+    groups: dict[str, list[int]] = {}
+    for i in order:
+        groups.setdefault(condition_of(names[i]), []).append(i)
+    conds = sorted(groups, key=_natural)
+    if len(conds) <= 1:
+        return sorted(order[j] for j in _spread(len(order), n_fit))
+    if len(conds) >= n_fit:
+        picked = [conds[j] for j in _spread(len(conds), n_fit)]
+        counts = {c: 1 for c in picked}
+    else:
+        counts = {c: 1 for c in conds}
+        left = n_fit - len(conds)
+        while left > 0:
+            room = [c for c in conds if counts[c] < len(groups[c])]
+            if not room:
+                break
+            c = max(room, key=lambda c: (len(groups[c]) / (counts[c] + 1), -conds.index(c)))
+            counts[c] += 1
+            left -= 1
+    out = []
+    for c, k in counts.items():
+        out += [groups[c][j] for j in _spread(len(groups[c]), k)]
+    return sorted(out)
+
+
+def refine_subject(setups, model: Model | str | Path | None = None, n_fit: int = 3,
+                   fit_trials: Sequence[str] | None = None, max_added_trials: int = 2, **kwargs) -> RefineResult:
+    """Refine a subject's model on ``n_fit`` of its trials and validate on all the others.
+
+    ``setups``: a folder, a glob pattern or a list of IK setup files (one per trial).
+    ``model``: the model (or its file); default: the setups' ``model_file`` (they must agree).
+    ``fit_trials``: trial names to fit on instead of the automatic choice.
+    ``max_added_trials``: validation trials that got worse may join the fitted ones (the
+    worst first, see :func:`refine_markers`) at most this many times. Other keyword
+    arguments go to :func:`refine_markers` (``locked``, ``tilt_weight``, ``method`` …).
+    ``result.settings["subject"]`` records the fitted and validation trials."""
+    from ..formats.osim import read_model
+    from ..ik.setup import read_ik_setup
+    from .markers import refine_markers
+    paths = find_subject_setups(setups)
+    trials = [Trial.from_setup(p) for p in paths]
+    names = [t.name for t in trials]
+    if model is None:
+        files = set()
+        for p in paths:
+            st = read_ik_setup(p)
+            mf = st.resolve_path(st.model_file, "model_file") if st.model_file else None
+            if mf is None:
+                raise RefineError(f"{p}: the IK setup names no model_file; give the model to refine")
+            files.add(Path(mf).resolve())
+        if len(files) > 1:
+            raise RefineError(f"subject: the IK setups name {len(files)} different models "
+                              f"({', '.join(sorted(str(f) for f in files))}); give the model to refine")
+        model = files.pop()
+    if not isinstance(model, Model):
+        model = read_model(model)
+    if fit_trials:
+        unknown = [n for n in fit_trials if n not in names]
+        if unknown:
+            raise RefineError(f"subject: fit trials not among the subject's trials: {', '.join(unknown)}")
+        fit_idx = [names.index(n) for n in fit_trials]
+    else:
+        fit_idx = choose_fit_trials(names, n_fit)
+    fit = [trials[i] for i in fit_idx]
+    val = [t for i, t in enumerate(trials) if i not in fit_idx]
+    res = refine_markers(model, fit, validation_trials=val, max_added_trials=max_added_trials, **kwargs)
+    added = [c.trial for c in res.validation.trials if c.role == "fitted" and c.trial not in {t.name for t in fit}]
+    res.settings["subject"] = {"chosen": [t.name for t in fit], "added": added,
+                               "fitted": [t.name for t in fit] + added,
+                               "validation": [t.name for t in val if t.name not in added],
+                               "setups": [str(p) for p in paths]}
+    return res

@@ -1,0 +1,190 @@
+"""Validation of a refinement: per-trial before/after scores of the fitted and the held-out
+(validation) trials, the worse-trial flag, and the validation RMS tracked during the search.
+
+A trial is *worse* when its mean IK marker RMS with the refined model exceeds the manual
+model's (both scored by a full osimlite IK of the trial's time range). The tracked RMS is a
+cheaper estimate — a warm re-solve on every ``stride``-th frame after each iteration (gradient)
+or pass (pattern) — used for early stopping; the reported before/after values are full IK runs.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from ..ik.problem import IKWarning, build_problem, select_rows
+from ..ik.solver import BatchSolver
+from ..model.model import Model
+
+FITTED, VALIDATION, EVALUATION = "fitted", "validation", "evaluation"
+TRACK_TOLERANCE_MM = 0.005   # a tracked trial counts as worse above its start + this (warm re-solve noise)
+
+
+class RefineWarning(UserWarning):
+    """A refinement finished but made something worse (a validation or fitted trial)."""
+
+
+@dataclass
+class TrialCheck:
+    """One trial's mean IK marker RMS and mean max error (mm) before and after refinement."""
+    trial: str
+    role: str                      # "fitted", "validation" or "evaluation"
+    rms_before_mm: float
+    rms_after_mm: float
+    max_before_mm: float
+    max_after_mm: float
+    setup: str | None = None
+
+    @property
+    def change_percent(self) -> float:
+        """RMS reduction in percent of the manual model's RMS (positive = better)."""
+        return 100.0 * (self.rms_before_mm - self.rms_after_mm) / self.rms_before_mm if self.rms_before_mm else 0.0
+
+    @property
+    def worse(self) -> bool:
+        return self.rms_after_mm > self.rms_before_mm
+
+    def as_dict(self) -> dict:
+        return {"trial": self.trial, "role": self.role, "setup": self.setup,
+                "rms_before_mm": self.rms_before_mm, "rms_after_mm": self.rms_after_mm,
+                "max_before_mm": self.max_before_mm, "max_after_mm": self.max_after_mm,
+                "rms_reduction_percent": self.change_percent, "worse": self.worse}
+
+
+def _stats(problem, solver, Z):
+    from ..ik.result import _result
+    from .problem import TrialStats
+    res = _result(problem, solver, Z, 0.0)
+    per = {n: float(res.marker_errors[:, i].mean() * 1000) for i, n in enumerate(res.marker_names)}
+    return TrialStats("", float(res.marker_error_rms.mean() * 1000), float(res.marker_error_max.mean() * 1000), per)
+
+
+def score_trials(model: Model, trials: Sequence, start: Sequence | None = None):
+    """Full IK of every trial on ``model`` (cold, or warm from ``start``, each trial's
+    solution at a nearby model): ([TrialStats], [Z]) with mean RMS / max / per-marker errors
+    in mm, the numbers :func:`osimlite.solve_ik` gives."""
+    stats, sols = [], []
+    for k, tr in enumerate(trials):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IKWarning)
+            pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range)
+        s = BatchSolver(pr)
+        Z0 = None if start is None else start[k]
+        Z = s.solve(Z0) if Z0 is not None and Z0.shape[0] == pr.n_frames else s.solve()
+        st = _stats(pr, s, Z)
+        st.name = tr.name
+        stats.append(st)
+        sols.append(Z)
+    return stats, sols
+
+
+class ValidationTracker:
+    """The validation trials' IK kept warm on the working model during the search.
+
+    ``record()`` re-solves every trial (chord-Newton from its last solution, on every
+    ``stride``-th IK frame) and stores the mean RMS per trial (mm) with the current search
+    vector, so that the search can be stopped early and rolled back to the best iterate."""
+
+    def __init__(self, model: Model, trials: Sequence, stride: int = 8, start: Sequence | None = None):
+        """``start``: each trial's full-frame IK solution at the current model (from
+        :func:`score_trials`), subsampled here instead of a cold solve."""
+        self.names = [t.name for t in trials]
+        self.solvers: list[BatchSolver] = []
+        stride = max(1, int(stride))
+        for k, tr in enumerate(trials):
+            rows = select_rows(tr.markers.times, tr.time_range)[::stride]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", IKWarning)
+                pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, rows=rows)
+            s = BatchSolver(pr)
+            Z0 = None if start is None or start[k] is None else np.asarray(start[k])[::stride]
+            s.Z = s.solve(Z0) if Z0 is not None and Z0.shape[0] == pr.n_frames else s.solve()
+            self.solvers.append(s)
+        self.initial = self._rms()
+        self.history: list[dict] = []
+
+    def _rms(self) -> np.ndarray:
+        out = []
+        for s in self.solvers:
+            pr = s.problem
+            Q, _ = pr.expand(s.Z)
+            X = pr.model.kinematics.marker_positions(Q, pr.marker_index)
+            e = X - pr.observed
+            e2 = np.where(np.isfinite(e).all(axis=2), (e * e).sum(axis=2), 0.0)
+            out.append(float(np.sqrt(e2.sum(axis=1) / max(1, len(pr.marker_names))).mean() * 1000.0))
+        return np.array(out)
+
+    def record(self, iteration: int, objective: float, u: np.ndarray | None = None) -> dict:
+        """Re-solve at the model's current markers; returns and stores the entry."""
+        if self.history:  # the first entry is the start: nothing to re-solve
+            for s in self.solvers:
+                s.Z = s.warm_resolve(s.Z, "gauss-newton")
+        rms = self._rms()
+        entry = {"iteration": int(iteration), "objective": float(objective),
+                 "rms_mm": [float(v) for v in rms], "mean_rms_mm": float(rms.mean()) if rms.size else 0.0,
+                 "n_worse": int((rms > self.initial + TRACK_TOLERANCE_MM).sum())}
+        if u is not None:
+            entry["_u"] = np.array(u, dtype=float)
+        self.history.append(entry)
+        return entry
+
+    def remove(self, k: int) -> None:
+        """Stop tracking trial ``k`` (it joined the fitted trials); earlier entries are
+        closed off (a new round starts)."""
+        del self.names[k], self.solvers[k]
+        self.initial = np.delete(self.initial, k)
+        self.round_start = len(self.history)
+        h = dict(self.history[-1])
+        rms = np.delete(np.array(h["rms_mm"]), k)
+        h.update(rms_mm=[float(v) for v in rms], mean_rms_mm=float(rms.mean()) if rms.size else 0.0,
+                 n_worse=int((rms > self.initial + TRACK_TOLERANCE_MM).sum()))
+        self.history.append(h)
+
+    def best(self) -> dict | None:
+        """The tracked iterate with the lowest mean validation RMS among those with no
+        validation trial worse than at the start (None if there is none)."""
+        ok = [h for h in self.history[getattr(self, "round_start", 0):] if h["n_worse"] == 0]
+        return min(ok, key=lambda h: h["mean_rms_mm"]) if ok else None
+
+    def public_history(self) -> list[dict]:
+        return [{k: v for k, v in h.items() if not k.startswith("_")} for h in self.history]
+
+
+@dataclass
+class ValidationReport:
+    """What the result says about generalisation (``RefineResult.validation``)."""
+    trials: list = field(default_factory=list)        # TrialCheck, fitted then validation then evaluation
+    history: list = field(default_factory=list)       # tracked validation RMS per iteration/pass
+    stopped_early_at: int | None = None               # iteration/pass kept by early stopping
+
+    @property
+    def validated(self) -> bool:
+        return any(t.role == VALIDATION for t in self.trials)
+
+    @property
+    def worse_trials(self) -> list[str]:
+        return [t.trial for t in self.trials if t.worse]
+
+    def by_role(self, role: str) -> list[TrialCheck]:
+        return [t for t in self.trials if t.role == role]
+
+    def as_dict(self) -> dict:
+        def mean(role):
+            v = [t.change_percent for t in self.by_role(role)]
+            return float(np.mean(v)) if v else None
+        return {
+            "status": "validated" if self.validated else "not validated",
+            "fitted": [t.as_dict() for t in self.by_role(FITTED)],
+            "validation": [t.as_dict() for t in self.by_role(VALIDATION)],
+            "evaluation": [t.as_dict() for t in self.by_role(EVALUATION)],
+            "mean_rms_reduction_percent": {"fitted": mean(FITTED), "validation": mean(VALIDATION),
+                                           "evaluation": mean(EVALUATION),
+                                           "all": float(np.mean([t.change_percent for t in self.trials]))
+                                           if self.trials else None},
+            "worse_trials": self.worse_trials,
+            "n_worse_trials": len(self.worse_trials),
+            "history": self.history,
+            "stopped_early_at": self.stopped_early_at,
+        }
