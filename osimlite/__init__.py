@@ -10,13 +10,14 @@ from .formats.storage import read_mot, read_sto, write_mot, write_sto
 from .formats.trc import TRCData, read_trc, write_trc
 from .ik import CoordinateTask, IKError, IKResult, IKSetup, IKWarning, read_ik_setup, run_ik_setup, solve_ik
 from .model import Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame
-from .refine import Penalty, RefineError, RefineResult, Trial, evaluate_trials, refine_markers
+from .refine import (Penalty, RefineError, RefineResult, RefineWarning, Trial, evaluate_trials, refine_markers,
+                     refine_subject)
 from .version import __version__  # noqa: F401
 
 __all__ = [
     "Body", "Coordinate", "CoordinateCoupler", "CoordinateTask", "IKError", "IKResult", "IKSetup", "IKWarning",
     "Joint", "Marker", "Model", "ModelError", "OffsetFrame", "OsimliteError", "Penalty", "ReadError",
-    "RefineError", "RefineResult", "TRCData", "Trial", "WriteError", "evaluate_trials", "read_ik_setup",
-    "read_model", "read_mot", "read_sto", "read_trc", "refine_markers", "run_ik_setup", "solve_ik",
+    "RefineError", "RefineResult", "RefineWarning", "TRCData", "Trial", "WriteError", "evaluate_trials", "read_ik_setup",
+    "read_model", "read_mot", "read_sto", "read_trc", "refine_markers", "refine_subject", "run_ik_setup", "solve_ik",
     "write_model", "write_mot", "write_sto", "write_trc",
 ]

@@ -6,7 +6,7 @@ import sys
 
 
 from ..fileio import atomic_write
-from .tool import run_demo, run_refine_setup
+from .tool import run_demo, run_refine_setup, run_subject
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +26,39 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "displaced markers")
     p.add_argument("--demo-dir", help="where the demo's outputs go (default: a temporary folder)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    add_validation_arguments(p)
     return p
+
+
+# ---------------------------------------------------------------- validation and subject mode
+def add_validation_arguments(p: argparse.ArgumentParser) -> None:
+    """--subject, --strict and the subject mode's options (docs/refine.md)."""
+    p.add_argument("--subject", metavar="DIR_OR_GLOB",
+                   help="subject mode: all of a subject's IK setups (a folder or a glob); fits on --n-fit trials "
+                        "spanning the conditions and validates on the rest (with a setup file: its settings)")
+    p.add_argument("--n-fit", type=int, default=3, metavar="N", help="subject mode: trials to fit on (3)")
+    p.add_argument("--model", help="subject mode without a setup: the model to refine (default: the IK setups' "
+                                   "model_file)")
+    p.add_argument("--lock", action="append", metavar="'MARKER AXIS'",
+                   help="subject mode without a setup: a marker coordinate that stays fixed, e.g. 'Sternum x' "
+                        "(repeat; comma-separated lists allowed; default: Sternum x, y, z)")
+    p.add_argument("--strict", action="store_true",
+                   help="exit code 1 when any trial got worse with the refined model")
+
+
+def _locks(raw):
+    if not raw:
+        return None
+    return [" ".join(x.split()) for item in raw for x in item.split(",") if x.strip()]
+
+
+def _strict_exit(res, strict: bool) -> int:
+    worse = res.worse_trials
+    if strict and worse:
+        print(f"error: --strict: {len(worse)} trial(s) got worse with the refined model: {', '.join(worse)}",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 def main(argv=None) -> int:
@@ -44,13 +76,23 @@ def main(argv=None) -> int:
         box = {}
         failed = run_reporting(lambda: box.setdefault("rc", run_demo(args.demo_dir, quiet=args.quiet)), quiet=True)
         return failed or box.get("rc", 1)
-    if not args.setup:
+    if not args.setup and not args.subject:
         build_parser().print_usage(sys.stderr)
-        print("error: give a setup file, --demo or --print-setup", file=sys.stderr)
+        print("error: give a setup file, --subject, --demo or --print-setup", file=sys.stderr)
         return 2
-    return run_reporting(lambda: run_refine_setup(args.setup, args.method, args.threshold, args.output, args.report,
-                                                  args.log, quiet=args.quiet),
-                         quiet=args.quiet, summary=lambda r: r.summary())
+    box = {}
+    if args.setup:
+        def job():
+            return box.setdefault("res", run_refine_setup(args.setup, args.method, args.threshold, args.output,
+                                                          args.report, args.log, quiet=args.quiet,
+                                                          subject=args.subject))
+    else:
+        def job():
+            return box.setdefault("res", run_subject(args.subject, args.model, args.output, args.report, args.log,
+                                                     n_fit=args.n_fit, method=args.method or "gradient",
+                                                     locked=_locks(args.lock), quiet=args.quiet))
+    rc = run_reporting(job, quiet=args.quiet, summary=lambda r: r.summary())
+    return rc or _strict_exit(box["res"], args.strict)
 
 
 if __name__ == "__main__":

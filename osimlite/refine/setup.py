@@ -28,10 +28,20 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 				<!-- <time_range>0.43 1.53833</time_range> -->
 			</Trial>
 		</trials>
+		<!-- Trials held out of the objective: their IK RMS is tracked during the search and
+		     scored before and after; a trial that got worse is flagged (and fails with
+		     the strict option). Without any, the report says "not validated". -->
+		<validation_trials>
+			<ik_setup_file>S01_PSF_T09_IK_Settings.xml</ik_setup_file>
+		</validation_trials>
 		<!-- Trials only scored before and after (RMS and max error per trial and per marker). -->
 		<evaluation_trials>
-			<ik_setup_file>S01_PSF_T09_IK_Settings.xml</ik_setup_file>
 		</evaluation_trials>
+		<!-- Subject mode instead of <trials>: every IK setup of the subject (a folder or a glob,
+		     relative to this file); <n_fit_trials> of them, spanning the conditions, are fitted
+		     and the others validate.
+		<subject>../ik_setup</subject>
+		<n_fit_trials>3</n_fit_trials> -->
 		<!-- Markers to refine, in search order; empty = every marker with an applied IK task. -->
 		<markers></markers>
 		<!-- Marker coordinates that stay fixed ("<marker> <x|y|z>"), one per <lock>. -->
@@ -69,8 +79,13 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 		<angle_step_size>0.005</angle_step_size>
 		<!-- Pattern search convergence threshold (mm). -->
 		<convergence_threshold>5</convergence_threshold>
-		<!-- Bound on how far the gradient method may move each marker axis (m). -->
-		<max_marker_displacement>0.1</max_marker_displacement>
+		<!-- Safeguards (docs/refine.md): the largest distance a marker may move (m, Euclidean)
+		     and the weight of the displacement prior (lambda: moving every searched marker 10 mm
+		     costs lambda x the starting objective). Empty = the method's default: gradient
+		     0.08 m and 0.02; pattern none (the paper's search). 0 disables.
+		     <max_marker_displacement> (m) adds an optional per-axis box for the gradient method. -->
+		<max_marker_move></max_marker_move>
+		<regularization></regularization>
 		<!-- Outputs (relative to this file). -->
 		<output_model_file>S01_refined.osim</output_model_file>
 		<report_file>S01_refine_report.json</report_file>
@@ -116,7 +131,12 @@ class RefineSetup:
     step_size: float = 0.001
     angle_step_size: float = 0.005
     convergence_threshold_mm: float = 5.0
-    max_marker_displacement: float = 0.1
+    max_marker_displacement: float | None = None
+    validation_trials: list = field(default_factory=list)   # see _read_validation_and_subject
+    subject: str | None = None
+    n_fit_trials: int = 3
+    max_marker_move: float | None = None
+    regularization: float | None = None
     output_model_file: str | None = None
     report_file: str | None = None
     log_file: str | None = None
@@ -223,8 +243,30 @@ def read_refine_setup(path) -> RefineSetup:
     s.step_size = _num(tool, "step_size", 0.001, path)
     s.angle_step_size = _num(tool, "angle_step_size", 0.005, path)
     s.convergence_threshold_mm = _num(tool, "convergence_threshold", 5.0, path)
-    s.max_marker_displacement = _num(tool, "max_marker_displacement", 0.1, path)
+    s.max_marker_displacement = _num(tool, "max_marker_displacement", None, path)
+    _read_validation_and_subject(tool, s, path)
     s.output_model_file = text(tool, "output_model_file") or None
     s.report_file = text(tool, "report_file") or None
     s.log_file = text(tool, "log_file") or None
     return s
+
+
+# ---------------------------------------------------------------- validation and subject mode
+def _read_validation_and_subject(tool, s: RefineSetup, path) -> None:
+    """``<validation_trials>`` (same forms as ``<trials>``), ``<subject>`` (a folder or glob of
+    the subject's IK setups, relative to the setup file), ``<n_fit_trials>``,
+    ``<max_marker_move>`` (m) and ``<regularization>`` (λ)."""
+    ev = child(tool, "validation_trials")
+    s.validation_trials = [_trial(el, s, path) for el in children(ev)] if ev is not None else []
+    raw = text(tool, "subject")
+    if raw:
+        p = Path(raw.strip())
+        s.subject = str(p if p.is_absolute() else s.directory / p)
+    n = _num(tool, "n_fit_trials", 3, path)
+    if n != int(n) or n < 1:
+        c = child(tool, "n_fit_trials")
+        raise ReadError(f"<n_fit_trials> must be a whole number ≥ 1, got {c.text.strip()!r}", path=path,
+                        line=c.sourceline, element="/MarkerRefinementTool/n_fit_trials")
+    s.n_fit_trials = int(n)
+    s.max_marker_move = _num(tool, "max_marker_move", None, path)
+    s.regularization = _num(tool, "regularization", None, path)

@@ -14,14 +14,13 @@ from ..fileio import atomic_write
 
 
 def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=None, log=None,
-                     quiet: bool = True):
+                     quiet: bool = True, subject=None):
     """Run a refinement setup file; writes the refined model, the report (JSON and .txt) and
-    the log; returns the :class:`RefineResult`."""
+    the log; returns the :class:`RefineResult`. ``subject`` (a folder or glob of IK setups)
+    overrides ``<subject>``: subject mode instead of ``<trials>`` (see :func:`refine_subject`)."""
     from ..formats.osim import read_model
-    from .problem import Trial
     from .markers import refine_markers
     from .setup import read_refine_setup
-    from ..ik.tool import setup_tasks
     s = read_refine_setup(path)
     model_path = s.resolve(s.model_file, "model_file")
     if model_path is None:
@@ -32,42 +31,104 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     model = read_model(model_path)
     for name, locked in s.coordinate_locks.items():
         model.coordinate(name).locked = locked
-
-    def trial(spec):
-        st = spec.setup
-        w, ct = setup_tasks(st)
-        mf = st.resolve_path(spec.marker_file or st.marker_file, "marker_file")
-        return Trial(spec.name, mf, w, ct, spec.time_range or st.time_range, st.path)
-
-    trials = [trial(t) for t in s.trials]
-    if not trials:
-        raise OsimliteError(f"{path}: <trials> lists no trial")
-    evals = [trial(t) for t in s.evaluation_trials]
     joints = [f"{j.joint}/{j.frame}" for j in s.joints]
     locked = list(s.locked) + [f"{j.joint}/{j.frame} {p}" for j in s.joints for p in j.locked]
     lines = []
     meth = method or s.method
-    res = refine_markers(model, trials, markers=s.markers, locked=locked, objective=s.objective,
-                         tilt_weight=s.tilt_weight, tilt_coordinate=s.tilt_coordinate, method=meth,
-                         threshold=(threshold_mm if threshold_mm is not None else s.convergence_threshold_mm) / 1000.0,
-                         step=s.step_size, angle_step=s.angle_step_size, joints=joints, penalties=s.penalties,
-                         max_displacement=s.max_marker_displacement, evaluation_trials=evals, log=lines.append,
-                         progress=not quiet)
-    if out_model is not None:
-        res.model.save(out_model)
+    kw = dict(markers=s.markers, locked=locked, objective=s.objective,
+              tilt_weight=s.tilt_weight, tilt_coordinate=s.tilt_coordinate, method=meth,
+              threshold=(threshold_mm if threshold_mm is not None else s.convergence_threshold_mm) / 1000.0,
+              step=s.step_size, angle_step=s.angle_step_size, joints=joints, penalties=s.penalties,
+              max_displacement=s.max_marker_displacement, max_move=s.max_marker_move,
+              regularization=s.regularization, log=lines.append, progress=not quiet)
+    subject = subject or s.subject
+    if subject:
+        res = _run_subject_mode(subject, model, s, path, kw)
+    else:
+        trials = _setup_trials(s.trials, path)
+        if not trials:
+            raise OsimliteError(f"{path}: <trials> lists no trial (or give <subject>)")
+        res = refine_markers(model, trials, validation_trials=_setup_trials(s.validation_trials, path),
+                             evaluation_trials=_setup_trials(s.evaluation_trials, path), **kw)
     rep = Path(report) if report else s.output(s.report_file)
-    if rep is not None:
-        data = res.report()
-        data.update(setup=str(path), model_file=str(model_path), output_model_file=str(out_model) if out_model else None)
-        with atomic_write(rep, protect=(model_path, path)) as fh:
-            json.dump(data, fh, indent=1)
-        with atomic_write(rep.with_suffix(".txt"), protect=(model_path, path)) as fh:
-            fh.write(res.summary() + "\n")
     lg = Path(log) if log else s.output(s.log_file)
-    if lg is not None:
-        with atomic_write(lg, protect=(model_path, path)) as fh:
-            fh.write("\n".join(lines) + "\n")
+    write_refine_outputs(res, out_model, rep, lg, lines, protect=(model_path, path),
+                         extra=dict(setup=str(path), model_file=str(model_path)))
     return res
+
+
+# ---------------------------------------------------------------- validation and subject mode
+def _setup_trials(specs, path):
+    """TrialSpec list (from a setup file) → :class:`Trial` list."""
+    from ..ik.tool import setup_tasks
+    from .problem import Trial
+    out = []
+    for spec in specs:
+        st = spec.setup
+        w, ct = setup_tasks(st)
+        mf = st.resolve_path(spec.marker_file or st.marker_file, "marker_file")
+        out.append(Trial(spec.name, mf, w, ct, spec.time_range or st.time_range, st.path))
+    return out
+
+
+def _run_subject_mode(subject, model, s, path, kw):
+    """Subject mode from a setup file: the setup's settings, the subject's IK setups as trials
+    (``<trials>``/``<validation_trials>`` must then be empty)."""
+    from .subject import refine_subject
+    if s.trials or s.validation_trials:
+        raise OsimliteError(f"{path}: give either <subject> or <trials>/<validation_trials>, not both")
+    return refine_subject(subject, model=model, n_fit=s.n_fit_trials,
+                          evaluation_trials=_setup_trials(s.evaluation_trials, path), **kw)
+
+
+def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: int = 3,
+                method: str = "gradient", locked=None, tilt_weight: float = 10.0, quiet: bool = True):
+    """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file: the model is
+    the IK setups' ``model_file`` (or ``model``); outputs default to ``<model>_refined.osim``,
+    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory."""
+    from ..formats.osim import read_model
+    from .subject import find_subject_setups, refine_subject
+    from ..ik.setup import read_ik_setup
+    paths = find_subject_setups(subject)
+    if model is None:
+        st = read_ik_setup(paths[0])
+        model = st.resolve_path(st.model_file, "model_file") if st.model_file else None
+        if model is None:
+            raise OsimliteError(f"{paths[0]}: the IK setup names no model_file; give --model")
+    model_path = Path(model)
+    stem = model_path.stem
+    out_model = Path(output) if output else Path(f"{stem}_refined.osim")
+    if out_model.exists() and out_model.resolve() == model_path.resolve():
+        raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
+    lines = []
+    kw = {} if locked is None else {"locked": list(locked)}
+    res = refine_subject(paths, model=read_model(model_path), n_fit=n_fit, method=method, tilt_weight=tilt_weight,
+                         log=lines.append, progress=not quiet, **kw)
+    rep = Path(report) if report else Path(f"{stem}_refine_report.json")
+    lg = Path(log) if log else Path(f"{stem}_refine.log")
+    write_refine_outputs(res, out_model, rep, lg, lines, protect=(model_path, *paths),
+                         extra=dict(subject=str(subject), model_file=str(model_path)))
+    return res
+
+
+def write_refine_outputs(res, out_model, report, log, lines, protect=(), extra=None) -> None:
+    """The refined model, the JSON report with its .txt summary, and the search log (each
+    written atomically, never over an input)."""
+    if out_model is not None:
+        if any(Path(p).resolve() == Path(out_model).resolve() for p in protect if p is not None):
+            raise WriteError(f"{out_model}: refusing to overwrite an input file; choose another output")
+        res.model.save(out_model)
+    if report is not None:
+        data = res.report()
+        data.update(extra or {})
+        data["output_model_file"] = str(out_model) if out_model else None
+        with atomic_write(report, protect=protect) as fh:
+            json.dump(data, fh, indent=1)
+        with atomic_write(Path(report).with_suffix(".txt"), protect=protect) as fh:
+            fh.write(res.summary() + "\n")
+    if log is not None:
+        with atomic_write(log, protect=protect) as fh:
+            fh.write("\n".join(lines) + "\n")
 
 
 def run_demo(out_dir=None, quiet=False) -> int:
