@@ -1,36 +1,95 @@
-"""Marker refinement on S01 with the paper's settings (trial S01_PSF_T06, tilt weight 10,
-Sternum and both ASIS locked, 1 mm steps, threshold 5 mm): osimlite's `pattern` and `gradient`
-next to the same pattern search run on OpenSim 4.6's IK (reference/pattern-search-opensim-4.6).
+"""Marker refinement on every Price subject in the shared data, timed against OpenSim 4.6's
+IK of the refinement trial measured in the same run (issue 9, item 4):
 
-    python benchmarks/bench_refine.py
+* the default gradient refinement of the refinement trial with the paper's settings (tilt
+  weight 10, Sternum and both ASIS locked) — target ≤ 10× one OpenSim IK run of that trial;
+* the subject mode (3 fitted trials spanning the conditions, the other 12 validated, the
+  report's before/after IK of all 15 included) — target ≤ 30×.
+
+    python benchmarks/bench_refine.py [--pattern]
+
+``--pattern`` also runs the paper's pattern search on S01 at 5 mm next to the same search run on
+OpenSim 4.6's IK (reference/pattern-search-opensim-4.6).
 """
 from __future__ import annotations
 
 import json
+import os
+import sys
+import tempfile
 import warnings
+from pathlib import Path
+
+import numpy as np
 
 import osimlite
 from osimlite.refine.markers import refine_markers
-from _common import S01
+from osimlite.refine.subject import refine_subject
+from _common import HAVE_OPENSIM, S01, SHARED, best_of
 
 
-def main() -> None:
+def opensim_ik_seconds(setup_path: Path) -> float | None:
+    """Best of 3 wall times of OpenSim's InverseKinematicsTool on the setup (its folder as cwd)."""
+    if not HAVE_OPENSIM:
+        return None
+    import opensim as osim
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory() as tmp:
+        os.chdir(setup_path.parent)
+        try:
+            def run():
+                tool = osim.InverseKinematicsTool(str(setup_path))
+                tool.setResultsDir(tmp)
+                tool.setOutputMotionFileName(str(Path(tmp) / "out.mot"))
+                tool.run()
+            return best_of(run, 3)
+        finally:
+            os.chdir(cwd)
+
+
+def bench_subject(base: Path) -> None:
+    man = json.loads((base / "manifest.json").read_text())["refinement"]
+    setup = base / man["ik_setup"]
+    model = osimlite.read_model(base / man["input_model"])
+    kw = dict(markers=man["markers_refined_in_search_order"], locked=man["locked_marker_coordinates"],
+              tilt_weight=man["pelvis_tilt_weight"])
+    t_os = opensim_ik_seconds(setup)
+    res = refine_markers(model, setup, **kw)
+    b, a = res.before[0], res.after[0]
+    move = max(np.linalg.norm(d) for d in res.displacements.values()) * 1000
+    ratio = f", {res.seconds / t_os:.1f}x OpenSim's IK of the trial (target <= 10x)" if t_os else ""
+    print(f"{base.name}: OpenSim 4.6 IK of {man['trial']}: " + (f"{t_os:.2f} s" if t_os else "not installed"))
+    print(f"{base.name}: default gradient on {man['trial']}: {res.seconds:.1f} s, {res.evaluations} evaluations, "
+          f"RMS {b.rms_mm:.2f} -> {a.rms_mm:.2f} mm, largest move {move:.0f} mm{ratio}")
+    sub = refine_subject(base / "ik_setup", model=model, locked=man["locked_marker_coordinates"],
+                         tilt_weight=man["pelvis_tilt_weight"])
+    red = np.mean([c.change_percent for c in sub.validation.trials])
+    ratio = f", {sub.seconds / t_os:.1f}x OpenSim's IK of one trial (target <= 30x)" if t_os else ""
+    print(f"{base.name}: subject mode (fitted {', '.join(sub.settings['subject']['fitted'])}; "
+          f"{len(sub.settings['subject']['validation'])} validated): {sub.seconds:.1f} s, mean RMS reduction "
+          f"{red:.1f} % over {len(sub.validation.trials)} trials, {len(sub.worse_trials)} worse{ratio}")
+
+
+def bench_pattern() -> None:
     man = json.loads((S01 / "manifest.json").read_text())["refinement"]
     ref = json.loads((S01 / "reference" / "pattern-search-opensim-4.6" / "threshold_5mm_summary.json").read_text())
     model = osimlite.read_model(S01 / man["input_model"])
-    kw = dict(markers=man["markers_refined_in_search_order"], locked=man["locked_marker_coordinates"],
-              tilt_weight=man["pelvis_tilt_weight"], threshold=0.005)
-    print(f"OpenSim-4.6-based pattern search (reference): {ref['n_evals']} evaluations, {ref['wall_s']:.0f} s "
-          f"({ref['s_per_eval']:.2f} s/eval), objective {ref['initial_objective']:.2f} -> "
-          f"{ref['final_objective_best']:.2f}, trial RMS {ref['initial_avg_rms_mm']:.3f} -> "
-          f"{ref['final_scored_by_opensim_ik_tool']['mean_rms_mm']:.3f} mm")
-    for method in ("pattern", "gradient"):
-        res = refine_markers(model, S01 / man["ik_setup"], method=method, **kw)
-        b, a = res.before[0], res.after[0]
-        print(f"osimlite {method:8s}: {res.evaluations} evaluations, {res.seconds:.1f} s "
-              f"({res.seconds / res.evaluations * 1e3:.0f} ms/eval), objective {res.objective_initial:.2f} -> "
-              f"{res.objective_final:.2f}, trial RMS {b.rms_mm:.3f} -> {a.rms_mm:.3f} mm, "
-              f"speed-up vs reference {ref['wall_s'] / res.seconds:.0f}x")
+    print(f"OpenSim-4.6-based pattern search (reference): {ref['n_evals']} evaluations, {ref['wall_s']:.0f} s, "
+          f"objective {ref['initial_objective']:.2f} -> {ref['final_objective_best']:.2f}")
+    res = refine_markers(model, S01 / man["ik_setup"], markers=man["markers_refined_in_search_order"],
+                         locked=man["locked_marker_coordinates"], tilt_weight=man["pelvis_tilt_weight"],
+                         method="pattern", threshold=0.005)
+    print(f"osimlite pattern: {res.evaluations} evaluations, {res.seconds:.1f} s, objective "
+          f"{res.objective_initial:.2f} -> {res.objective_final:.2f}, speed-up vs reference "
+          f"{ref['wall_s'] / res.seconds:.0f}x")
+
+
+def main() -> None:
+    subjects = sorted(p for p in (SHARED / "price2019").glob("S*") if (p / "manifest.json").exists())
+    for base in subjects:
+        bench_subject(base)
+    if "--pattern" in sys.argv:
+        bench_pattern()
 
 
 if __name__ == "__main__":

@@ -86,6 +86,9 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 		     <max_marker_displacement> (m) adds an optional per-axis box for the gradient method. -->
 		<max_marker_move></max_marker_move>
 		<regularization></regularization>
+		<!-- With validation trials, the gradient method keeps the iterate with the best mean
+		     validation RMS among those where no validation trial is worse (default true). -->
+		<early_stopping></early_stopping>
 		<!-- Outputs (relative to this file). -->
 		<output_model_file>S01_refined.osim</output_model_file>
 		<report_file>S01_refine_report.json</report_file>
@@ -137,6 +140,7 @@ class RefineSetup:
     n_fit_trials: int = 3
     max_marker_move: float | None = None
     regularization: float | None = None
+    early_stopping: bool | None = None
     output_model_file: str | None = None
     report_file: str | None = None
     log_file: str | None = None
@@ -270,3 +274,9 @@ def _read_validation_and_subject(tool, s: RefineSetup, path) -> None:
     s.n_fit_trials = int(n)
     s.max_marker_move = _num(tool, "max_marker_move", None, path)
     s.regularization = _num(tool, "regularization", None, path)
+    es = (text(tool, "early_stopping", "") or "").strip().lower()
+    if es not in ("", "true", "false"):
+        c = child(tool, "early_stopping")
+        raise ReadError(f"<early_stopping> must be true or false, got {es!r}", path=path, line=c.sourceline,
+                        element="/MarkerRefinementTool/early_stopping")
+    s.early_stopping = None if not es else es == "true"

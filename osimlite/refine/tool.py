@@ -40,7 +40,8 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
               threshold=(threshold_mm if threshold_mm is not None else s.convergence_threshold_mm) / 1000.0,
               step=s.step_size, angle_step=s.angle_step_size, joints=joints, penalties=s.penalties,
               max_displacement=s.max_marker_displacement, max_move=s.max_marker_move,
-              regularization=s.regularization, log=lines.append, progress=not quiet)
+              regularization=s.regularization, early_stopping=s.early_stopping, log=lines.append,
+              progress=not quiet)
     subject = subject or s.subject
     if subject:
         res = _run_subject_mode(subject, model, s, path, kw)

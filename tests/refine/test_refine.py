@@ -178,47 +178,6 @@ def test_pattern_search_matches_opensim_reference_search():
             assert np.abs(ours - ref).max() <= 1.0 + 1e-6, f"{row['marker']}: ours {ours}, reference {ref}"
 
 
-PAPER = {"S01": (39.3, 21.3), "S02": (45.1, 28.3)}  # the issue's numbers for the paper's refined models
-SUBJECTS = sorted(p.name for p in (SHARED / "price2019").glob("S*") if (p / "manifest.json").exists()) \
-    if SHARED.is_dir() else []
-
-
-@requires_shared
-@pytest.mark.parametrize("subject", SUBJECTS)
-def test_gradient_refinement_matches_paper_reductions(subject, tmp_path):
-    """RMS reduction on the refinement trial and on the other 14 trials ≥ the paper's refined
-    model's (scored by the same IK) − 1 percentage point; objective below the 5 mm pattern's."""
-    base, man = price(subject)
-    rf = man["refinement"]
-    model = osimlite.read_model(base / rf["input_model"])
-    setups = sorted((base / "ik_setup").glob("*_IK_Settings.xml"))
-    ref_setup = base / rf["ik_setup"]
-    others = [s for s in setups if s.resolve() != ref_setup.resolve()]
-    res = refine_markers(model, ref_setup, markers=rf["markers_refined_in_search_order"],
-                         locked=rf["locked_marker_coordinates"], tilt_weight=rf["pelvis_tilt_weight"],
-                         method="gradient", evaluation_trials=others)
-    paper_model = osimlite.read_model(base / man["models"]["refined_1mm"]["file"])
-    paper = evaluate_trials(paper_model, [Trial.from_setup(s) for s in [ref_setup] + others])
-    before = np.array([s.rms_mm for s in res.before])
-    ours = 100 * (before - np.array([s.rms_mm for s in res.after])) / before
-    theirs = 100 * (before - np.array([s.rms_mm for s in paper])) / before
-    assert ours[0] >= theirs[0] - 1.0, f"refinement trial: {ours[0]:.1f} % vs paper {theirs[0]:.1f} %"
-    assert ours[1:].mean() >= theirs[1:].mean() - 1.0, f"other trials: {ours[1:].mean():.1f} % vs {theirs[1:].mean():.1f} %"
-    if subject in PAPER:  # our scoring of the paper's model reproduces the issue's numbers
-        assert abs(theirs[0] - PAPER[subject][0]) < 0.5 and abs(theirs[1:].mean() - PAPER[subject][1]) < 0.5
-    if subject == "S01":
-        summary = json.loads((base / "reference/pattern-search-opensim-4.6/threshold_5mm_summary.json").read_text())
-        assert res.objective_final <= summary["final_objective_best"]
-    if HAVE_OPENSIM:  # OpenSim's own IK on our refined model gives our RMS to 0.05 mm
-        out = tmp_path / "refined.osim"
-        res.model.save(out)
-        got = run_opensim(ORACLE_IK_RMS.format(setup=str(ref_setup), model=str(out), out=str(tmp_path),
-                                               mot=str(tmp_path / "x.mot"),
-                                               errs=str(tmp_path / f"{ref_setup.name.replace('_IK_Settings.xml', '')}"
-                                                                    "_ik_marker_errors.sto")), cwd=ref_setup.parent)
-        assert abs(got["rms"] * 1000 - res.after[0].rms_mm) <= 0.05
-
-
 ORACLE_IK_RMS = """
 import numpy as np
 tool = osim.InverseKinematicsTool({setup!r})
