@@ -294,3 +294,39 @@ def test_not_validated_and_pattern_stays_faithful():
     res = refine_markers(model, demo.DEMO_DIR / "demo_walk_IK_Setup.xml", markers=["R.Thigh.Upper.Ant"], locked=(),
                          tilt_weight=0, method="gradient")
     assert res.settings["max_move_m"] == 0.08 and res.settings["regularization"] == 0.02
+
+
+def test_pattern_tracks_validation_every_pass():
+    """Pattern search, fitted on the first half of the demo walk, validated on the second:
+    one tracked entry per pass (plus the start), no early stopping, roles in the report."""
+    from osimlite import demo
+    setup = demo.DEMO_DIR / "demo_walk_IK_Setup.xml"
+    model = osimlite.read_model(demo.DEMO_DIR / "demo_manual.osim")
+    full = Trial.from_setup(setup)
+    t0, t1 = full.time_range
+    first = Trial.from_setup(setup, time_range=(t0, 0.5 * (t0 + t1)))
+    second = Trial.from_setup(setup, time_range=(0.5 * (t0 + t1), t1))
+    second.name = "second_half"
+    res = refine_markers(model, [first], validation_trials=[second], markers=["R.Thigh.Upper.Ant"], locked=(),
+                         tilt_weight=0, method="pattern", threshold=0.001)
+    hist = res.validation.history
+    assert [h["iteration"] for h in hist] == list(range(res.passes + 1))
+    assert res.validation.stopped_early_at is None and res.settings["early_stopping"] is False
+    rep = res.report()["validation"]
+    assert [t["trial"] for t in rep["validation"]] == ["second_half"] and rep["status"] == "validated"
+    assert rep["validation"][0]["rms_after_mm"] < rep["validation"][0]["rms_before_mm"]  # the demo's offsets are real
+
+
+@pytest.mark.parametrize("method", ["pattern", "gradient"])
+def test_max_move_is_a_euclidean_bound(method):
+    """Asked for, the bound holds for both methods (the demo's thigh marker is displaced ~10 mm)."""
+    from osimlite import demo
+    model = osimlite.read_model(demo.DEMO_DIR / "demo_manual.osim")
+    free = refine_markers(model, demo.DEMO_DIR / "demo_walk_IK_Setup.xml", markers=["R.Thigh.Upper.Ant"], locked=(),
+                          tilt_weight=0, method=method, threshold=0.001, max_move=0, regularization=0)
+    bounded = refine_markers(model, demo.DEMO_DIR / "demo_walk_IK_Setup.xml", markers=["R.Thigh.Upper.Ant"],
+                             locked=(), tilt_weight=0, method=method, threshold=0.001, max_move=0.004,
+                             regularization=0)
+    assert np.linalg.norm(free.displacements["R.Thigh.Upper.Ant"]) > 0.006
+    assert np.linalg.norm(bounded.displacements["R.Thigh.Upper.Ant"]) <= 0.004 + 1e-9
+    assert bounded.objective_final < bounded.objective_initial
