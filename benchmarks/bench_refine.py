@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-import osimlite
-from osimlite.refine.markers import refine_markers
-from osimlite.refine.subject import refine_subject
-from _common import HAVE_OPENSIM, S01, SHARED, best_of
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's osimlite, not an installed one
+import osimlite  # noqa: E402
+from osimlite.refine.markers import refine_markers  # noqa: E402
+from osimlite.refine.subject import refine_subject  # noqa: E402
+from _common import HAVE_OPENSIM, S01, SHARED, best_of  # noqa: E402
 
 
 def opensim_ik_seconds(setup_path: Path) -> float | None:
@@ -33,6 +34,7 @@ def opensim_ik_seconds(setup_path: Path) -> float | None:
     if not HAVE_OPENSIM:
         return None
     import opensim as osim
+    osim.Logger.setLevelString("Off")  # its per-frame log would time the terminal, not the IK
     cwd = os.getcwd()
     with tempfile.TemporaryDirectory() as tmp:
         os.chdir(setup_path.parent)

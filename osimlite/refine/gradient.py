@@ -3,9 +3,11 @@ differentiation through every frame's IK optimum), with the two safeguards that 
 one-trial fit from chasing that trial's soft-tissue artefact (see ``docs/refine.md``):
 
 * a prior on the marker displacements, ``regularization`` λ: the objective becomes
-  J(u) + λ·J(u₀)·Σᵢ‖dᵢ‖²/(n·(10 mm)²) — λ = 1 means that moving every searched marker by
-  10 mm costs as much as the whole starting objective, whatever the trial's length or error
-  level (J scales as frames × error⁴, so an absolute λ would not transfer between subjects);
+  J(u) + λ·(J(u₀)/K)·Σᵢ‖dᵢ‖²/(n·(10 mm)²) over K fitted trials — λ = 1 means that moving
+  every searched marker by 10 mm costs as much as an average trial's starting objective,
+  whatever the trial's length or error level (J scales as frames × error⁴, so an absolute λ
+  would not transfer between subjects); the prior does not grow with the number of trials
+  (it describes the markers, not the data);
 * a per-marker Euclidean bound ``max_move`` (m) on ‖dᵢ‖, enforced exactly by a radial
   reparametrisation dᵢ = R·tanh(‖vᵢ‖/R)·vᵢ/‖vᵢ‖ (≈ vᵢ for small moves).
 """
@@ -112,7 +114,7 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
         """λ·J₀·Σ‖dᵢ‖²/(n·(10 mm)²) and its gradient in d (mm)."""
         if not regularization or not marker_cols:
             return 0.0, 0.0
-        c = regularization * f_start[0] / (n_markers * PRIOR_SCALE_MM ** 2)
+        c = regularization * f_start[0] / len(ref.terms) / (n_markers * PRIOR_SCALE_MM ** 2)
         dm = np.zeros_like(d)
         dm[marker_cols] = d[marker_cols]
         return c * float(dm @ dm), 2.0 * c * dm

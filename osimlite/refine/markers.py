@@ -37,7 +37,7 @@ from .validation import (EVALUATION, FITTED, VALIDATION, RefineWarning, TrialChe
                          ValidationTracker, score_trials)
 
 #: Defaults of the gradient method (docs/refine.md, "Why these defaults"): a prior
-#: λ·J₀·Σ‖dᵢ‖²/(n·(10 mm)²) with λ = 0.02, and no marker moved more than 80 mm (the largest
+#: λ·(J₀/K)·Σ‖dᵢ‖²/(n·(10 mm)²) with λ = 0.02, and no marker moved more than 80 mm (the largest
 #: move of the paper's exhaustive-search models, a head marker). ``pattern`` uses neither.
 GRADIENT_REGULARIZATION = 0.02
 GRADIENT_MAX_MOVE = 0.08
@@ -106,12 +106,12 @@ def _load_data(trials: Sequence[Trial]) -> None:
 
 
 def _prior_function(ref: Refinement, u_start: np.ndarray, regularization: float, f0: float):
-    """λ·J₀·Σᵢ‖dᵢ‖²/(n·(10 mm)²) over the searched markers, as a function of the model
+    """λ·(J₀/K)·Σᵢ‖dᵢ‖²/(n·(10 mm)²) over the searched markers (K fitted trials), as a function of the model
     (the pattern search's version of the gradient method's prior)."""
     from .gradient import PRIOR_SCALE_MM
     idx = [k for k, p in enumerate(ref.params) if p.kind == "marker" and not p.locked]
     n = max(1, len({ref.params[k].name for k in idx}))
-    c = regularization * f0 / (n * PRIOR_SCALE_MM ** 2)
+    c = regularization * f0 / len(ref.terms) / (n * PRIOR_SCALE_MM ** 2)
 
     def prior() -> float:
         d = (ref.values()[idx] - u_start[idx]) * 1000.0
@@ -171,8 +171,8 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     coordinate's step count × ``step``).
 
     Safeguards against fitting one trial's artefact (docs/refine.md):
-    ``regularization``: λ of the displacement prior λ·J₀·Σᵢ‖dᵢ‖²/(n·(10 mm)²) (J₀ the starting
-    objective, n the searched markers, dᵢ in mm); ``max_move``: bound (m) on each marker's
+    ``regularization``: λ of the displacement prior λ·(J₀/K)·Σᵢ‖dᵢ‖²/(n·(10 mm)²) (J₀ the starting
+    objective, K the fitted trials, n the searched markers, dᵢ in mm); ``max_move``: bound (m) on each marker's
     Euclidean displacement. None = the method's default: gradient λ = 0.02 and 0.08 m;
     pattern neither (the paper's search). 0 disables either. ``max_displacement``: an
     optional per-axis box bound (m) for the gradient method (the old default, 0.1 m).
@@ -260,7 +260,12 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     added: list[str] = []
     try:
         ref = Refinement(work, trial_list, params, objective, penalties, trim)
-        f0 = ref.solve(cold=True)
+        for t, z in zip(ref.terms, z_before):  # the manual model's IK, solved for the scores just above
+            t.solver.Z = None
+            t.Z = t.solver.solve(z)
+            t.H0inv = None
+        ref.evaluations += 1
+        f0 = ref.value()
         comp0 = ref.components()
         u_start = ref.values()
         monitor = None
