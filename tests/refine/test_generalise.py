@@ -263,6 +263,17 @@ def test_subject_cli_and_bad_input(tmp_path, capsys):
     assert len(rep["validation"]["fitted"]) + len(rep["validation"]["validation"]) == 4
     assert rep["validation"]["status"] == "validated" and (out / "r.osim").exists()
     assert rep["displacements_mm"]["R.Heel"][0] == 0.0
+    # the same from a setup file's <subject> (its settings; relative to the setup)
+    (subj / "subject_setup.xml").write_text(f"""<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40000"><MarkerRefinementTool name="s">
+  <model_file>demo_manual.osim</model_file><subject>walk_T*_IK_Setup.xml</subject><n_fit_trials>1</n_fit_trials>
+  <markers>R.Thigh.Upper.Ant</markers><tilt_weight>0</tilt_weight>
+  <report_file>{out / "s.json"}</report_file></MarkerRefinementTool></OpenSimDocument>
+""")
+    assert refine_main([str(subj / "subject_setup.xml"), "-q"]) == 0
+    rep = json.loads((out / "s.json").read_text())
+    assert rep["settings"]["subject"]["chosen"] == ["walk_T3"] and len(rep["validation"]["validation"]) >= 2
+    assert list(rep["displacements_mm"]) == ["R.Thigh.Upper.Ant"]
     # an empty glob and an empty folder name what was searched
     with pytest.raises(RefineError, match="nothing_here"):
         find_subject_setups(str(tmp_path / "nothing_here*.xml"))
