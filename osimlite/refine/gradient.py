@@ -29,7 +29,8 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
     """L-BFGS on the objective with exact gradients (one adjoint per frame, implicit
     differentiation through IK). ``max_move``: bound (m) on each marker's Euclidean
     displacement (None = unbounded); ``max_displacement``: an optional box bound (m) per axis
-    (joint orientations within 5° per 10 cm). ``regularization``: λ of the displacement prior
+    (joint orientations within 5° per 10 cm; joint-frame parameters get 0.1 m and 5° when it
+    is None). ``regularization``: λ of the displacement prior
     (module docstring). ``monitor(iteration, objective)`` is called after every iteration at
     the best point so far (validation tracking); returning True stops the search.
     Markers without an applied IK task are left out (they cannot move). ``origin`` (all
@@ -52,11 +53,18 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
         return [ref.value()]
     u0 = (u_all if origin is None else np.asarray(origin, float))[free]
     x_start = (u_all[free] - u0) * 1000.0
-    if max_displacement is not None:
-        width = np.array([max_displacement if ref.params[i].kind == "marker" or ref.params[i].index < 3
-                          else 0.0873 * max_displacement / 0.1 for i in free])
-        bounds = list(zip(-1000.0 * width, 1000.0 * width))
-    else:
+    # the optional per-axis box; joint-frame parameters always have one (0.1 m and 5° unless
+    # max_displacement says otherwise): the prior and max_move concern markers only
+    joint_box = 0.1 if max_displacement is None else max_displacement
+    bounds = []
+    for i in free:
+        p = ref.params[i]
+        if p.kind == "marker":
+            w = max_displacement
+        else:
+            w = joint_box if p.index < 3 else 0.0873 * joint_box / 0.1
+        bounds.append((None, None) if w is None else (-1000.0 * w, 1000.0 * w))
+    if all(b == (None, None) for b in bounds):
         bounds = None
     marker_cols = [j for j, i in enumerate(free) if ref.params[i].kind == "marker"]
     joint_cols = [j for j, i in enumerate(free) if ref.params[i].kind == "joint"]

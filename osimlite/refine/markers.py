@@ -287,7 +287,7 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
             prior = _prior_function(ref, u_start, regularization, f0) if regularization else None
             passes, history = pattern_search(ref, threshold / step, emit, tick, max_move=max_move or None,
                                              prior=prior, monitor=monitor)
-            f_final = history[-1]
+            f_final = ref.value()  # without the prior, as for gradient
         else:
             passes = 0
             history = []
