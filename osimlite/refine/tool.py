@@ -86,10 +86,13 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
                 method: str = "gradient", locked=None, tilt_weight: float = 10.0, quiet: bool = True):
     """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file: the model is
     the IK setups' ``model_file`` (or ``model``); outputs default to ``<model>_refined.osim``,
-    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory."""
+    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory.
+    ``locked`` None: Sternum x, y, z if the model has that marker (else none, with a warning);
+    the tilt penalty is dropped for a model without ``pelvis_tilt``."""
     from ..formats.osim import read_model
     from .subject import find_subject_setups, refine_subject
     from ..ik.setup import read_ik_setup
+    from .validation import RefineWarning
     paths = find_subject_setups(subject)
     if model is None:
         st = read_ik_setup(paths[0])
@@ -102,9 +105,17 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
     if out_model.exists() and out_model.resolve() == model_path.resolve():
         raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
     lines = []
-    kw = {} if locked is None else {"locked": list(locked)}
-    res = refine_subject(paths, model=read_model(model_path), n_fit=n_fit, method=method, tilt_weight=tilt_weight,
-                         log=lines.append, progress=not quiet, **kw)
+    model_obj = read_model(model_path)
+    if locked is None:  # refine_markers' default anchor, if the model has it
+        locked = [f"Sternum {a}" for a in "xyz"] if "Sternum" in model_obj.marker_names else []
+        if not locked:
+            import warnings
+            warnings.warn(f"{model_path}: no marker is locked (the model has no Sternum marker; give --lock): "
+                          "without anchors the marker placement is not unique", RefineWarning, stacklevel=2)
+    if tilt_weight and "pelvis_tilt" not in model_obj.coordinate_names:
+        tilt_weight = 0.0
+    res = refine_subject(paths, model=model_obj, n_fit=n_fit, method=method, tilt_weight=tilt_weight,
+                         locked=list(locked), log=lines.append, progress=not quiet)
     rep = Path(report) if report else Path(f"{stem}_refine_report.json")
     lg = Path(log) if log else Path(f"{stem}_refine.log")
     write_refine_outputs(res, out_model, rep, lg, lines, protect=(model_path, *paths),
