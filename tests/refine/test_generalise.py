@@ -256,12 +256,13 @@ def test_subject_cli_and_bad_input(tmp_path, capsys):
     out.mkdir()
     rc = refine_main(["--subject", str(subj / "walk_T*_IK_Setup.xml"), "--n-fit", "2", "--lock", "R.Heel x",
                       "--model", str(subj / "demo_manual.osim"), "--output", str(out / "r.osim"),
-                      "--report", str(out / "r.json"), "-q"])
+                      "--report", str(out / "r.json"), "--log", str(out / "r.log"), "-q"])
     assert rc == 0, capsys.readouterr().err
     rep = json.loads((out / "r.json").read_text())
     assert rep["settings"]["subject"]["chosen"] == ["walk_T2", "walk_T4"]  # no conditions: spread in time
     assert len(rep["validation"]["fitted"]) + len(rep["validation"]["validation"]) == 4
     assert rep["validation"]["status"] == "validated" and (out / "r.osim").exists()
+    assert "validation:" in (out / "r.log").read_text()
     assert rep["displacements_mm"]["R.Heel"][0] == 0.0
     # the same from a setup file's <subject> (its settings; relative to the setup)
     (subj / "subject_setup.xml").write_text(f"""<?xml version="1.0" encoding="UTF-8" ?>
