@@ -14,16 +14,15 @@ from ..fileio import atomic_write
 
 
 def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=None, log=None,
-                     quiet: bool = True, previous=None):
+                     quiet: bool = True, subject=None, previous=None):
     """Run a refinement setup file; writes the refined model, the report (JSON and .txt) and
-    the log; returns the :class:`RefineResult`. A setup with ``<stages>`` runs its stage files
-    in order (:func:`run_refine_stages`) and returns a :class:`StagesResult`. ``previous``:
-    (model, path) of the previous stage's output, used when the setup says
-    ``<model_from_previous_stage>true</model_from_previous_stage>``."""
-    from .problem import Trial
+    the log; returns the :class:`RefineResult`. ``subject`` (a folder or glob of IK setups)
+    overrides ``<subject>``: subject mode instead of ``<trials>`` (see :func:`refine_subject`).
+    A setup with ``<stages>`` runs its stage files in order (:func:`run_refine_stages`) and
+    returns a :class:`StagesResult`. ``previous``: (model, path) of the previous stage's
+    output, used when the setup says ``<model_from_previous_stage>true</model_from_previous_stage>``."""
     from .markers import refine_markers
     from .setup import active_penalties, read_refine_setup
-    from ..ik.tool import setup_tasks
     s = read_refine_setup(path)
     if s.stages:
         return run_refine_stages(s.stages, method, threshold_mm, quiet=quiet)
@@ -34,48 +33,121 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
         raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another output_model_file")
     for name, locked in s.coordinate_locks.items():
         model.coordinate(name).locked = locked
-
-    def trial(spec):
-        st = spec.setup
-        w, ct = setup_tasks(st)
-        mf = st.resolve_path(spec.marker_file or st.marker_file, "marker_file")
-        if st.marker_rotation:   # the IK setup's lab-to-model rotation (osimlite <marker_rotation>)
-            from ..formats.markers import read_markers
-            mf = read_markers(mf, rotate=st.marker_rotation)
-        return Trial(spec.name, mf, w, ct, spec.time_range or st.time_range, st.path)
-
-    trials = [trial(t) for t in s.trials]
-    if not trials:
-        raise OsimliteError(f"{path}: <trials> lists no trial")
-    evals = [trial(t) for t in s.evaluation_trials]
     sides = {f"{j.joint}/{j.frame}": f"{j.joint}/{joint_frame_side(model, j.joint, j.frame)}" for j in s.joints}
     joints = list(sides.values())
     locked = [_side_lock(e, sides) for e in s.locked] + [f"{sides[f'{j.joint}/{j.frame}']} {p}" for j in s.joints
                                                          for p in j.locked]
     lines = []
     meth = method or s.method
-    res = refine_markers(model, trials, markers=s.markers, locked=locked, objective=s.objective,
-                         tilt_weight=s.tilt_weight, tilt_coordinate=s.tilt_coordinate, method=meth,
-                         threshold=(threshold_mm if threshold_mm is not None else s.convergence_threshold_mm) / 1000.0,
-                         step=s.step_size, angle_step=s.angle_step_size, joints=joints, penalties=active_penalties(s),
-                         max_displacement=s.max_marker_displacement, evaluation_trials=evals, log=lines.append,
-                         progress=not quiet)
-    if out_model is not None:
-        res.model.save(out_model)
+    kw = dict(markers=s.markers, locked=locked, objective=s.objective,
+              tilt_weight=s.tilt_weight, tilt_coordinate=s.tilt_coordinate, method=meth,
+              threshold=(threshold_mm if threshold_mm is not None else s.convergence_threshold_mm) / 1000.0,
+              step=s.step_size, angle_step=s.angle_step_size, joints=joints, penalties=active_penalties(s),
+              max_displacement=s.max_marker_displacement, max_move=s.max_marker_move,
+              regularization=s.regularization, early_stopping=s.early_stopping, log=lines.append,
+              progress=not quiet)
+    subject = subject or s.subject
+    if subject:
+        res = _run_subject_mode(subject, model, s, path, kw)
+    else:
+        trials = _setup_trials(s.trials, path)
+        if not trials:
+            raise OsimliteError(f"{path}: <trials> lists no trial (or give <subject>)")
+        res = refine_markers(model, trials, validation_trials=_setup_trials(s.validation_trials, path),
+                             evaluation_trials=_setup_trials(s.evaluation_trials, path), **kw)
     rep = Path(report) if report else s.output(s.report_file)
-    if rep is not None:
-        data = res.report()
-        data.update(setup=str(path), model_file=str(model_path), output_model_file=str(out_model) if out_model else None)
-        data["joint_moves"] = joint_moves(res)
-        with atomic_write(rep, protect=tuple(x for x in (model_path, path) if x is not None)) as fh:
-            json.dump(data, fh, indent=1)
-        with atomic_write(rep.with_suffix(".txt"), protect=tuple(x for x in (model_path, path) if x is not None)) as fh:
-            fh.write(res.summary() + "\n")
     lg = Path(log) if log else s.output(s.log_file)
-    if lg is not None:
-        with atomic_write(lg, protect=tuple(x for x in (model_path, path) if x is not None)) as fh:
-            fh.write("\n".join(lines) + "\n")
+    write_refine_outputs(res, out_model, rep, lg, lines, protect=tuple(x for x in (model_path, path) if x is not None),
+                         extra=dict(setup=str(path), model_file=str(model_path), joint_moves=joint_moves(res)))
     return res
+
+
+# ---------------------------------------------------------------- validation and subject mode
+def _setup_trials(specs, path):
+    """TrialSpec list (from a setup file) → :class:`Trial` list."""
+    from ..ik.tool import setup_tasks
+    from .problem import Trial
+    out = []
+    for spec in specs:
+        st = spec.setup
+        w, ct = setup_tasks(st)
+        mf = st.resolve_path(spec.marker_file or st.marker_file, "marker_file")
+        if st.marker_rotation:   # the IK setup's lab-to-model rotation (osimlite <marker_rotation>)
+            from ..formats.markers import read_markers
+            mf = read_markers(mf, rotate=st.marker_rotation)
+        out.append(Trial(spec.name, mf, w, ct, spec.time_range or st.time_range, st.path))
+    return out
+
+
+def _run_subject_mode(subject, model, s, path, kw):
+    """Subject mode from a setup file: the setup's settings, the subject's IK setups as trials
+    (``<trials>``/``<validation_trials>`` must then be empty)."""
+    from .subject import refine_subject
+    if s.trials or s.validation_trials:
+        raise OsimliteError(f"{path}: give either <subject> or <trials>/<validation_trials>, not both")
+    return refine_subject(subject, model=model, n_fit=s.n_fit_trials,
+                          evaluation_trials=_setup_trials(s.evaluation_trials, path), **kw)
+
+
+def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: int = 3,
+                method: str = "gradient", locked=None, tilt_weight: float = 10.0, quiet: bool = True):
+    """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file: the model is
+    the IK setups' ``model_file`` (or ``model``); outputs default to ``<model>_refined.osim``,
+    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory.
+    ``locked`` None: Sternum x, y, z if the model has that marker (else none, with a warning);
+    the tilt penalty is dropped for a model without ``pelvis_tilt``."""
+    from ..formats.osim import read_model
+    from .subject import find_subject_setups, refine_subject
+    from ..ik.setup import read_ik_setup
+    from .validation import RefineWarning
+    paths = find_subject_setups(subject)
+    if model is None:
+        st = read_ik_setup(paths[0])
+        model = st.resolve_path(st.model_file, "model_file") if st.model_file else None
+        if model is None:
+            raise OsimliteError(f"{paths[0]}: the IK setup names no model_file; give --model")
+    model_path = Path(model)
+    stem = model_path.stem
+    out_model = Path(output) if output else Path(f"{stem}_refined.osim")
+    if out_model.exists() and out_model.resolve() == model_path.resolve():
+        raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
+    lines = []
+    model_obj = read_model(model_path)
+    if locked is None:  # refine_markers' default anchor, if the model has it
+        locked = [f"Sternum {a}" for a in "xyz"] if "Sternum" in model_obj.marker_names else []
+        if not locked:
+            import warnings
+            warnings.warn(f"{model_path}: no marker is locked (the model has no Sternum marker; give --lock): "
+                          "without anchors the marker placement is not unique", RefineWarning, stacklevel=2)
+    if tilt_weight and "pelvis_tilt" not in model_obj.coordinate_names:
+        tilt_weight = 0.0
+    res = refine_subject(paths, model=model_obj, n_fit=n_fit, method=method, tilt_weight=tilt_weight,
+                         locked=list(locked), log=lines.append, progress=not quiet)
+    rep = Path(report) if report else Path(f"{stem}_refine_report.json")
+    lg = Path(log) if log else Path(f"{stem}_refine.log")
+    write_refine_outputs(res, out_model, rep, lg, lines, protect=(model_path, *paths),
+                         extra=dict(subject=str(subject), model_file=str(model_path)))
+    return res
+
+
+def write_refine_outputs(res, out_model, report, log, lines, protect=(), extra=None) -> None:
+    """The refined model, the JSON report with its .txt summary, and the search log (each
+    written atomically, never over an input)."""
+    if out_model is not None:
+        if any(Path(p).resolve() == Path(out_model).resolve() for p in protect if p is not None):
+            raise WriteError(f"{out_model}: refusing to overwrite an input file; choose another output")
+        res.model.save(out_model)
+    if report is not None:
+        data = res.report()
+        data.update(extra or {})
+        data["output_model_file"] = str(out_model) if out_model else None
+        with atomic_write(report, protect=protect) as fh:
+            json.dump(data, fh, indent=1)
+        with atomic_write(Path(report).with_suffix(".txt"), protect=protect) as fh:
+            fh.write(res.summary() + "\n")
+    if log is not None:
+        with atomic_write(log, protect=protect) as fh:
+            fh.write("\n".join(lines) + "\n")
 
 
 # ====================================================================== stages (amputee workflow)
@@ -139,6 +211,11 @@ def joint_moves(res) -> dict:
 
 class StagesResult(list):
     """The results of a chain of stages (one :class:`RefineResult` each, in order)."""
+
+    @property
+    def worse_trials(self) -> list[str]:
+        """Trials any stage made worse (``stage k: name``)."""
+        return [f"stage {k}: {t}" for k, r in enumerate(self, start=1) for t in r.worse_trials]
 
     def summary(self) -> str:
         parts = []
