@@ -245,12 +245,23 @@ class _Reader:
             raise self.err("a Coordinate has no name", el, where)
         w = f"{where}/{name}"
         rng = self.floats(el, "range", 2, default=(-10.0, 10.0), where=w)
-        return Coordinate(name=name, joint=joint_name,
+        prescribed = self.boolean(el, "prescribed", False, w)
+        pfn = None
+        if prescribed:  # OpenSim: prescribed only with a prescribed_function (wrapped or unwrapped form)
+            from ..model.functions import read_function_property
+            try:
+                pfn = read_function_property(el, "prescribed_function", path=self.path)
+            except ReadError as e:
+                raise self.err(f"prescribed_function: {e.reason}", el, w) from None
+            if pfn is not None and getattr(pfn, "nargs", 1) != 1 and pfn.kind != "Constant":
+                raise self.err(f"prescribed_function must take one argument (time), its {pfn.kind} takes "
+                               f"{pfn.nargs}", el, w)
+        return Coordinate(name=name, joint=joint_name, prescribed_function=pfn,
                           default_value=self.number(el, "default_value", 0.0, w),
                           range=(float(rng[0]), float(rng[1])),
                           clamped=self.boolean(el, "clamped", False, w),
                           locked=self.boolean(el, "locked", False, w),
-                          prescribed=self.boolean(el, "prescribed", False, w) and self._has_function(el, "prescribed_function"),
+                          prescribed=prescribed and pfn is not None,
                           line=el.sourceline)
 
     @staticmethod

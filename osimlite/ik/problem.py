@@ -60,12 +60,14 @@ class IKProblem:
     task_weights: np.ndarray     # (k,)
     task_targets: np.ndarray     # (T, k) rad / m
     free: np.ndarray             # (nz,) coordinate indices solved for
-    fixed: np.ndarray            # coordinate indices held at ``fixed_values``
+    fixed: np.ndarray            # coordinate indices held at ``fixed_values`` (locked: their default)
     fixed_values: np.ndarray
     couplers: list               # enforced CoordinateCouplers in evaluation order
     lower: np.ndarray            # (nz,) bounds of the free coordinates
     upper: np.ndarray
     warnings: list[str] = field(default_factory=list)
+    prescribed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # coordinate indices
+    prescribed_values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, p) q(t) per frame
 
     @property
     def n_frames(self) -> int:
@@ -80,14 +82,21 @@ class IKProblem:
             return np.where(W > 0, w / W, 0.0)
 
     # ---------------------------------------------------------------- z <-> q
-    def expand(self, Z: np.ndarray, derivative: bool = False):
+    def expand(self, Z: np.ndarray, derivative: bool = False, frames: np.ndarray | None = None):
         """Full coordinates Q (T, nc) from free ones Z (T, nz), and dQ/dZ (T, nc, nz) if asked
-        (None when the map is a plain selection)."""
+        (None when the map is a plain selection). ``frames``: which of the problem's frames the
+        rows of Z are (all of them if None); it matters only for prescribed coordinates, held at
+        their q(t) of each frame."""
         T = Z.shape[0]
         nc = self.model.n_coordinates
         Q = np.empty((T, nc))
         Q[:, self.free] = Z
         Q[:, self.fixed] = self.fixed_values
+        if self.prescribed.size:
+            if frames is None and T != self.n_frames:
+                raise IKError(f"expand: {T} rows of free coordinates but {self.n_frames} frames; pass frames= "
+                              "(the model has prescribed coordinates)")
+            Q[:, self.prescribed] = self.prescribed_values if frames is None else self.prescribed_values[frames]
         D = None
         if derivative and self.couplers:
             D = np.zeros((T, nc, len(self.free)))
@@ -179,7 +188,11 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
         deps.add(cidx[cp.dependent])
     couplers = _order_couplers(couplers, model)
     locked = [i for i, c in enumerate(model.coordinates) if c.locked and i not in deps]
-    free = np.array([i for i in range(nc) if i not in deps and i not in locked], dtype=int)
+    # prescribed (and not locked: a lock wins in OpenSim) coordinates follow q(t): OpenSim's assembler
+    # enforces their PrescribedMotion constraint like any other constraint
+    presc = [i for i, c in enumerate(model.coordinates)
+             if c.prescribed and c.prescribed_function is not None and not c.locked and i not in deps]
+    free = np.array([i for i in range(nc) if i not in deps and i not in locked and i not in presc], dtype=int)
     fixed = np.array(locked, dtype=int)
     fixed_values = np.array([model.coordinates[i].default_value for i in locked])
     lower = np.full(len(free), -np.inf)
@@ -202,6 +215,10 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
             notes.append(f"coordinate task on locked coordinate {task.name!r} ignored (held at its default, as "
                          "OpenSim does)")
             continue
+        if i in presc:
+            notes.append(f"coordinate task on prescribed coordinate {task.name!r} has no effect (the coordinate "
+                         "follows its prescribed_function, as in OpenSim)")
+            continue
         c = model.coordinates[i]
         if task.value_type == "default_value":
             target = np.full(len(times), c.default_value)
@@ -223,7 +240,17 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
                      weights=weights, observed=observed, task_coords=np.array(tc, dtype=int),
                      task_weights=np.array(tw), task_targets=np.array(tt).T.reshape(len(times), len(tc)),
                      free=free, fixed=fixed, fixed_values=fixed_values, couplers=couplers,
-                     lower=lower, upper=upper, warnings=notes)
+                     lower=lower, upper=upper, warnings=notes, prescribed=np.array(presc, dtype=int),
+                     prescribed_values=_prescribed_values(model, presc, times))
+
+
+def _prescribed_values(model: Model, presc: list[int], times: np.ndarray) -> np.ndarray:
+    """(T, p) values q(t) of the prescribed coordinates at the frame times (s)."""
+    out = np.empty((len(times), len(presc)))
+    for k, i in enumerate(presc):
+        fn = model.coordinates[i].prescribed_function
+        out[:, k] = np.broadcast_to(np.asarray(fn.value(np.asarray(times, float)), float), len(times))
+    return out
 
 
 def _order_couplers(couplers: list, model: Model) -> list:

@@ -108,7 +108,7 @@ class IKResult:
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "") -> IKResult:
     ok = np.all(np.isfinite(Z), axis=1) if Z.shape[1] else solver._w.sum(axis=1) > 0
     Zs = Z[ok]
-    Q, _ = problem.expand(Zs)
+    Q, _ = problem.expand(Zs, frames=np.flatnonzero(ok))
     X = problem.model.kinematics.marker_positions(Q, problem.marker_index)
     obs = problem.observed[ok]
     err = np.sqrt(((X - obs) ** 2).sum(axis=2))

@@ -46,7 +46,7 @@ class BatchSolver:
     def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True):
         """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``."""
         pr = self.problem
-        Q, D = pr.expand(Z, derivative=True)
+        Q, D = pr.expand(Z, derivative=True, frames=frames)
         w = self._w[frames]
         cost, g, H, _ = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian)
         self.evaluations += len(frames)
@@ -67,7 +67,7 @@ class BatchSolver:
     def objective(self, Z: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
         pr = self.problem
-        Q, _ = pr.expand(Z)
+        Q, _ = pr.expand(Z, frames=frames)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
@@ -221,7 +221,7 @@ class BatchSolver:
             Z[solvable] = self._lm(np.asarray(Z0, float)[solvable], solvable, warm=True)
             self.Z = Z
             return Z
-        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :])
+        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :], frames=solvable[:1])
         z0 = q0[:, pr.free]
         first = solvable[:1]
         Z[first] = self._lm(z0, first)
@@ -310,7 +310,7 @@ class BatchSolver:
         offsets = kin.marker_offset[pr.marker_index]
         if c is None or c["Z"].shape != Z_base.shape or not np.array_equal(c["Z"], Z_base) or c["kin"] is not kin:
             frames = np.arange(len(Z_base))
-            Q, D = pr.expand(Z_base, derivative=True)
+            Q, D = pr.expand(Z_base, derivative=True, frames=frames)
             ev = kin.evaluate(Q, twists=True)
             _, g, _ = self.normal_equations(Z_base, frames, hessian=False)
             self._base = dict(Z=Z_base.copy(), kin=kin, Q=Q, D=D, R=ev[0], Xi=ev[2],

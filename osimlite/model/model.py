@@ -73,6 +73,7 @@ class Coordinate:
     prescribed: bool = False
     motion_type: int = ROTATIONAL
     line: int | None = None
+    prescribed_function: Any = None   # q(t) (t in s) when ``prescribed``; OpenSim's IK holds q there
 
 
 @dataclass
