@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ModelError, ReadError, WriteError
 from ..fileio import atomic_write
-from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
+from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, BodyConstraint, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
 from ..xmlsafe import child, children, read_xml, text
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
@@ -446,11 +446,14 @@ class _Reader:
     def constraints(self, model_el, coord_names) -> list[CoordinateCoupler]:
         out = []
         for cel in self._set_objects(model_el, "ConstraintSet"):
-            name = cel.get("name") or ""
+            name = self.cname(cel)
             where = f"/constraintset/{name}"
             if cel.tag != "CoordinateCouplerConstraint":
                 enforced = not self.boolean(cel, "isDisabled", False, where) if self._legacy_disabled(cel) \
                     else self.boolean(cel, "isEnforced", True, where)
+                if cel.tag in ("PointConstraint", "WeldConstraint"):
+                    self.body_constraints.append(self._body_constraint(cel, name, where, enforced))
+                    continue
                 self.unsupported.append(UnsupportedComponent(cel.tag, name, where, cel.sourceline, enforced))
                 continue
             if self._legacy_disabled(cel):
@@ -476,6 +479,39 @@ class _Reader:
                                          scale_factor=self.number(cel, "scale_factor", 1.0, where),
                                          enforced=enforced, line=cel.sourceline))
         return out
+
+    def _body_constraint(self, cel, name, where, enforced) -> BodyConstraint:
+        """A PointConstraint or WeldConstraint: 4.x sockets (``socket_body_1``/``socket_body_2`` or
+        ``socket_frame1``/``socket_frame2``) or the old ``<body_1>``/``<body_2>`` body names, with
+        ``location_body_1`` & co. (WeldConstraint also ``orientation_body_1/2``)."""
+        sides = []
+        for k, sock in ((1, ("body_1", "frame1")), (2, ("body_2", "frame2"))):
+            ref_el = None
+            for sname in sock:
+                ref_el = self.socket(cel, sname)
+                if ref_el is not None:
+                    break
+            if ref_el is not None:
+                ref = (ref_el.text or "").strip()
+                frame = self.resolve(where, ref, ref_el, where) if hasattr(self, "frame_paths") and \
+                    self.version >= 30505 else self._body_path(ref, ref_el, where)
+            else:
+                b = child(cel, f"body_{k}")
+                if b is None:
+                    raise self.err(f"{cel.tag} has no <socket_body_{k}> (or <body_{k}>)", cel, where)
+                frame = self._body_path((b.text or "").strip(), b, where)
+            loc = self.floats(cel, f"location_body_{k}", 3, default=(0, 0, 0), where=where)
+            ori = self.floats(cel, f"orientation_body_{k}", 3, default=(0, 0, 0), where=where)
+            sides.append((frame, loc, ori))
+        (f1, l1, o1), (f2, l2, o2) = sides
+        return BodyConstraint(name, cel.tag, f1, l1, f2, l2, o1, o2, enforced, cel.sourceline)
+
+    def _body_path(self, name, el, where) -> str:
+        name = name.rstrip("/").split("/")[-1]
+        path = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
+        if path not in self.frame_paths:
+            raise self.err(f"constraint names body {name!r}, which is not in the model", el, where)
+        return path
 
     def _legacy_disabled(self, cel) -> bool:
         """OpenSim reads ``isDisabled`` (as ``isEnforced = !isDisabled``) only below Version 30509."""
@@ -607,6 +643,8 @@ class _Reader:
         for jel in joint_els:
             collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
+        for cel in self._set_objects(model_el, "ConstraintSet"):  # a WeldConstraint's own frames
+            collect(child(cel, "frames"), f"/constraintset/{self.cname(cel)}")
         legacy = {}  # 30500..30504: joint name -> (parent frame path, child frame path)
         if self.version < 30505:
             for jel in joint_els:
@@ -773,10 +811,12 @@ class _Reader:
         markers and constraints read."""
         self._finish_names(joints, coords)
         markers = self.markers(model_el, resolver)
+        self.body_constraints = []
         couplers = self.constraints(model_el, {c.name for c in coords})
         return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
                      path=self.path, document=self.doc, unsupported=self.unsupported,
-                     ground_name=self.ground_name, length_units=self.length_units)
+                     ground_name=self.ground_name, length_units=self.length_units,
+                     constraints=self.body_constraints)
 
     def resolve(self, owner: str, ref: str, elem, where) -> str:
         """Resolve a socket path ``ref`` owned by component ``owner`` to an absolute frame path."""

@@ -22,8 +22,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..errors import OsimliteError
+from ..errors import ModelError, OsimliteError
 from ..model.model import ROTATIONAL, Model
+
+SUPPORTED_CONSTRAINTS = ("CoordinateCouplerConstraint", "PointConstraint", "WeldConstraint")
 
 
 class IKError(OsimliteError, ValueError):
@@ -68,6 +70,7 @@ class IKProblem:
     warnings: list[str] = field(default_factory=list)
     prescribed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # coordinate indices
     prescribed_values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, p) q(t) per frame
+    loops: "_Loops | None" = None  # Point/WeldConstraints, enforced exactly by eliminating coordinates
 
     @property
     def n_frames(self) -> int:
@@ -97,10 +100,17 @@ class IKProblem:
                 raise IKError(f"expand: {T} rows of free coordinates but {self.n_frames} frames; pass frames= "
                               "(the model has prescribed coordinates)")
             Q[:, self.prescribed] = self.prescribed_values if frames is None else self.prescribed_values[frames]
+        if self.loops is not None:
+            return self.loops.expand(self, Q, derivative, frames)
+        return self._couple(Q, derivative, self.free)
+
+    def _couple(self, Q: np.ndarray, derivative: bool, columns: np.ndarray):
+        """Apply the couplers to Q in place; with ``derivative`` also dQ/d(Q[:, columns])."""
+        T, nc = Q.shape
         D = None
-        if derivative and self.couplers:
-            D = np.zeros((T, nc, len(self.free)))
-            D[:, self.free, np.arange(len(self.free))] = 1.0
+        if derivative and (self.couplers or self.loops is not None):
+            D = np.zeros((T, nc, len(columns)))
+            D[:, columns, np.arange(len(columns))] = 1.0
         for cp in self.couplers:
             Xin = Q[:, cp.indep_idx]
             Q[:, cp.dep_idx] = cp.scale * np.asarray(cp.function.value_n(Xin), float)
@@ -193,6 +203,9 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
     presc = [i for i, c in enumerate(model.coordinates)
              if c.prescribed and c.prescribed_function is not None and not c.locked and i not in deps]
     free = np.array([i for i in range(nc) if i not in deps and i not in locked and i not in presc], dtype=int)
+    loops, free = _compile_loops(model, free, notes)
+    if loops is not None:
+        loops.guess = np.tile(model.default_coordinates()[loops.dep], (len(times), 1))
     fixed = np.array(locked, dtype=int)
     fixed_values = np.array([model.coordinates[i].default_value for i in locked])
     lower = np.full(len(free), -np.inf)
@@ -241,7 +254,141 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
                      task_weights=np.array(tw), task_targets=np.array(tt).T.reshape(len(times), len(tc)),
                      free=free, fixed=fixed, fixed_values=fixed_values, couplers=couplers,
                      lower=lower, upper=upper, warnings=notes, prescribed=np.array(presc, dtype=int),
-                     prescribed_values=_prescribed_values(model, presc, times))
+                     prescribed_values=_prescribed_values(model, presc, times), loops=loops)
+
+
+class _Loops:
+    """PointConstraints and WeldConstraints enforced exactly, as OpenSim's assembler does with
+    constraint_weight = Inf: a set of ``dep`` coordinates (as many as the constraints have
+    independent equations, chosen by column-pivoted QR of the constraint Jacobian at the default
+    pose, unclamped coordinates first) is removed from the free set and solved for in every
+    evaluation by Newton's method on c(q) = 0, with c the constraint errors in ground (point
+    separation, m; for a weld also the orientation error, rad). The map's derivative follows the
+    implicit function theorem: dq_dep/dz = −(C_dep)⁺ C_z. The IK objective is then minimised on
+    the constraint manifold, i.e. the same optimum as OpenSim's (bounds of the eliminated
+    coordinates are not imposed: they are chosen among unclamped ones when possible)."""
+
+    def __init__(self, model: Model, items: list, dep: np.ndarray, n_frames: int):
+        self.kin = model.kinematics
+        self.items = items          # (kind, (b1, R1, p1), (b2, R2, p2)) in base bodies
+        self.dep = dep
+        self.guess = np.tile(model.default_coordinates()[dep], (n_frames, 1))
+
+    def residual(self, Q: np.ndarray, jac: bool):
+        """c (T, m) and, with ``jac``, ∂c/∂q (T, m, nc)."""
+        kin = self.kin
+        R, p, Xi = kin.evaluate(Q, twists=True) if jac else (*kin.evaluate(Q), None)
+        rows, jrows = [], []
+        T, nc = Q.shape
+        for kind, side1, side2 in self.items:
+            ends = []
+            for b, Rf, pf in (side1, side2):
+                if b < 0:
+                    Rg, x = np.broadcast_to(Rf, (T, 3, 3)), np.broadcast_to(pf, (T, 3))
+                    Jx = np.zeros((T, 3, nc))
+                    Jw = np.zeros((T, 3, nc))
+                else:
+                    Rg = R[:, b] @ Rf
+                    x = p[:, b] + R[:, b] @ pf
+                    if jac:
+                        mask = kin.body_coord_mask[b]
+                        Jw = Xi[:, :3] * mask
+                        Jx = (Xi[:, 3:] + np.cross(Xi[:, :3], x[:, :, None], axis=1)) * mask
+                ends.append((Rg, x, (Jw, Jx) if jac else None))
+            (R1, x1, J1), (R2, x2, J2) = ends
+            rows.append(x1 - x2)
+            if jac:
+                jrows.append(J1[1] - J2[1])
+            if kind == "WeldConstraint":
+                E = R2 @ np.swapaxes(R1, 1, 2)  # rotation from frame 1 to frame 2 (ground); vee of its skew part
+                rows.append(0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0],
+                                            E[:, 1, 0] - E[:, 0, 1]], axis=1))
+                if jac:
+                    jrows.append(J2[0] - J1[0])
+        c = np.concatenate(rows, axis=1)
+        return c, (np.concatenate(jrows, axis=1) if jac else None)
+
+    def expand(self, pr: "IKProblem", Q: np.ndarray, derivative: bool, frames):
+        T = Q.shape[0]
+        idx = np.arange(pr.n_frames) if frames is None else np.asarray(frames)
+        cols = np.concatenate([pr.free, self.dep])
+        nz = len(pr.free)
+        Q[:, self.dep] = self.guess[idx] if len(idx) == T else self.guess[0]
+        for _ in range(60):
+            Q, Dc = pr._couple(Q, True, cols)
+            c, J = self.residual(Q, True)
+            if np.abs(c).max() <= 1e-13:
+                break
+            A = J @ Dc[:, :, nz:]                                   # (T, m, ndep)
+            step = -(np.linalg.pinv(A) @ c[:, :, None])[:, :, 0]
+            Q[:, self.dep] += step
+            if np.abs(step).max() <= 1e-15:
+                break
+        else:
+            raise IKError(f"constraints cannot be satisfied (residual {np.abs(c).max():.3g} after 60 Newton "
+                          "steps); the markers pull the model away from any closed configuration")
+        Q, Dc = pr._couple(Q, derivative, cols)
+        if len(idx) == T:
+            self.guess[idx] = Q[:, self.dep]
+        if not derivative:
+            return Q, None
+        _, J = self.residual(Q, True)
+        Cz = J @ Dc[:, :, :nz]
+        Cd = J @ Dc[:, :, nz:]
+        dd = -np.linalg.pinv(Cd) @ Cz                                # (T, ndep, nz)
+        D = Dc[:, :, :nz] + Dc[:, :, nz:] @ dd
+        return Q, D
+
+
+def _compile_loops(model: Model, free: np.ndarray, notes: list) -> tuple["_Loops | None", np.ndarray]:
+    """The enforced Point/WeldConstraints as a :class:`_Loops`, and the free coordinates left."""
+    items = []
+    for u in model.unsupported:
+        if u.affects_kinematics and u.element.startswith("/constraintset"):
+            raise ModelError(f"{u.kind} {u.name!r} ({u.element}, line {u.line}) is a valid OpenSim constraint that "
+                             f"osimlite does not evaluate; osimlite enforces {', '.join(SUPPORTED_CONSTRAINTS)} "
+                             "only, so its IK would differ from OpenSim's (disable the constraint with "
+                             "<isEnforced>false</isEnforced> to solve without it)")
+    kin = model.kinematics
+    from ..model.kinematics import rotation_xyz
+    for c in model.constraints:
+        if not c.enforced:
+            continue
+        sides = []
+        for frame, loc, ori in ((c.frame1, c.location1, c.orientation1), (c.frame2, c.location2, c.orientation2)):
+            b, R, p = kin.frame_in_base(frame)
+            sides.append((b, R @ rotation_xyz(ori), p + R @ np.asarray(loc, float)))
+        items.append((c.kind, sides[0], sides[1]))
+    if not items:
+        return None, free
+    q0 = model.default_coordinates()[None, :]
+    probe = _Loops(model, items, np.zeros(0, dtype=int), 1)
+    _, J = probe.residual(q0, True)
+    J = J[0][:, free]
+    clamped = np.array([model.coordinates[i].clamped for i in free], dtype=bool)
+    import scipy.linalg
+
+    def pivots(cols):
+        if not cols.size:
+            return 0, cols
+        _, Rq, piv = scipy.linalg.qr(J[:, cols], pivoting=True, mode="economic")
+        diag = np.abs(np.diag(Rq))
+        rank = int((diag > 1e-9 * max(1.0, diag.max() if diag.size else 1.0)).sum())
+        return rank, cols[piv[:rank]]
+
+    rank, chosen = pivots(np.arange(len(free)))
+    if rank == 0:
+        raise ModelError("the enforced Point/WeldConstraints do not depend on any free coordinate")
+    r_unc, c_unc = pivots(np.flatnonzero(~clamped))  # unclamped coordinates first: their range needs no care
+    if r_unc == rank:
+        chosen = c_unc
+    dep = np.sort(free[chosen])
+    clamped = clamped[chosen]
+    piv = chosen
+    if clamped.any():
+        notes.append("constraints eliminate clamped coordinates "
+                     f"{[model.coordinates[i].name for i in free[piv][clamped]]}: their range is not imposed")
+    return _Loops(model, items, dep, 0), np.array([i for i in free if i not in set(dep)], dtype=int)
 
 
 def _prescribed_values(model: Model, presc: list[int], times: np.ndarray) -> np.ndarray:

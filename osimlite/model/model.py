@@ -120,6 +120,24 @@ class CoordinateCoupler:
 
 
 @dataclass
+class BodyConstraint:
+    """A PointConstraint (``kind='PointConstraint'``: the point ``location1`` of ``frame1`` and the
+    point ``location2`` of ``frame2`` coincide) or a WeldConstraint (``'WeldConstraint'``: the
+    frames at ``location``/``orientation`` (m; body-fixed XYZ, rad) in ``frame1`` and ``frame2``
+    coincide). Frames are frame paths; ``enforced`` is OpenSim's ``isEnforced``."""
+    name: str
+    kind: str
+    frame1: str
+    location1: np.ndarray
+    frame2: str
+    location2: np.ndarray
+    orientation1: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    orientation2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    enforced: bool = True
+    line: int | None = None
+
+
+@dataclass
 class UnsupportedComponent:
     """A component that affects kinematics but that osimlite does not evaluate."""
     kind: str
@@ -142,7 +160,8 @@ class Model:
                  couplers: list[CoordinateCoupler], version: int = 40000,
                  path: str | None = None, document: Any = None,
                  unsupported: Sequence[UnsupportedComponent] = (),
-                 ground_name: str = "ground", length_units: str = "meters"):
+                 ground_name: str = "ground", length_units: str = "meters",
+                 constraints: Sequence[BodyConstraint] = ()):
         self.name = name
         self.bodies = bodies
         self.frames = frames
@@ -150,6 +169,7 @@ class Model:
         self.coordinates = coordinates
         self.markers = markers
         self.couplers = couplers
+        self.constraints = list(constraints)   # PointConstraints and WeldConstraints
         self.version = version
         self.path = path
         self.document = document
