@@ -1,6 +1,7 @@
 """What ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files."""
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from pathlib import Path
@@ -83,6 +84,13 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
                       f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",
                       IKWarning, stacklevel=2)
+    constrained = ([c.name for c in model.couplers if c.enforced] + [c.name for c in model.constraints if c.enforced]
+                   + [c.name for c in model.coordinates if c.prescribed and not c.locked])
+    if constrained and math.isfinite(setup.constraint_weight):
+        warnings.warn(f"{path}: constraint_weight {setup.constraint_weight:g} is finite: OpenSim then only "
+                      f"penalises the errors of the constraints ({', '.join(constrained[:5])}"
+                      f"{', …' if len(constrained) > 5 else ''}); osimlite enforces them exactly, as OpenSim does "
+                      "with constraint_weight Inf", IKWarning, stacklevel=2)
     result = solve_ik(model, trc, weights, ctasks, tr, setup.accuracy, coord_data, name=setup.name,
                       progress=progress)
     result.seconds = time.perf_counter() - t0
