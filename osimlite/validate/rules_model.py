@@ -589,12 +589,15 @@ def _enforced(c: Comp, version: int) -> bool:
     return True if enf is None else enf
 
 
+EVALUATED_CONSTRAINTS = ("CoordinateCouplerConstraint", "PointConstraint", "WeldConstraint")  # = ik.problem.SUPPORTED_CONSTRAINTS
+
+
 def check_unsupported(mx: ModelXml, rep: Reporter) -> None:
     """OSL305 components that affect kinematics but that osimlite ignores; OSL306 the others."""
     f = mx.doc.file
     version = mx.doc.version or 0
     for c in mx.members.get("ConstraintSet", []):
-        if c.tag == "CoordinateCouplerConstraint":
+        if c.tag in EVALUATED_CONSTRAINTS:
             continue
         if _enforced(c, version):
             rep.add("OSL305", f"{c.tag} {c.name!r} is enforced and constrains the kinematics, but osimlite does not "
@@ -612,7 +615,7 @@ def check_unsupported(mx: ModelXml, rep: Reporter) -> None:
                     ignored[set_tag][c.tag] += 1
             continue
         for c in members:
-            if set_tag == "ConstraintSet" and c.tag == "CoordinateCouplerConstraint":
+            if set_tag == "ConstraintSet" and c.tag in EVALUATED_CONSTRAINTS:
                 continue
             if set_tag == "ConstraintSet" and _enforced(c, version):
                 continue

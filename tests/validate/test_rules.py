@@ -210,11 +210,11 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL304": (model(sub(MODEL, "<axis>1 0 0</axis>", "<axis>0 0 2</axis>"),
                      element="/jointset/ground_pelvis/SpatialTransform/rotation2"), model()),
     "OSL305": (model(sub(MODEL, "<ConstraintSet name=\"constraintset\">\n\t\t\t<objects />",
-                         "<ConstraintSet name=\"constraintset\">\n\t\t\t<objects><WeldConstraint name=\"weld\">"
-                         "<isEnforced>true</isEnforced></WeldConstraint></objects>"), element="/constraintset/weld"),
+                         "<ConstraintSet name=\"constraintset\">\n\t\t\t<objects><ConstantDistanceConstraint name=\"weld\">"
+                         "<isEnforced>true</isEnforced></ConstantDistanceConstraint></objects>"), element="/constraintset/weld"),
                model(sub(MODEL, "<ConstraintSet name=\"constraintset\">\n\t\t\t<objects />",
-                         "<ConstraintSet name=\"constraintset\">\n\t\t\t<objects><WeldConstraint name=\"weld\">"
-                         "<isEnforced>false</isEnforced></WeldConstraint></objects>")))
+                         "<ConstraintSet name=\"constraintset\">\n\t\t\t<objects><ConstantDistanceConstraint name=\"weld\">"
+                         "<isEnforced>false</isEnforced></ConstantDistanceConstraint></objects>")))
     ,
     "OSL306": (model(with_sets(FORCESET), severity="info"), model()),
     "OSL307": (model(sub(MODEL, "</Coordinate>\n\t\t\t\t\t</coordinates>\n\t\t\t\t\t<frames>\n\t\t\t\t\t\t"
