@@ -604,6 +604,13 @@ class _Reader:
 
     # ---------------------------------------------------------------- 4.x
     def read_4x(self, model_el) -> Model:
+        comps = child(model_el, "components")
+        for el in children(comps) if comps is not None else []:
+            if el.tag == "Body" or el.tag in JOINT_TYPES or el.tag == "Marker" or el.tag.endswith("Joint"):
+                # valid OpenSim (Model::addComponent), but osimlite would silently miss them
+                raise self.err(f"<{el.tag} name={el.get('name')!r}> is in the model's <components> list; osimlite "
+                               "reads bodies, joints and markers only from the BodySet, JointSet and MarkerSet (not "
+                               "supported by osimlite)", el, f"/{el.get('name')}")
         ground_el = child(model_el, "Ground")
         self.ground_name = ground_el.get("name", "ground") if ground_el is not None else "ground"
         body_els = [b for b in self._set_objects(model_el, "BodySet")]
