@@ -754,7 +754,8 @@ class _Reader:
                 a, b, c, o = (R @ loc + pp for (_, R, pp), (_, loc) in zip(located, pts))
                 if np.array_equal(a, b) or np.array_equal(a, c) or np.array_equal(b, c):
                     raise self.err("StationDefinedFrame points a, b and c must be three different points", el, p)
-                unit = lambda v: v / np.linalg.norm(v)  # noqa: E731
+                def unit(v):
+                    return v / np.linalg.norm(v)
                 ab = unit(b - a)
                 abxac = unit(np.cross(ab, unit(c - a)))
                 third = unit(np.cross(ab, abxac))

@@ -70,7 +70,7 @@ class IKProblem:
     warnings: list[str] = field(default_factory=list)
     prescribed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # coordinate indices
     prescribed_values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, p) q(t) per frame
-    loops: "_Loops | None" = None  # Point/WeldConstraints, enforced exactly by eliminating coordinates
+    loops: _Loops | None = None  # Point/WeldConstraints, enforced exactly by eliminating coordinates
 
     @property
     def n_frames(self) -> int:
@@ -308,7 +308,7 @@ class _Loops:
         c = np.concatenate(rows, axis=1)
         return c, (np.concatenate(jrows, axis=1) if jac else None)
 
-    def expand(self, pr: "IKProblem", Q: np.ndarray, derivative: bool, frames):
+    def expand(self, pr: IKProblem, Q: np.ndarray, derivative: bool, frames):
         T = Q.shape[0]
         idx = np.arange(pr.n_frames) if frames is None else np.asarray(frames)
         cols = np.concatenate([pr.free, self.dep])
@@ -340,7 +340,7 @@ class _Loops:
         return Q, D
 
 
-def _compile_loops(model: Model, free: np.ndarray, notes: list) -> tuple["_Loops | None", np.ndarray]:
+def _compile_loops(model: Model, free: np.ndarray, notes: list) -> tuple[_Loops | None, np.ndarray]:
     """The enforced Point/WeldConstraints as a :class:`_Loops`, and the free coordinates left."""
     items = []
     for u in model.unsupported:

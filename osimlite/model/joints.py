@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ModelError
 
-__all__ = ["ScapulothoracicMobility", "mobility_for", "SPECIAL_JOINTS"]
+__all__ = ["SPECIAL_JOINTS", "ScapulothoracicMobility", "mobility_for"]
 
 
 def _rot_xyz(q: np.ndarray) -> np.ndarray:

@@ -13,7 +13,6 @@ import shutil
 import warnings
 
 import numpy as np
-import pytest
 
 import osimlite
 from osimlite import demo
@@ -53,7 +52,7 @@ def _case(tmp_path, locked: bool):
 
 
 def test_locked_wins_over_prescribed(tmp_path):
-    model_path, setup = _case(tmp_path, True)
+    _, setup = _case(tmp_path, True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         got = run_ik_setup(setup, write=False).to_dataframe()

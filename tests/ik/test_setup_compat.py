@@ -55,7 +55,7 @@ def test_empty_time_range_solves_every_frame_as_opensim():
 def _split_taskset(setup):
     """Move the setup's IKTaskSet to tasks.xml, leaving ``<IKTaskSet file="tasks.xml"/>``."""
     text = setup.read_text()
-    m = re.search(r"<IKTaskSet.*?</IKTaskSet>", text, re.S)
+    m = re.search(r"<IKTaskSet.*?</IKTaskSet>", text, re.DOTALL)
     (setup.parent / "tasks.xml").write_text('<?xml version="1.0" encoding="UTF-8" ?>\n'
                                             f'<OpenSimDocument Version="40000">\n{m.group(0)}\n</OpenSimDocument>\n')
     setup.write_text(text[:m.start()] + '<IKTaskSet file="tasks.xml"/>' + text[m.end():])
