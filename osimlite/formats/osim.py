@@ -76,6 +76,7 @@ class Document:
     tree: Any
     markers: dict = field(default_factory=dict)   # name -> (element, location, parent_frame)
     frames: dict = field(default_factory=dict)    # frame path -> (t_elem, o_elem, translation, orientation)
+    text_encoding: str | None = None              # how the bytes were decoded when not as declared (Latin-1)
 
 
 class _Reader:
@@ -874,14 +875,37 @@ def read_model(path) -> Model:
     Raises :class:`osimlite.ReadError` naming the file, line and element for malformed
     XML, unknown joint or function types, dangling references and duplicate names.
     """
-    data, tree = read_xml(path)
+    try:
+        data, tree = read_xml(path)
+    except ReadError as exc:
+        if "Invalid bytes in character encoding" not in exc.reason:
+            raise
+        from pathlib import Path
+        return read_model_bytes(Path(path).read_bytes(), path)
     return _Reader(path, data, tree).read()
 
 
 def read_model_bytes(data: bytes, path=None) -> Model:
-    """Like :func:`read_model` for an in-memory document."""
+    """Like :func:`read_model` for an in-memory document.
+
+    A document declared UTF-8 (or undeclared) that holds bytes invalid in UTF-8 — typically a
+    Latin-1 ``–`` or ``é`` in ``<credits>``, which OpenSim 4.6 reads — is decoded as Latin-1, with a
+    warning; saving it re-encodes as Latin-1, so every byte not edited is kept."""
     from ..xmlsafe import parse_xml_bytes
-    tree = parse_xml_bytes(data, path)
+    try:
+        tree = parse_xml_bytes(data, path)
+    except ReadError as exc:
+        if "Invalid bytes in character encoding" not in exc.reason:
+            raise
+        import warnings
+        tree = parse_xml_bytes(data.decode("latin-1").encode("utf-8"), path)
+        if (tree.docinfo.encoding or "UTF-8").upper().replace("-", "") != "UTF8":
+            raise
+        warnings.warn(f"{path or 'model'}: bytes invalid in UTF-8 ({exc.reason.split(':')[-1].strip()}); read as "
+                      "Latin-1, as OpenSim does", UserWarning, stacklevel=2)
+        reader = _Reader(path, data, tree)
+        reader.doc.text_encoding = "latin-1"
+        return reader.read()
     return _Reader(path, data, tree).read()
 
 
@@ -1054,7 +1078,7 @@ def model_to_bytes(model: Model) -> bytes:
     doc: Document = model.document
     if doc is None:
         raise WriteError("this model was not read from a file; osimlite writes models by editing their source")
-    encoding = doc.tree.docinfo.encoding or "UTF-8"
+    encoding = doc.text_encoding or doc.tree.docinfo.encoding or "UTF-8"
     try:
         src = doc.data.decode(encoding)
     except (LookupError, UnicodeDecodeError) as exc:

@@ -78,3 +78,23 @@ def test_station_defined_frames_are_fixed_frames_that_refuse_edits():
     assert m.frames["/bodyset/thigh/nested_sdf"].parent == "/bodyset/thigh"
     with pytest.raises(osimlite.ModelError, match="StationDefinedFrame"):
         m.set_joint_frame("hip", "parent", translation=[0, 1, 0])
+
+
+def test_latin1_bytes_in_a_utf8_file_are_read_and_kept(tmp_path):
+    """OpenSim reads a file declared UTF-8 that holds Latin-1 bytes (e.g. '829\\x96840' in
+    <credits>); osimlite reads it as Latin-1 with a warning and saves every unedited byte."""
+    src = V30501.read_bytes().replace(b'<Model name="prerelease">',
+                                      b'<Model name="prerelease">\n\t\t<credits>J Biomed Eng 33:829\x96840, Bretel</credits>')
+    path = tmp_path / "latin1.osim"
+    path.write_bytes(src)
+    with pytest.warns(UserWarning, match="Latin-1"):
+        m = osimlite.read_model(path)
+    assert m.joint_names == ["shoulder", "elbow", "wrist"]
+    m.set_marker_location("m1", [0.5, 0.25, 0.125])
+    out = tmp_path / "out.osim"
+    m.save(out)
+    data = out.read_bytes()
+    assert b"829\x96840" in data and b"0.5 0.25 0.125" in data
+    with pytest.warns(UserWarning, match="Latin-1"):
+        back = osimlite.read_model(out)
+    assert back.marker_location("m1").tolist() == [0.5, 0.25, 0.125]
