@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import ModelError, ReadError, WriteError
 from ..fileio import atomic_write
-from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
+from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, BodyConstraint, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
 from ..xmlsafe import child, children, read_xml, text
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
@@ -76,6 +76,7 @@ class Document:
     tree: Any
     markers: dict = field(default_factory=dict)   # name -> (element, location, parent_frame)
     frames: dict = field(default_factory=dict)    # frame path -> (t_elem, o_elem, translation, orientation)
+    text_encoding: str | None = None              # how the bytes were decoded when not as declared (Latin-1)
 
 
 class _Reader:
@@ -245,12 +246,23 @@ class _Reader:
             raise self.err("a Coordinate has no name", el, where)
         w = f"{where}/{name}"
         rng = self.floats(el, "range", 2, default=(-10.0, 10.0), where=w)
-        return Coordinate(name=name, joint=joint_name,
+        prescribed = self.boolean(el, "prescribed", False, w)
+        pfn = None
+        if prescribed:  # OpenSim: prescribed only with a prescribed_function (wrapped or unwrapped form)
+            from ..model.functions import read_function_property
+            try:
+                pfn = read_function_property(el, "prescribed_function", path=self.path)
+            except ReadError as e:
+                raise self.err(f"prescribed_function: {e.reason}", el, w) from None
+            if pfn is not None and getattr(pfn, "nargs", 1) != 1 and pfn.kind != "Constant":
+                raise self.err(f"prescribed_function must take one argument (time), its {pfn.kind} takes "
+                               f"{pfn.nargs}", el, w)
+        return Coordinate(name=name, joint=joint_name, prescribed_function=pfn,
                           default_value=self.number(el, "default_value", 0.0, w),
                           range=(float(rng[0]), float(rng[1])),
                           clamped=self.boolean(el, "clamped", False, w),
                           locked=self.boolean(el, "locked", False, w),
-                          prescribed=self.boolean(el, "prescribed", False, w) and self._has_function(el, "prescribed_function"),
+                          prescribed=prescribed and pfn is not None,
                           line=el.sourceline)
 
     @staticmethod
@@ -435,11 +447,14 @@ class _Reader:
     def constraints(self, model_el, coord_names) -> list[CoordinateCoupler]:
         out = []
         for cel in self._set_objects(model_el, "ConstraintSet"):
-            name = cel.get("name") or ""
+            name = self.cname(cel)
             where = f"/constraintset/{name}"
             if cel.tag != "CoordinateCouplerConstraint":
                 enforced = not self.boolean(cel, "isDisabled", False, where) if self._legacy_disabled(cel) \
                     else self.boolean(cel, "isEnforced", True, where)
+                if cel.tag in ("PointConstraint", "WeldConstraint"):
+                    self.body_constraints.append(self._body_constraint(cel, name, where, enforced))
+                    continue
                 self.unsupported.append(UnsupportedComponent(cel.tag, name, where, cel.sourceline, enforced))
                 continue
             if self._legacy_disabled(cel):
@@ -465,6 +480,39 @@ class _Reader:
                                          scale_factor=self.number(cel, "scale_factor", 1.0, where),
                                          enforced=enforced, line=cel.sourceline))
         return out
+
+    def _body_constraint(self, cel, name, where, enforced) -> BodyConstraint:
+        """A PointConstraint or WeldConstraint: 4.x sockets (``socket_body_1``/``socket_body_2`` or
+        ``socket_frame1``/``socket_frame2``) or the old ``<body_1>``/``<body_2>`` body names, with
+        ``location_body_1`` & co. (WeldConstraint also ``orientation_body_1/2``)."""
+        sides = []
+        for k, sock in ((1, ("body_1", "frame1")), (2, ("body_2", "frame2"))):
+            ref_el = None
+            for sname in sock:
+                ref_el = self.socket(cel, sname)
+                if ref_el is not None:
+                    break
+            if ref_el is not None:
+                ref = (ref_el.text or "").strip()
+                frame = self.resolve(where, ref, ref_el, where) if hasattr(self, "frame_paths") and \
+                    self.version >= 30505 else self._body_path(ref, ref_el, where)
+            else:
+                b = child(cel, f"body_{k}")
+                if b is None:
+                    raise self.err(f"{cel.tag} has no <socket_body_{k}> (or <body_{k}>)", cel, where)
+                frame = self._body_path((b.text or "").strip(), b, where)
+            loc = self.floats(cel, f"location_body_{k}", 3, default=(0, 0, 0), where=where)
+            ori = self.floats(cel, f"orientation_body_{k}", 3, default=(0, 0, 0), where=where)
+            sides.append((frame, loc, ori))
+        (f1, l1, o1), (f2, l2, o2) = sides
+        return BodyConstraint(name, cel.tag, f1, l1, f2, l2, o1, o2, enforced, cel.sourceline)
+
+    def _body_path(self, name, el, where) -> str:
+        name = name.rstrip("/").split("/")[-1]
+        path = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
+        if path not in self.frame_paths:
+            raise self.err(f"constraint names body {name!r}, which is not in the model", el, where)
+        return path
 
     def _legacy_disabled(self, cel) -> bool:
         """OpenSim reads ``isDisabled`` (as ``isEnforced = !isDisabled``) only below Version 30509."""
@@ -557,6 +605,13 @@ class _Reader:
 
     # ---------------------------------------------------------------- 4.x
     def read_4x(self, model_el) -> Model:
+        comps = child(model_el, "components")
+        for el in children(comps) if comps is not None else []:
+            if el.tag == "Body" or el.tag in JOINT_TYPES or el.tag == "Marker" or el.tag.endswith("Joint"):
+                # valid OpenSim (Model::addComponent), but osimlite would silently miss them
+                raise self.err(f"<{el.tag} name={el.get('name')!r}> is in the model's <components> list; osimlite "
+                               "reads bodies, joints and markers only from the BodySet, JointSet and MarkerSet (not "
+                               "supported by osimlite)", el, f"/{el.get('name')}")
         ground_el = child(model_el, "Ground")
         self.ground_name = ground_el.get("name", "ground") if ground_el is not None else "ground"
         body_els = [b for b in self._set_objects(model_el, "BodySet")]
@@ -596,6 +651,8 @@ class _Reader:
         for jel in joint_els:
             collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
+        for cel in self._set_objects(model_el, "ConstraintSet"):  # a WeldConstraint's own frames
+            collect(child(cel, "frames"), f"/constraintset/{self.cname(cel)}")
         legacy = {}  # 30500..30504: joint name -> (parent frame path, child frame path)
         if self.version < 30505:
             for jel in joint_els:
@@ -698,7 +755,8 @@ class _Reader:
                 a, b, c, o = (R @ loc + pp for (_, R, pp), (_, loc) in zip(located, pts))
                 if np.array_equal(a, b) or np.array_equal(a, c) or np.array_equal(b, c):
                     raise self.err("StationDefinedFrame points a, b and c must be three different points", el, p)
-                unit = lambda v: v / np.linalg.norm(v)  # noqa: E731
+                def unit(v):
+                    return v / np.linalg.norm(v)
                 ab = unit(b - a)
                 abxac = unit(np.cross(ab, unit(c - a)))
                 third = unit(np.cross(ab, abxac))
@@ -762,10 +820,12 @@ class _Reader:
         markers and constraints read."""
         self._finish_names(joints, coords)
         markers = self.markers(model_el, resolver)
+        self.body_constraints = []
         couplers = self.constraints(model_el, {c.name for c in coords})
         return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
                      path=self.path, document=self.doc, unsupported=self.unsupported,
-                     ground_name=self.ground_name, length_units=self.length_units)
+                     ground_name=self.ground_name, length_units=self.length_units,
+                     constraints=self.body_constraints)
 
     def resolve(self, owner: str, ref: str, elem, where) -> str:
         """Resolve a socket path ``ref`` owned by component ``owner`` to an absolute frame path."""
@@ -815,14 +875,37 @@ def read_model(path) -> Model:
     Raises :class:`osimlite.ReadError` naming the file, line and element for malformed
     XML, unknown joint or function types, dangling references and duplicate names.
     """
-    data, tree = read_xml(path)
+    try:
+        data, tree = read_xml(path)
+    except ReadError as exc:
+        if "Invalid bytes in character encoding" not in exc.reason:
+            raise
+        from pathlib import Path
+        return read_model_bytes(Path(path).read_bytes(), path)
     return _Reader(path, data, tree).read()
 
 
 def read_model_bytes(data: bytes, path=None) -> Model:
-    """Like :func:`read_model` for an in-memory document."""
+    """Like :func:`read_model` for an in-memory document.
+
+    A document declared UTF-8 (or undeclared) that holds bytes invalid in UTF-8 — typically a
+    Latin-1 ``–`` or ``é`` in ``<credits>``, which OpenSim 4.6 reads — is decoded as Latin-1, with a
+    warning; saving it re-encodes as Latin-1, so every byte not edited is kept."""
     from ..xmlsafe import parse_xml_bytes
-    tree = parse_xml_bytes(data, path)
+    try:
+        tree = parse_xml_bytes(data, path)
+    except ReadError as exc:
+        if "Invalid bytes in character encoding" not in exc.reason:
+            raise
+        import warnings
+        tree = parse_xml_bytes(data.decode("latin-1").encode("utf-8"), path)
+        if (tree.docinfo.encoding or "UTF-8").upper().replace("-", "") != "UTF8":
+            raise
+        warnings.warn(f"{path or 'model'}: bytes invalid in UTF-8 ({exc.reason.split(':')[-1].strip()}); read as "
+                      "Latin-1, as OpenSim does", UserWarning, stacklevel=2)
+        reader = _Reader(path, data, tree)
+        reader.doc.text_encoding = "latin-1"
+        return reader.read()
     return _Reader(path, data, tree).read()
 
 
@@ -995,7 +1078,7 @@ def model_to_bytes(model: Model) -> bytes:
     doc: Document = model.document
     if doc is None:
         raise WriteError("this model was not read from a file; osimlite writes models by editing their source")
-    encoding = doc.tree.docinfo.encoding or "UTF-8"
+    encoding = doc.text_encoding or doc.tree.docinfo.encoding or "UTF-8"
     try:
         src = doc.data.decode(encoding)
     except (LookupError, UnicodeDecodeError) as exc:

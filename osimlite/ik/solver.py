@@ -67,7 +67,7 @@ class BatchSolver:
         """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``
         (with ``curvature``, plus the markers' residual-curvature term: a Newton Hessian)."""
         pr = self.problem
-        Q, D = pr.expand(Z, derivative=True)
+        Q, D = pr.expand(Z, derivative=True, frames=frames)
         w = self._w[frames]
         out = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian,
                                                curvature=curvature and hessian)
@@ -96,7 +96,7 @@ class BatchSolver:
     def objective(self, Z: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
         pr = self.problem
-        Q, _ = pr.expand(Z)
+        Q, _ = pr.expand(Z, frames=frames)
         self.cost_evaluations += len(frames)
         X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
@@ -374,7 +374,7 @@ class BatchSolver:
         range and move off a bound their default sits on; translations are left to the data."""
         pr = self.problem
         n = self.options.starts if n_perturbed is None else n_perturbed
-        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :])
+        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :], frames=np.zeros(1, dtype=int))
         z0 = q0[0, pr.free]
         if n <= 0:
             return z0[None, :]
@@ -466,17 +466,24 @@ class BatchSolver:
         pr = self.problem
         poses = np.unique(np.concatenate([frames, sources]))
         pos = np.searchsorted(poses, frames), np.searchsorted(poses, sources)
-        Q, _ = pr.expand(Z[poses])
-        self.cost_evaluations += len(poses)
-        X = self.kin.marker_positions(Q, pr.marker_index)
+        if pr.prescribed.size:  # prescribed coordinates follow the frame scored, not the pose's own frame
+            Qs = [pr.expand(Z[f], frames=frames)[0] for f in (frames, sources)]
+            Xs = [self.kin.marker_positions(Qp, pr.marker_index) for Qp in Qs]
+            self.cost_evaluations += 2 * len(frames)
+            pos = (slice(None), slice(None))
+        else:
+            Q, _ = pr.expand(Z[poses], frames=poses)
+            self.cost_evaluations += len(poses)
+            X = self.kin.marker_positions(Q, pr.marker_index)
+            Qs, Xs = [Q, Q], [X, X]
         w = self._w[frames]
         obs = np.nan_to_num(pr.observed[frames])
         out = []
-        for p in pos:
-            e = np.where(w[..., None] > 0, X[p] - obs, 0.0)
+        for p, Qp, Xp in zip(pos, Qs, Xs):
+            e = np.where(w[..., None] > 0, Xp[p] - obs, 0.0)
             J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
             if pr.task_coords.size:
-                d = Q[p][:, pr.task_coords] - pr.task_targets[frames]
+                d = Qp[p][:, pr.task_coords] - pr.task_targets[frames]
                 J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
             out.append(J)
         return out[0], out[1]
@@ -526,7 +533,7 @@ class BatchSolver:
         offsets = kin.marker_offset[pr.marker_index]
         if c is None or c["Z"].shape != Z_base.shape or not np.array_equal(c["Z"], Z_base) or c["kin"] is not kin:
             frames = np.arange(len(Z_base))
-            Q, D = pr.expand(Z_base, derivative=True)
+            Q, D = pr.expand(Z_base, derivative=True, frames=frames)
             ev = kin.evaluate(Q, twists=True)
             _, g, _ = self.normal_equations(Z_base, frames, hessian=False)
             self._base = dict(Z=Z_base.copy(), kin=kin, Q=Q, D=D, R=ev[0], Xi=ev[2],
