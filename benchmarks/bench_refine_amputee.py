@@ -2,7 +2,7 @@
 method (gradient), and stage 2 as the authors ran it (pattern, from their stage-1 model), timed
 next to one OpenSim 4.6 IK run of the refinement stride in the same process run (subprocess).
 
-    python benchmarks/bench_refine_amputee.py [--no-faithful]
+    PYTHONPATH=. python benchmarks/bench_refine_amputee.py [--no-faithful]
 
 Prints each stage's time and evaluations, the ratio to one OpenSim IK run, the socket-frame move
 and the mean marker RMS per stride (osimlite's IK, stage-2 coordinate lock states) of the input,
@@ -49,10 +49,14 @@ def score(path, locks) -> np.ndarray:
 def opensim_ik_seconds(d: Path) -> float:
     """Wall time of OpenSim's InverseKinematicsTool on the refinement stride (input model)."""
     code = (f"import time, opensim as osim\ntool = osim.InverseKinematicsTool({str(A01 / 'ik_setup' / (STRIDES[0] + '_IK_Settings.xml'))!r})\n"
+            f"model = osim.Model({str(A01 / 'models' / 'A01_Left_TTAmp_SR1_scaled.osim')!r})\ntool.setModel(model)\n"
             f"tool.setResultsDir({str(d)!r})\ntool.setOutputMotionFileName({str(d / 'x.mot')!r})\n"
             "t = time.perf_counter()\ntool.run()\nprint('SECONDS', time.perf_counter() - t)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=d, timeout=900).stdout
-    return float([ln for ln in out.splitlines() if ln.startswith("SECONDS")][-1].split()[1])
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=d, timeout=900)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("SECONDS")]
+    if not lines:
+        raise RuntimeError(f"OpenSim IK failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}")
+    return float(lines[-1].split()[1])
 
 
 def main() -> None:
@@ -67,7 +71,7 @@ def main() -> None:
     for k, r in enumerate(res, start=1):
         print(f"default stage {k}: {r.evaluations} evaluations, {r.seconds:.1f} s, objective "
               f"{r.objective_initial:.1f} -> {r.objective_final:.1f}")
-    mv = joint_moves(res[1])["socket/child"]
+    (mv,) = joint_moves(res[1]).values()
     print(f"default, both stages: {total:.1f} s = {total / t_os:.1f}x one OpenSim IK run; socket frame moved "
           f"{mv['translation_mm']} mm ({mv['distance_mm']:.2f} mm), rotated {mv['orientation_deg']} deg")
     rows = {"input": score(A01 / "models" / "A01_Left_TTAmp_SR1_scaled.osim", locks),
@@ -78,7 +82,7 @@ def main() -> None:
         fd.mkdir()
         f2 = localise(EXAMPLES / "A01_stage2.xml", fd)
         fr = run_refine_setup(f2, method="pattern")
-        fmv = joint_moves(fr)["socket/child"]
+        (fmv,) = joint_moves(fr).values()
         print(f"faithful stage 2 (pattern from the authors' stage-1 model): {fr.evaluations} evaluations, "
               f"{fr.passes} passes, {fr.seconds:.1f} s = {fr.seconds / t_os:.1f}x one OpenSim IK run; objective "
               f"{fr.objective_initial:.1f} -> {fr.objective_final:.1f}; socket frame moved {fmv['translation_mm']} mm, "
