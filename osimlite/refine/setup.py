@@ -40,10 +40,11 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 			<lock>R.ASIS x</lock> <lock>R.ASIS y</lock> <lock>R.ASIS z</lock>
 			<lock>L.ASIS x</lock> <lock>L.ASIS y</lock> <lock>L.ASIS z</lock>
 		</locked_marker_coordinates>
-		<!-- Joint frames placed by the search (amputee workflow), e.g.
+		<!-- Joint frames placed by the search (amputee workflow); <frame> is parent, child or the
+		     name of one of the joint's bodies (the frame fixed in it), e.g.
 		<joints>
 			<JointPlacement name="socket">
-				<frame>child</frame>
+				<frame>pylon_socket</frame>
 				<locked>rx ry</locked>
 			</JointPlacement>
 		</joints> -->
@@ -62,6 +63,16 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 		<penalties>
 			<CoordinatePenalty name="socket_flexion"><weight>30</weight><frames>40</frames><target>0</target></CoordinatePenalty>
 		</penalties> -->
+		<!-- Penalties applied only when <optimize_zeros> is true (the toolbox's optZerosFlag), e.g. the
+		     amputee workflow's socket flexion at row flexionZero (= frame flexionZero - 1) and pistoning:
+		<optimize_zeros>true</optimize_zeros>
+		<zero_penalties>
+			<CoordinatePenalty name="socket_flexion"><weight>20</weight><frames>39</frames></CoordinatePenalty>
+			<CoordinatePenalty name="socket_ty"><weight>10</weight><frames>0</frames></CoordinatePenalty>
+		</zero_penalties> -->
+		<!-- Stages: when run after another stage (python -m osimlite.refine stage1.xml stage2.xml),
+		     refine its output instead of <model_file>:
+		<model_from_previous_stage>true</model_from_previous_stage> -->
 		<!-- gradient (derivatives, seconds) or pattern (the paper's fixed-step search). -->
 		<method>gradient</method>
 		<!-- Pattern search steps: markers and joint locations (m), joint orientations (rad). -->
