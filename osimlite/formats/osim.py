@@ -76,6 +76,7 @@ class Document:
     tree: Any
     markers: dict = field(default_factory=dict)   # name -> (element, location, parent_frame)
     frames: dict = field(default_factory=dict)    # frame path -> (t_elem, o_elem, translation, orientation)
+    coordinates: dict = field(default_factory=dict)  # name -> (Coordinate element, locked as read)
 
 
 class _Reader:
@@ -198,6 +199,7 @@ class _Reader:
             raise self.err("a Coordinate has no name", el, where)
         w = f"{where}/{name}"
         rng = self.floats(el, "range", 2, default=(-10.0, 10.0), where=w)
+        self.doc.coordinates[name] = (el, self.boolean(el, "locked", False, w))
         return Coordinate(name=name, joint=joint_name,
                           default_value=self.number(el, "default_value", 0.0, w),
                           range=(float(rng[0]), float(rng[1])),
@@ -776,6 +778,10 @@ def _edits_for(model: Model, doc: Document, tmap: _TextMap) -> list[tuple[int, i
             if not np.array_equal(val, val0):
                 old = "" if el is None else (el.text or "")
                 set_leaf(el, _fmt_vec(val, old), owner, tag)
+    for c in model.coordinates:  # a coordinate's default lock state (<locked>), when changed
+        rec = doc.coordinates.get(c.name)
+        if rec is not None and bool(c.locked) != rec[1]:
+            set_leaf(child(rec[0], "locked"), "true" if c.locked else "false", rec[0], "locked")
     return edits
 
 

@@ -70,6 +70,8 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 			<CoordinatePenalty name="socket_flexion"><weight>20</weight><frames>39</frames></CoordinatePenalty>
 			<CoordinatePenalty name="socket_ty"><weight>10</weight><frames>0</frames></CoordinatePenalty>
 		</zero_penalties> -->
+		<!-- Write <coordinate_locks> into the saved model (default false: it keeps its own):
+		<save_coordinate_locks>true</save_coordinate_locks> -->
 		<!-- Stages: when run after another stage (python -m osimlite.refine stage1.xml stage2.xml),
 		     refine its output instead of <model_file>:
 		<model_from_previous_stage>true</model_from_previous_stage> -->
@@ -137,6 +139,7 @@ class RefineSetup:
     model_from_previous_stage: bool = False             # input = the previous stage's output
     optimize_zeros: bool = False                        # the toolbox's optZerosFlag
     zero_penalties: list = field(default_factory=list)  # Penalty, applied only if optimize_zeros
+    save_coordinate_locks: bool = False                 # write <coordinate_locks> into the output
 
     @property
     def directory(self) -> Path:
@@ -300,6 +303,7 @@ def _read_stage_settings(tool, s: RefineSetup, path) -> None:
         s.stages.append(f)
     s.model_from_previous_stage = _bool(tool, "model_from_previous_stage", False, path)
     s.optimize_zeros = _bool(tool, "optimize_zeros", False, path)
+    s.save_coordinate_locks = _bool(tool, "save_coordinate_locks", False, path)
     zp = child(tool, "zero_penalties")
     s.zero_penalties = [_penalty(p, path) for p in children(zp, "CoordinatePenalty")] if zp is not None else []
     if s.optimize_zeros and not s.zero_penalties:

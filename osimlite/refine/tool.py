@@ -32,6 +32,7 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     if out_model is not None and out_model.exists() and model_path is not None and \
             out_model.resolve() == Path(model_path).resolve():
         raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another output_model_file")
+    own_locks = {name: model.coordinate(name).locked for name in s.coordinate_locks}
     for name, locked in s.coordinate_locks.items():
         model.coordinate(name).locked = locked
 
@@ -57,6 +58,9 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
                          step=s.step_size, angle_step=s.angle_step_size, joints=joints, penalties=active_penalties(s),
                          max_displacement=s.max_marker_displacement, evaluation_trials=evals, log=lines.append,
                          progress=not quiet)
+    if not s.save_coordinate_locks:  # the saved model keeps its own lock states
+        for name, locked in own_locks.items():
+            res.model.coordinate(name).locked = locked
     if out_model is not None:
         res.model.save(out_model)
     rep = Path(report) if report else s.output(s.report_file)

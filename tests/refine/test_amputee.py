@@ -313,3 +313,43 @@ def test_stages_element_and_bad_stage_input(tmp_path):
     with pytest.raises(OsimliteError, match="previous stage"):
         run_refine_setup(s2)
     assert refine_main([str(s2), "-q"]) == 1
+
+
+# ------------------------------------------------------------------ saving the stage's lock states
+def test_coordinate_lock_write_back_changes_only_locked_lines(tmp_path):
+    src = A01 / "models" / "A01_Left_TTAmp_SR1_scaled.osim"
+    m = osimlite.read_model(src)
+    m.coordinate("mtp_angle_r").locked = False     # <locked>true</locked> in the file
+    m.coordinate("socket_tx").locked = True        # <locked>false</locked>
+    out = tmp_path / "locks.osim"
+    m.save(out)
+    changed = _changed_elements(src, out)
+    assert sorted(p[-1] for _, p in changed) == ["Coordinate[mtp_angle_r]", "Coordinate[socket_tx]"]
+    assert {t for t, _ in changed} == {"locked"}
+    back = osimlite.read_model(out)
+    assert not back.coordinate("mtp_angle_r").locked and back.coordinate("socket_tx").locked
+
+
+def test_save_coordinate_locks_option(tmp_path):
+    """Default: the refined file keeps its input's lock states; <save_coordinate_locks>true writes
+    the stage's (as the toolbox's saved worker model carries them)."""
+    from osimlite import demo
+    import shutil
+    for f in demo.DEMO_DIR.iterdir():
+        if f.is_file():
+            shutil.copy2(f, tmp_path / f.name)
+    setup = tmp_path / "demo_refine_setup.xml"
+    base = osimlite.read_model(tmp_path / "demo_manual.osim")
+    name = next(c.name for c in base.coordinates if not c.locked and c.name != "pelvis_tilt"
+                and c.name.startswith(("mtp", "subtalar", "ankle")))
+    text = setup.read_text()
+    locks = f"<coordinate_locks><CoordinateLock name=\"{name}\">true</CoordinateLock></coordinate_locks>"
+    text = re.sub(r"<coordinate_locks>.*?</coordinate_locks>", locks, text, flags=re.S) \
+        if "<coordinate_locks>" in text else text.replace("<objective>", locks + "<objective>", 1)
+    setup.write_text(text)
+    run_refine_setup(setup)
+    assert not osimlite.read_model(tmp_path / "demo_refined.osim").coordinate(name).locked
+    setup.write_text(text.replace("<objective>", "<save_coordinate_locks>true</save_coordinate_locks><objective>", 1))
+    (tmp_path / "demo_refined.osim").unlink()
+    run_refine_setup(setup)
+    assert osimlite.read_model(tmp_path / "demo_refined.osim").coordinate(name).locked
