@@ -50,10 +50,11 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 			<lock>R.ASIS x</lock> <lock>R.ASIS y</lock> <lock>R.ASIS z</lock>
 			<lock>L.ASIS x</lock> <lock>L.ASIS y</lock> <lock>L.ASIS z</lock>
 		</locked_marker_coordinates>
-		<!-- Joint frames placed by the search (amputee workflow), e.g.
+		<!-- Joint frames placed by the search (amputee workflow); <frame> is parent, child or the
+		     name of one of the joint's bodies (the frame fixed in it), e.g.
 		<joints>
 			<JointPlacement name="socket">
-				<frame>child</frame>
+				<frame>pylon_socket</frame>
 				<locked>rx ry</locked>
 			</JointPlacement>
 		</joints> -->
@@ -72,6 +73,18 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 		<penalties>
 			<CoordinatePenalty name="socket_flexion"><weight>30</weight><frames>40</frames><target>0</target></CoordinatePenalty>
 		</penalties> -->
+		<!-- Penalties applied only when <optimize_zeros> is true (the toolbox's optZerosFlag), e.g. the
+		     amputee workflow's socket flexion at row flexionZero (= frame flexionZero - 1) and pistoning:
+		<optimize_zeros>true</optimize_zeros>
+		<zero_penalties>
+			<CoordinatePenalty name="socket_flexion"><weight>20</weight><frames>39</frames></CoordinatePenalty>
+			<CoordinatePenalty name="socket_ty"><weight>10</weight><frames>0</frames></CoordinatePenalty>
+		</zero_penalties> -->
+		<!-- Write <coordinate_locks> into the saved model (default false: it keeps its own):
+		<save_coordinate_locks>true</save_coordinate_locks> -->
+		<!-- Stages: when run after another stage (python -m osimlite.refine stage1.xml stage2.xml),
+		     refine its output instead of <model_file>:
+		<model_from_previous_stage>true</model_from_previous_stage> -->
 		<!-- gradient (derivatives, seconds) or pattern (the paper's fixed-step search). -->
 		<method>gradient</method>
 		<!-- Pattern search steps: markers and joint locations (m), joint orientations (rad). -->
@@ -150,6 +163,7 @@ class RefineSetup:
     model_from_previous_stage: bool = False             # input = the previous stage's output
     optimize_zeros: bool = False                        # the toolbox's optZerosFlag
     zero_penalties: list = field(default_factory=list)  # Penalty, applied only if optimize_zeros
+    save_coordinate_locks: bool = False                 # write <coordinate_locks> into the output
 
     @property
     def directory(self) -> Path:
@@ -314,6 +328,7 @@ def _read_stage_settings(tool, s: RefineSetup, path) -> None:
         s.stages.append(f)
     s.model_from_previous_stage = _bool(tool, "model_from_previous_stage", False, path)
     s.optimize_zeros = _bool(tool, "optimize_zeros", False, path)
+    s.save_coordinate_locks = _bool(tool, "save_coordinate_locks", False, path)
     zp = child(tool, "zero_penalties")
     s.zero_penalties = [_penalty(p, path) for p in children(zp, "CoordinatePenalty")] if zp is not None else []
     if s.optimize_zeros and not s.zero_penalties:

@@ -31,6 +31,7 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     if out_model is not None and out_model.exists() and model_path is not None and \
             out_model.resolve() == Path(model_path).resolve():
         raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another output_model_file")
+    own_locks = {name: model.coordinate(name).locked for name in s.coordinate_locks}
     for name, locked in s.coordinate_locks.items():
         model.coordinate(name).locked = locked
     sides = {f"{j.joint}/{j.frame}": f"{j.joint}/{joint_frame_side(model, j.joint, j.frame)}" for j in s.joints}
@@ -55,6 +56,9 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
             raise OsimliteError(f"{path}: <trials> lists no trial (or give <subject>)")
         res = refine_markers(model, trials, validation_trials=_setup_trials(s.validation_trials, path),
                              evaluation_trials=_setup_trials(s.evaluation_trials, path), **kw)
+    if not s.save_coordinate_locks:  # the saved model keeps its own lock states
+        for name, locked in own_locks.items():
+            res.model.coordinate(name).locked = locked
     rep = Path(report) if report else s.output(s.report_file)
     lg = Path(log) if log else s.output(s.log_file)
     write_refine_outputs(res, out_model, rep, lg, lines, protect=tuple(x for x in (model_path, path) if x is not None),
