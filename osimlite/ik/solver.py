@@ -374,6 +374,8 @@ class BatchSolver:
         range and move off a bound their default sits on; translations are left to the data."""
         pr = self.problem
         n = self.options.starts if n_perturbed is None else n_perturbed
+        if pr.loops is not None:  # a closed chain: a perturbed pose may have no closed configuration
+            n = 0
         q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :], frames=np.zeros(1, dtype=int))
         z0 = q0[0, pr.free]
         if n <= 0:
