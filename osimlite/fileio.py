@@ -39,13 +39,27 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", newline: str | None =
         raise
 
 
+def refuse_overwrite(outputs, inputs) -> None:
+    """Raise :class:`WriteError` if an output path is one of the input paths (checked before any work
+    is done; resolved paths and inode identity, so ``a/../x.osim`` and hard links are caught)."""
+    ins = [Path(p) for p in inputs if p is not None]
+    for out in outputs:
+        if out is None:
+            continue
+        o = Path(out)
+        for i in ins:
+            if _same_file(o, i):
+                raise WriteError(f"{o}: refusing to write the output over the input file {i}; choose another "
+                                 "output path")
+
+
 def _same_file(a: Path, b: Path) -> bool:
     try:
         if a.exists() and b.exists():
             return os.path.samefile(a, b)
-    except OSError:
-        pass
-    return a.resolve() == b.resolve()
+        return a.resolve() == b.resolve()
+    except (OSError, RuntimeError):      # unreadable folder, symlink loop
+        return False
 
 
 def decode_text(raw: bytes) -> str:

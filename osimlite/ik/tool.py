@@ -83,6 +83,13 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
                       f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",
                       IKWarning, stacklevel=2)
+    if write:   # refuse an output over an input before solving, not after
+        from ..fileio import refuse_overwrite
+        mo = Path(output) if output is not None else setup.output_path(setup.output_motion_file)
+        rd = Path(results_dir) if results_dir is not None else setup.output_path(setup.results_directory)
+        outs = [mo] + ([rd / f"{setup.name}_ik_{k}.sto" for k in ("marker_errors", "per_marker_errors",
+                                                                    "model_marker_locations")] if rd else [])
+        refuse_overwrite(outs, (path, model_path, marker_path, coord_path))
     result = solve_ik(model, trc, weights, ctasks, tr, setup.accuracy, coord_data, name=setup.name,
                       progress=progress)
     result.seconds = time.perf_counter() - t0

@@ -31,15 +31,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from ..cli import report_error, run_reporting
     if args.print_setup is not None:
         from .setup import TEMPLATE
         if args.print_setup == "-":
             sys.stdout.write(TEMPLATE)
         else:
-            with atomic_write(args.print_setup) as fh:
-                fh.write(TEMPLATE)
+            try:
+                with atomic_write(args.print_setup) as fh:
+                    fh.write(TEMPLATE)
+            except (OSError, KeyboardInterrupt) as exc:
+                return report_error(exc)
         return 0
-    from ..cli import run_reporting
     if args.demo:  # exit 0 only when every displaced marker was recovered to 2 mm
         box = {}
         failed = run_reporting(lambda: box.setdefault("rc", run_demo(args.demo_dir, quiet=args.quiet)), quiet=True)

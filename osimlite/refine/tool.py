@@ -29,6 +29,11 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     out_model = Path(output) if output else s.output(s.output_model_file)
     if out_model is not None and out_model.exists() and out_model.resolve() == Path(model_path).resolve():
         raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another output_model_file")
+    from ..fileio import refuse_overwrite   # outputs over inputs are refused before any work
+    inputs = [path, model_path] + [t.setup.path for t in (*s.trials, *s.evaluation_trials)]
+    rep_out, log_out = (Path(report) if report else s.output(s.report_file)), (Path(log) if log else s.output(s.log_file))
+    outs = [out_model, rep_out, rep_out.with_suffix(".txt") if rep_out else None, log_out]
+    refuse_overwrite(outs, inputs)
     model = read_model(model_path)
     for name, locked in s.coordinate_locks.items():
         model.coordinate(name).locked = locked
@@ -43,6 +48,7 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     if not trials:
         raise OsimliteError(f"{path}: <trials> lists no trial")
     evals = [trial(t) for t in s.evaluation_trials]
+    refuse_overwrite(outs, [t.markers for t in (*trials, *evals) if isinstance(t.markers, (str, Path))])
     joints = [f"{j.joint}/{j.frame}" for j in s.joints]
     locked = list(s.locked) + [f"{j.joint}/{j.frame} {p}" for j in s.joints for p in j.locked]
     lines = []

@@ -7,7 +7,6 @@ import time
 import warnings
 from pathlib import Path
 
-from ..errors import OsimliteError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,16 +26,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from ..cli import report_error
+    from ..fileio import refuse_overwrite
     from . import build_report
+    from .manifest import load_manifest
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rep = build_report(args.manifest, args.output, jobs=args.jobs, cache_dir=args.cache,
+            man = load_manifest(args.manifest)
+            inputs = [args.manifest, *(p for s in man.subjects for p in [*s.models.values(), *(t.setup for t in s.trials)])]
+            refuse_overwrite([args.output], inputs)          # before hours of IK, not after
+            rep = build_report(man, args.output, jobs=args.jobs, cache_dir=args.cache,
                                use_cache=not args.no_cache, progress=not args.quiet)
-    except (OsimliteError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
+    except BaseException as exc:  # noqa: BLE001 - one line and an exit code (osimlite/cli.py)
+        if isinstance(exc, SystemExit):
+            raise
+        return report_error(exc)
     for sid, trial, model in rep.runs.failed:
         print(f"error: IK failed for {sid} {trial} with model {model}: {rep.runs.results[(sid, trial, model)].error}",
               file=sys.stderr)

@@ -95,6 +95,37 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_inputs(args) -> None:
+    """Every PATH must exist; --trc/--setup files (and PATHs that are not folders) must be readable
+    regular files. Otherwise the validator cannot run: UsageError (exit 2), one message."""
+    import stat
+    problems = []
+    for kind, items in (("", args.paths), ("--trc ", args.trc), ("--setup ", args.setup)):
+        for p in items:
+            try:
+                st = os.stat(p)
+            except FileNotFoundError:
+                problems.append(f"{kind}{p}: not found")
+                continue
+            except OSError as exc:
+                problems.append(f"{kind}{p}: cannot access: {exc.strerror or exc}")
+                continue
+            if stat.S_ISDIR(st.st_mode):
+                if kind:
+                    problems.append(f"{kind}{p}: is a directory; expected a file")
+                continue
+            if not stat.S_ISREG(st.st_mode):
+                problems.append(f"{kind}{p}: not a regular file")
+                continue
+            try:
+                with Path(p).open("rb") as fh:
+                    fh.read(1)
+            except OSError as exc:
+                problems.append(f"{kind}{p}: cannot read: {exc.strerror or exc}")
+    if problems:
+        raise UsageError("; ".join(problems))
+
+
 def _rules_table() -> str:
     lines = []
     for group in GROUPS:
@@ -118,9 +149,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cfg = load_config(cfg_path, notes)
         if not (args.paths or args.trc or args.setup):
             raise UsageError("nothing to check: give at least one PATH, --trc TRIAL or --setup SETUP")
-        missing = [p for p in [*args.paths, *args.trc, *args.setup] if not os.path.exists(p)]
-        if missing:
-            raise UsageError("not found: " + ", ".join(missing))
+        _check_inputs(args)
         fmt = args.format or cfg.get("format", "text")
         strict = args.strict if args.strict is not None else bool(cfg.get("strict", False))
         select = args.select if args.select is not None else cfg.get("select")
@@ -141,11 +170,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     for n in notes:
         print(n, file=sys.stderr)
     if args.output:
+        from ..fileio import atomic_write
+        inputs = [*args.paths, *args.trc, *args.setup, *report.files]
         try:
-            Path(args.output).write_text(text, encoding="utf-8")
-        except OSError as exc:
+            with atomic_write(args.output, protect=tuple(inputs)) as fh:
+                fh.write(text)
+        except (OSError, KeyboardInterrupt) as exc:      # WriteError is an OSError
             print(f"osimlite.validate: error: cannot write {args.output}: {exc}", file=sys.stderr)
-            return 2
+            return 130 if isinstance(exc, KeyboardInterrupt) else 2
         if fmt != "text":
             sys.stdout.write(render(report, "text", strict))
     else:

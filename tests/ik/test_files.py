@@ -121,7 +121,7 @@ def test_missing_files_list_every_place_tried(demo_dir, monkeypatch, tmp_path_fa
         run_ik_setup(setup)
     msg = str(exc.value)
     assert "nowhere.trc" in msg and str(demo_dir) in msg and str(elsewhere) in msg and "marker_file" in msg
-    assert ik_main([str(setup), "-q"]) == 1
+    assert ik_main([str(setup), "-q"]) == 2   # unusable input (osimlite/cli.py)
 
 
 def test_unknown_task_names_warn(demo_dir):

@@ -266,7 +266,7 @@ def test_refuses_to_overwrite_input_model(demo_dir):
     s = demo_dir / "demo_refine_setup.xml"
     s.write_text(s.read_text().replace("demo_refined.osim", "demo_manual.osim"))
     before = (demo_dir / "demo_manual.osim").read_bytes()
-    assert refine_main([str(s), "-q"]) == 1
+    assert refine_main([str(s), "-q"]) == 2   # unusable input (osimlite/cli.py)
     assert (demo_dir / "demo_manual.osim").read_bytes() == before
 
 

@@ -220,5 +220,5 @@ def test_cli(small, tmp_path):
     assert out.is_file() and (tmp_path / "cli_files" / "conditions.csv").is_file()
     bad = tmp_path / "bad.toml"
     bad.write_text("title = 'x'\n")
-    assert cli_main([str(bad), "-o", str(tmp_path / "bad.html"), "-q"]) == 1
+    assert cli_main([str(bad), "-o", str(tmp_path / "bad.html"), "-q"]) == 2   # unusable input (osimlite/cli.py)
     assert not (tmp_path / "bad.html").exists()
