@@ -148,10 +148,19 @@ def _num(el, tag, default, path):
                         element=f"/MarkerRefinementTool/{tag}") from None
 
 
+def _ik_setup_path(setup: RefineSetup, raw: str | None, el, path) -> Path:
+    """The IK setup a trial names (ReadError when empty/Unassigned or missing)."""
+    f = setup.resolve(raw, "ik_setup_file")
+    if f is None:
+        raise ReadError("<ik_setup_file> is empty; expected the path of an InverseKinematicsTool setup", path=path,
+                        line=el.sourceline, element="/MarkerRefinementTool/trials/ik_setup_file")
+    return f
+
+
 def _trial(el, setup: RefineSetup, path) -> TrialSpec:
     """<Trial> (or a bare <ik_setup_file>) → TrialSpec."""
     if el.tag == "ik_setup_file":
-        f = setup.resolve((el.text or "").strip(), "ik_setup_file")
+        f = _ik_setup_path(setup, (el.text or "").strip(), el, path)
         st = read_ik_setup(f)
         return TrialSpec(st.name or f.stem, st)
     if el.tag != "Trial":
@@ -164,7 +173,7 @@ def _trial(el, setup: RefineSetup, path) -> TrialSpec:
         if not raw:
             raise ReadError("a <Trial> needs an <ik_setup_file> or an inline <InverseKinematicsTool>", path=path,
                             line=el.sourceline, element="/MarkerRefinementTool/trials/Trial")
-        st = read_ik_setup(setup.resolve(raw, "ik_setup_file"))
+        st = read_ik_setup(_ik_setup_path(setup, raw, el, path))
     tr = None
     raw_tr = text(el, "time_range")
     if raw_tr:

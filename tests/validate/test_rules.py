@@ -528,6 +528,9 @@ def test_docs_cover_every_rule():
     for rid, r in RULES.items():
         assert f"### {rid}\n" in doc, rid
         assert r.hint in doc, rid
+        section = doc.split(f"### {rid}\n", 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+        assert "Bad:" in section and "Good:" in section, f"{rid}: the docs need a bad and a good example"
+        assert f"default severity *{r.severity}*" in section, f"{rid}: severity in the docs differs from RULES"
 
 
 @pytest.mark.parametrize("old,new,element", [
