@@ -39,6 +39,23 @@ def atomic_write(path: str | os.PathLike, mode: str = "w", newline: str | None =
         raise
 
 
+def exists(path) -> bool:
+    """``Path(path).exists()`` that is False, not an exception, for names the OS cannot even look up
+    (too long, embedded NUL, no permission on a folder)."""
+    try:
+        return Path(path).exists()
+    except (OSError, ValueError):
+        return False
+
+
+def is_dir(path) -> bool:
+    """``Path(path).is_dir()``, False for names the OS cannot look up (see :func:`exists`)."""
+    try:
+        return Path(path).is_dir()
+    except (OSError, ValueError):
+        return False
+
+
 def refuse_overwrite(outputs, inputs) -> None:
     """Raise :class:`WriteError` if an output path is one of the input paths (checked before any work
     is done; resolved paths and inode identity, so ``a/../x.osim`` and hard links are caught)."""

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ReadError
+from ..fileio import exists
 from ..xmlsafe import child, children, read_xml, text
 
 OPENSIM_DEFAULT_TIME_RANGE = (-math.inf, 2.0)
@@ -99,7 +100,7 @@ def resolve_input(raw: str | None, setup_path, what: str, tool: str, line: int |
     folder = Path(setup_path).parent if setup_path is not None else Path(".")
     cands = [p] if p.is_absolute() else list(dict.fromkeys([folder / p, Path(os.getcwd()) / p]))
     for c in cands:
-        if c.exists():
+        if exists(c):
             return c
     if not must_exist:
         return cands[0]

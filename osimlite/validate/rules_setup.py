@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ReadError
+from ..fileio import exists, is_dir
 from ..ik.setup import OPENSIM_DEFAULT_TIME_RANGE, UNASSIGNED, VALUE_TYPES, IKSetup, read_ik_setup, resolve_input
 from .findings import Reporter
 from .rules_model import LATEST_VERSION, _close, _list
@@ -158,7 +159,7 @@ def _resolve(res: SetupResult, key: str, rule: str, rep: Reporter, required: boo
     except ReadError as exc:
         rep.add(rule, f"{exc.reason}; expected an existing file", res.file, line, where)
         return None
-    if p is not None and p.is_dir():
+    if p is not None and is_dir(p):
         rep.add(rule, f"<{key}> {raw!r} is a directory; expected a file", res.file, line, where)
         return None
     return p
@@ -210,7 +211,7 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
                 if el.get("file"):
                     sub = resolve_input(el.get("file"), doc.path, "IKTaskSet", "InverseKinematicsTool",
                                         must_exist=False)
-                    sub = sub if sub is not None and sub.exists() else None
+                    sub = sub if sub is not None and exists(sub) else None
                     if sub is not None and sub.resolve() == doc.path.resolve():
                         rep.add("OSL901", f"<IKTaskSet file={el.get('file')!r}> names this setup file itself; "
                                 "expected a separate file holding an <IKTaskSet>", file, el.sourceline, where)
@@ -240,7 +241,7 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
         res.model_path = _resolve(res, "model_file", "OSL906", rep, True)
         if res.model_path is not None:
             raw = res.raw["model_file"].strip()
-            if not Path(raw).is_absolute() and not (Path(os.getcwd()) / raw).exists():
+            if not Path(raw).is_absolute() and not exists(Path(os.getcwd()) / raw):
                 rep.add("OSL909", f"model_file {raw!r} exists only relative to the setup folder; OpenSim 4.6 opens it "
                         "relative to the working directory, so run OpenSim from the setup folder", file,
                         res.lines.get("model_file"), f"{_TOOL}/model_file")
@@ -279,9 +280,9 @@ def _check_output_folder(res: SetupResult, rep: Reporter) -> None:
     if not out.is_absolute():
         out = res.doc.path.parent / out          # OpenSim runs in the setup's folder
     folder = out.parent
-    if folder.is_dir():
+    if is_dir(folder):
         return
-    what = "is a file, not a folder" if folder.exists() else "does not exist"
+    what = "is a file, not a folder" if exists(folder) else "does not exist"
     rep.add("OSL911", f"<output_motion_file> {raw.strip()!r}: its folder {str(folder)!r} {what}; OpenSim 4.6 runs IK "
             "but cannot open the motion file ('failed to open'), so the result is lost (osimlite's IK creates the "
             "folder); expected an existing folder", res.file, res.lines.get("output_motion_file"),

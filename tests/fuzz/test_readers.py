@@ -272,3 +272,21 @@ def test_validate_model(data, work):
 @given(data=mutated(IK_SEEDS, xml=True))
 def test_validate_setup(data, work):
     no_internal_error(_validate([], setups=[str(_write(work, "v_ik.xml", data))]))
+
+
+# ---------------------------------------------------------------- regressions found by the long profile
+def test_overlong_file_names_in_setups(work):
+    """A 5,000-character path made Path.exists() raise OSError (ENAMETOOLONG) in the setup readers
+    and the validator; it is now 'not found' like any missing file."""
+    from osimlite.errors import ReadError
+    from osimlite.refine.setup import read_refine_setup
+    from osimlite.validate import validate_paths
+    long = "x" * 5000
+    ik = (FIX / "ik_setup.xml").read_text().replace("<model_file>minimal.osim", f"<model_file>{long}")
+    findings = validate_paths([], setups=[str(_write(work, "long_ik.xml", ik.encode()))])
+    no_internal_error(findings)
+    assert any(f.rule == "OSL906" for f in findings)
+    ref = (DEMO / "demo_refine_setup.xml").read_text().replace("<ik_setup_file>demo_walk_IK_Setup.xml",
+                                                               f"<ik_setup_file>{long}")
+    with pytest.raises(ReadError, match="not found"):
+        read_refine_setup(_write(work, "long_refine.xml", ref.encode()))
