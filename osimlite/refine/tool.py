@@ -32,6 +32,13 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
             out_model.resolve() == Path(model_path).resolve():
         raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another output_model_file")
     own_locks = {name: model.coordinate(name).locked for name in s.coordinate_locks}
+    from ..fileio import refuse_overwrite   # outputs over inputs are refused before any work
+    rep_out = Path(report) if report else s.output(s.report_file)
+    log_out = Path(log) if log else s.output(s.log_file)
+    specs = (*s.trials, *s.validation_trials, *s.evaluation_trials)
+    inputs = [path, model_path, *(t.setup.path for t in specs),
+              *(t.setup.resolve_path(t.marker_file or t.setup.marker_file, "marker_file") for t in specs)]
+    refuse_overwrite([out_model, rep_out, rep_out.with_suffix(".txt") if rep_out else None, log_out], inputs)
     for name, locked in s.coordinate_locks.items():
         model.coordinate(name).locked = locked
     sides = {f"{j.joint}/{j.frame}": f"{j.joint}/{joint_frame_side(model, j.joint, j.frame)}" for j in s.joints}
@@ -59,9 +66,7 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     if not s.save_coordinate_locks:  # the saved model keeps its own lock states
         for name, locked in own_locks.items():
             res.model.coordinate(name).locked = locked
-    rep = Path(report) if report else s.output(s.report_file)
-    lg = Path(log) if log else s.output(s.log_file)
-    write_refine_outputs(res, out_model, rep, lg, lines, protect=tuple(x for x in (model_path, path) if x is not None),
+    write_refine_outputs(res, out_model, rep_out, log_out, lines, protect=tuple(x for x in (model_path, path) if x is not None),
                          extra=dict(setup=str(path), model_file=str(model_path), joint_moves=joint_moves(res)))
     return res
 
