@@ -20,12 +20,12 @@ import osimlite
 from osimlite import demo
 from osimlite.ik.problem import IKWarning, build_problem
 from osimlite.refine.problem import RefineError, Trial
-from osimlite.refine.markers import evaluate_trials, refine_markers
+from osimlite.refine.markers import refine_markers
 from osimlite.refine.__main__ import main as refine_main
 from osimlite.refine.tool import run_refine_setup
 from osimlite.refine.objective import Penalty, TrialTerm
 from osimlite.refine.setup import TEMPLATE, read_refine_setup
-from tests.conftest import HAVE_OPENSIM, SHARED, oracle, requires_shared
+from tests.conftest import SHARED, oracle, requires_shared
 from tests.oracle_util import run_opensim
 
 DEMO_SETUP = demo.DEMO_DIR / "demo_walk_IK_Setup.xml"
