@@ -478,7 +478,8 @@ def markers_from_table(df, path=None) -> TRCData:
     if units not in TRC_UNITS:
         raise ReadError(f"unknown Units {units!r}; expected one of {', '.join(TRC_UNITS)}", path=path)
     pos = np.stack([df[list(t)].to_numpy(float) for t in triples], axis=1) * TRC_UNITS[units]
-    trc = TRCData.from_arrays(df["time"].to_numpy(float), names, pos, units=units if units in ("mm", "m") else "m")
+    times = df.iloc[:, 0].to_numpy(float)          # read_mot's first column is time (a label may repeat it)
+    trc = TRCData.from_arrays(times, names, pos, units=units if units in ("mm", "m") else "m")
     trc.path = Path(path) if path is not None else None
     return trc
 

@@ -366,7 +366,7 @@ def check_motion(path: Path, file: str, rep: Reporter) -> TrialResult:
                     "finite numbers (IK cannot track an infinite coordinate)", file, _motion_row_line(path, r), col)
     if "time" in df.columns and len(df) > 1:
         with rep.guard(file, "motion_time"):
-            _check_time(df["time"].to_numpy(dtype=float), res, rep)
+            _check_time(df.iloc[:, 0].to_numpy(dtype=float), res, rep)     # a label may repeat "time"
     return res
 
 

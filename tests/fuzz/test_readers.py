@@ -290,3 +290,18 @@ def test_overlong_file_names_in_setups(work):
                                                                f"<ik_setup_file>{long}")
     with pytest.raises(ReadError, match="not found"):
         read_refine_setup(_write(work, "long_refine.xml", ref.encode()))
+
+
+def test_motion_with_a_second_time_column(work):
+    """A label line naming 'time' twice made the validator's time check crash (found by the long profile)."""
+    from osimlite.formats.trc import read_markers
+    from osimlite.validate import validate_paths
+    mot = (CORPUS / "storage" / "storage1_degrees.mot").read_text()
+    lines = mot.split("\n")
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("time"))
+    lines[k] = "\t".join(["time"] + lines[k].split("\t")[1:-1] + ["time"])
+    p = _write(work, "twice.mot", "\n".join(lines).encode())
+    no_internal_error(validate_paths([str(p)]))
+    sto = _write(work, "m.sto", b"m\nversion=1\nnRows=2\nnColumns=5\nendheader\ntime\tA_x\tA_y\tA_z\ttime\n"
+                 b"0\t1\t2\t3\t0\n0.1\t1\t2\t3\t0.1\n")
+    assert read_markers(sto).n_frames == 2
