@@ -233,17 +233,17 @@ def test_convert_cli(t06_c3d, tmp_path):
     np.testing.assert_array_equal(np.isnan(back.positions), np.isnan(src.positions))
     ok = ~np.isnan(src.positions)
     np.testing.assert_allclose(back.positions[ok], src.positions[ok], rtol=1e-15, atol=0)
-    # errors: a clear message, exit 1, no traceback; never over the input
+    # errors: a clear message, exit 2 (unusable input), no traceback; never over the input
     proc = _convert(t06_c3d, t06_c3d.with_suffix(".mot"))
-    assert proc.returncode == 1 and "must be a .trc" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.returncode == 2 and "must be a .trc" in proc.stderr and "Traceback" not in proc.stderr
     proc = _convert(tmp_path / "nope.c3d", tmp_path / "x.trc")
-    assert proc.returncode == 1 and "nope.c3d" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.returncode == 2 and "nope.c3d" in proc.stderr and "Traceback" not in proc.stderr
     proc = _convert(t06_c3d, out, "--rotate", "v:3")
-    assert proc.returncode == 1 and "AXIS:DEGREES" in proc.stderr
+    assert proc.returncode == 2 and "AXIS:DEGREES" in proc.stderr
     trc_in = tmp_path / "in.trc"
     trc_in.write_bytes(out.read_bytes())
     proc = _convert(trc_in, trc_in)
-    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert trc_in.read_bytes() == out.read_bytes()
 
 
