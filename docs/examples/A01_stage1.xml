@@ -13,11 +13,11 @@
 		<trials>
 			<ik_setup_file>../shared/data/lapre2017/A01/ik_setup/A01_PREF_T0015_IK_Settings.xml</ik_setup_file>
 		</trials>
-		<!-- the other strides: scored before and after, not fitted -->
-		<evaluation_trials>
+		<!-- the other strides: validation trials (not fitted; they choose the prior's λ and stop the search) -->
+		<validation_trials>
 			<ik_setup_file>../shared/data/lapre2017/A01/ik_setup/A01_PREF_T0017_IK_Settings.xml</ik_setup_file>
 			<ik_setup_file>../shared/data/lapre2017/A01/ik_setup/A01_PREF_T0018_IK_Settings.xml</ik_setup_file>
-		</evaluation_trials>
+		</validation_trials>
 		<!-- markerNames = robProsMarkerNames, in the toolbox's search order -->
 		<markers>
 			R_AC L_AC R_ASIS L_ASIS R_PSIS L_PSIS

@@ -15,10 +15,10 @@
 		<trials>
 			<ik_setup_file>../shared/data/lapre2017/A01/ik_setup/A01_PREF_T0015_IK_Settings.xml</ik_setup_file>
 		</trials>
-		<evaluation_trials>
+		<validation_trials>
 			<ik_setup_file>../shared/data/lapre2017/A01/ik_setup/A01_PREF_T0017_IK_Settings.xml</ik_setup_file>
 			<ik_setup_file>../shared/data/lapre2017/A01/ik_setup/A01_PREF_T0018_IK_Settings.xml</ik_setup_file>
-		</evaluation_trials>
+		</validation_trials>
 		<!-- markerNames = prosThighMarkerNames -->
 		<markers>L_THIGH_PROX_POST L_THIGH_PROX_ANT L_THIGH_DIST_POST L_THIGH_DIST_ANT</markers>
 		<!-- jointNames = {'socket'}: the socket joint frame in the prosthesis body pylon_socket (the

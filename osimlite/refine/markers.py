@@ -42,6 +42,12 @@ from .validation import (EVALUATION, FITTED, VALIDATION, RefineWarning, TrialChe
 GRADIENT_REGULARIZATION = 0.02
 GRADIENT_MAX_MOVE = 0.08
 EARLY_STOPPING_PATIENCE = 5   # iterations without a better admissible validation iterate
+#: With validation trials the prior's λ is chosen by validation along λ, λ/10, …, λ/10³
+#: (docs/refine.md, "λ chosen by validation"); a stage must lower the best validation mean
+#: RMS by more than 0.5 % for the path to go on.
+REGULARIZATION_PATH_FACTOR = 10.0
+REGULARIZATION_PATH_STEPS = 3
+REGULARIZATION_PATH_RTOL = 5e-3
 
 
 # ====================================================================== API
@@ -182,7 +188,11 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     every gradient iteration / pattern pass (on every ``validation_stride``-th frame) and
     scored before and after. ``early_stopping`` (default: on for gradient when validation
     trials are given): keep the tracked iterate with the lowest mean validation RMS among
-    those where no validation trial is worse than with the manual model.
+    those where no validation trial is worse than with the manual model. With validation
+    trials and early stopping the gradient method chooses λ by validation: ``regularization``
+    starts a path λ, λ/10, λ/100, λ/1000, each stage continued from the best admissible
+    iterate, stopped at the first stage that lowers the best mean validation RMS by ≤ 0.5 %
+    (``result.settings["regularization_chosen"]``: the λ of the stage the result comes from).
     ``max_added_trials``: when the gradient search ends with a validation trial worse than
     at the start, move the worst one into the fitted trials and continue (at most this many
     times; the subject mode uses 2).
@@ -259,6 +269,7 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                if val_list else None)
     stopped_at = None
     added: list[str] = []
+    lam_chosen = regularization
     try:
         ref = Refinement(work, trial_list, params, objective, penalties, trim)
         for t, z in zip(ref.terms, z_before):  # the manual model's IK, solved for the scores just above
@@ -293,15 +304,43 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
             passes = 0
             history = []
             f_origin = f0
-            while True:
-                history += gradient_search(ref, max_move or None, emit, tick, regularization=regularization,
-                                           max_displacement=max_displacement, monitor=monitor, origin=u_start,
-                                           f_origin=f_origin,
-                                           iteration0=tracker.history[-1]["iteration"] if tracker else 0)
-                if tracker is None or len(added) >= max_added_trials or not tracker.history[-1]["n_worse"]:
+            # with validation (and early stopping) λ is chosen by validation: a continuation path
+            # λ, λ/10, λ/100, λ/1000, each stage started from the best admissible iterate so far,
+            # ended as soon as a stage does not improve the validation RMS (docs/refine.md)
+            path = [regularization]
+            if tracker is not None and early_stopping and regularization > 0:
+                path += [regularization / REGULARIZATION_PATH_FACTOR ** k
+                         for k in range(1, REGULARIZATION_PATH_STEPS + 1)]
+            stage_starts = []   # (first tracked iteration of the stage - 1, λ)
+            for stage, lam in enumerate(path):
+                stage_starts.append((tracker.history[-1]["iteration"] if tracker else 0, lam))
+                best_in = tracker.best() if tracker is not None else None
+                if stage:
+                    if best_in is None:
+                        break
+                    ref.set_values(best_in["_u"])
+                    ref.solve()
+                    emit(f"regularization path: λ = {lam:.3g} from iteration {best_in['iteration']} "
+                         f"(validation mean RMS {best_in['mean_rms_mm']:.4f} mm)")
+                while True:
+                    history += gradient_search(ref, max_move or None, emit, tick, regularization=lam,
+                                               max_displacement=max_displacement, monitor=monitor, origin=u_start,
+                                               f_origin=f_origin,
+                                               iteration0=tracker.history[-1]["iteration"] if tracker else 0)
+                    if tracker is None or len(added) >= max_added_trials or not tracker.history[-1]["n_worse"]:
+                        break
+                    f_origin += _move_worst_to_fit(ref, tracker, val_list, trial_list, z_before, u_start, added,
+                                                   emit, objective, penalties, trim)
+                if stage == 0:
+                    continue
+                best_out = tracker.best()
+                if len(tracker.names) != len(best_in["rms_mm"]):  # a trial joined the fit: a new
+                    continue                                       # validation set, nothing to compare
+                if (best_out is None or best_out["mean_rms_mm"] >
+                        best_in["mean_rms_mm"] * (1.0 - REGULARIZATION_PATH_RTOL)):
+                    emit(f"regularization path: λ = {lam:.3g} did not improve the validation RMS by "
+                         f"{100 * REGULARIZATION_PATH_RTOL:g} %; stopping")
                     break
-                f_origin += _move_worst_to_fit(ref, tracker, val_list, trial_list, z_before, u_start, added, emit,
-                                               objective, penalties, trim)
             if tracker is not None and early_stopping:
                 best = tracker.best()
                 last = tracker.history[-1]
@@ -310,6 +349,11 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                     stopped_at = best["iteration"]
                     emit(f"early stopping: keeping iteration {stopped_at} (validation mean RMS "
                          f"{best['mean_rms_mm']:.4f} mm, no validation trial worse)")
+            if tracker is not None:  # the λ of the stage the kept iterate comes from
+                kept = stopped_at if stopped_at is not None else tracker.history[-1]["iteration"]
+                lam_chosen = next((lam for it0, lam in reversed(stage_starts) if kept > it0), path[0])
+                if len(path) > 1:
+                    emit(f"regularization chosen by validation: λ = {lam_chosen:.3g}")
             f_final = ref.solve()  # polish the IK at the best point and report it
             history.append(f_final)
             if f_final > f0:  # never return something worse than the start
@@ -348,6 +392,7 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                         history=history, log=logs, passes=passes, joint_changes=joint_changes, before=before,
                         after=after, warnings=notes, components_initial=comp0, components_final=comp1,
                         validation=report, settings={"max_move_m": max_move, "regularization": regularization,
+                                                     "regularization_chosen": lam_chosen,
                                                      "max_displacement_m": max_displacement,
                                                      "early_stopping": bool(early_stopping),
                                                      "validation_stride": validation_stride})

@@ -95,7 +95,9 @@ TEMPLATE = """<?xml version="1.0" encoding="UTF-8" ?>
 		<!-- Safeguards (docs/refine.md): the largest distance a marker may move (m, Euclidean)
 		     and the weight of the displacement prior (lambda: moving every searched marker 10 mm
 		     costs lambda x the starting objective). Empty = the method's default: gradient
-		     0.08 m and 0.02; pattern none (the paper's search). 0 disables.
+		     0.08 m and 0.02; pattern none (the paper's search). 0 disables. With validation
+		     trials the gradient method starts from this lambda and lets the validation RMS
+		     choose along lambda, lambda/10, lambda/100, lambda/1000.
 		     <max_marker_displacement> (m) adds an optional per-axis box for the gradient method. -->
 		<max_marker_move></max_marker_move>
 		<regularization></regularization>

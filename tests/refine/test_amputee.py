@@ -5,7 +5,7 @@
   coordinate locks, penalties, optZerosFlag), and osimlite's objective at the start of the
   authors' stage-2 search equals OpenSim 4.6's recomputation of it (manifest objective_checks);
 * default method (gradient), both stages chained through the CLI, fitted on the refinement
-  stride, scored on all three: RMS on every stride ≤ the authors' final model's and ≤ the stage-1
+  stride, validated on the other two (they choose the prior's λ, docs/refine.md), scored on all three: RMS on every stride ≤ the authors' final model's and ≤ the stage-1
   model's, socket-frame move reported; outputs differ from their input only in the moved
   markers' <location> lines and the socket frame's lines and validate without error;
 * faithful mode (pattern, the authors' as-run settings, from the authors' own stage-1 model);
@@ -163,6 +163,7 @@ def test_default_two_stages_beat_the_authors(default_run, stage2_locks, authors_
     assert 0.0 < mv["distance_mm"] < 20.0
     assert [a["trial"] for a in rep["after"]] == list(STRIDES)   # fitted on one, scored on three
     assert (d / "A01_stage2_refine.log").read_text().count("Eval") >= 2
+    assert [v["trial"] for v in rep["validation"]["validation"]] == list(STRIDES[1:])
 
 
 def _changed_elements(src, dst):
@@ -222,7 +223,9 @@ def test_faithful_stage2_search_is_the_toolbox_search(faithful_run, stage2_locks
                       lambda m: f"socket/{side} {'t' if m.group(1) == 'CENTER' else 'r'}{m.group(2)}", c) for c in order]
     assert labels[:len(toolbox)] == toolbox
     assert sum("is locked." in ln for ln in res.log) == 3 * res.passes
-    assert res.log[-1].startswith(f"--- end of pass {res.passes}: max|convScore| = 1")
+    search_log = [ln for ln in res.log if not ln.startswith("validation:")]  # the other strides are tracked
+    assert search_log[-1].startswith(f"--- end of pass {res.passes}: max|convScore| = 1")
+    assert sum(ln.startswith("validation: iteration") for ln in res.log) == res.passes
     final = score(d / "A01_stage2_refined.osim", stage2_locks)
     assert np.all(final <= authors_final_rms + 0.3), (final, authors_final_rms)
     # the authors' final model on the same objective: evaluated as a start point

@@ -342,3 +342,28 @@ def test_max_move_is_a_euclidean_bound(method):
     assert np.linalg.norm(free.displacements["R.Thigh.Upper.Ant"]) > 0.006
     assert np.linalg.norm(bounded.displacements["R.Thigh.Upper.Ant"]) <= 0.004 + 1e-9
     assert bounded.objective_final < bounded.objective_initial
+
+
+def test_validation_chooses_the_regularization():
+    """With validation trials the prior's λ is the start of a path λ, λ/10, … that validation
+    walks down while the validation RMS improves: from a far too strong λ (10: the demo's
+    ~10 mm thigh offset is barely moved), the path lowers λ and tracks the held-out half
+    better than the same λ without validation; without validation λ stays as given."""
+    from osimlite import demo
+    setup = demo.DEMO_DIR / "demo_walk_IK_Setup.xml"
+    model = osimlite.read_model(demo.DEMO_DIR / "demo_manual.osim")
+    full = Trial.from_setup(setup)
+    t0, t1 = full.time_range
+    first = Trial.from_setup(setup, time_range=(t0, 0.5 * (t0 + t1)))
+    second = Trial.from_setup(setup, time_range=(0.5 * (t0 + t1), t1))
+    second.name = "second_half"
+    kw = dict(markers=["R.Thigh.Upper.Ant"], locked=(), tilt_weight=0, regularization=10.0)
+    fixed = refine_markers(model, [first], evaluation_trials=[second], **kw)
+    chosen = refine_markers(model, [first], validation_trials=[second], **kw)
+    assert fixed.settings["regularization_chosen"] == 10.0
+    lam = chosen.settings["regularization_chosen"]
+    assert lam in (1.0, 0.1, 0.01) and any("regularization path" in ln for ln in chosen.log)
+    (v_fixed,) = fixed.validation.by_role("evaluation")
+    (v_chosen,) = chosen.validation.by_role("validation")
+    assert v_chosen.rms_after_mm < v_fixed.rms_after_mm < v_fixed.rms_before_mm
+    assert not chosen.worse_trials
