@@ -315,7 +315,7 @@ def test_stages_element_and_bad_stage_input(tmp_path):
     s2.write_text(re.sub(r"\t*<model_file>[^<]*</model_file>\n", "", s2.read_text()))
     with pytest.raises(OsimliteError, match="previous stage"):
         run_refine_setup(s2)
-    assert refine_main([str(s2), "-q"]) == 1
+    assert refine_main([str(s2), "-q"]) == 2   # unusable input (docs/architecture.md: exit codes)
 
 
 # ------------------------------------------------------------------ saving the stage's lock states

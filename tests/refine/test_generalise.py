@@ -278,7 +278,7 @@ def test_subject_cli_and_bad_input(tmp_path, capsys):
     # an empty glob and an empty folder name what was searched
     with pytest.raises(RefineError, match="nothing_here"):
         find_subject_setups(str(tmp_path / "nothing_here*.xml"))
-    assert refine_main(["--subject", str(tmp_path / "nothing_here*.xml"), "-q"]) == 1
+    assert refine_main(["--subject", str(tmp_path / "nothing_here*.xml"), "-q"]) == 2   # unusable input
     assert "nothing_here" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     with pytest.raises(RefineError, match="empty"):
