@@ -482,11 +482,3 @@ def markers_from_table(df, path=None) -> TRCData:
     trc = TRCData.from_arrays(times, names, pos, units=units if units in ("mm", "m") else "m")
     trc.path = Path(path) if path is not None else None
     return trc
-
-
-def read_markers(path) -> TRCData:
-    """Marker data from a .trc, or from a .sto/.mot table (see :func:`markers_from_table`)."""
-    if str(path).lower().endswith((".sto", ".mot")):
-        from .storage import read_mot
-        return markers_from_table(read_mot(path), path)
-    return read_trc(path)

@@ -294,7 +294,7 @@ def test_overlong_file_names_in_setups(work):
 
 def test_motion_with_a_second_time_column(work):
     """A label line naming 'time' twice made the validator's time check crash (found by the long profile)."""
-    from osimlite.formats.trc import read_markers
+    from osimlite.formats.markers import read_markers
     from osimlite.validate import validate_paths
     mot = (CORPUS / "storage" / "storage1_degrees.mot").read_text()
     lines = mot.split("\n")

@@ -36,7 +36,7 @@ from osimlite.refine.objective import Penalty
 from osimlite.refine.setup import active_penalties, read_refine_setup
 from osimlite.refine.tool import joint_frame_side, run_refine_setup
 from osimlite.errors import OsimliteError, ReadError
-from osimlite.formats.trc import read_markers
+from osimlite.formats.markers import read_markers
 from osimlite.ik.problem import IKWarning
 from osimlite.validate import validate_paths
 from tests.conftest import REPO, SHARED, oracle, requires_shared
