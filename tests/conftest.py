@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shutil
 from pathlib import Path
+
+import numpy as np
 
 import pytest
 from hypothesis import settings
@@ -31,3 +34,33 @@ def shared() -> Path:
     if not SHARED.is_dir():
         pytest.skip(f"shared data not found at {SHARED}")
     return SHARED
+
+
+def copy_demo(dst: Path) -> Path:
+    """Copy the demo the package ships (model, trial, setups) into ``dst``; returns ``dst``."""
+    from osimlite import demo
+    for f in demo.DEMO_DIR.iterdir():
+        if f.is_file():
+            shutil.copy2(f, dst / f.name)
+    return dst
+
+
+@pytest.fixture()
+def demo_dir(tmp_path) -> Path:
+    """A scratch copy of the shipped demo (tests may edit or overwrite its files)."""
+    return copy_demo(tmp_path)
+
+
+def objective_excess(model, setup, q_ours: np.ndarray, q_opensim: np.ndarray) -> np.ndarray:
+    """Per frame, osimlite's IK objective (``opensim-semantics.md`` §6.4) at our coordinates minus
+    at OpenSim's (T, n_coords in rad/m), for the problem the IK ``setup`` poses on ``model``."""
+    from osimlite.ik.problem import build_problem
+    from osimlite.ik.setup import read_ik_setup
+    from osimlite.ik.solver import BatchSolver
+    from osimlite.ik.tool import setup_tasks
+    st = read_ik_setup(setup)
+    w, ct = setup_tasks(st)
+    pr = build_problem(model, st.resolve_path(st.marker_file, "marker_file"), w, ct, st.time_range)
+    solver = BatchSolver(pr)
+    frames = np.arange(len(q_opensim))
+    return solver.objective(q_ours[:, pr.free], frames) - solver.objective(q_opensim[:, pr.free], frames)

@@ -10,21 +10,16 @@ judged by the objective: ours ≤ OpenSim's on every frame, with the bounds acti
 """
 from __future__ import annotations
 
-import shutil
 import warnings
 
 import numpy as np
 import pytest
 
 import osimlite
-from osimlite import demo
 from osimlite.formats.storage import read_mot
-from osimlite.ik.solver import BatchSolver
-from osimlite.ik.problem import build_problem
-from osimlite.ik.tool import run_ik_setup, setup_tasks
-from osimlite.ik.setup import read_ik_setup
+from osimlite.ik.tool import run_ik_setup
 from osimlite.model.model import ROTATIONAL
-from tests.conftest import oracle
+from tests.conftest import copy_demo, objective_excess, oracle
 from tests.oracle_util import run_opensim_ik
 
 COUPLER = """		<ConstraintSet name="constraintset">
@@ -62,9 +57,7 @@ def _edit(text, name, **props):
 
 
 def make_case(tmp_path, kind):
-    for f in demo.DEMO_DIR.iterdir():
-        if f.is_file():
-            shutil.copy2(f, tmp_path / f.name)
+    copy_demo(tmp_path)
     text = (tmp_path / "demo_true.osim").read_text()
     if kind == "constrained":
         text = text.replace("\t\t</JointSet>\n", "\t\t</JointSet>\n" + COUPLER, 1)
@@ -96,12 +89,7 @@ def test_ik_with_couplers_locks_and_bounds_matches_opensim(tmp_path, kind):
     rot = model.motion_types() == ROTATIONAL
     Q[:, rot] = np.deg2rad(Q[:, rot])
     q = res.coordinates
-    st = read_ik_setup(setup)
-    w, ct = setup_tasks(st)
-    pr = build_problem(model, st.resolve_path(st.marker_file, "marker_file"), w, ct, st.time_range)
-    solver = BatchSolver(pr)
-    frames = np.arange(len(Q))
-    excess = solver.objective(q[:, pr.free], frames) - solver.objective(Q[:, pr.free], frames)
+    excess = objective_excess(model, setup, q, Q)
     assert excess.max() <= 1e-12, f"objective above OpenSim's by {excess.max():.3g}"
     if kind == "constrained":
         d = np.abs(q - Q)

@@ -1,14 +1,12 @@
 """IK setup handling, the files IK writes, the CLI, and bad input."""
 from __future__ import annotations
 
-import shutil
 import warnings
 
 import numpy as np
 import pytest
 
 import osimlite
-from osimlite import demo
 from osimlite.formats.storage import read_mot
 from osimlite.ik.problem import IKError, IKWarning, select_rows
 from osimlite.ik.tool import run_ik_setup
@@ -17,13 +15,6 @@ from osimlite.ik.__main__ import main as ik_main
 from tests.conftest import SHARED, oracle, requires_shared
 from tests.oracle_util import run_opensim
 
-
-@pytest.fixture()
-def demo_dir(tmp_path):
-    for f in demo.DEMO_DIR.iterdir():
-        if f.is_file():
-            shutil.copy2(f, tmp_path / f.name)
-    return tmp_path
 
 
 def test_frame_selection_is_nearest_row_ties_later():

@@ -9,20 +9,15 @@ prescribed motion conflict; osimlite then holds it locked, see docs/ik.md.)
 """
 from __future__ import annotations
 
-import shutil
 import warnings
 
 import numpy as np
 
 import osimlite
-from osimlite import demo
 from osimlite.formats.storage import read_mot
-from osimlite.ik.problem import build_problem
-from osimlite.ik.setup import read_ik_setup
-from osimlite.ik.solver import BatchSolver
-from osimlite.ik.tool import run_ik_setup, setup_tasks
+from osimlite.ik.tool import run_ik_setup
 from osimlite.model.model import ROTATIONAL
-from tests.conftest import oracle
+from tests.conftest import copy_demo, objective_excess, oracle
 from tests.oracle_util import run_opensim_ik
 
 PRESCRIBED = """<Coordinate name="knee_angle_r">
@@ -38,9 +33,7 @@ PRESCRIBED = """<Coordinate name="knee_angle_r">
 
 
 def _case(tmp_path, locked: bool):
-    for f in demo.DEMO_DIR.iterdir():
-        if f.is_file():
-            shutil.copy2(f, tmp_path / f.name)
+    copy_demo(tmp_path)
     model = tmp_path / "demo_manual.osim"
     text = model.read_text()
     start = text.index('<Coordinate name="knee_angle_r">')
@@ -80,12 +73,7 @@ def test_prescribed_coordinate_follows_its_function_as_in_opensim(tmp_path):
     Q[:, rot] = np.deg2rad(Q[:, rot])
     q = got[m.coordinate_names].to_numpy(float).copy()
     q[:, rot] = np.deg2rad(q[:, rot])
-    st = read_ik_setup(setup)
-    w, ct = setup_tasks(st)
-    pr = build_problem(m, st.resolve_path(st.marker_file, "marker_file"), w, ct, st.time_range)
-    solver = BatchSolver(pr)
-    frames = np.arange(len(Q))
-    excess = solver.objective(q[:, pr.free], frames) - solver.objective(Q[:, pr.free], frames)
+    excess = objective_excess(m, setup, q, Q)
     assert excess.max() <= 1e-12, f"objective above OpenSim's by {excess.max():.3g}"
     for c in ref.columns[1:]:
         np.testing.assert_allclose(got[c], ref[c], rtol=0, atol=1e-2, err_msg=c)

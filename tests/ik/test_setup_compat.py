@@ -7,26 +7,16 @@ times to 1e-8 s (the .mot prints 8 decimals).
 from __future__ import annotations
 
 import re
-import shutil
 import warnings
 
 import numpy as np
-import pytest
 
-from osimlite import demo
 from osimlite.formats.storage import read_mot, write_mot
 from osimlite.ik.setup import read_ik_setup
 from osimlite.ik.tool import run_ik_setup
 from tests.conftest import SHARED, oracle, requires_shared
 from tests.oracle_util import run_opensim_ik
 
-
-@pytest.fixture()
-def demo_dir(tmp_path):
-    for f in demo.DEMO_DIR.iterdir():
-        if f.is_file():
-            shutil.copy2(f, tmp_path / f.name)
-    return tmp_path
 
 
 def _solve(setup):

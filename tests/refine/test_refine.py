@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import csv
 import json
-import shutil
 import warnings
 
 import numpy as np
@@ -30,13 +29,6 @@ from tests.oracle_util import run_opensim
 
 DEMO_SETUP = demo.DEMO_DIR / "demo_walk_IK_Setup.xml"
 
-
-@pytest.fixture()
-def demo_dir(tmp_path):
-    for f in demo.DEMO_DIR.iterdir():
-        if f.is_file():
-            shutil.copy2(f, tmp_path / f.name)
-    return tmp_path
 
 
 def demo_term(objective="toolbox", penalties=(Penalty("pelvis_tilt", 10.0),)):
