@@ -23,20 +23,3 @@ def best_of(fn, repeat: int = 5) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best
-
-
-def read_ik_setup_lenient(path):
-    """An IK setup; an empty ``<time_range />`` is read as absent (OpenSim solves the whole file),
-    for setups the reader refuses for that reason."""
-    from osimlite.errors import ReadError
-    from osimlite.ik.setup import find_tool, parse_ik_tool, read_ik_setup
-    try:
-        return read_ik_setup(path)
-    except ReadError:
-        tool, version = find_tool(path, "InverseKinematicsTool")
-        empty = [el for el in tool.findall("time_range") if not (el.text or "").strip()]
-        if not empty:
-            raise
-        for el in empty:
-            tool.remove(el)
-        return parse_ik_tool(tool, path, version)

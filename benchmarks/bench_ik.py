@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import HAVE_OPENSIM, S01, SHARED, read_ik_setup_lenient  # first: puts this checkout on sys.path
+from _common import HAVE_OPENSIM, S01, SHARED  # first: puts this checkout on sys.path
 import osimlite
 from osimlite.formats.storage import read_mot
 from osimlite.ik.problem import build_problem
+from osimlite.ik.setup import read_ik_setup
 from osimlite.ik.solver import BatchSolver
 from osimlite.ik.tool import setup_tasks
 from osimlite.model.model import ROTATIONAL
@@ -48,13 +49,13 @@ class Case:
 
     def __init__(self, setup_path: Path, name: str | None = None):
         self.setup_path = setup_path
-        st = read_ik_setup_lenient(setup_path)
+        st = read_ik_setup(setup_path)
         self.name = name or st.name
         self.setup = st
         self.model = osimlite.read_model(st.resolve_path(st.model_file, "model_file"))
         self.trc = osimlite.read_trc(st.resolve_path(st.marker_file, "marker_file"))
         self.weights, self.tasks = setup_tasks(st)
-        self.time_range = st.time_range
+        self.time_range = st.effective_time_range  # OpenSim's frames, also without <time_range>
 
     def trial(self) -> osimlite.IKTrial:
         return osimlite.IKTrial(self.trc, self.weights, self.tasks, self.time_range, name=self.name)

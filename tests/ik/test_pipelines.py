@@ -10,8 +10,9 @@ For every case and every frame:
   have no coordinate task), where any value is optimal; the test names them. In the three
   stored cases no coordinate is unobservable, so none is excluded.
 
-The leg39 setup has an empty ``<time_range />`` (OpenSim: the whole file); until the setup
-reader accepts it, this test drops the empty element before reading (whole file).
+Each case is solved over the range OpenSim uses (``IKSetup.effective_time_range``: a missing
+or empty ``<time_range>`` is OpenSim's default, up to the frame nearest 2 s), so the frames
+compared are OpenSim's own.
 """
 from __future__ import annotations
 
@@ -22,10 +23,9 @@ import numpy as np
 import pytest
 
 import osimlite
-from osimlite.errors import ReadError
 from osimlite.formats.storage import read_mot
 from osimlite.ik.problem import build_problem
-from osimlite.ik.setup import find_tool, parse_ik_tool, read_ik_setup
+from osimlite.ik.setup import read_ik_setup
 from osimlite.ik.solver import BatchSolver
 from osimlite.ik.tool import setup_tasks
 from osimlite.model.model import ROTATIONAL
@@ -34,18 +34,6 @@ from tests.conftest import SHARED
 PIPELINES = SHARED / "opensim-pipelines"
 CASES = sorted(p.name for p in PIPELINES.iterdir() if (p / "ik_setup.xml").exists()) if PIPELINES.is_dir() else []
 DEG_TOL, M_TOL = 0.05, 5e-5
-
-
-def read_setup(path: Path):
-    """The setup; an empty ``<time_range />`` is read as absent (OpenSim: the whole file)."""
-    try:
-        return read_ik_setup(path)
-    except ReadError:
-        tool, version = find_tool(path, "InverseKinematicsTool")
-        for el in tool.findall("time_range"):
-            if not (el.text or "").strip():
-                tool.remove(el)
-        return parse_ik_tool(tool, path, version)
 
 
 def load(path: Path, model) -> np.ndarray:
@@ -59,14 +47,14 @@ def load(path: Path, model) -> np.ndarray:
 @pytest.mark.parametrize("case", CASES)
 def test_pipeline_case_reaches_opensim_basin(case):
     folder = PIPELINES / case
-    setup = read_setup(folder / "ik_setup.xml")
+    setup = read_ik_setup(folder / "ik_setup.xml")
     model = osimlite.read_model(setup.resolve_path(setup.model_file, "model_file"))
     trc = setup.resolve_path(setup.marker_file, "marker_file")
     weights, tasks = setup_tasks(setup)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = osimlite.solve_ik(model, trc, weights, tasks, setup.time_range)
-        pr = build_problem(model, trc, weights, tasks, setup.time_range)
+        res = osimlite.solve_ik(model, trc, weights, tasks, setup.effective_time_range)
+        pr = build_problem(model, trc, weights, tasks, setup.effective_time_range)
     solver = BatchSolver(pr)
     frames = np.arange(pr.n_frames)
     t_def, Q_def = load(folder / "ref_default" / "trial_ik.mot", model)
