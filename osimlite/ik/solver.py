@@ -584,9 +584,43 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _interpolate(knots: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """Initial guesses between solved frames: a cubic spline through them (linear with fewer
-    than four), evaluated at frame indices ``at``."""
-    if len(knots) < 4:
+    """Initial guesses between solved frames: the natural cubic spline through them (linear with
+    fewer than four), evaluated at frame indices ``at``.
+
+    knots (n,) increasing, values (n, k), at (m,) → (m, k). The spline's second derivatives M at
+    the knots solve the tridiagonal system h[i-1]·M[i-1] + 2(h[i-1] + h[i])·M[i] + h[i]·M[i+1] =
+    6·(s[i] − s[i-1]) for the inner knots (h the knot spacings, s the secant slopes; natural ends:
+    M = 0 at both ends), solved by the Thomas algorithm over all k columns at once. This is
+    ``scipy.interpolate.CubicSpline(knots, values, bc_type="natural")`` (tested against it to
+    round-off) without importing ``scipy.interpolate``, which alone costs 0.4–0.6 s: more than a
+    whole 267-frame IK solve, paid by every ``python -m osimlite.ik`` run.
+    """
+    knots = np.asarray(knots, float)
+    values = np.asarray(values, float)
+    at = np.asarray(at, float)
+    n = len(knots)
+    if n < 4:
         return np.stack([np.interp(at, knots, values[:, k]) for k in range(values.shape[1])], axis=1)
-    from scipy.interpolate import CubicSpline
-    return CubicSpline(knots, values, axis=0, bc_type="natural")(at)
+    h = np.diff(knots)                                   # (n-1,)
+    s = np.diff(values, axis=0) / h[:, None]             # (n-1, k)
+    rhs = 6.0 * (s[1:] - s[:-1])                         # (n-2, k): inner knots 1..n-2
+    diag = 2.0 * (h[:-1] + h[1:])
+    off = h[1:-1]                                        # couples inner knots i and i+1
+    c = np.empty(n - 2)
+    d = np.empty_like(rhs)
+    c[0] = off[0] / diag[0]
+    d[0] = rhs[0] / diag[0]
+    for i in range(1, n - 2):                            # forward sweep
+        den = diag[i] - off[i - 1] * c[i - 1]
+        c[i] = off[i] / den if i < n - 3 else 0.0
+        d[i] = (rhs[i] - off[i - 1] * d[i - 1]) / den
+    M = np.zeros((n, values.shape[1]))
+    M[n - 2] = d[n - 3]
+    for i in range(n - 4, -1, -1):                       # back substitution
+        M[i + 1] = d[i] - c[i] * M[i + 2]
+    j = np.clip(np.searchsorted(knots, at, side="right") - 1, 0, n - 2)
+    hj = h[j][:, None]
+    a = (knots[j + 1] - at)[:, None]
+    b = (at - knots[j])[:, None]
+    return ((M[j] * a ** 3 + M[j + 1] * b ** 3) / (6.0 * hj)
+            + (values[j] / hj - M[j] * hj / 6.0) * a + (values[j + 1] / hj - M[j + 1] * hj / 6.0) * b)

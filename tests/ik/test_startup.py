@@ -1,0 +1,48 @@
+"""What a ``python -m osimlite.ik`` run pays before and around the solve.
+
+* The coarse-to-fine seed between solved frames is the natural cubic spline of
+  ``scipy.interpolate.CubicSpline`` (``bc_type="natural"``), computed in NumPy: equal to SciPy's
+  to 1e-12 (relative to the values' scale) for any increasing knots.
+* A whole IK run (read, solve, write) imports neither ``scipy.interpolate`` nor
+  ``scipy.optimize``: importing them costs 0.4–0.6 s each on the 2-core CI machine, more than the
+  solve of a 267-frame trial (benchmarks/README.md).
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+from scipy.interpolate import CubicSpline
+
+from osimlite.ik.solver import _interpolate
+
+
+@given(n=st.integers(2, 40), k=st.integers(1, 6), seed=st.integers(0, 2**32 - 1))
+def test_seed_is_scipy_natural_cubic_spline(n, k, seed):
+    rng = np.random.default_rng(seed)
+    knots = np.sort(rng.choice(10 * n + 5, n, replace=False)).astype(float)
+    values = rng.normal(scale=rng.uniform(0.01, 10), size=(n, k))
+    at = np.setdiff1d(np.arange(knots[0], knots[-1] + 1), knots)
+    if n >= 4:
+        expected = CubicSpline(knots, values, axis=0, bc_type="natural")(at)
+    else:  # fewer than four knots: linear
+        expected = np.stack([np.interp(at, knots, values[:, c]) for c in range(k)], axis=1)
+    got = _interpolate(knots, values, at)
+    assert got.shape == (len(at), k)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * max(1.0, np.abs(values).max()))
+
+
+def test_an_ik_run_does_not_import_heavy_scipy_modules(demo_dir):
+    code = ("import sys\n"
+            "from osimlite.ik.__main__ import main\n"
+            "rc = main(['demo_walk_IK_Setup.xml', '--output', 'out.mot', '--results-dir', 'res', '-q'])\n"
+            "heavy = [m for m in ('scipy.interpolate', 'scipy.optimize') if m in sys.modules]\n"
+            "print(rc, heavy)\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=demo_dir, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[0] == "0", out.stdout + out.stderr
+    assert out.stdout.strip().endswith("[]"), f"expected no heavy SciPy import, got {out.stdout!r}"
+    assert (demo_dir / "out.mot").is_file()
