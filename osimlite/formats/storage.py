@@ -9,13 +9,15 @@ import os
 import re
 import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
-import pandas as pd
 
 from ..errors import ReadError
 from ..fileio import atomic_write
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["read_mot", "read_sto", "write_mot", "write_sto", "StorageWarning",
            "MOTION_DESCRIPTION", "STORAGE_FORMATS"]
@@ -216,6 +218,7 @@ def read_mot(path: str | os.PathLike, labels: Sequence[str] | None = None) -> pd
         columns = ["time"] + [n + sfx for n in names[1:] for sfx in suffixes]
     else:
         columns = names
+    import pandas as pd  # imported on use: 0.2-0.3 s that an IK or validate run need not pay
     df = pd.DataFrame(values, columns=columns)
     df.attrs.update(name=name, version=version, inDegrees=in_degrees, nRows=n_rows, nColumns=n_cols,
                     description=description, metadata=metadata, format=fmt,
@@ -236,6 +239,7 @@ def _headerless(path: Path, lines: list[str], first: int, labels: Sequence[str] 
             raise ReadError(f"{len(names)} labels given for a headerless file with {ncol} columns",
                             path=path, line=first + 1)
     values, _ = _read_rows(path, lines, first, ncol, False, 1, stop_at_blank=False)
+    import pandas as pd
     df = pd.DataFrame(values, columns=names)
     df.attrs.update(name=None, version=None, inDegrees=None, nRows=None, nColumns=None, description=[],
                     metadata={}, format="headerless", DataType="double", path=str(path))
@@ -299,15 +303,23 @@ def _read_rows(path: Path, lines: list[str], start: int, n_labels: int, tab: boo
 
 
 # ====================================================================== writing
-def _table(df: pd.DataFrame) -> tuple[list[str], np.ndarray]:
-    if "time" in df.columns:
-        labels = [str(c) for c in df.columns]
+def _table(table) -> tuple[list[str], np.ndarray]:
+    """(labels, values) of a DataFrame (``time`` first column or index) or of a
+    ``(labels, values)`` pair (``values`` (n_rows, len(labels)), ``time`` first)."""
+    if isinstance(table, tuple):
+        labels, values = [str(c) for c in table[0]], np.asarray(table[1], dtype=np.float64)
+        if values.ndim != 2 or values.shape[1] != len(labels):
+            raise ValueError(f"expected values of shape (rows, {len(labels)}), got {values.shape}")
+        if not labels or labels[0] != "time":
+            raise ValueError(f"the first column must be 'time', got {labels[:1]!r}")
+    elif "time" in table.columns:
+        labels = [str(c) for c in table.columns]
         if labels[0] != "time":
             raise ValueError(f"the first column must be 'time', got {labels[0]!r}")
-        values = df.to_numpy(dtype=np.float64)
-    elif df.index.name == "time":
-        labels = ["time"] + [str(c) for c in df.columns]
-        values = np.column_stack([df.index.to_numpy(dtype=np.float64), df.to_numpy(dtype=np.float64)])
+        values = table.to_numpy(dtype=np.float64)
+    elif table.index.name == "time":
+        labels = ["time"] + [str(c) for c in table.columns]
+        values = np.column_stack([table.index.to_numpy(dtype=np.float64), table.to_numpy(dtype=np.float64)])
     else:
         raise ValueError("the DataFrame needs a 'time' column (first) or an index named 'time'")
     for lab in labels:
@@ -317,7 +329,7 @@ def _table(df: pd.DataFrame) -> tuple[list[str], np.ndarray]:
     return labels, values
 
 
-def write_mot(path: str | os.PathLike, df: pd.DataFrame, in_degrees: bool = True,
+def write_mot(path: str | os.PathLike, df, in_degrees: bool = True,
               name: str = "Coordinates", description: str | Sequence[str] | None = None,
               protect: tuple = ()) -> None:
     """Write ``df`` as an OpenSim Storage v1 file, byte-for-byte like OpenSim 4.6.
@@ -330,7 +342,8 @@ def write_mot(path: str | os.PathLike, df: pd.DataFrame, in_degrees: bool = True
     ``""`` or ``[]`` -> no lines (as in ``*_ik_marker_errors.sto``); a list of lines,
     or a string (a final newline is added if missing). Values are written as given:
     convert radians to degrees before calling; ``in_degrees`` only sets the flag.
-    ``df`` must have ``time`` as its first column (or an index named ``time``).
+    ``df`` must have ``time`` as its first column (or an index named ``time``); it may also be
+    a ``(labels, values)`` pair (``time`` first), which needs no pandas.
     """
     labels, values = _table(df)
     if description is None:
@@ -346,11 +359,12 @@ def write_mot(path: str | os.PathLike, df: pd.DataFrame, in_degrees: bool = True
             f"inDegrees={'yes' if in_degrees else 'no'}\n{desc}endheader\n" + "\t".join(labels) + "\n")
     fmt = "\t".join(["%16.8f"] * len(labels)) + "\n"
     body = "".join(fmt % tuple(r) for r in values.tolist())
-    with atomic_write(path, protect=(*protect, df.attrs.get("path"))) as fh:
+    source = None if isinstance(df, tuple) else df.attrs.get("path")
+    with atomic_write(path, protect=(*protect, source)) as fh:
         fh.write(head + body)
 
 
-def write_sto(path: str | os.PathLike, df: pd.DataFrame, name: str, in_degrees: bool = False,
+def write_sto(path: str | os.PathLike, df, name: str, in_degrees: bool = False,
               description: str | Sequence[str] | None = "", protect: tuple = ()) -> None:
     """:func:`write_mot` with .sto defaults: radians flag and no description lines, e.g.
     ``write_sto(p, errors, "Model Marker Errors from IK")`` gives OpenSim's marker-error file."""

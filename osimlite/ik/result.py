@@ -59,36 +59,51 @@ class IKResult:
     def coordinate(self, name: str) -> np.ndarray:
         return self.coordinates[:, self.coordinate_names.index(name)]
 
-    def to_dataframe(self, in_degrees: bool = True):
-        """``time`` + coordinates; rotational ones in degrees if ``in_degrees`` (OpenSim's .mot)."""
-        import pandas as pd
+    def coordinates_table(self, in_degrees: bool = True) -> tuple[list[str], np.ndarray]:
+        """(labels, values): ``time`` (s) + coordinates (m, rotational ones in degrees if
+        ``in_degrees``, else rad): OpenSim's .mot columns."""
         vals = self.coordinates.copy()
         if in_degrees:
             rot = self.motion_types == ROTATIONAL
             vals[:, rot] = np.rad2deg(vals[:, rot])
-        df = pd.DataFrame(vals, columns=self.coordinate_names)
-        df.insert(0, "time", self.times)
+        return ["time", *self.coordinate_names], np.column_stack([self.times, vals])
+
+    def errors_table(self) -> tuple[list[str], np.ndarray]:
+        """(labels, values) of OpenSim's ``_ik_marker_errors.sto``: time (s), total squared
+        error (m²), marker error RMS and max (m)."""
+        return (["time", "total_squared_error", "marker_error_RMS", "marker_error_max"],
+                np.column_stack([self.times, self.total_squared_error, self.marker_error_rms, self.marker_error_max]))
+
+    def per_marker_table(self) -> tuple[list[str], np.ndarray]:
+        """(labels, values): time (s) + each marker's error (m)."""
+        return ["time", *self.marker_names], np.column_stack([self.times, self.marker_errors])
+
+    def locations_table(self) -> tuple[list[str], np.ndarray]:
+        """(labels, values) of OpenSim's ``_ik_model_marker_locations.sto``: time (s) + each
+        model marker's ground position (m) as ``<name>_tx``, ``_ty``, ``_tz``."""
+        labels = ["time", *(f"{n}_{ax}" for n in self.marker_names for ax in ("tx", "ty", "tz"))]
+        return labels, np.column_stack([self.times, self.marker_positions.reshape(len(self.times), -1)])
+
+    @staticmethod
+    def _frame(table: tuple[list[str], np.ndarray]):
+        import pandas as pd
+        labels, values = table
+        return pd.DataFrame(values, columns=labels)
+
+    def to_dataframe(self, in_degrees: bool = True):
+        """``time`` + coordinates; rotational ones in degrees if ``in_degrees`` (OpenSim's .mot)."""
+        df = self._frame(self.coordinates_table(in_degrees))
         df.attrs["inDegrees"] = in_degrees
         return df
 
     def errors_dataframe(self):
-        import pandas as pd
-        return pd.DataFrame({"time": self.times, "total_squared_error": self.total_squared_error,
-                             "marker_error_RMS": self.marker_error_rms, "marker_error_max": self.marker_error_max})
+        return self._frame(self.errors_table())
 
     def per_marker_dataframe(self):
-        import pandas as pd
-        df = pd.DataFrame(self.marker_errors, columns=self.marker_names)
-        df.insert(0, "time", self.times)
-        return df
+        return self._frame(self.per_marker_table())
 
     def locations_dataframe(self):
-        import pandas as pd
-        cols = {"time": self.times}
-        for i, n in enumerate(self.marker_names):
-            for k, ax in enumerate(("tx", "ty", "tz")):
-                cols[f"{n}_{ax}"] = self.marker_positions[:, i, k]
-        return pd.DataFrame(cols)
+        return self._frame(self.locations_table())
 
     def summary(self) -> str:
         """One paragraph: frames, mean/max RMS, worst markers, time."""

@@ -20,18 +20,18 @@ def write_ik_outputs(result: IKResult, motion: Path | None, results_dir: Path | 
     from ..formats.storage import write_mot, write_sto
     written = []
     if motion is not None:
-        write_mot(motion, result.to_dataframe(in_degrees=True), in_degrees=True, protect=protect)
+        write_mot(motion, result.coordinates_table(in_degrees=True), in_degrees=True, protect=protect)
         written.append(motion)
     if results_dir is not None:
         if report_errors:
             p = results_dir / f"{name}_ik_marker_errors.sto"
-            write_sto(p, result.errors_dataframe(), "Model Marker Errors from IK", protect=protect)
+            write_sto(p, result.errors_table(), "Model Marker Errors from IK", protect=protect)
             p2 = results_dir / f"{name}_ik_per_marker_errors.sto"
-            write_sto(p2, result.per_marker_dataframe(), "Per-Marker Errors from IK (m)", protect=protect)
+            write_sto(p2, result.per_marker_table(), "Per-Marker Errors from IK (m)", protect=protect)
             written += [p, p2]
         if report_marker_locations:
             p = results_dir / f"{name}_ik_model_marker_locations.sto"
-            write_sto(p, result.locations_dataframe(), "Model Marker Locations from IK", protect=protect)
+            write_sto(p, result.locations_table(), "Model Marker Locations from IK", protect=protect)
             written.append(p)
     return written
 

@@ -3,9 +3,9 @@
 * The coarse-to-fine seed between solved frames is the natural cubic spline of
   ``scipy.interpolate.CubicSpline`` (``bc_type="natural"``), computed in NumPy: equal to SciPy's
   to 1e-12 (relative to the values' scale) for any increasing knots.
-* A whole IK run (read, solve, write) imports neither ``scipy.interpolate`` nor
-  ``scipy.optimize``: importing them costs 0.4–0.6 s each on the 2-core CI machine, more than the
-  solve of a 267-frame trial (benchmarks/README.md).
+* A whole IK run (read, solve, write its files) imports none of ``scipy.interpolate``,
+  ``scipy.optimize`` and ``pandas``: importing them costs 0.2–0.6 s each on the 2-core CI machine,
+  more than the solve of a 267-frame trial (``benchmarks/bench_cli.py``).
 """
 from __future__ import annotations
 
@@ -35,14 +35,14 @@ def test_seed_is_scipy_natural_cubic_spline(n, k, seed):
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * max(1.0, np.abs(values).max()))
 
 
-def test_an_ik_run_does_not_import_heavy_scipy_modules(demo_dir):
+def test_an_ik_run_does_not_import_heavy_modules(demo_dir):
     code = ("import sys\n"
             "from osimlite.ik.__main__ import main\n"
             "rc = main(['demo_walk_IK_Setup.xml', '--output', 'out.mot', '--results-dir', 'res', '-q'])\n"
-            "heavy = [m for m in ('scipy.interpolate', 'scipy.optimize') if m in sys.modules]\n"
+            "heavy = [m for m in ('scipy.interpolate', 'scipy.optimize', 'pandas') if m in sys.modules]\n"
             "print(rc, heavy)\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=demo_dir, capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-c", code], check=False, cwd=demo_dir, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[0] == "0", out.stdout + out.stderr
-    assert out.stdout.strip().endswith("[]"), f"expected no heavy SciPy import, got {out.stdout!r}"
+    assert out.stdout.strip().endswith("[]"), f"expected no heavy import, got {out.stdout!r}"
     assert (demo_dir / "out.mot").is_file()
