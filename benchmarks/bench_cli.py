@@ -61,11 +61,11 @@ def wall(cmd: list[str], cwd: Path, repeat: int = 3) -> float:
 
 def bench(setup: Path, out: Path) -> str:
     setup = setup.resolve()
-    name = setup.parent.name if setup.name == "ik_setup.xml" else setup.stem
+    name = setup.parent.name if setup.name == "ik_setup.xml" else f"{setup.parent.name}_{setup.stem}"
     ours_mot, os_mot = out / f"{name}_osimlite.mot", out / f"{name}_opensim.mot"
     t_ours = wall([sys.executable, "-m", "osimlite.ik", str(setup), "--output", str(ours_mot),
                    "--results-dir", str(out / f"{name}_osimlite"), "-q"], setup.parent)
-    line = f"{name:32s} osimlite {t_ours:6.2f} s"
+    line = f"{name:40s} osimlite {t_ours:6.2f} s"
     if HAVE_OPENSIM:
         t_os = wall([sys.executable, "-c", OPENSIM_RUN, str(setup), str(out / f"{name}_opensim"), str(os_mot)],
                     setup.parent)
