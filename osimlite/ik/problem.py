@@ -16,6 +16,7 @@ OpenSim's reported errors, and the setup-file runner behind ``python -m osimlite
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
@@ -71,6 +72,7 @@ class IKProblem:
     prescribed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))  # coordinate indices
     prescribed_values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, p) q(t) per frame
     loops: _Loops | None = None  # Point/WeldConstraints, enforced exactly by eliminating coordinates
+    penalty: _Penalty | None = None  # finite constraint weight: the constraints as a penalty term of J
 
     @property
     def n_frames(self) -> int:
@@ -148,13 +150,17 @@ def select_rows(times: np.ndarray, time_range) -> np.ndarray:
 
 def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | None = None,
                   coordinate_tasks: Sequence[CoordinateTask] = (), time_range=None,
-                  coordinate_data=None, rows: np.ndarray | None = None) -> IKProblem:
+                  coordinate_data=None, rows: np.ndarray | None = None,
+                  constraint_weight: float = math.inf) -> IKProblem:
     """Compile the IK problem (markers in use, weights, locks, couplers, bounds, targets).
 
     ``markers``: a :class:`TRCData` (or a path to a .trc). ``marker_weights``: applied
     marker tasks {name: weight}; None or empty means every marker weight 1 (OpenSim's
     rule). ``time_range``: (start, end) in s; None solves the whole file. ``coordinate_data``:
-    a DataFrame as returned by :func:`read_mot` for ``from_file`` tasks.
+    a DataFrame as returned by :func:`read_mot` for ``from_file`` tasks. ``constraint_weight``:
+    Inf enforces the model's constraints exactly (OpenSim's InverseKinematicsTool, whatever its
+    setup says); a finite w ≥ 0 adds them to the objective as w·‖qerr‖²/2 instead (OpenSim's
+    InverseKinematicsSolver with that weight, see :class:`_Penalty`; 0 ignores them).
     """
     from ..formats.markers import read_markers
     from ..formats.trc import TRCData
@@ -197,16 +203,38 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
         couplers.append(_Coupler(cidx[cp.dependent], np.array([cidx[n] for n in cp.independent]), cp.function,
                                  cp.scale_factor))
         deps.add(cidx[cp.dependent])
-    couplers = _order_couplers(couplers, model)
-    locked = [i for i, c in enumerate(model.coordinates) if c.locked and i not in deps]
-    # prescribed (and not locked: a lock wins in OpenSim) coordinates follow q(t): OpenSim's assembler
-    # enforces their PrescribedMotion constraint like any other constraint
-    presc = [i for i, c in enumerate(model.coordinates)
-             if c.prescribed and c.prescribed_function is not None and not c.locked and i not in deps]
-    free = np.array([i for i in range(nc) if i not in deps and i not in locked and i not in presc], dtype=int)
-    loops, free = _compile_loops(model, free, notes)
-    if loops is not None:
-        loops.guess = np.tile(model.default_coordinates()[loops.dep], (len(times), 1))
+    penalty = None
+    if math.isfinite(constraint_weight):
+        # OpenSim's assembler with a finite weight: every enabled constraint (couplers, Point/Weld, the
+        # lock of a locked coordinate without a coordinate task, prescribed motion) becomes the penalty
+        # w·‖qerr‖²/2, none with weight 0; a locked coordinate with a task is removed from the variables
+        # (Assembler::lockQ), so it alone stays exactly at its default
+        if constraint_weight < 0:
+            raise IKError(f"constraint_weight must be >= 0 (or Inf), got {constraint_weight:g}")
+        tasked = {t.name for t in coordinate_tasks}
+        locked = [i for i, c in enumerate(model.coordinates) if c.locked and c.name in tasked]
+        pinned = [i for i, c in enumerate(model.coordinates) if c.locked and c.name not in tasked]
+        presc_pen = [i for i, c in enumerate(model.coordinates)
+                     if c.prescribed and c.prescribed_function is not None and not c.locked]
+        items = _constraint_items(model)
+        if constraint_weight > 0:
+            d0 = model.default_coordinates()
+            targets = np.hstack([np.tile(d0[pinned], (len(times), 1)), _prescribed_values(model, presc_pen, times)])
+            penalty = _Penalty(model, constraint_weight, couplers, np.array(pinned + presc_pen, dtype=int),
+                               targets, items)
+        couplers, presc, loops = [], [], None
+        free = np.array([i for i in range(nc) if i not in locked], dtype=int)
+    else:
+        couplers = _order_couplers(couplers, model)
+        locked = [i for i, c in enumerate(model.coordinates) if c.locked and i not in deps]
+        # prescribed (and not locked: a lock wins in OpenSim) coordinates follow q(t): OpenSim's assembler
+        # enforces their PrescribedMotion constraint like any other constraint
+        presc = [i for i, c in enumerate(model.coordinates)
+                 if c.prescribed and c.prescribed_function is not None and not c.locked and i not in deps]
+        free = np.array([i for i in range(nc) if i not in deps and i not in locked and i not in presc], dtype=int)
+        loops, free = _compile_loops(model, free, notes)
+        if loops is not None:
+            loops.guess = np.tile(model.default_coordinates()[loops.dep], (len(times), 1))
     fixed = np.array(locked, dtype=int)
     fixed_values = np.array([model.coordinates[i].default_value for i in locked])
     lower = np.full(len(free), -np.inf)
@@ -255,7 +283,55 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
                      task_weights=np.array(tw), task_targets=np.array(tt).T.reshape(len(times), len(tc)),
                      free=free, fixed=fixed, fixed_values=fixed_values, couplers=couplers,
                      lower=lower, upper=upper, warnings=notes, prescribed=np.array(presc, dtype=int),
-                     prescribed_values=_prescribed_values(model, presc, times), loops=loops)
+                     prescribed_values=_prescribed_values(model, presc, times), loops=loops, penalty=penalty)
+
+
+def _constraint_errors(kin, items: list, Q: np.ndarray, jac: bool, simbody_weld: bool):
+    """Position errors of Point/WeldConstraints ``items`` at Q (T, nc): c (T, m) and, with ``jac``,
+    ∂c/∂q (T, m, nc). A point gives x₂ − x₁ (m, ground; frame 1 = ``socket_body_1``); a weld gives
+    first its orientation error (3) then x₂ − x₁ (3). The orientation error is, with R₁, R₂ the
+    frames' rotations in ground: the vee of the skew part of R₂R₁ᵀ (rad; used by the exact
+    elimination, ``simbody_weld=False``), or Simbody's ``Constraint::Weld`` error, with
+    E = R₁ᵀR₂, (E₁₀, E₂₁, E₀₂) = (x₂·y₁, y₂·z₁, z₂·x₁) of the frames' axes (``simbody_weld=True``:
+    what OpenSim penalises with a finite constraint weight; the rotation vector to first order)."""
+    R, p, Xi = kin.evaluate(Q, twists=True) if jac else (*kin.evaluate(Q), None)
+    rows, jrows = [], []
+    T, nc = Q.shape
+    for kind, side1, side2 in items:
+        ends = []
+        for b, Rf, pf in (side1, side2):
+            if b < 0:
+                Rg, x = np.broadcast_to(Rf, (T, 3, 3)), np.broadcast_to(pf, (T, 3))
+                Jx = np.zeros((T, 3, nc))
+                Jw = np.zeros((T, 3, nc))
+            else:
+                Rg = R[:, b] @ Rf
+                x = p[:, b] + R[:, b] @ pf
+                if jac:
+                    mask = kin.body_coord_mask[b]
+                    Jw = Xi[:, :3] * mask
+                    Jx = (Xi[:, 3:] + np.cross(Xi[:, :3], x[:, :, None], axis=1)) * mask
+            ends.append((Rg, x, (Jw, Jx) if jac else None))
+        (R1, x1, J1), (R2, x2, J2) = ends
+        if kind == "WeldConstraint" and simbody_weld:
+            # (x₂·y₁, y₂·z₁, z₂·x₁); d(a·b) = (ω₂ − ω₁)·(a × b) for a on frame 2, b on frame 1
+            pairs = ((0, 1), (1, 2), (2, 0))
+            rows.append(np.stack([np.einsum("ti,ti->t", R2[:, :, i], R1[:, :, k]) for i, k in pairs], axis=1))
+            if jac:
+                dw = J2[0] - J1[0]
+                jrows.append(np.stack([np.einsum("ti,tic->tc", np.cross(R2[:, :, i], R1[:, :, k]), dw)
+                                       for i, k in pairs], axis=1))
+        rows.append(x2 - x1)
+        if jac:
+            jrows.append(J2[1] - J1[1])
+        if kind == "WeldConstraint" and not simbody_weld:
+            E = R2 @ np.swapaxes(R1, 1, 2)  # rotation from frame 1 to frame 2 (ground); vee of its skew part
+            rows.append(0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0],
+                                        E[:, 1, 0] - E[:, 0, 1]], axis=1))
+            if jac:
+                jrows.append(J2[0] - J1[0])
+    c = np.concatenate(rows, axis=1) if rows else np.zeros((T, 0))
+    return c, ((np.concatenate(jrows, axis=1) if jrows else np.zeros((T, 0, nc))) if jac else None)
 
 
 class _Loops:
@@ -277,37 +353,7 @@ class _Loops:
 
     def residual(self, Q: np.ndarray, jac: bool):
         """c (T, m) and, with ``jac``, ∂c/∂q (T, m, nc)."""
-        kin = self.kin
-        R, p, Xi = kin.evaluate(Q, twists=True) if jac else (*kin.evaluate(Q), None)
-        rows, jrows = [], []
-        T, nc = Q.shape
-        for kind, side1, side2 in self.items:
-            ends = []
-            for b, Rf, pf in (side1, side2):
-                if b < 0:
-                    Rg, x = np.broadcast_to(Rf, (T, 3, 3)), np.broadcast_to(pf, (T, 3))
-                    Jx = np.zeros((T, 3, nc))
-                    Jw = np.zeros((T, 3, nc))
-                else:
-                    Rg = R[:, b] @ Rf
-                    x = p[:, b] + R[:, b] @ pf
-                    if jac:
-                        mask = kin.body_coord_mask[b]
-                        Jw = Xi[:, :3] * mask
-                        Jx = (Xi[:, 3:] + np.cross(Xi[:, :3], x[:, :, None], axis=1)) * mask
-                ends.append((Rg, x, (Jw, Jx) if jac else None))
-            (R1, x1, J1), (R2, x2, J2) = ends
-            rows.append(x1 - x2)
-            if jac:
-                jrows.append(J1[1] - J2[1])
-            if kind == "WeldConstraint":
-                E = R2 @ np.swapaxes(R1, 1, 2)  # rotation from frame 1 to frame 2 (ground); vee of its skew part
-                rows.append(0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0],
-                                            E[:, 1, 0] - E[:, 0, 1]], axis=1))
-                if jac:
-                    jrows.append(J2[0] - J1[0])
-        c = np.concatenate(rows, axis=1)
-        return c, (np.concatenate(jrows, axis=1) if jac else None)
+        return _constraint_errors(self.kin, self.items, Q, jac, simbody_weld=False)
 
     def expand(self, pr: IKProblem, Q: np.ndarray, derivative: bool, frames):
         T = Q.shape[0]
@@ -341,9 +387,70 @@ class _Loops:
         return Q, D
 
 
-def _compile_loops(model: Model, free: np.ndarray, notes: list) -> tuple[_Loops | None, np.ndarray]:
-    """The enforced Point/WeldConstraints as a :class:`_Loops`, and the free coordinates left."""
-    items = []
+class _Penalty:
+    """The constraints as a penalty, as OpenSim's assembler treats them with a finite constraint
+    weight w (Simbody ``Assembler::setSystemConstraintsWeight``): the objective gains
+    w·‖qerr(q, t)‖²/2, with qerr Simbody's position errors of every enabled constraint —
+    s·f(q_indep) − q_dep per CoordinateCouplerConstraint (rad / m), q − q_default per locked
+    coordinate without a coordinate task and q − f(t) per prescribed one (its PrescribedMotion
+    constraint), x₂ − x₁ (m) per PointConstraint and, per WeldConstraint, Simbody's orientation
+    error (:func:`_constraint_errors`) then x₂ − x₁. No coordinate is eliminated."""
+
+    def __init__(self, model: Model, weight: float, couplers: list, pinned: np.ndarray, targets: np.ndarray,
+                 items: list):
+        self.kin = model.kinematics
+        self.weight = float(weight)
+        self.couplers = couplers    # _Coupler, as residuals
+        self.pinned = pinned        # coordinate indices held near targets (locked / prescribed)
+        self.targets = targets      # (T, len(pinned)) rad / m per frame
+        self.items = items          # Point/WeldConstraints, as in _Loops
+
+    def residual(self, Q: np.ndarray, frames: np.ndarray, jac: bool):
+        """qerr (T, m) at Q (T, nc) for ``frames``, and with ``jac`` ∂qerr/∂q (T, m, nc)."""
+        T, nc = Q.shape
+        rows, jrows = [], []
+        for cp in self.couplers:
+            Xin = Q[:, cp.indep_idx]
+            rows.append(cp.scale * np.asarray(cp.function.value_n(Xin), float).reshape(T, 1) - Q[:, [cp.dep_idx]])
+            if jac:
+                Jc = np.zeros((T, 1, nc))
+                Jc[:, 0, cp.indep_idx] = cp.scale * np.asarray(cp.function.gradient_n(Xin), float).reshape(T, -1)
+                Jc[:, 0, cp.dep_idx] -= 1.0
+                jrows.append(Jc)
+        if self.pinned.size:
+            rows.append(Q[:, self.pinned] - self.targets[frames])
+            if jac:
+                Jp = np.zeros((T, self.pinned.size, nc))
+                Jp[:, np.arange(self.pinned.size), self.pinned] = 1.0
+                jrows.append(Jp)
+        if self.items:
+            c, Jg = _constraint_errors(self.kin, self.items, Q, jac, simbody_weld=True)
+            rows.append(c)
+            if jac:
+                jrows.append(Jg)
+        r = np.concatenate(rows, axis=1) if rows else np.zeros((T, 0))
+        return r, ((np.concatenate(jrows, axis=1) if jrows else np.zeros((T, 0, nc))) if jac else None)
+
+    def cost(self, Q: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """(T,) w·‖qerr‖²/2."""
+        r, _ = self.residual(Q, frames, False)
+        return 0.5 * self.weight * np.einsum("ti,ti->t", r, r)
+
+    def add(self, Q: np.ndarray, frames: np.ndarray, cost: np.ndarray, g: np.ndarray, H: np.ndarray | None):
+        """Add the penalty to J (T,), ∇J (T, nc) and the Gauss-Newton Hessian (T, nc, nc) in place
+        (H may be None); returns cost."""
+        r, Jr = self.residual(Q, frames, True)
+        w = self.weight
+        g += w * np.einsum("tmc,tm->tc", Jr, r)
+        if H is not None:
+            H += w * np.swapaxes(Jr, 1, 2) @ Jr
+        return cost + 0.5 * w * np.einsum("ti,ti->t", r, r)
+
+
+def _constraint_items(model: Model) -> list:
+    """The enforced Point/WeldConstraints as (kind, (b1, R1, p1), (b2, R2, p2)): each side's base
+    body, and its frame's rotation and origin in that body; a ModelError for an enforced
+    constraint type osimlite does not evaluate."""
     for u in model.unsupported:
         if u.affects_kinematics and u.element.startswith("/constraintset"):
             raise ModelError(f"{u.kind} {u.name!r} ({u.element}, line {u.line}) is a valid OpenSim constraint that "
@@ -352,6 +459,7 @@ def _compile_loops(model: Model, free: np.ndarray, notes: list) -> tuple[_Loops 
                              "<isEnforced>false</isEnforced> to solve without it)")
     kin = model.kinematics
     from ..model.kinematics import rotation_xyz
+    items = []
     for c in model.constraints:
         if not c.enforced:
             continue
@@ -360,6 +468,12 @@ def _compile_loops(model: Model, free: np.ndarray, notes: list) -> tuple[_Loops 
             b, R, p = kin.frame_in_base(frame)
             sides.append((b, R @ rotation_xyz(ori), p + R @ np.asarray(loc, float)))
         items.append((c.kind, sides[0], sides[1]))
+    return items
+
+
+def _compile_loops(model: Model, free: np.ndarray, notes: list) -> tuple[_Loops | None, np.ndarray]:
+    """The enforced Point/WeldConstraints as a :class:`_Loops`, and the free coordinates left."""
+    items = _constraint_items(model)
     if not items:
         return None, free
     q0 = model.default_coordinates()[None, :]

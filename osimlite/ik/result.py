@@ -3,6 +3,7 @@ optimum, every frame at once, by :class:`osimlite.ik.solver.BatchSolver`) and
 :func:`solve_ik_many` (several trials of one model in one batched solve)."""
 from __future__ import annotations
 
+import math
 import sys
 import time
 import warnings
@@ -125,7 +126,7 @@ def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: flo
 def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None = None,
              coordinate_tasks: Sequence[CoordinateTask] = (), time_range=None, accuracy: float | None = None,
              coordinate_data=None, name: str = "", options: SolverOptions | None = None,
-             progress: bool = False) -> IKResult:
+             progress: bool = False, constraint_weight: float = math.inf) -> IKResult:
     """Inverse kinematics over a marker trial, solved to the optimum.
 
     ``markers``: TRCData or .trc path; ``marker_weights``: {marker: weight} of the applied
@@ -134,10 +135,13 @@ def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None =
     compatibility with OpenSim setups — osimlite always converges to the optimum (its
     tolerance is ``options.xtol``). Frames where no weighted marker is observed are skipped
     with a warning. ``progress``: a tqdm bar on stderr for long trials (> 2000 frames) when
-    stderr is a terminal.
+    stderr is a terminal. ``constraint_weight``: Inf (default) enforces the model's constraints
+    exactly; a finite w ≥ 0 turns them into the penalty w·‖qerr‖²/2, as OpenSim's
+    InverseKinematicsSolver does with that weight (see :func:`build_problem`; 0 ignores them).
     """
     t0 = time.perf_counter()
-    problem = build_problem(model, markers, marker_weights, coordinate_tasks, time_range, coordinate_data)
+    problem = build_problem(model, markers, marker_weights, coordinate_tasks, time_range, coordinate_data,
+                            constraint_weight=constraint_weight)
     solver = BatchSolver(problem, options)
     bar = None
     if progress and problem.n_frames > 2000 and sys.stderr.isatty():

@@ -81,6 +81,8 @@ class BatchSolver:
             g[:, pr.task_coords] += tw * d
             if hessian:
                 H[:, pr.task_coords, pr.task_coords] += tw
+        if pr.penalty is not None:  # finite constraint weight: w·‖qerr‖²/2 (Gauss-Newton Hessian)
+            cost = pr.penalty.add(Q, frames, cost, g, H if hessian else None)
         if D is None:
             gz = g[:, pr.free]
             Hz = H[:, pr.free][:, :, pr.free] if hessian else None
@@ -105,6 +107,8 @@ class BatchSolver:
         if pr.task_coords.size:
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
             cost = cost + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
+        if pr.penalty is not None:
+            cost = cost + pr.penalty.cost(Q, frames)
         return cost
 
     @property
@@ -487,6 +491,8 @@ class BatchSolver:
             if pr.task_coords.size:
                 d = Qp[p][:, pr.task_coords] - pr.task_targets[frames]
                 J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
+            if pr.penalty is not None:
+                J = J + pr.penalty.cost(Qp[p], frames)
             out.append(J)
         return out[0], out[1]
 

@@ -44,7 +44,7 @@ def setup_tasks(setup) -> tuple[dict[str, float], list[CoordinateTask]]:
 
 
 def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, time_range=None,
-                 write: bool = True, progress: bool = False) -> IKResult:
+                 write: bool = True, progress: bool = False, constraint_weight=None) -> IKResult:
     """Do what ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files.
 
     ``output`` overrides ``output_motion_file``, ``results_dir`` the ``results_directory``;
@@ -52,6 +52,13 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
     ``time_range`` overrides the setup's. Relative paths in the setup are resolved against
     its folder, then the working directory. A setup without ``time_range`` is solved over
     the whole file (OpenSim would stop at 2 s; a warning says so).
+
+    ``constraint_weight``: None (default) enforces the model's constraints exactly whatever the
+    setup's ``constraint_weight``, as OpenSim 4.6's InverseKinematicsTool does (it never passes
+    the setup's value on; a warning says so when it is finite and the model has constraints);
+    ``"setup"`` uses the setup's value and a number that value, as the weight w of the penalty
+    w·‖qerr‖²/2 that replaces the constraints (OpenSim's InverseKinematicsSolver with a finite
+    weight; Inf: exact; 0: constraints ignored) — see docs/ik.md.
     """
     from ..formats.osim import read_model
     from ..formats.storage import read_mot
@@ -84,13 +91,21 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
                       f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",
                       IKWarning, stacklevel=2)
-    constrained = ([c.name for c in model.couplers if c.enforced] + [c.name for c in model.constraints if c.enforced]
-                   + [c.name for c in model.coordinates if c.prescribed and not c.locked])
-    if constrained and math.isfinite(setup.constraint_weight):
-        warnings.warn(f"{path}: constraint_weight {setup.constraint_weight:g} is finite: OpenSim then only "
-                      f"penalises the errors of the constraints ({', '.join(constrained[:5])}"
-                      f"{', …' if len(constrained) > 5 else ''}); osimlite enforces them exactly, as OpenSim does "
-                      "with constraint_weight Inf", IKWarning, stacklevel=2)
+    if constraint_weight is None:
+        weight = math.inf   # OpenSim 4.6's InverseKinematicsTool: the setup's value is never used
+        constrained = ([c.name for c in model.couplers if c.enforced]
+                       + [c.name for c in model.constraints if c.enforced]
+                       + [c.name for c in model.coordinates if c.locked or (c.prescribed and c.prescribed_function)])
+        if constrained and math.isfinite(setup.constraint_weight):
+            warnings.warn(f"{path}: constraint_weight {setup.constraint_weight:g} is ignored, as by OpenSim 4.6's "
+                          f"InverseKinematicsTool: the constraints ({', '.join(constrained[:5])}"
+                          f"{', …' if len(constrained) > 5 else ''}) are enforced exactly (pass constraint_weight="
+                          "'setup', CLI --constraint-weight setup, to penalise them with that weight instead, as "
+                          "OpenSim's InverseKinematicsSolver does)", IKWarning, stacklevel=2)
+    elif constraint_weight == "setup":
+        weight = setup.constraint_weight
+    else:
+        weight = float(constraint_weight)
     if write:   # refuse an output over an input before solving, not after
         from ..fileio import refuse_overwrite
         mo = Path(output) if output is not None else setup.output_path(setup.output_motion_file)
@@ -99,7 +114,7 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
                                                                     "model_marker_locations")] if rd else [])
         refuse_overwrite(outs, (path, model_path, marker_path, coord_path))
     result = solve_ik(model, trc, weights, ctasks, tr, setup.accuracy, coord_data, name=setup.name,
-                      progress=progress)
+                      progress=progress, constraint_weight=weight)
     result.seconds = time.perf_counter() - t0
     if write:
         motion = Path(output) if output is not None else setup.output_path(setup.output_motion_file)

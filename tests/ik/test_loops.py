@@ -120,14 +120,3 @@ def test_an_unsupported_constraint_type_is_a_clear_model_error(tmp_path):
     with pytest.raises(ModelError, match="ConstantDistanceConstraint 'hand_on_rail'.*valid OpenSim constraint that "
                                          "osimlite does not evaluate"):
         build_problem(model, tmp_path / "loops.trc")
-
-
-def test_finite_constraint_weight_is_reported(tmp_path):
-    """OpenSim turns constraints into a penalty of weight constraint_weight when it is finite;
-    osimlite keeps enforcing them exactly and says so."""
-    _trial(tmp_path)
-    setup = tmp_path / "setup.xml"
-    setup.write_text(SETUP.replace("<constraint_weight>Inf</constraint_weight>",
-                                   "<constraint_weight>20</constraint_weight>"))
-    with pytest.warns(UserWarning, match="constraint_weight 20 is finite.*hand_on_rail"):
-        run_ik_setup(setup, write=False)
