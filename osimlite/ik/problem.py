@@ -7,7 +7,9 @@ and W = Σ_{i∈F} wᵢ, OpenSim minimises (``opensim-semantics.md`` §6.4)
 
 over the coordinates that are not locked (held at their default), with clamped
 coordinates bounded by their range and CoordinateCouplerConstraints enforced exactly
-(the dependent coordinate is eliminated: q_dep = s·f(q_indep)).
+(the dependent coordinate is eliminated: q_dep = s·f(q_indep)), as are Point/WeldConstraints
+and prescribed coordinates. With a finite ``constraint_weight`` w the constraints instead add
+w·‖qerr‖²/2 to J (OpenSim's InverseKinematicsSolver with that weight; :class:`_Penalty`).
 
 Every frame is solved at once by :class:`osimlite.ik.solver.BatchSolver`, to a tight
 tolerance; frame 1 starts from the default pose as in OpenSim. This module holds the
