@@ -468,7 +468,13 @@ def _constraint_items(model: Model) -> list:
         sides = []
         for frame, loc, ori in ((c.frame1, c.location1, c.orientation1), (c.frame2, c.location2, c.orientation2)):
             b, R, p = kin.frame_in_base(frame)
-            sides.append((b, R @ rotation_xyz(ori), p + R @ np.asarray(loc, float)))
+            if c.kind == "PointConstraint":
+                # OpenSim builds the Ball from the socket's mobilized body and location_body_N as it is:
+                # the location is in the base body's frame, an offset frame's transform is not applied
+                # (measured: with an offset socket, Simbody's qerr matches this, not the offset point)
+                sides.append((b, np.eye(3), np.asarray(loc, float)))
+            else:
+                sides.append((b, R @ rotation_xyz(ori), p + R @ np.asarray(loc, float)))
         items.append((c.kind, sides[0], sides[1]))
     return items
 

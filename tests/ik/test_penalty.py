@@ -66,10 +66,20 @@ def _variant(text: str, prescribe: bool = True) -> str:
     return text
 
 
+def _offset_socket(text: str) -> str:
+    """The closed chain with the PointConstraint's hand side on an offset frame of the hand."""
+    text = text.replace("<socket_body_2>/bodyset/hand</socket_body_2>",
+                        "<socket_body_2>/jointset/wrist/hand_off</socket_body_2>", 1)
+    return text.replace("\t\t\t\t\t\t<PhysicalOffsetFrame name=\"wrist_in_fore\">",
+                        "\t\t\t\t\t\t<PhysicalOffsetFrame name=\"hand_off\"><socket_parent>/bodyset/hand"
+                        "</socket_parent><translation>0.02 0.03 -0.01</translation><orientation>0.3 0 0.5"
+                        "</orientation></PhysicalOffsetFrame>\n"
+                        "\t\t\t\t\t\t<PhysicalOffsetFrame name=\"wrist_in_fore\">", 1)
+
+
 SOLVER_SCRIPT = """
 out = {}
-for name in %(models)r:
-    for w in %(weights)r:
+for name, w in %(runs)r:
         m = osim.Model(name + ".osim")
         s = m.initSystem()
         mref = osim.MarkersReference("loops.trc", osim.SetMarkerWeights())
@@ -112,6 +122,7 @@ def case(tmp_path_factory):
     base = (d / "closed_chain.osim").read_text()
     (d / "full.osim").write_text(_variant(base))
     (d / "limit.osim").write_text(_variant(base, prescribe=False))
+    (d / "offset.osim").write_text(_offset_socket(base))
     for tag in ("10", "Inf"):
         (d / f"setup_{tag}.xml").write_text(SETUP.replace("<constraint_weight>Inf</constraint_weight>",
                                                           f"<constraint_weight>{tag}</constraint_weight>"))
@@ -124,7 +135,8 @@ def opensim_runs(case):
     if not HAVE_OPENSIM:
         pytest.skip("opensim (the oracle) is not installed")
     (case / "clamped.osim").write_text((case / "closed_chain.osim").read_text())
-    return run_opensim(SOLVER_SCRIPT % {"models": ["full", "clamped"], "weights": list(WEIGHTS)}, cwd=case)
+    runs = [(name, w) for name in ("full", "clamped") for w in WEIGHTS] + [("offset", 10.0)]
+    return run_opensim(SOLVER_SCRIPT % {"runs": runs}, cwd=case)
 
 
 def _problem(case, name, w):
@@ -239,3 +251,18 @@ def test_cli_constraint_weight(case, capsys):
         main([str(case / "setup_10.xml"), "--constraint-weight", "-3"])
     assert e.value.code == 2
     assert "--constraint-weight must be a number >= 0" in capsys.readouterr().err
+
+
+@oracle
+def test_point_constraint_location_ignores_an_offset_socket_frame(case, opensim_runs):
+    """OpenSim builds the PointConstraint's Ball from the socket's mobilized body with
+    location_body_2 as it is: an offset socket frame's transform is not applied (measured: ours
+    equals Simbody's qerr only so)."""
+    model = osimlite.read_model(case / "offset.osim")
+    assert model.constraints[0].frame2 == "/jointset/wrist/hand_off"
+    pr = build_problem(model, case / "loops.trc", constraint_weight=10.0)
+    run = opensim_runs["offset/10.0"]
+    Q_os, qerr_os = np.array(run["q"]), np.array(run["qerr"])
+    r, _ = pr.penalty.residual(Q_os, np.arange(pr.n_frames), False)
+    ss, ss_os = (r ** 2).sum(axis=1), (qerr_os ** 2).sum(axis=1)
+    assert np.abs(ss - ss_os).max() <= 1e-9 * ss_os.max()
