@@ -157,6 +157,12 @@ def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None =
     t0 = time.perf_counter()
     problem = build_problem(model, markers, marker_weights, coordinate_tasks, time_range, coordinate_data,
                             constraint_weight=constraint_weight)
+    return _solve_alone(problem, options, name, t0, progress)
+
+
+def _solve_alone(problem: IKProblem, options: SolverOptions | None, name: str, t0: float,
+                 progress: bool = False) -> IKResult:
+    """Solve one trial's problem (``t0``: when its work started, for ``seconds``)."""
     solver = BatchSolver(problem, options)
     bar = None
     if progress and problem.n_frames > 2000 and sys.stderr.isatty():
@@ -169,13 +175,12 @@ def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None =
             bar.close()
     res = _result(problem, solver, Z, time.perf_counter() - t0, name)
     if len(res.skipped_times):
-        msg = (f"{len(res.skipped_times)} frame(s) have no observed weighted marker and were skipped "
-               f"(OpenSim would abort the whole run): t = {', '.join(f'{t:.5g}' for t in res.skipped_times[:10])}")
-        warnings.warn(msg, IKWarning, stacklevel=2)
+        msg = (f"{len(res.skipped_times)} frame(s) {f'of trial {name} ' if name else ''}have no observed "
+               f"weighted marker and were skipped (OpenSim would abort the whole run): "
+               f"t = {', '.join(f'{t:.5g}' for t in res.skipped_times[:10])}")
+        warnings.warn(msg, IKWarning, stacklevel=3)
         res.warnings.append(msg)
     return res
-
-
 
 
 @dataclass
@@ -226,8 +231,8 @@ def _stack_problems(problems: list[IKProblem]):
     return stacked, w, tw, segments
 
 
-def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: SolverOptions | None = None
-                  ) -> list[IKResult]:
+def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: SolverOptions | None = None,
+                  constraint_weight: float = math.inf) -> list[IKResult]:
     """Inverse kinematics of several trials of one model in one batched solve.
 
     ``trials``: :class:`IKTrial` objects (or mappings with the same keys: ``markers``,
@@ -237,13 +242,20 @@ def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: So
     frames of all trials only share the batched array operations, which amortises their
     per-call cost. Returns one
     :class:`IKResult` per trial, in order (``seconds``: the batch's time split evenly).
+    ``constraint_weight`` as in :func:`solve_ik`. Models with Point/WeldConstraints or
+    prescribed coordinates, and a finite constraint weight, are solved trial by trial (their
+    per-frame constraint state is not batched): the same results, without the batching gain.
     """
     t0 = time.perf_counter()
     trials = [t if isinstance(t, IKTrial) else IKTrial(**t) for t in trials]
     if not trials:
         return []
     problems = [build_problem(model, t.markers, t.marker_weights, t.coordinate_tasks, t.time_range,
-                              t.coordinate_data) for t in trials]
+                              t.coordinate_data, constraint_weight=constraint_weight) for t in trials]
+    if any(p.loops is not None or p.penalty is not None or p.prescribed.size for p in problems):
+        # Point/Weld constraints, penalties and prescribed coordinates carry per-frame state
+        # the stacked problem does not hold: each trial is solved alone (same results, no batching)
+        return [_solve_alone(p, options, t.name, time.perf_counter()) for t, p in zip(trials, problems)]
     stacked, w, tw, segments = _stack_problems(problems)
     solver = BatchSolver(stacked, options, frame_weights=w, task_weights=tw, segments=segments)
     Z = solver.solve()

@@ -55,3 +55,24 @@ def test_one_model_only():
             from osimlite.ik.problem import build_problem
             from osimlite.ik.result import _stack_problems
             _stack_problems([build_problem(model, trc), build_problem(other, trc)])
+
+
+@pytest.mark.parametrize("constraint_weight", [np.inf, 10.0])
+def test_closed_chains_and_penalties_are_not_dropped_in_a_batch(tmp_path, constraint_weight):
+    """Point/WeldConstraints (exact or as a penalty) hold in solve_ik_many as in solve_ik: the
+    batch used to drop them silently. Same coordinates per trial to 1e-9 (each solved alone)."""
+    from osimlite.ik.problem import build_problem
+    from tests.ik.test_loops import _trial
+    model, _ = _trial(tmp_path)
+    trc = osimlite.read_trc(tmp_path / "loops.trc")
+    ranges = [(0.0, 0.5), (0.4, 1.0)]
+    many = osimlite.solve_ik_many(model, [osimlite.IKTrial(trc, None, (), r, name=str(r)) for r in ranges],
+                                  constraint_weight=constraint_weight)
+    for r, res in zip(ranges, many):
+        alone = osimlite.solve_ik(model, trc, None, (), r, constraint_weight=constraint_weight)
+        np.testing.assert_allclose(res.coordinates, alone.coordinates, rtol=0, atol=1e-9)
+        if np.isinf(constraint_weight):  # the loops are closed in every frame
+            pr = build_problem(model, trc, None, (), r)
+            assert pr.loops is not None
+            c, _ = pr.loops.residual(res.coordinates, jac=False)
+            assert np.abs(c).max() <= 1e-10
