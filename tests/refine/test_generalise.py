@@ -5,7 +5,9 @@ IK on all 15 trials against the paper's refined model (1 mm search) scored the s
 refinement-trial RMS reduction ≥ the paper's − 1 point, mean over the other 14 ≥ the paper's
 − 1 point, no marker moved more than 85 mm, and no trial worse than with the manual model —
 except where the paper's own refined model is worse on that trial too (S01: three trials whose
-upper-body posture differs from the refinement trial's; docs/refine.md), and then by less.
+upper-body posture differs from the refinement trial's), and then by less: docs/refine.md ("Why one
+trial cannot avoid S01's worse trials") shows that on S01 no model refined on S01_PSF_T06 can keep
+M20_T03 from getting worse and still reach the refinement-trial target.
 The subject mode: mean over all 15 trials ≥ the paper's + 3 points, no trial worse.
 One oracle test: OpenSim 4.6's IK gives our RMS on the refined models to 0.1 mm.
 Runs are shared between tests (module-scoped cache): one default run and one subject run
