@@ -9,8 +9,9 @@ The arithmetic follows OpenSim 4.6 / Simbody operation by operation (incl. the b
 knots, the 2e-13 end snap, NaN handling and signed zeros), so ``SimmSpline``,
 ``PiecewiseLinearFunction``, ``PiecewiseConstantFunction``, ``LinearFunction``, ``PolynomialFunction``,
 ``StepFunction``, ``Constant`` and ``MultiplierFunction`` give the same bits as OpenSim (tested);
-``Sine`` up to libm rounding (bit-equal here); ``GCVSpline`` (interpolating, error variance 0 only)
-to ~1e-13 relative.
+``Sine`` up to libm rounding (bit-equal here); ``GCVSpline`` to ~1e-13 relative when interpolating
+(error variance 0) and, for the smoothing / GCV fits (error variance ≠ 0), to the precision with
+which GCVSPL's own search fixes the smoothing parameter (docs/formats.md).
 
 ``read_function(element)`` builds a function from an lxml element, in either the wrapped
 (``<function><LinearFunction>...``) or the unwrapped (``<LinearFunction name="function">``) form;
@@ -473,15 +474,175 @@ class SimmSpline(Function):
 # GCVSpline
 # --------------------------------------------------------------------------------------------------
 
+_GCV_EPS = 1e-15
+"""GCVSPL's bound on p·el: the smoothing parameter is clamped to [eps/el, 1/(eps·el)]."""
+_GCV_GOLDEN = 1.618033983
+"""The golden ratio as GCVSPL's search writes it (the constant decides the search points)."""
+_GCV_P_MAX_FLAG = 999999999999999.88
+"""GCVSPL stops doubling p once the clamped p reaches this value."""
+_GCV_REL_TOL = 1e-6
+"""GCVSPL's search ends when (r2 − r1)/(r1 + r2) <= this."""
+
+
+def _divided_difference_weights(t: np.ndarray) -> np.ndarray:
+    """w_i = 1 / Π_{l≠i}(t_i − t_l): the weights of the divided difference [t_0, …, t_q]g = Σ w_i g(t_i)."""
+    d = t[:, None] - t[None, :]
+    np.fill_diagonal(d, 1.0)
+    return 1.0 / np.prod(d, axis=1)
+
+
+def _gcvspl_matrices(x: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Woltring's GCVSPL system for knots ``x`` and half order ``m`` (degree 2m − 1), as dense arrays.
+
+    The natural spline is s(t) = Σ_j c_j B_j(t) with one basis function per knot: B_j has the knots
+    x_(j−m) … x_(j+m); interior ones (m ≤ j < n−m, 0-based) are the sum-to-one B-splines
+    (x_(j+m) − x_(j−m))·[x_(j−m), …, x_(j+m)](· − t)_+^(2m−1); near the ends the missing knots lie at
+    infinity: B_j = [x_0, …, x_(j+m)](· − t)_+^(2m−1) at the left end and
+    ±[x_(j−m), …, x_(n−1)](t − ·)_+^(2m−1) (sign making it positive) at the right end, so that every
+    B_j is a degree ≤ m−1 polynomial outside [x_0, x_(n−1)].
+
+    Returns ``(B, WE, el)``: B[i, j] = B_j(x_i); WE[i, j] = (−1)^m·(jump of B_j^(2m−1) at x_i), so the
+    smoothing spline for parameter p solves (B + p·WE) c = y (unit weights); and GCVSPL's scale
+    el = Σ|WE| / Σ|B| from which its search for p starts (p_0 = 1/el).
+    """
+    n = len(x)
+    q = 2 * m - 1
+    sign_m = -1.0 if m % 2 else 1.0
+    fq = sign_m * math.factorial(q)
+    B = np.zeros((n, n))
+    WE = np.zeros((n, n))
+    for j in range(n):
+        lo, hi = max(0, j - m), min(n - 1, j + m)
+        xs = x[lo:hi + 1]
+        w = _divided_difference_weights(xs)
+        rows = np.arange(max(0, j - m + 1), min(n, j + m))      # B_j(x_i) ≠ 0 only for |i − j| < m
+        if j >= n - m:                                            # right end
+            sgn = -1.0 if (j - (n - m)) % 2 == 0 else 1.0
+            WE[lo:hi + 1, j] = sgn * fq * w
+            B[rows, j] = sgn * (np.clip(x[rows, None] - xs[None, :], 0.0, None) ** q) @ w
+        elif j < m:                                               # left end
+            WE[lo:hi + 1, j] = fq * w
+            B[rows, j] = (np.clip(xs[None, :] - x[rows, None], 0.0, None) ** q) @ w
+        else:                                                     # interior: sum-to-one B-spline
+            width = x[j + m] - x[j - m]
+            WE[lo:hi + 1, j] = fq * width * w
+            B[rows, j] = width * (np.clip(xs[None, :] - x[rows, None], 0.0, None) ** q) @ w
+    if m == 1:
+        B = np.eye(n)                                             # hat functions: exactly 1 at their knot
+    el = float(np.abs(WE).sum() / np.abs(B).sum())
+    return B, WE, el
+
+
+def gcvspl_smooth(x: ArrayLike, y: ArrayLike, half_order: int, error_variance: float) -> tuple[np.ndarray, float]:
+    """The values at the knots of the GCVSPL smoothing spline OpenSim's ``GCVSpline`` fits.
+
+    OpenSim 4.6 builds a GCVSpline with Simbody's ``SplineFitter``: unit weights (the ``weights``
+    property is not used), ``fitFromErrorVariance`` (GCVSPL mode 3, criterion: the estimated true mean
+    squared error RSS/n − σ² + 2σ²·tr(H)/n with σ² = ``error_variance``) for error_variance ≥ 0 and
+    ``fitFromGCV`` (mode 2, criterion: generalised cross-validation (RSS/n)/(tr(I − H)/n)²) for a
+    negative one. The smoothing spline for parameter p minimises Σ(y_i − s(x_i))² + p∫(s^(m))²dt over
+    the natural splines of degree 2m − 1; p is chosen by GCVSPL's search (halve / double from 1/el until
+    the criterion is bracketed, then golden section until the bracket is 1e-6 relative), reproduced
+    step by step, since the result depends on where that search stops.
+
+    Returns ``(s, p)``: s(x_i) (the spline is the natural interpolant of these values) and the
+    smoothing parameter used.
+    """
+    from scipy.linalg import lu_factor, lu_solve
+
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    n = len(x)
+    B, WE, el = _gcvspl_matrices(x, int(half_order))
+    ev = float(error_variance)
+    gcv = ev < 0.0
+
+    def fit(p: float) -> tuple[float, float, np.ndarray, float]:
+        """(criterion, p as GCVSPL reports it (0 / the upper clamp when clamped), coefficients, p used)."""
+        dp, p_rep = p, p
+        if p * el < _GCV_EPS:
+            dp, p_rep = _GCV_EPS / el, 0.0
+        if p * el * _GCV_EPS > 1.0:
+            dp = 1.0 / (el * _GCV_EPS)
+            p_rep = dp
+        lu = lu_factor(B + dp * WE)
+        c = lu_solve(lu, y)
+        trn = float(np.trace(lu_solve(lu, WE))) * dp / n          # tr(I − H)/n
+        r = B @ c - y
+        esn = float(r @ r) / n                                    # RSS/n
+        crit = esn / trn / trn if gcv else esn - ev * (2.0 * trn - 1.0)
+        return crit, p_rep, c, dp
+
+    def result(p: float) -> tuple[np.ndarray, float]:
+        _, _, c, dp = fit(p)
+        return B @ c, dp
+
+    r1 = 1.0 / el
+    r2 = 2.0 * r1
+    g2 = fit(r2)[0]
+    while True:                                   # halve p while the criterion decreases
+        g1, p_rep, _, _ = fit(r1)
+        if g1 > g2:
+            break
+        if p_rep <= 0.0:
+            return result(r1)
+        r2, g2 = r1, g1
+        r1 /= 2.0
+    r3 = 2.0 * r2
+    while True:                                   # double p while the criterion decreases
+        g3, p_rep, _, _ = fit(r3)
+        if g3 > g2:
+            break
+        if p_rep >= _GCV_P_MAX_FLAG:
+            return result(r1)
+        if p_rep != r3:
+            # p is held at its upper clamp 1/(el·eps) < 1e15: GCVSPL (OpenSim 4.6) doubles forever
+            raise ValueError("GCVSpline: the smoothing criterion keeps decreasing up to GCVSPL's largest smoothing "
+                             f"parameter ({p_rep:.6g}); OpenSim 4.6's fit never ends for these data (error_variance "
+                             f"{ev:g} is too large for them)")
+        r2, g2 = r3, g3
+        r3 *= 2.0
+    r2 = r3                                       # golden section on [r1, r2]
+    alpha = (r2 - r1) / _GCV_GOLDEN
+    r4 = r1 + alpha
+    r3 = r2 - alpha
+    g3 = fit(r3)[0]
+    g4 = fit(r4)[0]
+    while True:
+        if g3 <= g4:
+            r2 = r4
+            err = (r2 - r1) / (r1 + r2)
+            if err * err + 1.0 == 1.0 or err <= _GCV_REL_TOL:
+                break
+            r4, g4 = r3, g3
+            alpha /= _GCV_GOLDEN
+            r3 = r2 - alpha
+            g3 = fit(r3)[0]
+        else:
+            r1 = r3
+            err = (r2 - r1) / (r1 + r2)
+            if err * err + 1.0 == 1.0 or err <= _GCV_REL_TOL:
+                break
+            r3, g3 = r4, g4
+            alpha /= _GCV_GOLDEN
+            r4 = r1 + alpha
+            g4 = fit(r4)[0]
+    return result((r1 + r2) / 2.0)
+
+
 @dataclass(frozen=True, eq=False)
 class GCVSpline(Function):
-    """Woltring's GCVSPL spline of degree 2m − 1 (m = ``half_order``), **interpolating** only.
+    """Woltring's GCVSPL spline of degree 2m − 1 (m = ``half_order``), as OpenSim 4.6 fits it.
 
     With error_variance 0 (OpenSim's default and what IK uses) GCVSPL gives the natural interpolating
     spline: derivatives m … 2m−2 vanish at both ends; built with scipy ``make_interp_spline``.
-    Outside [x_0, x_(n−1)) it continues as the degree-(m−1) Taylor polynomial at the end knot
-    (GCVSPL treats x = x_(n−1) itself as outside, which matters only for f' when m = 1).
-    A non-zero error variance (smoothing / GCV) is not implemented and raises ValueError.
+    With error_variance σ² > 0 it is the smoothing spline whose parameter minimises the estimated
+    true mean squared error for noise variance σ²; with error_variance < 0 the one minimising the
+    generalised cross-validation criterion (see ``gcvspl_smooth``). A smoothing spline is again a
+    natural spline with knots at ``x``, so it is built as the natural interpolant of its own values
+    s(x_i) (``knot_values``). Outside [x_0, x_(n−1)) it continues as the degree-(m−1) Taylor
+    polynomial at the end knot (GCVSPL treats x = x_(n−1) itself as outside, which matters only for
+    f' when m = 1). The ``weights`` property of the XML is ignored, as in OpenSim.
     """
 
     x: np.ndarray
@@ -489,6 +650,8 @@ class GCVSpline(Function):
     half_order: int = 3
     error_variance: float = 0.0
     kind: str = "GCVSpline"
+    knot_values: np.ndarray = field(init=False, repr=False)
+    smoothing_parameter: float = field(init=False, repr=False)
     _spl: Any = field(init=False, repr=False)
     _dspl: Any = field(init=False, repr=False)
     _ends: tuple = field(init=False, repr=False)
@@ -499,19 +662,26 @@ class GCVSpline(Function):
         m = int(self.half_order)
         if m != self.half_order or not 1 <= m <= 4:
             raise ValueError(f"GCVSpline: half_order must be 1, 2, 3 or 4 (degree 1, 3, 5, 7), got {self.half_order}")
-        if float(self.error_variance) != 0.0:
-            raise ValueError(f"GCVSpline with error_variance {self.error_variance} (smoothing spline) is not "
-                             "supported; only error_variance 0 (interpolation) is implemented")
+        ev = float(self.error_variance)
+        if not math.isfinite(ev):
+            raise ValueError(f"GCVSpline: error_variance must be a finite number, got {self.error_variance}")
         x = _frozen_array(self.x)
         y = _frozen_array(self.y)
         _check_xy(x, y, "GCVSpline", 2 * m, strict=True)
         object.__setattr__(self, "x", x)
         object.__setattr__(self, "y", y)
         object.__setattr__(self, "half_order", m)
-        object.__setattr__(self, "error_variance", 0.0)
+        object.__setattr__(self, "error_variance", ev)
+        if ev == 0.0:
+            s, p = y, 0.0
+        else:
+            s, p = gcvspl_smooth(x, y, m, ev)
+            s = _frozen_array(s)
+        object.__setattr__(self, "knot_values", s)
+        object.__setattr__(self, "smoothing_parameter", float(p))
         k = 2 * m - 1
         bc = [(j, 0.0) for j in range(m, 2 * m - 1)] or None
-        spl = make_interp_spline(x, y, k=k, bc_type=(bc, bc) if bc else None)
+        spl = make_interp_spline(x, s, k=k, bc_type=(bc, bc) if bc else None)
         object.__setattr__(self, "_spl", spl)
         object.__setattr__(self, "_dspl", spl.derivative(1) if k >= 1 else None)
         # Taylor coefficients f^(j)(x_end)/j!, j = 0..m-1, at both ends

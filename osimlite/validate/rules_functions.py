@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ..model.functions import FUNCTION_TAGS
+from ..model.functions import FUNCTION_TAGS, GCVSpline
 from .findings import Reporter
 from .model_xml import ModelXml
 from .xmldoc import element_path, kids, leaf_text, numbers
@@ -118,9 +118,6 @@ def _check_function(fel, f: str, rep: Reporter) -> None:
             if m is not None and (m != int(m) or not 1 <= m <= 4):
                 rep.add("OSL406", f"<GCVSpline>: half_order must be 1, 2, 3 or 4, got {m:g}", f, line, w)
                 m = None
-            if ev is not None and ev != 0:
-                rep.add("OSL305", f"<GCVSpline> with error_variance {ev:g} is a smoothing spline, which osimlite "
-                        "does not evaluate (only error_variance 0)", f, line, w)
             min_n = 2 * int(m) if m else 2
         if x is None or y is None:
             return
@@ -136,6 +133,12 @@ def _check_function(fel, f: str, rep: Reporter) -> None:
             k = int(bad[0])
             rep.add("OSL402", f"<{tag}>: x must be strictly increasing, but x[{k}] = {x[k]:g} is followed by "
                     f"x[{k + 1}] = {x[k + 1]:g}", f, line, w)
+        elif tag == "GCVSpline" and m and ev and len(x) == len(y) and n >= min_n:
+            # a smoothing / GCV fit: OpenSim 4.6 never finishes some (GCVSPL's search runs to its largest p)
+            try:
+                GCVSpline(np.asarray(x, float), np.asarray(y, float), int(m), ev)
+            except ValueError as exc:
+                rep.add("OSL406", f"<GCVSpline>: {exc}", f, line, w)
     elif tag == "LinearFunction":
         c = _fnums(fel, "coefficients", f, rep, w, [1.0, 0.0])
         nargs = _arity(fel)

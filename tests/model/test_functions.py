@@ -216,7 +216,7 @@ def test_simple_functions():
     with pytest.raises(ValueError):
         SimmSpline([0, 2, 1], [0, 1, 2])
     with pytest.raises(ValueError):
-        GCVSpline(np.arange(6.0), np.zeros(6), 3, error_variance=0.1)
+        GCVSpline(np.arange(6.0), np.zeros(6), 3, error_variance=float("nan"))
     with pytest.raises(ValueError):
         GCVSpline(np.arange(5.0), np.zeros(5), 3)          # needs n >= 2m = 6
     with pytest.raises(ValueError):
@@ -387,8 +387,8 @@ def test_read_errors():
     _raises("<function>\n<SimmSpline><x>0 1 2</x><y>0 1</y></SimmSpline></function>", "3 values", "2", line=2)
     _raises("<function>\n\n<natCubicSpline><x>0</x><y>0</y></natCubicSpline></function>", "at least 2", line=3)
     _raises("<function><SimmSpline><x>0 2 1</x><y>0 1 0</y></SimmSpline></function>", "non-decreasing")
-    _raises("<function><GCVSpline><half_order>3</half_order><error_variance>0.01</error_variance>"
-            "<x>0 1 2 3 4 5</x><y>0 1 0 1 0 1</y></GCVSpline></function>", "error_variance", "not supported")
+    _raises("<function><GCVSpline><half_order>3</half_order><error_variance>nan</error_variance>"
+            "<x>0 1 2 3 4 5</x><y>0 1 0 1 0 1</y></GCVSpline></function>", "error_variance", "finite")
     _raises("<function><GCVSpline><half_order>5</half_order><x>0 1</x><y>0 1</y></GCVSpline></function>", "half_order")
     _raises("<function><GCVSpline><half_order>3</half_order><x>0 1 2</x><y>0 1 2</y></GCVSpline></function>",
             "at least 6")
@@ -497,6 +497,19 @@ def _oracle_cases():
         gpts = np.concatenate([probe_points(gx, rng), [gx[0] - 2.5, gx[-1] + 2.5]])
         add(f"GCVSpline_m{m}", f'<GCVSpline name="f"><half_order>{m}</half_order><error_variance>0</error_variance>'
             f'<x>{_fmt(gx)}</x><y>{_fmt(gy)}</y></GCVSpline>', gpts, exact=False, tol=1e-11)
+    # smoothing (error_variance > 0: GCVSPL mode 3) and GCV (error_variance < 0: mode 2) fits, in the
+    # well-conditioned range (docs/formats.md: measured 1e-17 … 3e-12 here)
+    noisy = gy + 0.05 * np.array([1, -1, 2, 0.5, -1.5, 1, -0.3, 0.2, 0.7, -0.9])
+    hx = np.linspace(-1.0, 1.0, 21) + 0.02 * np.sin(np.arange(21.0))
+    hy = hx ** 3 - 0.5 * hx + 0.02 * np.cos(7 * np.arange(21.0))
+    smooth = [(gx, noisy, m, ev) for m in (1, 2, 3) for ev in (1e-4, 2.5e-3, 0.01, -1.0)]
+    smooth += [(gx, noisy, 4, 1e-4), (gx, noisy, 4, 2.5e-3), (hx, hy, 3, 1e-4)]
+    smooth += [(hx, hy, m, ev) for m in (1, 2) for ev in (1e-4, 2.5e-3, 0.01, -1.0)]
+    for x, y, m, ev in smooth:
+        gpts = np.concatenate([probe_points(x, rng, 10), [x[0] - 1.5, x[-1] + 1.5]])
+        add(f"GCVSpline_m{m}_n{len(x)}_ev{ev:g}", f'<GCVSpline name="f"><half_order>{m}</half_order>'
+            f'<error_variance>{ev!r}</error_variance><x>{_fmt(x)}</x><y>{_fmt(y)}</y></GCVSpline>', gpts,
+            exact=False, tol=1e-11)
     # every distinct SimmSpline of the shared models, re-serialised verbatim
     if SHARED.is_dir():
         seen = set()
