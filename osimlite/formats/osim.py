@@ -77,7 +77,7 @@ class Document:
     markers: dict = field(default_factory=dict)   # name -> (element, location, parent_frame)
     frames: dict = field(default_factory=dict)    # frame path -> (t_elem, o_elem, translation, orientation)
     text_encoding: str | None = None              # how the bytes were decoded when not as declared (Latin-1)
-    coordinates: dict = field(default_factory=dict)  # name -> (Coordinate element, locked as read)
+    coordinates: dict = field(default_factory=dict)  # (joint, name) -> (Coordinate element, locked as read)
 
 
 class _Reader:
@@ -247,7 +247,7 @@ class _Reader:
             raise self.err("a Coordinate has no name", el, where)
         w = f"{where}/{name}"
         rng = self.floats(el, "range", 2, default=(-10.0, 10.0), where=w)
-        self.doc.coordinates[name] = (el, self.boolean(el, "locked", False, w))
+        self.doc.coordinates[(joint_name, name)] = (el, self.boolean(el, "locked", False, w))
         prescribed = self.boolean(el, "prescribed", False, w)
         pfn = None
         if prescribed:  # OpenSim: prescribed only with a prescribed_function (wrapped or unwrapped form)
@@ -512,6 +512,9 @@ class _Reader:
     def _body_path(self, name, el, where) -> str:
         name = name.rstrip("/").split("/")[-1]
         path = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
+        if path not in self.frame_paths:   # a body in a <components> list, if its name is unique
+            named = [p for p in getattr(self, "body_paths", ()) if p.split("/")[-1] == name]
+            path = named[0] if len(named) == 1 else path
         if path not in self.frame_paths:
             raise self.err(f"constraint names body {name!r}, which is not in the model", el, where)
         return path
@@ -520,7 +523,9 @@ class _Reader:
         """OpenSim reads ``isDisabled`` (as ``isEnforced = !isDisabled``) only below Version 30509."""
         return self.version < 30509 and child(cel, "isDisabled") is not None
 
-    def bodies_basic(self, bel, where) -> Body:
+    def bodies_basic(self, bel, where, path: str | None = None) -> Body:
+        """A Body element: at ``/bodyset/NAME`` unless ``path`` says otherwise (a Body in a
+        ``<components>`` list)."""
         name = bel.get("name") or ""
         mass = self.number(bel, "mass", 0.0, where)
         com = self.floats(bel, "mass_center", 3, default=(0, 0, 0), where=where)
@@ -529,7 +534,7 @@ class _Reader:
         else:
             inertia = np.array([self.number(bel, f"inertia_{k}", 0.0, where)
                                 for k in ("xx", "yy", "zz", "xy", "xz", "yz")])
-        return Body(name=name, path=f"/bodyset/{name}", mass=mass, mass_center=com, inertia=inertia,
+        return Body(name=name, path=path or f"/bodyset/{name}", mass=mass, mass_center=com, inertia=inertia,
                     line=bel.sourceline)
 
     # ---------------------------------------------------------------- 3.x
@@ -598,21 +603,18 @@ class _Reader:
                 raise ReadError(f"duplicate joint name {j.name!r} (first defined at line {seen[j.name]})",
                                 path=self.path, line=j.line, element=j.path)
             seen[j.name] = j.line
-        seen = {}
-        for c in coords:
-            if c.name in seen:
-                raise ReadError(f"duplicate coordinate name {c.name!r} (first defined at line {seen[c.name]})",
-                                path=self.path, line=c.line, element=f"/jointset/{c.joint}/{c.name}")
-            seen[c.name] = c.line
+        # Two joints may own coordinates of the same name: OpenSim 4.6 loads such a model (both
+        # are in its CoordinateSet, at /jointset/J/NAME) and a lookup by name (IK tasks, coupler
+        # constraints, Model.coordinate) finds the first in CoordinateSet order.
 
     # ---------------------------------------------------------------- 4.x
     def read_4x(self, model_el) -> Model:
         comps = child(model_el, "components")
         for el in children(comps) if comps is not None else []:
-            if el.tag == "Body" or el.tag in JOINT_TYPES or el.tag == "Marker" or el.tag.endswith("Joint"):
+            if el.tag in JOINT_TYPES or el.tag == "Marker" or el.tag.endswith("Joint"):
                 # valid OpenSim (Model::addComponent), but osimlite would silently miss them
                 raise self.err(f"<{el.tag} name={el.get('name')!r}> is in the model's <components> list; osimlite "
-                               "reads bodies, joints and markers only from the BodySet, JointSet and MarkerSet (not "
+                               "reads joints and markers only from the JointSet and MarkerSet (not "
                                "supported by osimlite)", el, f"/{el.get('name')}")
         ground_el = child(model_el, "Ground")
         self.ground_name = ground_el.get("name", "ground") if ground_el is not None else "ground"
@@ -627,6 +629,7 @@ class _Reader:
         pending = []  # (frame path, element)
         sdfs = []     # StationDefinedFrames: (path, element)
         self.stations = {}  # Station path -> element
+        extra_bodies = []   # Bodies listed in a <components> list (Model::addComponent): (path, element)
 
         def collect(container, owner_path):
             if container is None:
@@ -640,6 +643,12 @@ class _Reader:
                     collect(child(el, "components"), p)
                 elif el.tag == "Station":
                     self.stations[f"{owner_path}/{el.get('name')}"] = el
+                elif el.tag == "Body":
+                    # OpenSim 4.6 loads a Body anywhere in the component tree: it is a body at its
+                    # component path (/NAME in the model's <components>, /bodyset/B/NAME in a body's)
+                    p = f"{owner_path}/{self.cname(el)}"
+                    extra_bodies.append((p, el))
+                    collect(child(el, "components"), p)
                 elif isinstance(el.tag, str) and el.tag.endswith("Frame") and el.tag != "FrameGeometry":
                     self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path,
                                                                  el.sourceline, True))
@@ -653,13 +662,20 @@ class _Reader:
         for jel in joint_els:
             collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
+        seen_paths = {b.path: b.line for b in bodies}
+        for p, bel in extra_bodies:
+            if p in seen_paths:
+                raise self.err(f"duplicate body {p} (first defined at line {seen_paths[p]})", bel, p)
+            seen_paths[p] = bel.sourceline
+            bodies.append(self.bodies_basic(bel, p, path=p))
         for cel in self._set_objects(model_el, "ConstraintSet"):  # a WeldConstraint's own frames
             collect(child(cel, "frames"), f"/constraintset/{self.cname(cel)}")
         legacy = {}  # 30500..30504: joint name -> (parent frame path, child frame path)
         if self.version < 30505:
             for jel in joint_els:
                 legacy[self.jname(jel)] = self._legacy_joint_frames(jel, frames)
-        self.frame_paths = ({"/ground"} | {b.path for b in bodies} | {p for p, _ in pending} | set(frames)
+        self.body_paths = {b.path for b in bodies}
+        self.frame_paths = ({"/ground"} | self.body_paths | {p for p, _ in pending} | set(frames)
                             | {p for p, _ in sdfs})
         for p, el in pending:
             w = p
@@ -705,8 +721,10 @@ class _Reader:
         frame becomes an offset frame of its base frame holding that exact rotation."""
         from ..model.kinematics import rotation_xyz
 
+        body_paths = self.body_paths
+
         def in_base(path, seen=()):
-            if path == "/ground" or path.startswith("/bodyset/") and path.count("/") == 2:
+            if path == "/ground" or path in body_paths:
                 return path, np.eye(3), np.zeros(3)
             if path not in frames:
                 return None
@@ -1063,7 +1081,7 @@ def _edits_for(model: Model, doc: Document, tmap: _TextMap) -> list[tuple[int, i
                 old = "" if el is None else (el.text or "")
                 set_leaf(el, _fmt_vec(val, old), owner, tag)
     for c in model.coordinates:  # a coordinate's default lock state (<locked>), when changed
-        rec = doc.coordinates.get(c.name)
+        rec = doc.coordinates.get((c.joint, c.name))
         if rec is not None and bool(c.locked) != rec[1]:
             set_leaf(child(rec[0], "locked"), "true" if c.locked else "false", rec[0], "locked")
     return edits

@@ -186,9 +186,10 @@ class Kinematics:
         self.body_index = {b.path: i for i, b in enumerate(model.bodies)}
         self.nb = len(model.bodies)
         self._frame_cache: dict[str, tuple[int, np.ndarray, np.ndarray]] = {}
-        cidx = {c.name: i for i, c in enumerate(model.coordinates)}
         joints = []
         for j in model.joints:
+            # a joint's axes name its own coordinates (two joints may use the same name)
+            cidx = {c.name: i for i, c in enumerate(model.coordinates) if c.joint == j.name}
             pb, R_PF, p_PF = self.frame_in_base(j.parent_frame)
             bb, R_BM, p_BM = self.frame_in_base(j.child_frame)
             axes = []

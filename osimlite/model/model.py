@@ -177,7 +177,9 @@ class Model:
         self.ground_name = ground_name
         self.length_units = length_units
         self._marker_index = {m.name: i for i, m in enumerate(markers)}
-        self._coord_index = {c.name: i for i, c in enumerate(coordinates)}
+        self._coord_index: dict[str, int] = {}
+        for i, c in enumerate(coordinates):   # a repeated name means the first, as OpenSim's CoordinateSet.get
+            self._coord_index.setdefault(c.name, i)
         self._joint_index = {j.name: i for i, j in enumerate(joints)}
         self._kin = None
 

@@ -628,6 +628,13 @@ for job in jobs:
                                                      vec(po.get_translation()), vec(po.get_orientation())]
     ct = m.getConstraintSet()
     r["constraints"] = [[ct.get(i).getName(), bool(ct.get(i).get_isEnforced())] for i in range(ct.getSize())]
+    # every Body: the BodySet's, then those in <components> lists (Model::addComponent)
+    BB = [bs.get(i) for i in range(bs.getSize())]
+    inset = {{b.getAbsolutePathString() for b in BB}}
+    BB += [osim.Body.safeDownCast(c) for c in m.getComponentsList()
+           if c.getConcreteClassName() == "Body" and c.getAbsolutePathString() not in inset]
+    r["body_paths"] = [b.getAbsolutePathString() for b in BB]
+    r["coord_paths"] = [c.getAbsolutePathString() for c in C]
     P, B, R = [], [], []
     for c in C:                    # a locked coordinate refuses setValue; FK ignores locks
         c.setLocked(s, False)
@@ -636,7 +643,7 @@ for job in jobs:
             c.setValue(s, float(v), False)
         m.realizePosition(s)
         P.append([vec(k.getLocationInGround(s)) for k in M])
-        T = [bs.get(i).getTransformInGround(s) for i in range(bs.getSize())]
+        T = [b.getTransformInGround(s) for b in BB]
         B.append([vec(t.p()) for t in T])
         R.append([[[t.R().get(a, b) for b in range(3)] for a in range(3)] for t in T])
     r["P"], r["B"], r["R"] = P, B, R
@@ -654,10 +661,12 @@ def opensim_batch(jobs: list[dict], workdir: Path) -> dict:
 
 def assert_fk_matches(model, Q, seen, atol=1e-9, what=""):
     X = model.body_transforms(Q)
-    np.testing.assert_allclose(X[..., :3, 3], np.array(seen["B"]).reshape(X[..., :3, 3].shape), rtol=0, atol=atol,
-                               err_msg=what)
-    np.testing.assert_allclose(X[..., :3, :3], np.array(seen["R"]).reshape(X[..., :3, :3].shape), rtol=0, atol=atol,
-                               err_msg=what)
+    assert sorted(seen["body_paths"]) == sorted(b.path for b in model.bodies), what
+    order = [seen["body_paths"].index(b.path) for b in model.bodies]     # OpenSim's body order -> ours
+    B = np.array(seen["B"]).reshape(len(Q), -1, 3)[:, order]
+    R = np.array(seen["R"]).reshape(len(Q), -1, 3, 3)[:, order]
+    np.testing.assert_allclose(X[..., :3, 3], B.reshape(X[..., :3, 3].shape), rtol=0, atol=atol, err_msg=what)
+    np.testing.assert_allclose(X[..., :3, :3], R.reshape(X[..., :3, :3].shape), rtol=0, atol=atol, err_msg=what)
     if model.markers:
         np.testing.assert_allclose(model.marker_positions(Q), np.array(seen["P"]), rtol=0, atol=atol, err_msg=what)
 

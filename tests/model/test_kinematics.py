@@ -99,6 +99,10 @@ s = m.initSystem()
 cs = m.getCoordinateSet()
 names = [cs.get(i).getName() for i in range(cs.getSize())]
 ms = m.getMarkerSet(); bs = m.getBodySet()
+BB = [bs.get(k) for k in range(bs.getSize())]   # then the bodies in <components> lists
+inset = {{b.getAbsolutePathString() for b in BB}}
+BB += [osim.Body.safeDownCast(c) for c in m.getComponentsList()
+       if c.getConcreteClassName() == "Body" and c.getAbsolutePathString() not in inset]
 P, B, R = [], [], []
 for i in range(cs.getSize()):  # OpenSim refuses setValue on a locked coordinate
     cs.get(i).setLocked(s, False)
@@ -107,10 +111,10 @@ for q in d["Q"]:
         cs.get(i).setValue(s, float(q[i]), False)
     m.realizePosition(s)
     P.append([[ms.get(k).getLocationInGround(s).get(j) for j in range(3)] for k in range(ms.getSize())])
-    Tb = [bs.get(k).getTransformInGround(s) for k in range(bs.getSize())]
+    Tb = [b.getTransformInGround(s) for b in BB]
     B.append([[t.p().get(j) for j in range(3)] for t in Tb])
     R.append([[[t.R().get(a, b) for b in range(3)] for a in range(3)] for t in Tb])
-print(json.dumps({{"names": names, "P": P, "B": B, "R": R}}))
+print(json.dumps({{"names": names, "P": P, "B": B, "R": R, "paths": [b.getAbsolutePathString() for b in BB]}}))
 """
 
 
@@ -123,7 +127,9 @@ def test_fk_matches_oracle_at_random_poses(path, tmp_path):
     np.savez(tmp_path / "q.npz", Q=Q)
     out = run_opensim(ORACLE_FK.format(npz=str(tmp_path / "q.npz"), model=str(path)), cwd=tmp_path)
     assert out["names"] == model.coordinate_names
-    Bo, Ro = np.array(out["B"]), np.array(out["R"])
+    order = [out["paths"].index(b.path) for b in model.bodies]    # OpenSim's body order -> ours
+    assert len(order) == len(out["paths"])
+    Bo, Ro = np.array(out["B"])[:, order], np.array(out["R"])[:, order]
     X = model.body_transforms(Q)
     np.testing.assert_allclose(X[..., :3, 3], Bo, rtol=0, atol=1e-9)
     np.testing.assert_allclose(X[..., :3, :3], Ro, rtol=0, atol=1e-9)
