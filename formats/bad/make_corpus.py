@@ -291,9 +291,25 @@ model_case("osim_unknown_function.osim",
            "OSL405", "error", "<CubicBezier", "a function type OpenSim does not have", "error")
 model_case("osim_duplicate_body.osim", sub(M, '<Body name="tibia">', '<Body name="femur">'), "OSL301", "error",
            '<Body name="femur">', "two bodies femur", "error", nth=1, also=["OSL201", "OSL302"])
-model_case("osim_duplicate_coordinate.osim", sub(M, '<Coordinate name="knee_angle">', '<Coordinate name="hip_flexion">'),
-           "OSL301", "error", '<Coordinate name="hip_flexion">', "coordinate hip_flexion in two joints",
-           "accepts (two coordinates of that name)", nth=1, also=["OSL202"])
+model_case("osim_duplicate_coordinate.osim", sub(M, "knee_angle", "hip_flexion", count=-1),
+           "OSL301", "warning", '<Coordinate name="hip_flexion">', "coordinate hip_flexion in two joints (hip, knee)",
+           "loads it, IK runs: an IK task named hip_flexion drives /jointset/hip/hip_flexion, the .mot has two "
+           "hip_flexion columns (measured)", nth=1)
+_TIBIA = M[M.index('\t\t\t\t<Body name="tibia">'):M.index("</Body>", M.index('<Body name="tibia">')) + len("</Body>\n")]
+model_case("osim_body_in_components.osim",
+           sub(M.replace(_TIBIA, ""), "\t\t<ConstraintSet", "\t\t<components>\n" + _TIBIA + "\t\t</components>\n"
+               "\t\t<ConstraintSet").replace("/bodyset/tibia", "/tibia"), None, None, None,
+           "body tibia in the model's <components> (/tibia), not in the BodySet", "loads it: a body at /tibia (measured)")
+model_case("osim_gcv_smoothing.osim",
+           sub(M, "<SimmSpline name=\"function\">\n\t\t\t\t\t\t\t\t<x>-2.0 -1.2 -0.5 0 0.1</x>\n"
+                  "\t\t\t\t\t\t\t\t<y>-0.003 0.002 0.004 0.0 -0.001</y>\n\t\t\t\t\t\t\t</SimmSpline>",
+               "<GCVSpline name=\"function\">\n\t\t\t\t\t\t\t\t<half_order>2</half_order>\n"
+               "\t\t\t\t\t\t\t\t<error_variance>1e-06</error_variance>\n"
+               "\t\t\t\t\t\t\t\t<x>-2.0 -1.6 -1.2 -0.8 -0.5 -0.2 0 0.1</x>\n"
+               "\t\t\t\t\t\t\t\t<y>-0.003 -0.0012 0.002 0.0028 0.004 0.0011 0.0 -0.001</y>\n"
+               "\t\t\t\t\t\t\t</GCVSpline>"), None, None, None,
+           "a TransformAxis GCVSpline that smooths (error_variance 1e-6)", "loads it, fits the smoothing spline "
+           "(measured)")
 model_case("osim_duplicate_marker.osim", sub(M, '<Marker name="SHANK">', '<Marker name="KNEE">'), "OSL301", "error",
            '<Marker name="KNEE">', "two markers KNEE", "accepts (renames one KNEE_0)", nth=1)
 model_case("osim_nan_mass.osim", sub(M, "<mass>7</mass>", "<mass>nan</mass>"), "OSL106", "error", "<mass>nan",

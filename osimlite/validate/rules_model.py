@@ -86,8 +86,13 @@ def check_duplicates(mx: ModelXml, rep: Reporter) -> None:
     for c in mx.coordinates:
         first = seen.get(c.name)
         if first is not None and first.path != c.path:
+            # OpenSim 4.6 loads it (both coordinates are in its CoordinateSet), but a name in an IK
+            # task, a coupler constraint or a .mot column header means the first: a warning
             rep.add("OSL301", f"duplicate coordinate name {c.name!r}: also defined at line {first.el.sourceline} "
-                    f"({first.path}); coordinate names must be unique across the model", f, c.el.sourceline, c.path)
+                    f"({first.path}); OpenSim 4.6 and osimlite load both, but an IK task, a coupler constraint or a "
+                    f"motion column named {c.name!r} means {first.path}, and the IK .mot has two {c.name!r} columns",
+                    f, c.el.sourceline, c.path, severity="warning",
+                    hint="Rename one of the coordinates so that every name addresses one coordinate.")
         seen.setdefault(c.name, c)
 
 
