@@ -188,7 +188,7 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
 
     # coordinates: locked ones stay at their default; couplers eliminate their dependent
     nc = model.n_coordinates
-    cidx = {c.name: i for i, c in enumerate(model.coordinates)}
+    cidx = {c.name: i for i, c in reversed(list(enumerate(model.coordinates)))}  # a repeated name: the first
     couplers = []
     deps = set()
     for cp in model.couplers:
