@@ -280,7 +280,9 @@ class _Reader:
         return [] if coords_el is None else children(coords_el, "Coordinate")
 
     # ---------------------------------------------------------------- joints
-    def joint(self, jel, parent_frame, child_frame, where) -> tuple[Joint, list[Coordinate]]:
+    def joint(self, jel, parent_frame, child_frame, where, path: str | None = None) -> tuple[Joint, list[Coordinate]]:
+        """A joint and its coordinates; ``path`` is ``/jointset/NAME`` unless given (a joint in a
+        ``<components>`` list)."""
         kind = jel.tag
         name = self.jname(jel)
         if kind not in JOINT_TYPES:
@@ -395,7 +397,7 @@ class _Reader:
             if kind == "EllipsoidJoint":
                 radii = self.floats(jel, "radii_x_y_z", 3, default=(0.0, 0.0, 0.0), where=where)
             coord_order = order
-        j = Joint(name=name, kind=kind, path=f"/jointset/{name}", parent_frame=parent_frame,
+        j = Joint(name=name, kind=kind, path=path or f"/jointset/{name}", parent_frame=parent_frame,
                   child_frame=child_frame, coordinates=list(coord_order), axes=axes, radii=radii,
                   line=jel.sourceline, params=params)
         return j, [coords[c] for c in coord_order]
@@ -611,11 +613,11 @@ class _Reader:
     def read_4x(self, model_el) -> Model:
         comps = child(model_el, "components")
         for el in children(comps) if comps is not None else []:
-            if el.tag in JOINT_TYPES or el.tag == "Marker" or el.tag.endswith("Joint"):
-                # valid OpenSim (Model::addComponent), but osimlite would silently miss them
+            if el.tag == "Marker":
+                # valid OpenSim (Model::addComponent), but osimlite would silently miss it
                 raise self.err(f"<{el.tag} name={el.get('name')!r}> is in the model's <components> list; osimlite "
-                               "reads joints and markers only from the JointSet and MarkerSet (not "
-                               "supported by osimlite)", el, f"/{el.get('name')}")
+                               "reads markers only from the MarkerSet (not supported by osimlite)", el,
+                               f"/{el.get('name')}")
         ground_el = child(model_el, "Ground")
         self.ground_name = ground_el.get("name", "ground") if ground_el is not None else "ground"
         body_els = [b for b in self._set_objects(model_el, "BodySet")]
@@ -630,6 +632,7 @@ class _Reader:
         sdfs = []     # StationDefinedFrames: (path, element)
         self.stations = {}  # Station path -> element
         extra_bodies = []   # Bodies listed in a <components> list (Model::addComponent): (path, element)
+        extra_joints = []   # Joints likewise: (path, element)
 
         def collect(container, owner_path):
             if container is None:
@@ -648,6 +651,12 @@ class _Reader:
                     # component path (/NAME in the model's <components>, /bodyset/B/NAME in a body's)
                     p = f"{owner_path}/{self.cname(el)}"
                     extra_bodies.append((p, el))
+                    collect(child(el, "components"), p)
+                elif el.tag in JOINT_TYPES or isinstance(el.tag, str) and el.tag.endswith("Joint"):
+                    # a Joint likewise (its frames and coordinates below its path: /NAME/NAME_offset)
+                    p = f"{owner_path}/{self.cname(el)}"
+                    extra_joints.append((p, el))
+                    collect(child(el, "frames"), p)
                     collect(child(el, "components"), p)
                 elif isinstance(el.tag, str) and el.tag.endswith("Frame") and el.tag != "FrameGeometry":
                     self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path,
@@ -690,9 +699,16 @@ class _Reader:
                                   "translation", "orientation")
         self._station_defined_frames(sdfs, frames)
         joints, coords = [], []
-        for jel in joint_els:
+        # OpenSim's CoordinateSet follows its component tree: the model's <components> first, then
+        # Ground's, the BodySet's, the JointSet (measured: a joint in <components> comes first)
+        def section(p):
+            return 1 if p.startswith("/ground/") else 2 if p.startswith("/bodyset/") else \
+                4 if p.startswith("/jointset/") else 0
+        ordered = sorted(extra_joints, key=lambda pe: section(pe[0]))
+        all_joints = [(e, p) for p, e in ordered if section(p) < 3] + \
+            [(j, f"/jointset/{self.jname(j)}") for j in joint_els] + [(e, p) for p, e in ordered if section(p) > 3]
+        for jel, where in all_joints:
             jname = self.jname(jel)
-            where = f"/jointset/{jname}"
             if jel.tag not in JOINT_TYPES:
                 raise self.err(f"unknown joint type <{jel.tag}>; supported: {', '.join(JOINT_TYPES)}", jel, where)
             refs = []
@@ -707,7 +723,7 @@ class _Reader:
             # OpenSim applies <reverse> only below Version 30514 and ignores it from then on
             if self.version < 30514 and self.boolean(jel, "reverse", False, where):
                 pf, cf = cf, pf
-            j, jc = self.joint(jel, pf, cf, where)
+            j, jc = self.joint(jel, pf, cf, where, path=where)
             joints.append(j)
             coords.extend(jc)
         return self._model(model_el, bodies, frames, joints, coords, self.resolve)
@@ -995,7 +1011,7 @@ class _TextMap:
             elif t.startswith("</", i):
                 i = t.find(">", i) + 1
             else:
-                m = re.match(r"<([A-Za-z_][\w.\-:]*)", t[i:i + 200])
+                m = re.match(r"<([^\s/>]+)", t[i:i + 200])   # any XML name (also · and other NameChars)
                 if m is None:
                     i += 1
                     continue

@@ -110,8 +110,8 @@ def frame_lines(model, path: str, data: bytes) -> tuple[int, int]:
         rest = rest[1:]
     else:
         x, rest = "/OpenSimDocument/Model", parts
-    for i, name in enumerate(rest):  # frames may sit inside a StationDefinedFrame's components
-        x += f"/components/{'PhysicalOffsetFrame' if i == len(rest) - 1 else '*'}[@name='{name}']"
+    for i, name in enumerate(rest):  # frames may sit inside a StationDefinedFrame's components, a joint's frames
+        x += f"/*[self::components or self::frames]/{'PhysicalOffsetFrame' if i == len(rest) - 1 else '*'}[@name='{name}']"
     return xml_line(data, x + "/translation"), xml_line(data, x + "/orientation")
 
 
