@@ -34,7 +34,7 @@ __all__ = [
     "Function", "Constant", "LinearFunction", "PolynomialFunction", "SimmSpline", "GCVSpline",
     "PiecewiseLinearFunction", "PiecewiseConstantFunction", "MultiplierFunction", "Sine",
     "StepFunction", "MultivariatePolynomialFunction", "read_function", "read_function_property", "FUNCTION_TAGS",
-    "simm_spline_coefficients",
+    "simm_spline_coefficients", "gcvspl_smooth",
     "TINY", "ROUNDOFF",
 ]
 
