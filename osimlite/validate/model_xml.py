@@ -238,6 +238,15 @@ class ModelXml:
                 if el is not None:
                     parent, _ = self.resolve(path, txt or "", FRAME_KINDS)
                     break
+            else:
+                if c.el.tag == "StationDefinedFrame":     # placed on the frame of its stations
+                    el, txt = leaf_text(c.el, "socket_point_a")
+                    st, _ = self.resolve(path, txt or "") if el is not None else (None, False)
+                    sc = self.comps.get(st) if st else None
+                    if sc is not None:
+                        el, txt = leaf_text(sc.el, "socket_parent_frame")
+                        if el is not None:
+                            parent, _ = self.resolve(st, txt or "", FRAME_KINDS)
             self._frame_parent[path] = parent
         return self.frame_base(self._frame_parent[path], _depth + 1)
 

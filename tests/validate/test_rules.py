@@ -568,3 +568,19 @@ def test_linear_function_arity_in_transform_axis(tmp_path):
     hits = _matching(model(text).run(tmp_path), "OSL406")
     assert hits and hits[0].element == "/jointset/ground_pelvis/SpatialTransform/rotation1/function"
     assert "needs 2 coefficients" in hits[0].message
+
+
+def test_joint_frame_that_is_a_station_defined_frame_reaches_its_body(tmp_path):
+    """A StationDefinedFrame has no socket_parent: it sits on the frame of its stations (here
+    the tibia), so the knee joint whose child frame it is connects the tibia (no OSL302)."""
+    st = "".join(f'<Station name="s{k}"><socket_parent_frame>/bodyset/tibia</socket_parent_frame>'
+                 f"<location>{loc}</location></Station>"
+                 for k, loc in enumerate(("0 0 0", "0 -0.1 0", "0.1 0 0", "0 0 0")))
+    sdf = ('<StationDefinedFrame name="tibia_sdf"><socket_point_a>/s0</socket_point_a><socket_point_b>/s1'
+           '</socket_point_b><socket_point_c>/s2</socket_point_c><socket_origin_point>/s3</socket_origin_point>'
+           '</StationDefinedFrame>')
+    text = sub(MODEL, "<ConstraintSet", f"<components>{st}{sdf}</components>\n\t\t<ConstraintSet")
+    text = sub(text, "<socket_child_frame>tibia_offset</socket_child_frame>",
+               "<socket_child_frame>/tibia_sdf</socket_child_frame>")
+    findings = model(text).run(tmp_path)
+    assert not [f for f in findings if f.severity == "error"], findings
