@@ -582,5 +582,7 @@ def test_joint_frame_that_is_a_station_defined_frame_reaches_its_body(tmp_path):
     text = sub(MODEL, "<ConstraintSet", f"<components>{st}{sdf}</components>\n\t\t<ConstraintSet")
     text = sub(text, "<socket_child_frame>tibia_offset</socket_child_frame>",
                "<socket_child_frame>/tibia_sdf</socket_child_frame>")
+    i = text.index('<PhysicalOffsetFrame name="tibia_offset">')             # the knee's own tibia frame goes
+    text = text[:i] + text[text.index("</PhysicalOffsetFrame>", i) + len("</PhysicalOffsetFrame>"):]
     findings = model(text).run(tmp_path)
     assert not [f for f in findings if f.severity == "error"], findings
