@@ -498,7 +498,7 @@ def _oracle_cases():
         add(f"GCVSpline_m{m}", f'<GCVSpline name="f"><half_order>{m}</half_order><error_variance>0</error_variance>'
             f'<x>{_fmt(gx)}</x><y>{_fmt(gy)}</y></GCVSpline>', gpts, exact=False, tol=1e-11)
     # smoothing (error_variance > 0: GCVSPL mode 3) and GCV (error_variance < 0: mode 2) fits, in the
-    # well-conditioned range (docs/formats.md: measured 1e-17 … 3e-12 here)
+    # well-conditioned range (docs/formats.md: measured ≤ 4.1e-12 here)
     noisy = gy + 0.05 * np.array([1, -1, 2, 0.5, -1.5, 1, -0.3, 0.2, 0.7, -0.9])
     hx = np.linspace(-1.0, 1.0, 21) + 0.02 * np.sin(np.arange(21.0))
     hy = hx ** 3 - 0.5 * hx + 0.02 * np.cos(7 * np.arange(21.0))
