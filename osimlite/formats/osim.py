@@ -611,13 +611,6 @@ class _Reader:
 
     # ---------------------------------------------------------------- 4.x
     def read_4x(self, model_el) -> Model:
-        comps = child(model_el, "components")
-        for el in children(comps) if comps is not None else []:
-            if el.tag == "Marker":
-                # valid OpenSim (Model::addComponent), but osimlite would silently miss it
-                raise self.err(f"<{el.tag} name={el.get('name')!r}> is in the model's <components> list; osimlite "
-                               "reads markers only from the MarkerSet (not supported by osimlite)", el,
-                               f"/{el.get('name')}")
         ground_el = child(model_el, "Ground")
         self.ground_name = ground_el.get("name", "ground") if ground_el is not None else "ground"
         body_els = [b for b in self._set_objects(model_el, "BodySet")]
@@ -652,6 +645,11 @@ class _Reader:
                     p = f"{owner_path}/{self.cname(el)}"
                     extra_bodies.append((p, el))
                     collect(child(el, "components"), p)
+                elif el.tag == "Marker":
+                    # not in the MarkerSet: OpenSim 4.6 loads it, but its IK does not use it (measured);
+                    # listed as a component that does not affect the kinematics
+                    self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path or "/",
+                                                                 el.sourceline, False))
                 elif el.tag in JOINT_TYPES or isinstance(el.tag, str) and el.tag.endswith("Joint"):
                     # a Joint likewise (its frames and coordinates below its path: /NAME/NAME_offset)
                     p = f"{owner_path}/{self.cname(el)}"

@@ -807,3 +807,17 @@ def test_read_then_save_changes_nothing_opensim_sees(tmp_path):
         m = read_model(rewritten[p])
         assert [c[0] for c in b["coords"]] == m.coordinate_names
         assert_fk_matches(m, np.array(jobs[[j["key"] for j in jobs].index(f"B:{p}")]["Q"]), b, what=p.name)
+
+
+def test_components_outside_the_sets_are_read_at_their_paths():
+    """Bodies and joints in <components> lists are bodies/joints at their component paths (OpenSim
+    4.6 loads them; the FK oracle tests compare every Body); a Marker there is not in OpenSim's
+    MarkerSet and is listed as unsupported, kinematics unaffected."""
+    m = read_model(FIXTURES / "models" / "body_in_components.osim")
+    assert [b.path for b in m.bodies] == ["/bodyset/pelvis", "/bodyset/femur", "/bodyset/femur/patella", "/tibia"]
+    pf = m.joints[0]
+    assert (pf.name, pf.path, pf.parent_frame, pf.child_frame) == (
+        "patellofemoral", "/patellofemoral", "/patellofemoral/femur_patella_offset", "/bodyset/femur/patella")
+    assert m.coordinate_names[0] == "patella_angle"       # OpenSim: the model's components come first
+    assert "TIBIA_EXTRA" not in m.marker_names and m.marker("ANKLE").parent_frame == "/tibia"
+    assert [(u.kind, u.name, u.affects_kinematics) for u in m.unsupported] == [("Marker", "TIBIA_EXTRA", False)]
