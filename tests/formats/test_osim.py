@@ -110,8 +110,8 @@ def frame_lines(model, path: str, data: bytes) -> tuple[int, int]:
         rest = rest[1:]
     else:
         x, rest = "/OpenSimDocument/Model", parts
-    for i, name in enumerate(rest):  # frames may sit inside a StationDefinedFrame's components
-        x += f"/components/{'PhysicalOffsetFrame' if i == len(rest) - 1 else '*'}[@name='{name}']"
+    for i, name in enumerate(rest):  # frames may sit inside a StationDefinedFrame's components, a joint's frames
+        x += f"/*[self::components or self::frames]/{'PhysicalOffsetFrame' if i == len(rest) - 1 else '*'}[@name='{name}']"
     return xml_line(data, x + "/translation"), xml_line(data, x + "/orientation")
 
 
@@ -628,6 +628,13 @@ for job in jobs:
                                                      vec(po.get_translation()), vec(po.get_orientation())]
     ct = m.getConstraintSet()
     r["constraints"] = [[ct.get(i).getName(), bool(ct.get(i).get_isEnforced())] for i in range(ct.getSize())]
+    # every Body: the BodySet's, then those in <components> lists (Model::addComponent)
+    BB = [bs.get(i) for i in range(bs.getSize())]
+    inset = {{b.getAbsolutePathString() for b in BB}}
+    BB += [osim.Body.safeDownCast(c) for c in m.getComponentsList()
+           if c.getConcreteClassName() == "Body" and c.getAbsolutePathString() not in inset]
+    r["body_paths"] = [b.getAbsolutePathString() for b in BB]
+    r["coord_paths"] = [c.getAbsolutePathString() for c in C]
     P, B, R = [], [], []
     for c in C:                    # a locked coordinate refuses setValue; FK ignores locks
         c.setLocked(s, False)
@@ -636,7 +643,7 @@ for job in jobs:
             c.setValue(s, float(v), False)
         m.realizePosition(s)
         P.append([vec(k.getLocationInGround(s)) for k in M])
-        T = [bs.get(i).getTransformInGround(s) for i in range(bs.getSize())]
+        T = [b.getTransformInGround(s) for b in BB]
         B.append([vec(t.p()) for t in T])
         R.append([[[t.R().get(a, b) for b in range(3)] for a in range(3)] for t in T])
     r["P"], r["B"], r["R"] = P, B, R
@@ -654,10 +661,12 @@ def opensim_batch(jobs: list[dict], workdir: Path) -> dict:
 
 def assert_fk_matches(model, Q, seen, atol=1e-9, what=""):
     X = model.body_transforms(Q)
-    np.testing.assert_allclose(X[..., :3, 3], np.array(seen["B"]).reshape(X[..., :3, 3].shape), rtol=0, atol=atol,
-                               err_msg=what)
-    np.testing.assert_allclose(X[..., :3, :3], np.array(seen["R"]).reshape(X[..., :3, :3].shape), rtol=0, atol=atol,
-                               err_msg=what)
+    assert sorted(seen["body_paths"]) == sorted(b.path for b in model.bodies), what
+    order = [seen["body_paths"].index(b.path) for b in model.bodies]     # OpenSim's body order -> ours
+    B = np.array(seen["B"]).reshape(len(Q), -1, 3)[:, order]
+    R = np.array(seen["R"]).reshape(len(Q), -1, 3, 3)[:, order]
+    np.testing.assert_allclose(X[..., :3, 3], B.reshape(X[..., :3, 3].shape), rtol=0, atol=atol, err_msg=what)
+    np.testing.assert_allclose(X[..., :3, :3], R.reshape(X[..., :3, :3].shape), rtol=0, atol=atol, err_msg=what)
     if model.markers:
         np.testing.assert_allclose(model.marker_positions(Q), np.array(seen["P"]), rtol=0, atol=atol, err_msg=what)
 
@@ -798,3 +807,17 @@ def test_read_then_save_changes_nothing_opensim_sees(tmp_path):
         m = read_model(rewritten[p])
         assert [c[0] for c in b["coords"]] == m.coordinate_names
         assert_fk_matches(m, np.array(jobs[[j["key"] for j in jobs].index(f"B:{p}")]["Q"]), b, what=p.name)
+
+
+def test_components_outside_the_sets_are_read_at_their_paths():
+    """Bodies and joints in <components> lists are bodies/joints at their component paths (OpenSim
+    4.6 loads them; the FK oracle tests compare every Body); a Marker there is not in OpenSim's
+    MarkerSet and is listed as unsupported, kinematics unaffected."""
+    m = read_model(FIXTURES / "models" / "body_in_components.osim")
+    assert [b.path for b in m.bodies] == ["/bodyset/pelvis", "/bodyset/femur", "/bodyset/femur/patella", "/tibia"]
+    pf = m.joints[0]
+    assert (pf.name, pf.path, pf.parent_frame, pf.child_frame) == (
+        "patellofemoral", "/patellofemoral", "/patellofemoral/femur_patella_offset", "/bodyset/femur/patella")
+    assert m.coordinate_names[0] == "patella_angle"       # OpenSim: the model's components come first
+    assert "TIBIA_EXTRA" not in m.marker_names and m.marker("ANKLE").parent_frame == "/tibia"
+    assert [(u.kind, u.name, u.affects_kinematics) for u in m.unsupported] == [("Marker", "TIBIA_EXTRA", False)]
