@@ -69,22 +69,27 @@ class BatchSolver:
         pr = self.problem
         Q, D = pr.expand(Z, derivative=True, frames=frames)
         w = self._w[frames]
+        want_c = curvature and hessian
+        # without couplers or loops the free coordinates are a selection: ask for those only
         out = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian,
-                                               curvature=curvature and hessian)
+                                               curvature=want_c, coords=pr.free if D is None else None)
         cost, g, H = out[:3]
-        C = out[4] if curvature and hessian else None
+        C = out[4] if want_c else None
         self.evaluations += len(frames)
         if pr.task_coords.size:
             tw = self._tw[frames]
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
             cost = cost + 0.5 * (tw * d * d).sum(axis=1)
-            g[:, pr.task_coords] += tw * d
+            if D is None:   # tasks on free coordinates, at their places among them
+                sel, pos = self._task_places()
+                tw, d = tw[:, sel], d[:, sel]
+            else:
+                pos = pr.task_coords
+            g[:, pos] += tw * d
             if hessian:
-                H[:, pr.task_coords, pr.task_coords] += tw
+                H[:, pos, pos] += tw
         if D is None:
-            gz = g[:, pr.free]
-            Hz = H[:, pr.free][:, :, pr.free] if hessian else None
-            Cz = C[:, pr.free][:, :, pr.free] if C is not None else None
+            gz, Hz, Cz = g, H, C
         else:
             gz = np.einsum("tc,tcz->tz", g, D)
             Hz = np.swapaxes(D, 1, 2) @ H @ D if hessian else None
@@ -92,6 +97,16 @@ class BatchSolver:
         if curvature:
             return cost, gz, Hz, Cz
         return cost, gz, Hz
+
+    def _task_places(self):
+        """(which tasks are on free coordinates, their places among the free coordinates)."""
+        if getattr(self, "_tplaces", None) is None:
+            pr = self.problem
+            where = np.full(self.kin.n_coords, -1)
+            where[pr.free] = np.arange(len(pr.free))
+            at = where[pr.task_coords]
+            self._tplaces = (np.flatnonzero(at >= 0), at[at >= 0])
+        return self._tplaces
 
     def objective(self, Z: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
@@ -538,8 +553,8 @@ class BatchSolver:
             Q, D = pr.expand(Z_base, derivative=True, frames=frames)
             ev = kin.evaluate(Q, twists=True)
             _, g, _ = self.normal_equations(Z_base, frames, hessian=False)
-            self._base = dict(Z=Z_base.copy(), kin=kin, Q=Q, D=D, R=ev[0], Xi=ev[2],
-                              X=kin._marker_points(ev[0], ev[1], pr.marker_index), offsets=offsets.copy(), g=g)
+            self._base = {"Z": Z_base.copy(), "kin": kin, "Q": Q, "D": D, "R": ev[0], "Xi": ev[2],
+                          "X": kin._marker_points(ev[0], ev[1], pr.marker_index), "offsets": offsets.copy(), "g": g}
             return None
         moved = np.flatnonzero(np.any(offsets != c["offsets"], axis=1))
         if moved.size == 0:

@@ -32,6 +32,10 @@ GROUND = -1
 _SYM_I = np.array([0, 1, 2, 0, 0, 1])
 _SYM_J = np.array([0, 1, 2, 1, 2, 2])
 _SYM_FULL = np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])
+# the marker moments w·yᵢyⱼ of y = (1, x, e) that the normal equations need: w, w x (3), w e (3),
+# w x xᵀ (6 unique, in _SYM order), w x eᵀ (9, row-major)
+_MOM_I = np.array([0, 0, 0, 0, 0, 0, 0] + list(_SYM_I + 1) + [1, 1, 1, 2, 2, 2, 3, 3, 3])
+_MOM_J = np.array([0, 1, 2, 3, 4, 5, 6] + list(_SYM_J + 1) + [4, 5, 6, 4, 5, 6, 4, 5, 6])
 
 
 def rotation_xyz(angles) -> np.ndarray:
@@ -707,7 +711,7 @@ class Kinematics:
         return self._ctree
 
     def marker_normal_equations(self, Q, markers, observed, weights, hessian: bool = True, evaluated=None,
-                                curvature: bool = False):
+                                curvature: bool = False, coords=None):
         """Gauss-Newton normal equations of the weighted marker fit, for every frame.
 
         Cost per frame: c(q) = ½ Σ_m w_m ‖x_m(q) − o_m‖² over the markers ``markers``
@@ -715,11 +719,15 @@ class Kinematics:
         ``weights`` w (T, m) (0 for a missing marker, whose o may be NaN).
         Returns cost (T,), gradient g = ∂c/∂q (T, nc), Gauss-Newton Hessian
         H = Σ w JᵀJ (T, nc, nc) (if ``hessian``) and the positions x (T, m, 3).
+        ``coords``: an index array of coordinates; g, H (and C) are then returned for those
+        only, (T, k) and (T, k, k) (what a solver with locked coordinates needs: less work).
 
         Computed without forming J: a marker's Jacobian column is Aₘξ_c with
         Aₘ = [−[xₘ]×, I] and ξ_c the coordinate's ground twist, so
         g_c = ξ_cᵀ Σₘ wₘ(xₘ × eₘ; eₘ) and H_ac = ξ_aᵀ (Σₘ wₘ AₘᵀAₘ) ξ_c, the sums running
         over the markers moved by both coordinates (the subtree of the deeper joint).
+        All the per-marker moments are products of two entries of yₘ = (1, xₘ, eₘ), so they
+        are formed in one product and summed over every subtree in one matrix product.
         ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
 
         ``curvature``: also return (as a fifth element) the residual-curvature term
@@ -735,51 +743,55 @@ class Kinematics:
         T = Q.shape[0]
         e = np.where(weights[..., None] > 0, X - observed, 0.0)
         e[~np.isfinite(e)] = 0.0
-        we = weights[..., None] * e
-        cost = 0.5 * np.einsum("tmi,tmi->t", we, e)
-        curvature = curvature and hessian
-        # per-marker moments, summed over each coordinate's subtree in one product:
-        # [x×we, we | w, w x, w x xᵀ (6 unique) | w x eᵀ (9)]
-        K = 6 + (10 if hessian else 0) + (9 if curvature else 0)
-        Dm = np.empty((T, len(markers), K))
-        Dm[..., 0:3] = _cross3(X, we)
-        Dm[..., 3:6] = we
-        if hessian:
-            wX = weights[..., None] * X
-            Dm[..., 6] = weights
-            Dm[..., 7:10] = wX
-            Dm[..., 10:16] = wX[..., _SYM_I] * X[..., _SYM_J]
-            if curvature:
-                Dm[..., 16:25] = (wX[..., :, None] * e[..., None, :]).reshape(T, -1, 9)
         sub, cbody = self._subtree_sums(markers)
-        Sc = (sub @ Dm)[:, cbody]                                         # (T, nc, K)
-        xi = np.ascontiguousarray(np.swapaxes(Xi, 1, 2))                  # (T, nc, 6)
-        g = np.einsum("tck,tck->tc", xi, Sc[..., :6])
-        H = None
+        if coords is not None:
+            cbody = cbody[coords]
+        xi = np.swapaxes(Xi, 1, 2) if coords is None else np.swapaxes(Xi[:, :, coords], 1, 2)
+        xi = np.ascontiguousarray(xi)                                     # (T, nc, 6)
         if not hessian:
-            return cost, g, H, X
-        # B_c = M̄_c ξ_c with M̄ = Σ w AᵀA, A = [−[x]×, I]: (tr S2 ω − S2 ω + S1 × v; S0 v − S1 × ω)
+            we = weights[..., None] * e
+            cost = 0.5 * np.einsum("tmi,tmi->t", we, e)
+            Dm = np.empty((T, len(markers), 6))
+            Dm[..., 0:3] = _cross3(X, we)
+            Dm[..., 3:6] = we
+            Sc = (sub @ Dm)[:, cbody]
+            return cost, np.einsum("tck,tck->tc", xi, Sc), None, X
+        # per-marker moments w·yᵢyⱼ of y = (1, x, e): [w, w x, w e, w x xᵀ (6 unique), w x eᵀ (9)],
+        # summed over each coordinate's subtree in one product (Σ w x × e is the skew part of Σ w x eᵀ)
+        Y = np.empty((T, len(markers), 7))
+        Y[..., 0] = 1.0
+        Y[..., 1:4] = X
+        Y[..., 4:7] = e
+        wY = Y * weights[..., None]
+        cost = 0.5 * np.einsum("tmi,tmi->t", wY[..., 4:7], e)
+        Dm = np.take(wY, _MOM_I, axis=-1)
+        Dm *= np.take(Y, _MOM_J, axis=-1)
+        Sc = (sub @ Dm)[:, cbody]                                         # (T, nc, 22)
+        S0, S1, E = Sc[..., 0], Sc[..., 1:4], Sc[..., 4:7]
+        P = Sc[..., 13:22].reshape(T, -1, 3, 3)                           # Σ w x eᵀ
         w_, v_ = xi[..., :3], xi[..., 3:]
-        S0, S1 = Sc[..., 6], Sc[..., 7:10]
-        S2 = Sc[..., 10:16][..., _SYM_FULL]                               # (T, nc, 3, 3)
-        tr2 = Sc[..., 10] + Sc[..., 11] + Sc[..., 12]
+        xe = np.stack((P[..., 1, 2] - P[..., 2, 1], P[..., 2, 0] - P[..., 0, 2], P[..., 0, 1] - P[..., 1, 0]), axis=-1)
+        g = np.einsum("tci,tci->tc", w_, xe) + np.einsum("tci,tci->tc", v_, E)
+        # B_c = M̄_c ξ_c with M̄ = Σ w AᵀA, A = [−[x]×, I]: (tr S2 ω − S2 ω + S1 × v; S0 v − S1 × ω)
+        S2 = Sc[..., 7:13][..., _SYM_FULL]                                # (T, nc, 3, 3)
+        tr2 = Sc[..., 7] + Sc[..., 8] + Sc[..., 9]
         B = np.empty_like(xi)
         B[..., :3] = tr2[..., None] * w_ - (S2 @ w_[..., None])[..., 0] + _cross3(S1, v_)
         B[..., 3:] = S0[..., None] * v_ - _cross3(S1, w_)
         # H_ac = ξ_aᵀ M̄_c ξ_c for a at or before c on the chain (rank order: joints from ground
         # outward, translations then rotations within a joint), mirrored below the diagonal
-        upper, upper_strict = self._chain_order()
+        # (0 for coordinates on different branches)
+        upper, related = self._chain_order(coords)
         G = xi @ np.swapaxes(B, 1, 2)                                     # (T, nc, nc): ξ_aᵀ M̄_c ξ_c
-        H = G * upper
-        H += np.swapaxes(G * upper_strict, 1, 2)
+        H = np.where(upper, G, np.swapaxes(G, 1, 2))
+        H *= related
         if curvature:
-            P = Sc[..., 16:25].reshape(T, -1, 3, 3)                       # Σ w x eᵀ
-            trP = Sc[..., 16] + Sc[..., 20] + Sc[..., 24]
-            N = _cross3(v_, Sc[..., 3:6]) + (P @ w_[..., None])[..., 0] - trP[..., None] * w_
+            trP = Sc[..., 13] + Sc[..., 17] + Sc[..., 21]
+            N = _cross3(v_, E) + (P @ w_[..., None])[..., 0] - trP[..., None] * w_
             C = w_ @ np.swapaxes(N, 1, 2)                                 # (T, nc, nc): ω_aᵀ N_c
-            Cs = C * upper
-            Cs += np.swapaxes(C * upper_strict, 1, 2)
-            return cost, g, H, X, Cs
+            C = np.where(upper, C, np.swapaxes(C, 1, 2))
+            C *= related
+            return cost, g, H, X, C
         return cost, g, H, X
 
     def _subtree_sums(self, markers):
@@ -803,11 +815,13 @@ class Kinematics:
         self._subcache = (key, self.marker_body, sub, cbody)
         return sub, cbody
 
-    def _chain_order(self):
-        """``before[a, c]`` = 1 when coordinate a acts before (nearer ground than) or with c on
+    def _chain_order(self, coords=None) -> tuple[np.ndarray, np.ndarray]:
+        """``before[a, c]`` (bool) when coordinate a acts before (nearer ground than) or with c on
         the chain: a's joint is a strict ancestor of c's, or the same joint with a's first
         rotation slot not after c's (translations first; reversed joints in reverse order);
-        ``before_strict`` without the diagonal."""
+        ``related[a, c]`` (float 0/1) when a acts before c or c before a (not on different
+        branches). ``coords``: the rows and columns of those coordinates only (cached per
+        selection)."""
         if getattr(self, "_corder", None) is None:
             step_of, _, strict = self._coord_tree()
             nc = self.n_coords
@@ -816,7 +830,7 @@ class Kinematics:
                 for c in np.flatnonzero(self._slot_scatter[i]):
                     k = float(self._rot_pos[i])
                     pos[c] = k if pos[c] < 0 else min(pos[c], k)
-            before = strict.copy()
+            before = strict.astype(bool)
             for a in range(nc):
                 for c in range(nc):
                     if step_of[a] >= 0 and step_of[a] == step_of[c]:
@@ -824,6 +838,10 @@ class Kinematics:
                         if self.steps[step_of[a]].reversed:
                             pa, pc = -pa, -pc
                         if pa <= pc:
-                            before[a, c] = 1.0
-            self._corder = (before, before * (1.0 - np.eye(nc)))
-        return self._corder
+                            before[a, c] = True
+            self._corder = {None: (before, (before | before.T).astype(float))}
+        key = None if coords is None else np.asarray(coords).tobytes()
+        if key not in self._corder:
+            ix = np.ix_(coords, coords)
+            self._corder[key] = tuple(a[ix] for a in self._corder[None])
+        return self._corder[key]
