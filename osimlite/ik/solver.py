@@ -134,7 +134,8 @@ class BatchSolver:
         self._wcache = None
 
     # ---------------------------------------------------------------- LM
-    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None) -> np.ndarray:
+    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None,
+            limits: np.ndarray | None = None, stop_when: np.ndarray | None = None, state=None) -> np.ndarray:
         """Levenberg-Marquardt from ``Z`` (n, nz) for ``frames``; returns the solution.
 
         The model Hessian is the Gauss-Newton JᵀJ plus, once a frame's last accepted step is
@@ -146,7 +147,13 @@ class BatchSolver:
         set with a multiplier check. A frame stops when its accepted step, or the error left
         after it as estimated from its last two steps, is below ``xtol``, or when the change of J
         is at round-off level; ``max_iterations`` overrides the options' limit (rows still
-        iterating then are left in ``self.unconverged``)."""
+        iterating then are left in ``self.unconverged``).
+
+        To continue rows of an earlier call exactly where they stopped: ``limits`` (n,) caps each
+        row's iterations in this call, ``state`` = (damping, Newton flag, last step) per row as
+        left in ``self.lm_state`` by that call (with rows of other calls: their initial values),
+        and ``stop_when`` (n,) bool ends the call as soon as none of those rows is iterating
+        (``self.lm_iterations``: the iterations done)."""
         opt = self.options
         pr = self.problem
         Z = np.clip(Z.copy(), pr.lower, pr.upper)
@@ -162,6 +169,10 @@ class BatchSolver:
         # a frame uses the curvature term once it is near its optimum (warm starts: at once)
         near = np.full(n, bool(warm and newton))
         prev = np.full(n, np.inf)   # last accepted step of each frame
+        if state is not None:
+            lam, near, prev = (np.array(a, dtype=d) for a, d in zip(state, (float, bool, float)))
+        stopped = []                # rows that reached their own limit
+        self.lm_iterations = 0
         S = np.zeros_like(H)
         bounded = np.isfinite(pr.lower) | np.isfinite(pr.upper)
         eye = np.eye(nz)
@@ -270,7 +281,17 @@ class BatchSolver:
             prev[acc] = dstep[ok]
             done = (ok & final) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
             active = active[~done]
-        self.unconverged = active   # rows still iterating when the iteration limit was reached
+            self.lm_iterations = it + 1
+            if limits is not None:
+                out = limits[active] <= it + 1
+                if out.any():
+                    stopped.append(active[out])
+                    active = active[~out]
+            if stop_when is not None and not stop_when[active].any():
+                break
+        # rows still iterating when the iteration limit was reached (or the call was stopped)
+        self.unconverged = np.sort(np.concatenate([active] + stopped)) if stopped else active
+        self.lm_state = (lam, near, prev)
         return Z
 
     def exact_hessian(self, Z: np.ndarray, frames: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -347,7 +368,8 @@ class BatchSolver:
             if idx.size:
                 runs += np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
         firsts = np.array([r[0] for r in runs])
-        Z[firsts] = self._global_start(firsts)
+        # the first frames' extra starts finish together with the coarse stage of the first block
+        Z[firsts], pend = self._global_start(firsts, defer=True)
         if progress is not None:
             progress(len(firsts))
         block, stride = 1000, self.options.stride
@@ -370,13 +392,34 @@ class BatchSolver:
             if not coarse_l:
                 continue
             coarse = np.concatenate(coarse_l)
-            Z[coarse] = self._lm(Z[np.concatenate(seeds)], coarse)
+            seeds = np.concatenate(seeds)
+            if pend is None:
+                Z[coarse] = self._lm(Z[seeds], coarse)
+            else:
+                Zp, fp, lp, sp = self._pending_rows(pend)
+                nc, opt = coarse.size, self.options
+                init = (np.concatenate([np.full(nc, opt.lambda0), sp[0]]), np.concatenate([np.zeros(nc, bool), sp[1]]),
+                        np.concatenate([np.full(nc, np.inf), sp[2]]))
+                out = self._lm(np.vstack([Z[seeds], Zp]), np.concatenate([coarse, fp]),
+                               limits=np.concatenate([np.full(nc, opt.max_iterations), lp]), state=init)
+                Z[coarse] = out[:nc]
+                best = self._pick_start(pend, out[nc:], self.unconverged[self.unconverged >= nc] - nc)
+                moved = np.flatnonzero(np.any(best != Z[firsts], axis=1))
+                Z[firsts] = best
+                pend = None
+                if moved.size:  # another start won: its runs' coarse frames again, from it
+                    redo = np.isin(seeds, firsts[moved])
+                    Z[coarse[redo]] = self._lm(Z[seeds[redo]], coarse[redo])
             fine = np.concatenate(fine_l)
             if fine.size:
                 Z[fine] = self._lm(np.concatenate([_interpolate(k, Z[k], f) for k, f in zip(knots_l, fine_l) if f.size]),
                                    fine, warm=True)
             if progress is not None:
                 progress(coarse.size + fine.size)
+        if pend is not None:  # no frame after the first ones
+            Zp, fp, lp, sp = self._pending_rows(pend)
+            out = self._lm(Zp, fp, limits=lp, state=sp)
+            Z[firsts] = self._pick_start(pend, out, self.unconverged)
         Z = self._check_neighbours(Z, runs)
         self.Z = Z
         return Z
@@ -413,20 +456,48 @@ class BatchSolver:
         Zs = np.clip(Zs, inner_lo, inner_hi)
         return np.vstack([np.clip(z0, lo, hi)[None, :], Zs])
 
-    def _global_start(self, frames: np.ndarray) -> np.ndarray:
+    def _global_start(self, frames: np.ndarray, defer: bool = False):
         """Solve ``frames`` (each the first of a run) from every start of :meth:`start_poses`
         in one batched solve and keep, per frame, the lowest objective (the default start unless
-        another is lower by more than 1e-9·(1 + J))."""
+        another is lower by more than 1e-9·(1 + J)). Returns (Z of ``frames``, None).
+
+        ``defer``: stop as soon as every frame's default start has converged and return
+        (the default starts' solutions, the pending starts): the other starts' remaining
+        iterations can then ride along with the next stage's rows (:meth:`_pending_rows`),
+        and :meth:`_pick_start` chooses as the undeferred call would have."""
         starts = self.start_poses()
         k = len(starts)
         if k == 1:
-            return self._lm(np.repeat(starts, len(frames), axis=0), frames)
+            return self._lm(np.repeat(starts, len(frames), axis=0), frames), None
         rows = np.repeat(frames, k)
         # every start gets a few iterations more than the default start needed, then the best
         # start of each frame (by J) is finished if it had not converged yet
-        Zs = self._lm(np.tile(starts, (len(frames), 1)), rows, max_iterations=self.options.start_iterations)
+        n_it = self.options.start_iterations
+        is_default = np.arange(len(rows)) % k == 0
+        Zs = self._lm(np.tile(starts, (len(frames), 1)), rows, max_iterations=n_it,
+                      stop_when=is_default if defer else None)
+        pend = {"frames": frames, "rows": rows, "k": k, "Z": Zs, "open": self.unconverged,
+                "left": n_it - self.lm_iterations, "state": tuple(a[self.unconverged] for a in self.lm_state)}
+        if not defer or pend["left"] <= 0 or pend["open"].size == 0:
+            return self._pick_start(pend), None
+        return Zs[is_default], pend
+
+    def _pending_rows(self, pend):
+        """(Z, frames, limits, state) of the starts still iterating in ``pend``."""
+        o = pend["open"]
+        return pend["Z"][o], pend["rows"][o], np.full(o.size, pend["left"]), pend["state"]
+
+    def _pick_start(self, pend, Z_open=None, still_open=None) -> np.ndarray:
+        """The best start of each frame of ``pend`` (after the open starts were continued to
+        ``Z_open``, of which ``still_open`` (indices into them) are still unconverged)."""
+        frames, rows, k = pend["frames"], pend["rows"], pend["k"]
+        Zs = pend["Z"].copy()
         open_ = np.zeros(len(rows), dtype=bool)
-        open_[self.unconverged] = True
+        if Z_open is None:
+            open_[pend["open"]] = True
+        else:
+            Zs[pend["open"]] = Z_open
+            open_[pend["open"][still_open]] = True
         J = self.objective(Zs, rows).reshape(len(frames), k)
         Zs = Zs.reshape(len(frames), k, -1)
         best = J.argmin(axis=1)
