@@ -109,13 +109,13 @@ class IKResult:
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "") -> IKResult:
     ok = np.all(np.isfinite(Z), axis=1) if Z.shape[1] else solver._w.sum(axis=1) > 0
     Zs = Z[ok]
-    Q, _ = problem.expand(Zs, frames=np.flatnonzero(ok))
-    X = problem.model.kinematics.marker_positions(Q, problem.marker_index)
+    frames = np.flatnonzero(ok)
+    Q, _ = problem.expand(Zs, frames=frames)
+    X = solver.marker_positions_at(Zs, frames, Q)   # one forward kinematics (or none: the solver's last)
     obs = problem.observed[ok]
     err = np.sqrt(((X - obs) ** 2).sum(axis=2))
     err = np.where(np.isfinite(err), err, 0.0)
-    frames = np.flatnonzero(ok)
-    obj = solver.objective(Zs, frames) if len(frames) else np.zeros(0)
+    obj = solver.objective(Zs, frames, Q, X) if len(frames) else np.zeros(0)
     return IKResult(times=problem.times[ok], coordinates=Q, coordinate_names=problem.model.coordinate_names,
                     motion_types=problem.model.motion_types(), marker_names=list(problem.marker_names),
                     marker_errors=err, marker_positions=X, objective=obj, rows=problem.rows[ok],

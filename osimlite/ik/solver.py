@@ -108,12 +108,16 @@ class BatchSolver:
             self._tplaces = (np.flatnonzero(at >= 0), at[at >= 0])
         return self._tplaces
 
-    def objective(self, Z: np.ndarray, frames: np.ndarray) -> np.ndarray:
-        """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
+    def objective(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray | None = None,
+                  X: np.ndarray | None = None) -> np.ndarray:
+        """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z`` (``Q``, ``X``: the
+        full coordinates and the markers' positions there, if already at hand)."""
         pr = self.problem
-        Q, _ = pr.expand(Z, frames=frames)
-        self.cost_evaluations += len(frames)
-        X = self.kin.marker_positions(Q, pr.marker_index)
+        if Q is None:
+            Q, _ = pr.expand(Z, frames=frames)
+        if X is None:
+            self.cost_evaluations += len(frames)
+            X = self.kin.marker_positions(Q, pr.marker_index)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
         cost = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
@@ -564,6 +568,8 @@ class BatchSolver:
             self.cost_evaluations += len(poses)
             X = self.kin.marker_positions(Q, pr.marker_index)
             Qs, Xs = [Q, Q], [X, X]
+            # kept for the result (marker_positions_at): the last check is at the final solution
+            self._poses = (poses, Z[poses].copy(), X, self.kin, self.kin.marker_offset[pr.marker_index].copy())
         w = self._w[frames]
         obs = np.nan_to_num(pr.observed[frames])
         out = []
@@ -575,6 +581,20 @@ class BatchSolver:
                 J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
             out.append(J)
         return out[0], out[1]
+
+    def marker_positions_at(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """(n, m, 3) positions of the markers in use for ``frames`` at ``Z`` (full coordinates
+        ``Q``): from the neighbour check's forward kinematics when it was at these very poses
+        (same model markers), else computed."""
+        pr = self.problem
+        c = getattr(self, "_poses", None)
+        if c is not None and c[3] is self.kin and np.array_equal(c[4], self.kin.marker_offset[pr.marker_index]):
+            at = np.searchsorted(c[0], frames)
+            if np.all(at < len(c[0])) and np.array_equal(c[0][np.minimum(at, len(c[0]) - 1)], frames) \
+                    and np.array_equal(c[1][at], Z):
+                return c[2][at]
+        self.cost_evaluations += len(frames)
+        return self.kin.marker_positions(Q, pr.marker_index)
 
     def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
