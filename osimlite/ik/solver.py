@@ -10,6 +10,7 @@ inner loop). See ``docs/ik.md``.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -19,6 +20,11 @@ from ..model.kinematics import GROUND as GROUND_BODY
 
 if TYPE_CHECKING:  # the problem is built in osimlite.ik, which imports this module
     from .problem import IKProblem
+
+# frames per evaluation: larger batches leave the CPU caches (measured on S01's 15 trials
+# stacked: 29 µs per frame and normal-equation evaluation at 512-1024 frames, 56 µs at 4004)
+CHUNK = 512
+
 
 @dataclass
 class SolverOptions:
@@ -65,7 +71,11 @@ class BatchSolver:
     # ---------------------------------------------------------------- objective
     def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True, curvature: bool = False):
         """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``
-        (with ``curvature``, plus the markers' residual-curvature term: a Newton Hessian)."""
+        (with ``curvature``, plus the markers' residual-curvature term: a Newton Hessian).
+        Evaluated in chunks of at most ``CHUNK`` frames."""
+        if len(frames) > CHUNK:
+            parts = [self.normal_equations(Z[c], frames[c], hessian, curvature) for c in _chunks(len(frames))]
+            return tuple(None if p[0] is None else np.concatenate(p) for p in zip(*parts))
         pr = self.problem
         Q, D = pr.expand(Z, derivative=True, frames=frames)
         w = self._w[frames]
@@ -74,6 +84,7 @@ class BatchSolver:
         out = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian,
                                                curvature=want_c, coords=pr.free if D is None else None)
         cost, g, H = out[:3]
+        self._remember(Z, frames, out[3])
         C = out[4] if want_c else None
         self.evaluations += len(frames)
         if pr.task_coords.size:
@@ -111,13 +122,18 @@ class BatchSolver:
     def objective(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray | None = None,
                   X: np.ndarray | None = None) -> np.ndarray:
         """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z`` (``Q``, ``X``: the
-        full coordinates and the markers' positions there, if already at hand)."""
+        full coordinates and the markers' positions there, if already at hand). Evaluated in
+        chunks of at most ``CHUNK`` frames."""
+        if len(frames) > CHUNK:
+            return np.concatenate([self.objective(Z[c], frames[c], None if Q is None else Q[c], None if X is None else X[c])
+                                   for c in _chunks(len(frames))])
         pr = self.problem
         if Q is None:
             Q, _ = pr.expand(Z, frames=frames)
         if X is None:
             self.cost_evaluations += len(frames)
             X = self.kin.marker_positions(Q, pr.marker_index)
+            self._remember(Z, frames, X)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
         cost = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
@@ -136,6 +152,35 @@ class BatchSolver:
         """Call after the model's markers moved (observations or weights changed)."""
         self.kin = self.problem.model.kinematics
         self._wcache = None
+        self._xs = None
+
+    def _remember(self, Z: np.ndarray, frames: np.ndarray, X: np.ndarray) -> None:
+        """Keep the markers' positions X (n, m, 3) evaluated at ``Z`` for ``frames`` (the last
+        evaluation of each frame), so that the neighbour check need not evaluate them again."""
+        pr = self.problem
+        if getattr(self, "_xs", None) is None:
+            T = pr.n_frames
+            self._xs = (np.full((T, len(pr.free)), np.nan), np.empty((T, len(pr.marker_index), 3)),
+                        self.kin, self.kin.marker_offset[pr.marker_index].copy())
+        self._xs[0][frames] = Z
+        self._xs[1][frames] = X
+
+    def _recall(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """(n, m, 3) positions of the markers in use for ``frames`` at ``Z`` (full coordinates
+        ``Q``): kept ones where the frame's last evaluation was at exactly this point (same
+        model markers), forward kinematics for the others."""
+        pr = self.problem
+        c = getattr(self, "_xs", None)
+        if c is None or c[2] is not self.kin or not np.array_equal(c[3], self.kin.marker_offset[pr.marker_index]):
+            self.cost_evaluations += len(frames)
+            return self._positions(Q)
+        hit = np.all(c[0][frames] == Z, axis=1)
+        X = c[1][frames]
+        miss = np.flatnonzero(~hit)
+        if miss.size:
+            self.cost_evaluations += miss.size
+            X[miss] = self._positions(Q[miss])
+        return X
 
     # ---------------------------------------------------------------- LM
     def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None,
@@ -556,31 +601,35 @@ class BatchSolver:
         """J of ``frames`` at their own solutions and at the solutions of ``sources`` (one
         forward-kinematics evaluation per distinct pose)."""
         pr = self.problem
-        poses = np.unique(np.concatenate([frames, sources]))
-        pos = np.searchsorted(poses, frames), np.searchsorted(poses, sources)
         if pr.prescribed.size:  # prescribed coordinates follow the frame scored, not the pose's own frame
-            Qs = [pr.expand(Z[f], frames=frames)[0] for f in (frames, sources)]
-            Xs = [self.kin.marker_positions(Qp, pr.marker_index) for Qp in Qs]
             self.cost_evaluations += 2 * len(frames)
-            pos = (slice(None), slice(None))
-        else:
-            Q, _ = pr.expand(Z[poses], frames=poses)
-            self.cost_evaluations += len(poses)
-            X = self.kin.marker_positions(Q, pr.marker_index)
-            Qs, Xs = [Q, Q], [X, X]
-            # kept for the result (marker_positions_at): the last check is at the final solution
-            self._poses = (poses, Z[poses].copy(), X, self.kin, self.kin.marker_offset[pr.marker_index].copy())
+            out = []
+            for f in (frames, sources):
+                Qf = pr.expand(Z[f], frames=frames)[0]
+                out.append(self._pair_cost(self._positions(Qf), Qf, frames))
+            return out[0], out[1]
+        poses = np.unique(np.concatenate([frames, sources]))
+        Q, _ = pr.expand(Z[poses], frames=poses)
+        X = self._recall(Z[poses], poses, Q)
+        # kept for the result (marker_positions_at): the last check is at the final solution
+        self._poses = (poses, Z[poses].copy(), X, self.kin, self.kin.marker_offset[pr.marker_index].copy())
+        # each frame's own J once (frames appear in several pairs), J at the neighbours' poses per pair
+        own = self._pair_cost(X, Q, poses)
+        at = np.searchsorted(poses, sources)
+        return own[np.searchsorted(poses, frames)], self._pair_cost(X[at], Q[at], frames)
+
+    def _pair_cost(self, X: np.ndarray, Q: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """J of ``frames`` with the markers at ``X`` and the coordinates at ``Q`` (chunked)."""
+        pr = self.problem
+        if len(frames) > CHUNK:
+            return np.concatenate([self._pair_cost(X[c], Q[c], frames[c]) for c in _chunks(len(frames))])
         w = self._w[frames]
-        obs = np.nan_to_num(pr.observed[frames])
-        out = []
-        for p, Qp, Xp in zip(pos, Qs, Xs):
-            e = np.where(w[..., None] > 0, Xp[p] - obs, 0.0)
-            J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
-            if pr.task_coords.size:
-                d = Qp[p][:, pr.task_coords] - pr.task_targets[frames]
-                J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
-            out.append(J)
-        return out[0], out[1]
+        e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
+        J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
+        if pr.task_coords.size:
+            d = Q[:, pr.task_coords] - pr.task_targets[frames]
+            J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
+        return J
 
     def marker_positions_at(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray) -> np.ndarray:
         """(n, m, 3) positions of the markers in use for ``frames`` at ``Z`` (full coordinates
@@ -594,7 +643,14 @@ class BatchSolver:
                     and np.array_equal(c[1][at], Z):
                 return c[2][at]
         self.cost_evaluations += len(frames)
-        return self.kin.marker_positions(Q, pr.marker_index)
+        return self._positions(Q)
+
+    def _positions(self, Q: np.ndarray) -> np.ndarray:
+        """(n, m, 3) positions of the markers in use at full coordinates ``Q``, in chunks."""
+        idx = self.problem.marker_index
+        if len(Q) <= CHUNK:
+            return self.kin.marker_positions(Q, idx)
+        return np.concatenate([self.kin.marker_positions(Q[c], idx) for c in _chunks(len(Q))])
 
     def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
@@ -687,6 +743,13 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.linalg.solve(A, b[..., None])[..., 0]
     except np.linalg.LinAlgError:
         return np.stack([np.linalg.lstsq(a, r, rcond=None)[0] for a, r in zip(A, b)])
+
+
+def _chunks(n: int) -> list[slice]:
+    """``n`` rows in equal slices of at most ``CHUNK``."""
+    k = -(-n // CHUNK)
+    edges = np.linspace(0, n, k + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges)]
 
 
 def _interpolate(knots: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
