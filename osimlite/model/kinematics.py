@@ -136,6 +136,9 @@ class _SplineTable:
         self.b0, self.bn = self.B[:, 0], self.B[r, self.last]
         self.scale = np.array(scales, float)
         self.offset = r * n
+        self.Xf, self.at_knot_f = self.X.ravel(), self.at_knot.ravel()
+        self.last1 = np.maximum(self.last - 1, 0)
+        self.any_small = bool(self.small.any())
 
     @classmethod
     def build(cls, other):
@@ -157,11 +160,12 @@ class _SplineTable:
         X = self.X
         with np.errstate(all="ignore"):
             m = (A[..., None] >= X).sum(axis=-1) - 1                     # last knot <= a
-            m = np.clip(m, 0, self.last)
+            m = np.minimum(np.maximum(m, 0), self.last)                  # (np.clip: slower on small arrays)
             flat_m = m + self.offset
-            on_knot = X.ravel()[flat_m] == A
-            k = np.where(on_knot, self.at_knot.ravel()[flat_m], np.minimum(m, np.maximum(self.last - 1, 0)))
-            k = np.where(self.small, 0, k)
+            on_knot = self.Xf[flat_m] == A
+            k = np.where(on_knot, self.at_knot_f[flat_m], np.minimum(m, self.last1))
+            if self.any_small:
+                k = np.where(self.small, 0, k)
             fk = k + self.offset
             dx = A - X.ravel()[fk]
             bk, ck, dk = self.B.ravel()[fk], self.C.ravel()[fk], self.D.ravel()[fk]
