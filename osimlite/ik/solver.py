@@ -205,7 +205,7 @@ class BatchSolver:
         (``self.lm_iterations``: the iterations done)."""
         opt = self.options
         pr = self.problem
-        Z = np.clip(Z.copy(), pr.lower, pr.upper)
+        Z = _clip(Z, pr.lower, pr.upper)
         n, nz = Z.shape
         if n == 0 or nz == 0:
             return Z
@@ -275,15 +275,16 @@ class BatchSolver:
                     near[active[bad]] = False
             big = np.abs(step).max(axis=1)
             step *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))[:, None]
-            Zn = np.clip(Za + step, pr.lower, pr.upper)
+            Zn = _clip(Za + step, pr.lower, pr.upper)
             dstep = np.abs(Zn - Za).max(axis=1)
             # converged once this step is accepted: the step, or the error left after it as
             # estimated from the rate of the last two steps (r = s_k / s_{k-1} < 1/2: error ≲
             # r·s_k / (1 - r)), is below xtol. Those frames need only J at the new point.
             pa = prev[active]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r = np.where(np.isfinite(pa) & (pa > 0), dstep / pa, np.inf)
-                left = np.where(r < 0.5, r * dstep / (1.0 - r), np.inf)
+            known = np.isfinite(pa) & (pa > 0)
+            r = np.where(known, dstep / np.where(known, pa, 1.0), np.inf)
+            rs = np.minimum(r, 0.5)
+            left = np.where(r < 0.5, rs * dstep / (1.0 - rs), np.inf)
             final = (dstep <= opt.xtol) | (left <= opt.xtol)
             full = np.flatnonzero(~final)
             cn = np.empty(active.size)
@@ -379,7 +380,7 @@ class BatchSolver:
             # a frame already converged is returned unchanged (bit for bit), as OpenSim does
             keep = ~small & ~wild
             move = active[keep]
-            Z[move] = np.clip(Z[move] + step[keep], pr.lower, pr.upper)
+            Z[move] = _clip(Z[move] + step[keep], pr.lower, pr.upper)
             conv[active[small]] = True
             if accept_below is not None:
                 done = keep & (size <= accept_below)
@@ -743,6 +744,11 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.linalg.solve(A, b[..., None])[..., 0]
     except np.linalg.LinAlgError:
         return np.stack([np.linalg.lstsq(a, r, rcond=None)[0] for a, r in zip(A, b)])
+
+
+def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """np.clip(x, lo, hi) as a new array (two ufunc calls: np.clip's wrapper costs more on small arrays)."""
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 def _chunks(n: int) -> list[slice]:
