@@ -785,18 +785,20 @@ class Kinematics:
         # H_ac = ξ_aᵀ M̄_c ξ_c for a at or before c on the chain (rank order: joints from ground
         # outward, translations then rotations within a joint), mirrored below the diagonal
         # (0 for coordinates on different branches)
-        upper, related = self._chain_order(coords)
+        # (one gather of the flat (a, c) or (c, a) entry, then 0 for coordinates on different branches)
+        pick, related = self._chain_order(coords)
+        k = xi.shape[1]
         G = xi @ np.swapaxes(B, 1, 2)                                     # (T, nc, nc): ξ_aᵀ M̄_c ξ_c
-        H = np.where(upper, G, np.swapaxes(G, 1, 2))
+        H = np.take(G.reshape(T, k * k), pick, axis=1)
         H *= related
         if curvature:
             trP = Sc[..., 13] + Sc[..., 17] + Sc[..., 21]
             N = _cross3(v_, E) + (P @ w_[..., None])[..., 0] - trP[..., None] * w_
             C = w_ @ np.swapaxes(N, 1, 2)                                 # (T, nc, nc): ω_aᵀ N_c
-            C = np.where(upper, C, np.swapaxes(C, 1, 2))
+            C = np.take(C.reshape(T, k * k), pick, axis=1)
             C *= related
-            return cost, g, H, X, C
-        return cost, g, H, X
+            return cost, g, H.reshape(T, k, k), X, C.reshape(T, k, k)
+        return cost, g, H.reshape(T, k, k), X
 
     def _subtree_sums(self, markers):
         """(nu, m) 0/1 matrix: marker m lies in the subtree of the u-th distinct body that a
@@ -820,12 +822,12 @@ class Kinematics:
         return sub, cbody
 
     def _chain_order(self, coords=None) -> tuple[np.ndarray, np.ndarray]:
-        """``before[a, c]`` (bool) when coordinate a acts before (nearer ground than) or with c on
-        the chain: a's joint is a strict ancestor of c's, or the same joint with a's first
-        rotation slot not after c's (translations first; reversed joints in reverse order);
-        ``related[a, c]`` (float 0/1) when a acts before c or c before a (not on different
-        branches). ``coords``: the rows and columns of those coordinates only (cached per
-        selection)."""
+        """For the (k × k) matrices over ``coords`` (all coordinates if None), flattened: which
+        flat entry of G to take for (a, c) — a·k + c when coordinate a acts before (nearer ground
+        than) or with c on the chain (a's joint is a strict ancestor of c's, or the same joint
+        with a's first rotation slot not after c's: translations first, reversed joints in
+        reverse order), else c·k + a — and ``related`` (float 0/1): a acts before c or c before a
+        (not on different branches). Cached per selection."""
         if getattr(self, "_corder", None) is None:
             step_of, _, strict = self._coord_tree()
             nc = self.n_coords
@@ -843,9 +845,14 @@ class Kinematics:
                             pa, pc = -pa, -pc
                         if pa <= pc:
                             before[a, c] = True
-            self._corder = {None: (before, (before | before.T).astype(float))}
+            self._corder = {"before": before}
         key = None if coords is None else np.asarray(coords).tobytes()
         if key not in self._corder:
-            ix = np.ix_(coords, coords)
-            self._corder[key] = tuple(a[ix] for a in self._corder[None])
+            before = self._corder["before"]
+            if coords is not None:
+                before = before[np.ix_(coords, coords)]
+            k = len(before)
+            a, c = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+            self._corder[key] = (np.where(before, a * k + c, c * k + a).ravel(),
+                                 (before | before.T).astype(float).ravel())
         return self._corder[key]
