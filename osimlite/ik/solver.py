@@ -10,6 +10,7 @@ inner loop). See ``docs/ik.md``.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -19,6 +20,11 @@ from ..model.kinematics import GROUND as GROUND_BODY
 
 if TYPE_CHECKING:  # the problem is built in osimlite.ik, which imports this module
     from .problem import IKProblem
+
+# frames per evaluation: larger batches leave the CPU caches (measured on S01's 15 trials
+# stacked: 29 µs per frame and normal-equation evaluation at 512-1024 frames, 56 µs at 4004)
+CHUNK = 512
+
 
 @dataclass
 class SolverOptions:
@@ -65,25 +71,41 @@ class BatchSolver:
     # ---------------------------------------------------------------- objective
     def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True, curvature: bool = False):
         """J (n,), ∇J (n, nz) and Gauss-Newton Hessian (n, nz, nz) at ``Z`` for ``frames``
-        (with ``curvature``, plus the markers' residual-curvature term: a Newton Hessian)."""
+        (with ``curvature``, plus the markers' residual-curvature term: a Newton Hessian).
+        Evaluated in chunks of at most ``CHUNK`` frames."""
+        if len(frames) > CHUNK:
+            parts = [self.normal_equations(Z[c], frames[c], hessian, curvature) for c in _chunks(len(frames))]
+            return tuple(None if p[0] is None else np.concatenate(p) for p in zip(*parts))
         pr = self.problem
         Q, D = pr.expand(Z, derivative=True, frames=frames)
         w = self._w[frames]
+        want_c = curvature and hessian
+        # without couplers, loops or a penalty the free coordinates are a selection: ask for those
+        # only (a penalty adds its terms in full-coordinate indexing, then the free ones are taken)
+        select = D is None and pr.penalty is None
         out = self.kin.marker_normal_equations(Q, pr.marker_index, pr.observed[frames], w, hessian,
-                                               curvature=curvature and hessian)
+                                               curvature=want_c, coords=pr.free if select else None)
         cost, g, H = out[:3]
-        C = out[4] if curvature and hessian else None
+        self._remember(Z, frames, out[3])
+        C = out[4] if want_c else None
         self.evaluations += len(frames)
         if pr.task_coords.size:
             tw = self._tw[frames]
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
             cost = cost + 0.5 * (tw * d * d).sum(axis=1)
-            g[:, pr.task_coords] += tw * d
+            if select:   # tasks on free coordinates, at their places among them
+                sel, pos = self._task_places()
+                tw, d = tw[:, sel], d[:, sel]
+            else:
+                pos = pr.task_coords
+            g[:, pos] += tw * d
             if hessian:
-                H[:, pr.task_coords, pr.task_coords] += tw
+                H[:, pos, pos] += tw
         if pr.penalty is not None:  # finite constraint weight: w·‖qerr‖²/2 (Gauss-Newton Hessian)
             cost = pr.penalty.add(Q, frames, cost, g, H if hessian else None)
-        if D is None:
+        if select:
+            gz, Hz, Cz = g, H, C
+        elif D is None:
             gz = g[:, pr.free]
             Hz = H[:, pr.free][:, :, pr.free] if hessian else None
             Cz = C[:, pr.free][:, :, pr.free] if C is not None else None
@@ -95,12 +117,31 @@ class BatchSolver:
             return cost, gz, Hz, Cz
         return cost, gz, Hz
 
-    def objective(self, Z: np.ndarray, frames: np.ndarray) -> np.ndarray:
-        """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z``."""
+    def _task_places(self):
+        """(which tasks are on free coordinates, their places among the free coordinates)."""
+        if getattr(self, "_tplaces", None) is None:
+            pr = self.problem
+            where = np.full(self.kin.n_coords, -1)
+            where[pr.free] = np.arange(len(pr.free))
+            at = where[pr.task_coords]
+            self._tplaces = (np.flatnonzero(at >= 0), at[at >= 0])
+        return self._tplaces
+
+    def objective(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray | None = None,
+                  X: np.ndarray | None = None) -> np.ndarray:
+        """J per frame (OpenSim's objective, §6.4) at free coordinates ``Z`` (``Q``, ``X``: the
+        full coordinates and the markers' positions there, if already at hand). Evaluated in
+        chunks of at most ``CHUNK`` frames."""
+        if len(frames) > CHUNK:
+            return np.concatenate([self.objective(Z[c], frames[c], None if Q is None else Q[c], None if X is None else X[c])
+                                   for c in _chunks(len(frames))])
         pr = self.problem
-        Q, _ = pr.expand(Z, frames=frames)
-        self.cost_evaluations += len(frames)
-        X = self.kin.marker_positions(Q, pr.marker_index)
+        if Q is None:
+            Q, _ = pr.expand(Z, frames=frames)
+        if X is None:
+            self.cost_evaluations += len(frames)
+            X = self.kin.marker_positions(Q, pr.marker_index)
+            self._remember(Z, frames, X)
         w = self._w[frames]
         e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
         cost = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
@@ -121,9 +162,39 @@ class BatchSolver:
         """Call after the model's markers moved (observations or weights changed)."""
         self.kin = self.problem.model.kinematics
         self._wcache = None
+        self._xs = None
+
+    def _remember(self, Z: np.ndarray, frames: np.ndarray, X: np.ndarray) -> None:
+        """Keep the markers' positions X (n, m, 3) evaluated at ``Z`` for ``frames`` (the last
+        evaluation of each frame), so that the neighbour check need not evaluate them again."""
+        pr = self.problem
+        if getattr(self, "_xs", None) is None:
+            T = pr.n_frames
+            self._xs = (np.full((T, len(pr.free)), np.nan), np.empty((T, len(pr.marker_index), 3)),
+                        self.kin, self.kin.marker_offset[pr.marker_index].copy())
+        self._xs[0][frames] = Z
+        self._xs[1][frames] = X
+
+    def _recall(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """(n, m, 3) positions of the markers in use for ``frames`` at ``Z`` (full coordinates
+        ``Q``): kept ones where the frame's last evaluation was at exactly this point (same
+        model markers), forward kinematics for the others."""
+        pr = self.problem
+        c = getattr(self, "_xs", None)
+        if c is None or c[2] is not self.kin or not np.array_equal(c[3], self.kin.marker_offset[pr.marker_index]):
+            self.cost_evaluations += len(frames)
+            return self._positions(Q)
+        hit = np.all(c[0][frames] == Z, axis=1)
+        X = c[1][frames]
+        miss = np.flatnonzero(~hit)
+        if miss.size:
+            self.cost_evaluations += miss.size
+            X[miss] = self._positions(Q[miss])
+        return X
 
     # ---------------------------------------------------------------- LM
-    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None) -> np.ndarray:
+    def _lm(self, Z: np.ndarray, frames: np.ndarray, warm: bool = False, max_iterations: int | None = None,
+            limits: np.ndarray | None = None, stop_when: np.ndarray | None = None, state=None) -> np.ndarray:
         """Levenberg-Marquardt from ``Z`` (n, nz) for ``frames``; returns the solution.
 
         The model Hessian is the Gauss-Newton JᵀJ plus, once a frame's last accepted step is
@@ -135,10 +206,16 @@ class BatchSolver:
         set with a multiplier check. A frame stops when its accepted step, or the error left
         after it as estimated from its last two steps, is below ``xtol``, or when the change of J
         is at round-off level; ``max_iterations`` overrides the options' limit (rows still
-        iterating then are left in ``self.unconverged``)."""
+        iterating then are left in ``self.unconverged``).
+
+        To continue rows of an earlier call exactly where they stopped: ``limits`` (n,) caps each
+        row's iterations in this call, ``state`` = (damping, Newton flag, last step) per row as
+        left in ``self.lm_state`` by that call (with rows of other calls: their initial values),
+        and ``stop_when`` (n,) bool ends the call as soon as none of those rows is iterating
+        (``self.lm_iterations``: the iterations done)."""
         opt = self.options
         pr = self.problem
-        Z = np.clip(Z.copy(), pr.lower, pr.upper)
+        Z = _clip(Z, pr.lower, pr.upper)
         n, nz = Z.shape
         if n == 0 or nz == 0:
             return Z
@@ -151,6 +228,10 @@ class BatchSolver:
         # a frame uses the curvature term once it is near its optimum (warm starts: at once)
         near = np.full(n, bool(warm and newton))
         prev = np.full(n, np.inf)   # last accepted step of each frame
+        if state is not None:
+            lam, near, prev = (np.array(a, dtype=d) for a, d in zip(state, (float, bool, float)))
+        stopped = []                # rows that reached their own limit
+        self.lm_iterations = 0
         S = np.zeros_like(H)
         bounded = np.isfinite(pr.lower) | np.isfinite(pr.upper)
         eye = np.eye(nz)
@@ -204,15 +285,16 @@ class BatchSolver:
                     near[active[bad]] = False
             big = np.abs(step).max(axis=1)
             step *= np.minimum(1.0, opt.max_step / np.maximum(big, 1e-300))[:, None]
-            Zn = np.clip(Za + step, pr.lower, pr.upper)
+            Zn = _clip(Za + step, pr.lower, pr.upper)
             dstep = np.abs(Zn - Za).max(axis=1)
             # converged once this step is accepted: the step, or the error left after it as
             # estimated from the rate of the last two steps (r = s_k / s_{k-1} < 1/2: error ≲
             # r·s_k / (1 - r)), is below xtol. Those frames need only J at the new point.
             pa = prev[active]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r = np.where(np.isfinite(pa) & (pa > 0), dstep / pa, np.inf)
-                left = np.where(r < 0.5, r * dstep / (1.0 - r), np.inf)
+            known = np.isfinite(pa) & (pa > 0)
+            r = np.where(known, dstep / np.where(known, pa, 1.0), np.inf)
+            rs = np.minimum(r, 0.5)
+            left = np.where(r < 0.5, rs * dstep / (1.0 - rs), np.inf)
             final = (dstep <= opt.xtol) | (left <= opt.xtol)
             full = np.flatnonzero(~final)
             cn = np.empty(active.size)
@@ -259,7 +341,17 @@ class BatchSolver:
             prev[acc] = dstep[ok]
             done = (ok & final) | (np.abs(rel) <= opt.ftol) | same | (lam[active] > 1e16)
             active = active[~done]
-        self.unconverged = active   # rows still iterating when the iteration limit was reached
+            self.lm_iterations = it + 1
+            if limits is not None:
+                out = limits[active] <= it + 1
+                if out.any():
+                    stopped.append(active[out])
+                    active = active[~out]
+            if stop_when is not None and not stop_when[active].any():
+                break
+        # rows still iterating when the iteration limit was reached (or the call was stopped)
+        self.unconverged = np.sort(np.concatenate([active] + stopped)) if stopped else active
+        self.lm_state = (lam, near, prev)
         return Z
 
     def exact_hessian(self, Z: np.ndarray, frames: np.ndarray, h: float = 1e-6) -> np.ndarray:
@@ -298,7 +390,7 @@ class BatchSolver:
             # a frame already converged is returned unchanged (bit for bit), as OpenSim does
             keep = ~small & ~wild
             move = active[keep]
-            Z[move] = np.clip(Z[move] + step[keep], pr.lower, pr.upper)
+            Z[move] = _clip(Z[move] + step[keep], pr.lower, pr.upper)
             conv[active[small]] = True
             if accept_below is not None:
                 done = keep & (size <= accept_below)
@@ -336,7 +428,8 @@ class BatchSolver:
             if idx.size:
                 runs += np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
         firsts = np.array([r[0] for r in runs])
-        Z[firsts] = self._global_start(firsts)
+        # the first frames' extra starts finish together with the coarse stage of the first block
+        Z[firsts], pend = self._global_start(firsts, defer=True)
         if progress is not None:
             progress(len(firsts))
         block, stride = 1000, self.options.stride
@@ -359,13 +452,34 @@ class BatchSolver:
             if not coarse_l:
                 continue
             coarse = np.concatenate(coarse_l)
-            Z[coarse] = self._lm(Z[np.concatenate(seeds)], coarse)
+            seeds = np.concatenate(seeds)
+            if pend is None:
+                Z[coarse] = self._lm(Z[seeds], coarse)
+            else:
+                Zp, fp, lp, sp = self._pending_rows(pend)
+                nc, opt = coarse.size, self.options
+                init = (np.concatenate([np.full(nc, opt.lambda0), sp[0]]), np.concatenate([np.zeros(nc, bool), sp[1]]),
+                        np.concatenate([np.full(nc, np.inf), sp[2]]))
+                out = self._lm(np.vstack([Z[seeds], Zp]), np.concatenate([coarse, fp]),
+                               limits=np.concatenate([np.full(nc, opt.max_iterations), lp]), state=init)
+                Z[coarse] = out[:nc]
+                best = self._pick_start(pend, out[nc:], self.unconverged[self.unconverged >= nc] - nc)
+                moved = np.flatnonzero(np.any(best != Z[firsts], axis=1))
+                Z[firsts] = best
+                pend = None
+                if moved.size:  # another start won: its runs' coarse frames again, from it
+                    redo = np.isin(seeds, firsts[moved])
+                    Z[coarse[redo]] = self._lm(Z[seeds[redo]], coarse[redo])
             fine = np.concatenate(fine_l)
             if fine.size:
                 Z[fine] = self._lm(np.concatenate([_interpolate(k, Z[k], f) for k, f in zip(knots_l, fine_l) if f.size]),
                                    fine, warm=True)
             if progress is not None:
                 progress(coarse.size + fine.size)
+        if pend is not None:  # no frame after the first ones
+            Zp, fp, lp, sp = self._pending_rows(pend)
+            out = self._lm(Zp, fp, limits=lp, state=sp)
+            Z[firsts] = self._pick_start(pend, out, self.unconverged)
         Z = self._check_neighbours(Z, runs)
         self.Z = Z
         return Z
@@ -402,20 +516,48 @@ class BatchSolver:
         Zs = np.clip(Zs, inner_lo, inner_hi)
         return np.vstack([np.clip(z0, lo, hi)[None, :], Zs])
 
-    def _global_start(self, frames: np.ndarray) -> np.ndarray:
+    def _global_start(self, frames: np.ndarray, defer: bool = False):
         """Solve ``frames`` (each the first of a run) from every start of :meth:`start_poses`
         in one batched solve and keep, per frame, the lowest objective (the default start unless
-        another is lower by more than 1e-9·(1 + J))."""
+        another is lower by more than 1e-9·(1 + J)). Returns (Z of ``frames``, None).
+
+        ``defer``: stop as soon as every frame's default start has converged and return
+        (the default starts' solutions, the pending starts): the other starts' remaining
+        iterations can then ride along with the next stage's rows (:meth:`_pending_rows`),
+        and :meth:`_pick_start` chooses as the undeferred call would have."""
         starts = self.start_poses()
         k = len(starts)
         if k == 1:
-            return self._lm(np.repeat(starts, len(frames), axis=0), frames)
+            return self._lm(np.repeat(starts, len(frames), axis=0), frames), None
         rows = np.repeat(frames, k)
         # every start gets a few iterations more than the default start needed, then the best
         # start of each frame (by J) is finished if it had not converged yet
-        Zs = self._lm(np.tile(starts, (len(frames), 1)), rows, max_iterations=self.options.start_iterations)
+        n_it = self.options.start_iterations
+        is_default = np.arange(len(rows)) % k == 0
+        Zs = self._lm(np.tile(starts, (len(frames), 1)), rows, max_iterations=n_it,
+                      stop_when=is_default if defer else None)
+        pend = {"frames": frames, "rows": rows, "k": k, "Z": Zs, "open": self.unconverged,
+                "left": n_it - self.lm_iterations, "state": tuple(a[self.unconverged] for a in self.lm_state)}
+        if not defer or pend["left"] <= 0 or pend["open"].size == 0:
+            return self._pick_start(pend), None
+        return Zs[is_default], pend
+
+    def _pending_rows(self, pend):
+        """(Z, frames, limits, state) of the starts still iterating in ``pend``."""
+        o = pend["open"]
+        return pend["Z"][o], pend["rows"][o], np.full(o.size, pend["left"]), pend["state"]
+
+    def _pick_start(self, pend, Z_open=None, still_open=None) -> np.ndarray:
+        """The best start of each frame of ``pend`` (after the open starts were continued to
+        ``Z_open``, of which ``still_open`` (indices into them) are still unconverged)."""
+        frames, rows, k = pend["frames"], pend["rows"], pend["k"]
+        Zs = pend["Z"].copy()
         open_ = np.zeros(len(rows), dtype=bool)
-        open_[self.unconverged] = True
+        if Z_open is None:
+            open_[pend["open"]] = True
+        else:
+            Zs[pend["open"]] = Z_open
+            open_[pend["open"][still_open]] = True
         J = self.objective(Zs, rows).reshape(len(frames), k)
         Zs = Zs.reshape(len(frames), k, -1)
         best = J.argmin(axis=1)
@@ -470,31 +612,58 @@ class BatchSolver:
         """J of ``frames`` at their own solutions and at the solutions of ``sources`` (one
         forward-kinematics evaluation per distinct pose)."""
         pr = self.problem
-        poses = np.unique(np.concatenate([frames, sources]))
-        pos = np.searchsorted(poses, frames), np.searchsorted(poses, sources)
         if pr.prescribed.size:  # prescribed coordinates follow the frame scored, not the pose's own frame
-            Qs = [pr.expand(Z[f], frames=frames)[0] for f in (frames, sources)]
-            Xs = [self.kin.marker_positions(Qp, pr.marker_index) for Qp in Qs]
             self.cost_evaluations += 2 * len(frames)
-            pos = (slice(None), slice(None))
-        else:
-            Q, _ = pr.expand(Z[poses], frames=poses)
-            self.cost_evaluations += len(poses)
-            X = self.kin.marker_positions(Q, pr.marker_index)
-            Qs, Xs = [Q, Q], [X, X]
+            out = []
+            for f in (frames, sources):
+                Qf = pr.expand(Z[f], frames=frames)[0]
+                out.append(self._pair_cost(self._positions(Qf), Qf, frames))
+            return out[0], out[1]
+        poses = np.unique(np.concatenate([frames, sources]))
+        Q, _ = pr.expand(Z[poses], frames=poses)
+        X = self._recall(Z[poses], poses, Q)
+        # kept for the result (marker_positions_at): the last check is at the final solution
+        self._poses = (poses, Z[poses].copy(), X, self.kin, self.kin.marker_offset[pr.marker_index].copy())
+        # each frame's own J once (frames appear in several pairs), J at the neighbours' poses per pair
+        own = self._pair_cost(X, Q, poses)
+        at = np.searchsorted(poses, sources)
+        return own[np.searchsorted(poses, frames)], self._pair_cost(X[at], Q[at], frames)
+
+    def _pair_cost(self, X: np.ndarray, Q: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """J of ``frames`` with the markers at ``X`` and the coordinates at ``Q`` (chunked)."""
+        pr = self.problem
+        if len(frames) > CHUNK:
+            return np.concatenate([self._pair_cost(X[c], Q[c], frames[c]) for c in _chunks(len(frames))])
         w = self._w[frames]
-        obs = np.nan_to_num(pr.observed[frames])
-        out = []
-        for p, Qp, Xp in zip(pos, Qs, Xs):
-            e = np.where(w[..., None] > 0, Xp[p] - obs, 0.0)
-            J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
-            if pr.task_coords.size:
-                d = Qp[p][:, pr.task_coords] - pr.task_targets[frames]
-                J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
-            if pr.penalty is not None:
-                J = J + pr.penalty.cost(Qp[p], frames)
-            out.append(J)
-        return out[0], out[1]
+        e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
+        J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
+        if pr.task_coords.size:
+            d = Q[:, pr.task_coords] - pr.task_targets[frames]
+            J = J + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
+        if pr.penalty is not None:
+            J = J + pr.penalty.cost(Q, frames)
+        return J
+
+    def marker_positions_at(self, Z: np.ndarray, frames: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """(n, m, 3) positions of the markers in use for ``frames`` at ``Z`` (full coordinates
+        ``Q``): from the neighbour check's forward kinematics when it was at these very poses
+        (same model markers), else computed."""
+        pr = self.problem
+        c = getattr(self, "_poses", None)
+        if c is not None and c[3] is self.kin and np.array_equal(c[4], self.kin.marker_offset[pr.marker_index]):
+            at = np.searchsorted(c[0], frames)
+            if np.all(at < len(c[0])) and np.array_equal(c[0][np.minimum(at, len(c[0]) - 1)], frames) \
+                    and np.array_equal(c[1][at], Z):
+                return c[2][at]
+        self.cost_evaluations += len(frames)
+        return self._positions(Q)
+
+    def _positions(self, Q: np.ndarray) -> np.ndarray:
+        """(n, m, 3) positions of the markers in use at full coordinates ``Q``, in chunks."""
+        idx = self.problem.marker_index
+        if len(Q) <= CHUNK:
+            return self.kin.marker_positions(Q, idx)
+        return np.concatenate([self.kin.marker_positions(Q[c], idx) for c in _chunks(len(Q))])
 
     def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
@@ -544,8 +713,8 @@ class BatchSolver:
             Q, D = pr.expand(Z_base, derivative=True, frames=frames)
             ev = kin.evaluate(Q, twists=True)
             _, g, _ = self.normal_equations(Z_base, frames, hessian=False)
-            self._base = dict(Z=Z_base.copy(), kin=kin, Q=Q, D=D, R=ev[0], Xi=ev[2],
-                              X=kin._marker_points(ev[0], ev[1], pr.marker_index), offsets=offsets.copy(), g=g)
+            self._base = {"Z": Z_base.copy(), "kin": kin, "Q": Q, "D": D, "R": ev[0], "Xi": ev[2],
+                          "X": kin._marker_points(ev[0], ev[1], pr.marker_index), "offsets": offsets.copy(), "g": g}
             return None
         moved = np.flatnonzero(np.any(offsets != c["offsets"], axis=1))
         if moved.size == 0:
@@ -587,6 +756,18 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.linalg.solve(A, b[..., None])[..., 0]
     except np.linalg.LinAlgError:
         return np.stack([np.linalg.lstsq(a, r, rcond=None)[0] for a, r in zip(A, b)])
+
+
+def _clip(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """np.clip(x, lo, hi) as a new array (two ufunc calls: np.clip's wrapper costs more on small arrays)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+def _chunks(n: int) -> list[slice]:
+    """``n`` rows in equal slices of at most ``CHUNK``."""
+    k = -(-n // CHUNK)
+    edges = np.linspace(0, n, k + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in itertools.pairwise(edges)]
 
 
 def _interpolate(knots: np.ndarray, values: np.ndarray, at: np.ndarray) -> np.ndarray:
