@@ -205,7 +205,8 @@ lat_m = sub(sub(M, 'encoding="UTF-8"', 'encoding="ISO-8859-1"'), '<Marker name="
 model_case("osim_latin1_declared.osim", lat_m.encode("latin-1"), None, None, None,
            "Latin-1 declared in the XML declaration", "not measured")
 model_case("osim_latin1_undeclared.osim", sub(M, '<Marker name="KNEE">', '<Marker name="KN\u00c9E">').encode("latin-1"),
-           "OSL102", "error", None, "Latin-1 bytes in a document declared UTF-8", "not measured")
+           "OSL102", "warning", None, "Latin-1 bytes in a document declared UTF-8: read as Latin-1",
+           "loads it (the name keeps its raw byte)")
 case("osim_bom.osim", b"\xef\xbb\xbf" + M.encode(), None, None, None, "UTF-8 BOM before <?xml", "loads it")
 case("osim_crlf.osim", M.replace("\n", "\r\n"), None, None, None, "CRLF", "loads it")
 case("osim_tabs_and_spaces.osim", re.sub(r"^\t+", lambda m: "  " * len(m.group(0)), M, flags=re.M), None, None, None,

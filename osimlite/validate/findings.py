@@ -75,7 +75,7 @@ _R = [
          "The root must be <OpenSimDocument Version=\"40000\"> holding one <Model> or one tool "
          "(e.g. <InverseKinematicsTool>)."),
     Rule("OSL104", "document", "error", "unsupported document version",
-         "Models must be OpenSim 3.x (Version >= 30000) or 4.x; re-save old files with OpenSim 3.3 or 4.x."),
+         "OpenSim 4.6 reads Version 10901 and later (older than 30000 as info); re-save older files with OpenSim 3.3."),
     Rule("OSL105", "document", "warning", "document newer than OpenSim 4.6",
          "osimlite follows OpenSim 4.6 (Version 40600); check the file with the OpenSim that wrote it."),
     Rule("OSL106", "document", "error", "malformed property value",
@@ -151,7 +151,7 @@ _R = [
     # inertia
     Rule("OSL601", "inertia", "error", "non-positive mass",
          "Give the body a positive mass (a massless leaf body makes the mass matrix singular)."),
-    Rule("OSL602", "inertia", "error", "inertia not positive definite",
+    Rule("OSL602", "inertia", "warning", "inertia not positive definite",
          "Principal moments must be >= 0 (about the mass centre, kg m^2); check signs of the products."),
     Rule("OSL603", "inertia", "warning", "inertia violates the triangle inequality",
          "Each principal moment must be <= the sum of the other two; this inertia is physically impossible."),

@@ -224,6 +224,8 @@ class ModelXml:
         """The body (or /ground) a frame path is ultimately attached to."""
         if path is None or _depth > 64:
             return None
+        if path == "/ground":          # also when the document has no ground element (30500..30504)
+            return path
         c = self.comps.get(path)
         if c is None:
             return None
@@ -285,15 +287,33 @@ class ModelXml:
                         if ref_el is not None:
                             break
                     path = None
-                    if ref_el is not None:
+                    if ref_el is None:
+                        ref_el = _connector(el, side)
+                        if ref_el is not None:  # 30500..30507: cut to the last path element, a body name
+                            name = (ref_el.text or "").strip().rstrip("/").split("/")[-1]
+                            path = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
+                            if path != "/ground" and (self.comps.get(path) is None or self.comps[path].kind != "body"):
+                                path = None
+                    elif ref_el is not None:
                         path, _ = self.resolve(comp.path, (ref_el.text or "").strip(), FRAME_KINDS)
                     setattr(j, f"{side}_ref", ref_el)
                     setattr(j, side, path)
             self.joints.append(j)
 
 
+def _connector(el: Any, side: str) -> Any:
+    """The ``<connectee_name>`` of a pre-30508 ``<connectors><Connector_X_ name="{side}_body"|"{side}_frame">``
+    (OpenSim 4.6 converts these joints in ``Joint::updateFromXMLNode``), or None."""
+    conns = leaf_text(el, "connectors")[0]
+    for c in kids(conns) if conns is not None else []:
+        if c.get("name") in (f"{side}_body", f"{side}_frame"):
+            return leaf_text(c, "connectee_name")[0]
+    return None
+
+
 STANDARD_DOF = {"WeldJoint": 0, "PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "BallJoint": 3,
-                "GimbalJoint": 3, "EllipsoidJoint": 3, "FreeJoint": 6, "PlanarJoint": 3}
+                "GimbalJoint": 3, "EllipsoidJoint": 3, "FreeJoint": 6, "PlanarJoint": 3,
+                "ScapulothoracicJoint": 4}
 
 
 @dataclass

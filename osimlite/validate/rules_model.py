@@ -66,10 +66,15 @@ def check_version(doc: XmlDoc, rep: Reporter) -> bool:
     if doc.version is None:
         rep.add("OSL104", f"Version attribute must be an integer such as 40000, got {raw!r}", doc.file, line, "/")
         return True
-    if doc.version < 30000:
-        rep.add("OSL104", f"document version {doc.version} is older than OpenSim 3.0; expected 30000 or "
-                "newer (osimlite reads 3.x and 4.x models)", doc.file, line, "/")
+    if doc.version < 10901:  # what OpenSim 4.6 (Model.cpp) and osimlite's reader refuse
+        rep.add("OSL104", f"document version {doc.version} is older than OpenSim 1.9.1; expected 10901 or "
+                "newer (OpenSim 4.6 and osimlite refuse it: open and save it in OpenSim 3.3 to upgrade it)",
+                doc.file, line, "/")
         return False
+    if doc.version < 30000:
+        rep.add("OSL104", f"document version {doc.version} predates OpenSim 3.0; OpenSim 4.6 and osimlite "
+                "convert it when reading (save it in OpenSim 4.x to upgrade the file)", doc.file, line, "/",
+                severity="info")
     if doc.version > LATEST_VERSION:
         rep.add("OSL105", f"document version {doc.version} is newer than OpenSim 4.6 ({LATEST_VERSION}); "
                 "properties added since may be ignored", doc.file, line, "/")
@@ -417,7 +422,10 @@ def check_joints(mx: ModelXml, rep: Reporter) -> None:
                     rep.add("OSL202", f"CustomJoint {c.name!r}: {an} names coordinate {name!r}, which the joint "
                             f"does not define; expected one of {names}{_close(name, names)}", f,
                             (cel if cel is not None else ta).sourceline, w + "/coordinates")
-            if cn and not _fn_children(ta):
+            empty_fn = leaf_text(ta, "function")[0] is not None and not kids(leaf_text(ta, "function")[0])
+            if cn and not _fn_children(ta) and not (empty_fn and len(cn) == 1):
+                # an empty <function/> on a one-coordinate axis is LinearFunction(1, 0) in OpenSim 4.6
+                # (SpatialTransform::connectToJoint), as in osimlite's reader; a missing one is Constant(0)
                 rep.add("OSL401", f"CustomJoint {c.name!r}: {an} names coordinate {cn[0]!r} but has no function; "
                         "expected a <function> (OpenSim uses Constant(0) and the coordinate silently has no effect)",
                         f, ta.sourceline, w)
@@ -541,7 +549,8 @@ def check_inertia(mx: ModelXml, rep: Reporter) -> None:
         w = f"{b.path}/inertia"
         if ev[0] < -1e-9 * scale:
             rep.add("OSL602", f"body {b.name!r}: inertia {I} has principal moments {np.round(ev, 9).tolist()}; "
-                    "expected all >= 0 (not positive definite)", f, ln, w)
+                    "expected all >= 0 (not positive definite; OpenSim 4.6 loads it, kinematics are unaffected, dynamics "
+                    "are meaningless)", f, ln, w)
             continue
         if ev[0] <= 1e-9 * scale or ev.max() == 0:
             if mass:

@@ -265,6 +265,22 @@ def classify(root: Any) -> tuple[str, Any]:
     return "empty", root
 
 
+def _latin1_fallback(data: bytes, file: str, exc: ReadError, rep: Reporter):
+    """The tree of a document declared UTF-8 (or undeclared) holding bytes invalid in UTF-8, read
+    as Latin-1 as OpenSim 4.6 and osimlite's model reader do (OSL102 as a warning); None otherwise."""
+    if "Invalid bytes in character encoding" not in exc.reason:
+        return None
+    try:
+        tree = parse_xml_bytes(data.decode("latin-1").encode("utf-8"), file)
+    except ReadError:
+        return None
+    if (tree.docinfo.encoding or "UTF-8").upper().replace("-", "") != "UTF8":
+        return None
+    rep.add("OSL102", f"{exc.reason}: bytes invalid in UTF-8; OpenSim 4.6 and osimlite read them as Latin-1; "
+            "expected UTF-8 (re-save the file as UTF-8)", file, exc.line, severity="warning")
+    return tree
+
+
 def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
     """Read, scan and parse ``path``; None (with findings) when it cannot be checked further."""
     if not size_ok(path, file, rep):
@@ -282,12 +298,14 @@ def load_xml(path: Path, file: str, rep: Reporter) -> XmlDoc | None:
     try:
         tree = parse_xml_bytes(data, file)
     except ReadError as exc:
-        if "entities" in exc.reason or "entity" in exc.reason.lower() and "amplification" in exc.reason.lower():
-            rep.add("OSL151", exc.reason + "; expected no entities", file, exc.line)
-        else:
-            rep.add("OSL102", exc.reason + ("" if "expected" in exc.reason else "; expected well-formed XML"), file,
-                    exc.line)
-        return None
+        tree = _latin1_fallback(data, file, exc, rep)
+        if tree is None:
+            if "entities" in exc.reason or "entity" in exc.reason.lower() and "amplification" in exc.reason.lower():
+                rep.add("OSL151", exc.reason + "; expected no entities", file, exc.line)
+            else:
+                rep.add("OSL102", exc.reason + ("" if "expected" in exc.reason else "; expected well-formed XML"),
+                        file, exc.line)
+            return None
     root = tree.getroot()
     for el in root.iter():
         if isinstance(el.tag, str) and el.tag.startswith("{" + XINCLUDE_NS + "}"):

@@ -179,7 +179,7 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL102": (model(sub(MODEL, "</Model>", "")), model()),
     "OSL103": (model(sub(sub(MODEL, "<OpenSimDocument Version=\"40000\">", "<Foo>"), "</OpenSimDocument>", "</Foo>")),
                model()),
-    "OSL104": (model(sub(MODEL, 'Version="40000"', 'Version="20000"')), model()),
+    "OSL104": (model(sub(MODEL, 'Version="40000"', 'Version="10900"')), model()),
     "OSL105": (model(sub(MODEL, 'Version="40000"', 'Version="40700"'), severity="warning"), model()),
     "OSL106": (model(sub(MODEL, "<mass>7</mass>", "<mass>heavy</mass>"), element="/bodyset/femur/mass"), model()),
     "OSL107": (model(patch=tiny_limit), model()),
@@ -494,7 +494,9 @@ def test_jointless_body_reported_next_to_dangling_joint(tmp_path):
     assert _matching(findings, "OSL201")
 
 
-def test_3x_function_wrapper_empty_freezes_coordinate(tmp_path):
+def test_3x_function_wrapper_empty_is_identity_not_reported(tmp_path):
+    """An empty <function/> on a one-coordinate axis is LinearFunction(1, 0) in OpenSim 4.6 (the
+    oracle test tests/formats/test_osim_sweep.py measures it), so OSL401 must not fire."""
     text = sub(MODEL3, """<function>
 										<LinearFunction>
 											<coefficients> 1 0</coefficients>
@@ -502,6 +504,11 @@ def test_3x_function_wrapper_empty_freezes_coordinate(tmp_path):
 									</function>
 									<coordinates>pelvis_tilt</coordinates>""", """<function />
 									<coordinates>pelvis_tilt</coordinates>""")
+    findings = model3(text).run(tmp_path)
+    assert not _matching(findings, "OSL401")
+    assert not [f for f in findings if f.severity == "error"], findings
+    # without any <function> at all the axis keeps Constant(0): still reported
+    text = sub(text, "<function />\n", "")
     hits = _matching(model3(text).run(tmp_path), "OSL401")
     assert hits and hits[0].element == "/jointset/ground_pelvis/SpatialTransform/rotation1"
 
