@@ -308,6 +308,10 @@ model_case("osim_no_model.osim", SETUP, "OSL103", "error", "<InverseKinematicsTo
            "accepts (empty model)")
 model_case("osim_old_version.osim", sub(M, 'Version="40000"', 'Version="10500"'), "OSL104", "error",
            "<OpenSimDocument", "Version 10500", "error")
+model_case("osim_inertia_not_pd.osim", sub(M, "<inertia>0.1 0.02 0.1 0 0 0</inertia>",
+                                           "<inertia>0.1 0.02 0.1 0.09 0 0</inertia>"), "OSL602", "warning",
+           "<inertia>0.1 0.02 0.1 0.09", "inertia with a negative principal moment (xy product too large)",
+           "loads it (realizes Dynamics)")
 case("osim_mixed_line_endings.osim", "".join(ln + ("\r\n" if i % 3 == 0 else "\n")
                                              for i, ln in enumerate(M.split("\n")[:-1])), None, None, None,
      "CR LF on every third line", "loads it")

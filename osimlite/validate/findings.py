@@ -125,7 +125,7 @@ _R = [
     Rule("OSL307", "structure", "error", "wrong number of coordinates for the joint type",
          "List exactly as many coordinates as the joint type has degrees of freedom."),
     # functions
-    Rule("OSL401", "functions", "error", "TransformAxis names a coordinate but has no function",
+    Rule("OSL401", "functions", "warning", "TransformAxis names a coordinate but has no function",
          "Add a <function> (e.g. LinearFunction 1 0); without one OpenSim uses Constant(0) and the coordinate "
          "silently does nothing."),
     Rule("OSL402", "functions", "error", "function x values not strictly increasing",

@@ -88,6 +88,7 @@ class ModelXml:
         self.ground_name = "ground"
         self._frame_parent: dict[str, str | None] = {}
         self._joint_comps: list[Comp] = []        # every joint, duplicates included
+        self._joint_names = self._name_nameless_joints() if self.is3x else {}
         self._walk()
         self._collect_joints()
 
@@ -102,7 +103,7 @@ class ModelXml:
                 if not isinstance(tag, str) or (el is self.model_el and tag == "defaults"):
                     continue                      # <defaults> holds templates, not components
                 has_kids = any(isinstance(g.tag, str) for g in c)
-                name = c.get("name")
+                name = self._joint_names.get(c) or c.get("name")
                 path, comp_kind, cset = self._segment(c, el, base, name, set_tag)
                 if not has_kids:
                     self._leaf(c, base, owner_el)
@@ -113,6 +114,25 @@ class ModelXml:
                 elif has_kids:
                     todo.append((c, path, owner_el, cset))
             stack.extend(reversed(todo))
+
+    def _name_nameless_joints(self) -> dict:
+        """3.x joints inside bodies with no (or a blank) name: the lower-case class name, made
+        unique as OpenSim 4.6 and osimlite's reader do (``pinjoint``, ``pinjoint_0``, ...)."""
+        jels = [j for bs in kids(self.model_el, "BodySet") for objs in kids(bs, "objects") for b in kids(objs)
+                for jw in kids(b, "Joint") for j in kids(jw)]
+        seen = {"".join((j.get("name") or "").split()) for j in jels} - {""}
+        out = {}
+        for j in jels:
+            if "".join((j.get("name") or "").split()):
+                continue
+            base = uniq = str(j.tag).lower()
+            k = 0
+            while uniq in seen:
+                uniq = f"{base}_{k}"
+                k += 1
+            seen.add(uniq)
+            out[j] = uniq
+        return out
 
     def _segment(self, c, parent, base: str, name: str | None, set_tag: str | None):
         """(path, component kind or None, set tag) of child ``c`` of ``parent``."""
@@ -233,6 +253,19 @@ class ModelXml:
             return path
         if c.kind != "frame":
             return None
+        if path not in self._frame_parent and c.tag == "StationDefinedFrame":
+            # attached to the frame its stations sit on (OpenSim 4.6 requires all four on one frame)
+            parent = None
+            for tag in ("socket_origin_point", "socket_point_a"):
+                el, txt = leaf_text(c.el, tag)
+                st_path = self.resolve(path, txt or "")[0] if el is not None else None
+                st = self.comps.get(st_path) if st_path else None
+                if st is not None:
+                    pel, ptxt = leaf_text(st.el, "socket_parent_frame")
+                    if pel is not None:
+                        parent = self.resolve(st_path, ptxt or "", FRAME_KINDS)[0]
+                        break
+            self._frame_parent[path] = parent
         if path not in self._frame_parent:
             parent = None
             for tag in ("socket_parent", "socket_parent_connectee_name", "connector_parent_connectee_name"):

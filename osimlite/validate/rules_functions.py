@@ -89,7 +89,9 @@ def _scalar(fel, tag, f, rep, w, default: float) -> float | None:
 def _arity(fel) -> int | None:
     """Number of arguments the slot holding function ``fel`` passes (None when unknown)."""
     for anc in fel.iterancestors():
-        if anc.tag in ("TransformAxis", "prescribed_function"):
+        if anc.tag == "TransformAxis":      # a function of as many arguments as the axis has coordinates
+            return max(1, len((leaf_text(anc, "coordinates")[1] or "").split()))
+        if anc.tag == "prescribed_function":
             return 1
         if anc.tag == "coupled_coordinates_function":
             owner = anc.getparent()

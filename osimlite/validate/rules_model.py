@@ -16,7 +16,7 @@ from ..errors import ReadError
 from ..formats.osim import JOINT_TYPES
 from ..model.functions import FUNCTION_TAGS
 from .findings import Reporter
-from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelResult, ModelXml
+from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelResult, ModelXml, _connector
 from .rules_functions import check_functions
 from .rules_kinematics import check_marker_distance, check_model_scale
 from .xmldoc import SQRT_EPS, XmlDoc, boolean, kids, leaf_text, numbers
@@ -412,10 +412,6 @@ def check_joints(mx: ModelXml, rep: Reporter) -> None:
                         vecs[an] = vec / np.linalg.norm(vec)
             cel, ctxt = leaf_text(ta, "coordinates")
             cn = (ctxt or "").split()
-            if len(cn) > 1:
-                rep.add("OSL305", f"CustomJoint {c.name!r}: {an} names {len(cn)} coordinates {cn}; osimlite "
-                        "evaluates at most one coordinate per TransformAxis (kinematics affected)", f,
-                        ta.sourceline, w, severity="error")
             for name in cn:
                 used.add(name)
                 if name not in names:
@@ -576,6 +572,10 @@ def check_markers_xml(mx: ModelXml, rep: Reporter) -> None:
             if el is not None:
                 ref = (el, txt, tag)
                 break
+        if ref is None:                                  # 30500..30507: <connectors><Connector_X_ name="parent_frame">
+            el = _connector(m.el, "parent")
+            if el is not None:
+                ref = (el, (el.text or "").strip(), "connectee_name")
         if ref is None:
             rep.add("OSL201", f"marker {m.name!r} names no frame; expected <socket_parent_frame> (4.x) or <body> "
                     "(3.x)", f, m.el.sourceline, m.path)

@@ -31,7 +31,7 @@ TABLE_READS = {
 }
 MODEL_LOADS = {"osim_utf16.osim": False, "osim_joint_loop.osim": True, "osim_body_cycle.osim": False,
                "osim_long_attribute.osim": True, "osim_long_name.osim": True, "osim_bom.osim": True,
-               "osim_latin1_undeclared.osim": True}
+               "osim_latin1_undeclared.osim": True, "osim_inertia_not_pd.osim": True}
 # setup -> (IK run succeeds, motion file written)
 IK_RUNS = {"setup_all_apply_false.xml": (True, True), "setup_all_weights_zero.xml": (False, False),
            "setup_output_folder_missing.xml": (True, False)}
@@ -50,7 +50,8 @@ for f in TABLE:
 for f in MODELS:
     try:
         m = osim.Model(f)
-        m.initSystem()
+        s = m.initSystem()
+        m.realizeDynamics(s)
         out["model"][f] = {"ok": True}
     except Exception as e:
         out["model"][f] = {"ok": False, "error": str(e)[:300]}
