@@ -42,11 +42,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from _common import HAVE_OPENSIM  # first: puts this checkout on sys.path before osimlite
 
-from _common import HAVE_OPENSIM  # noqa: E402  (puts this checkout first on sys.path)
-
-import osimlite  # noqa: E402
-from osimlite.errors import OsimliteError  # noqa: E402
+import osimlite
+from osimlite.errors import OsimliteError
 
 ORACLE = r"""
 import json, sys

@@ -321,7 +321,7 @@ class ModelXml:
                             break
                     path = None
                     if ref_el is None:
-                        ref_el = _connector(el, side)
+                        ref_el = connector_ref(el, side)
                         if ref_el is not None:  # 30500..30507: cut to the last path element, a body name
                             name = (ref_el.text or "").strip().rstrip("/").split("/")[-1]
                             path = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
@@ -334,7 +334,7 @@ class ModelXml:
             self.joints.append(j)
 
 
-def _connector(el: Any, side: str) -> Any:
+def connector_ref(el: Any, side: str) -> Any:
     """The ``<connectee_name>`` of a pre-30508 ``<connectors><Connector_X_ name="{side}_body"|"{side}_frame">``
     (OpenSim 4.6 converts these joints in ``Joint::updateFromXMLNode``), or None."""
     conns = leaf_text(el, "connectors")[0]

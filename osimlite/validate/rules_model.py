@@ -16,7 +16,7 @@ from ..errors import ReadError
 from ..formats.osim import JOINT_TYPES
 from ..model.functions import FUNCTION_TAGS
 from .findings import Reporter
-from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelResult, ModelXml, _connector
+from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelResult, ModelXml, connector_ref
 from .rules_functions import check_functions
 from .rules_kinematics import check_marker_distance, check_model_scale
 from .xmldoc import SQRT_EPS, XmlDoc, boolean, kids, leaf_text, numbers
@@ -573,7 +573,7 @@ def check_markers_xml(mx: ModelXml, rep: Reporter) -> None:
                 ref = (el, txt, tag)
                 break
         if ref is None:                                  # 30500..30507: <connectors><Connector_X_ name="parent_frame">
-            el = _connector(m.el, "parent")
+            el = connector_ref(m.el, "parent")
             if el is not None:
                 ref = (el, (el.text or "").strip(), "connectee_name")
         if ref is None:
