@@ -352,6 +352,14 @@ def _fn_children(ta) -> list:
     return out
 
 
+# OpenSim 4.6 joint types osimlite does not evaluate (``dir(opensim)``, measured): a model using one
+# is valid for OpenSim, so the validator warns instead of failing it
+OPENSIM_ONLY_JOINTS = frozenset({"ConstantCurvatureJoint"})
+
+# what osimlite's reader says when a valid OpenSim feature is beyond it (not a defect of the file)
+_LIMITATION_MARKERS = ("(not supported by osimlite)",)
+
+
 def check_joints(mx: ModelXml, rep: Reporter) -> None:
     """Joint types, coordinate counts, CustomJoint axes and their coordinates/functions."""
     f = mx.doc.file
@@ -359,9 +367,14 @@ def check_joints(mx: ModelXml, rep: Reporter) -> None:
         c = j.comp
         names = [ce.get("name") or "" for ce in j.coords]
         if c.tag not in JOINT_TYPES:
-            rep.add("OSL305", f"joint {c.name!r} is a <{c.tag}>, which osimlite cannot evaluate (it affects "
-                    f"kinematics); supported types: {', '.join(JOINT_TYPES)}", f, c.el.sourceline, c.path,
-                    severity="error")
+            if c.tag in OPENSIM_ONLY_JOINTS:
+                rep.add("OSL305", f"joint {c.name!r} is a <{c.tag}>: valid OpenSim model, not evaluable by osimlite "
+                        f"(osimlite's kinematics and IK refuse it; supported types: {', '.join(JOINT_TYPES)})", f,
+                        c.el.sourceline, c.path, severity="warning")
+            else:
+                rep.add("OSL305", f"joint {c.name!r} is a <{c.tag}>, which osimlite cannot evaluate (it affects "
+                        f"kinematics) and which is not an OpenSim 4.6 joint type either; supported types: "
+                        f"{', '.join(JOINT_TYPES)}", f, c.el.sourceline, c.path, severity="error")
             continue
         if c.tag != "CustomJoint":
             n = STANDARD_DOF[c.tag]
@@ -705,6 +718,12 @@ def load_model(res: ModelResult, rep: Reporter) -> None:
     if rule_id == "OSL109" and rep.has(doc.file, severity="error"):
         rep.add("OSL109", f"osimlite cannot load the model ({msg}); marker-distance and unit checks were skipped",
                 doc.file, line, element, severity="info")
+        return
+    if any(k in msg for k in _LIMITATION_MARKERS) and not rep.has(doc.file, severity="error"):
+        # the XML checks found nothing wrong: a valid OpenSim model that osimlite cannot evaluate
+        rep.add(rule_id, f"valid OpenSim model, not evaluable by osimlite: {msg} (osimlite's kinematics and IK "
+                "cannot run on it; marker-distance and unit checks were skipped)", doc.file, line, element,
+                severity="warning")
         return
     rep.add(rule_id, f"{msg} (osimlite cannot load the model; marker-distance and unit checks were skipped)",
             doc.file, line, element, severity="error")

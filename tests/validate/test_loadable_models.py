@@ -43,3 +43,56 @@ print(json.dumps(res))
 """)
     bad = {k: v for k, v in out.items() if v != "ok"}
     assert not bad, bad
+
+
+CCJ_COORDS = """<coordinates>
+						<Coordinate name="hip_flexion">
+							<default_value>0</default_value>
+							<range>-1 2</range>
+							<clamped>true</clamped>
+						</Coordinate>
+						<Coordinate name="hip_adduction"><range>-1 1</range></Coordinate>
+						<Coordinate name="hip_rotation"><range>-1 1</range></Coordinate>
+					</coordinates>
+					<neutral_angle_x_z_y>0 0 0</neutral_angle_x_z_y>
+					<length>0.05</length>"""
+
+
+def _ccj_model(tmp_path):
+    """The validator's minimal model with its hip a ConstantCurvatureJoint (an OpenSim 4.6 joint
+    type osimlite does not evaluate)."""
+    text = (FIXTURES / "validate" / "minimal.osim").read_text()
+    start, end = text.index('<PinJoint name="hip">'), text.index("</PinJoint>") + len("</PinJoint>")
+    hip = text[start:end].replace("PinJoint", "ConstantCurvatureJoint")
+    c0, c1 = hip.index("<coordinates>"), hip.index("</coordinates>") + len("</coordinates>")
+    hip = hip[:c0] + CCJ_COORDS + hip[c1:]
+    p = tmp_path / "ccj.osim"
+    p.write_text(text[:start] + hip + text[end:])
+    return p
+
+
+def test_valid_opensim_joint_osimlite_cannot_evaluate_is_a_warning(tmp_path):
+    p = _ccj_model(tmp_path)
+    with pytest.raises(osimlite.ReadError, match="ConstantCurvatureJoint"):
+        osimlite.read_model(p)                      # a clear refusal, not a traceback
+    findings = validate_paths([str(p)])
+    assert not [f for f in findings if f.severity == "error"], findings
+    hits = [f for f in findings if f.rule == "OSL305" and f.severity == "warning"]
+    assert hits and "valid OpenSim model, not evaluable by osimlite" in hits[0].message
+    assert hits[0].element == "/jointset/hip"
+    # an unknown type is still an error
+    q = tmp_path / "mystery.osim"
+    q.write_text(p.read_text().replace("ConstantCurvatureJoint", "MysteryJoint"))
+    assert [f for f in validate_paths([str(q)]) if f.rule == "OSL305" and f.severity == "error"]
+
+
+@oracle
+def test_opensim_loads_the_constant_curvature_model(tmp_path):
+    p = _ccj_model(tmp_path)
+    out = run_opensim(f"""
+m = osim.Model({str(p)!r})
+s = m.initSystem()
+print(json.dumps({{"type": m.getJointSet().get("hip").getConcreteClassName(),
+                   "n": m.getCoordinateSet().getSize()}}))
+""")
+    assert out == {"type": "ConstantCurvatureJoint", "n": 7}   # pelvis 3 + hip 3 + knee 1
