@@ -253,19 +253,6 @@ class ModelXml:
             return path
         if c.kind != "frame":
             return None
-        if path not in self._frame_parent and c.tag == "StationDefinedFrame":
-            # attached to the frame its stations sit on (OpenSim 4.6 requires all four on one frame)
-            parent = None
-            for tag in ("socket_origin_point", "socket_point_a"):
-                el, txt = leaf_text(c.el, tag)
-                st_path = self.resolve(path, txt or "")[0] if el is not None else None
-                st = self.comps.get(st_path) if st_path else None
-                if st is not None:
-                    pel, ptxt = leaf_text(st.el, "socket_parent_frame")
-                    if pel is not None:
-                        parent = self.resolve(st_path, ptxt or "", FRAME_KINDS)[0]
-                        break
-            self._frame_parent[path] = parent
         if path not in self._frame_parent:
             parent = None
             for tag in ("socket_parent", "socket_parent_connectee_name", "connector_parent_connectee_name"):
@@ -273,6 +260,15 @@ class ModelXml:
                 if el is not None:
                     parent, _ = self.resolve(path, txt or "", FRAME_KINDS)
                     break
+            else:
+                if c.el.tag == "StationDefinedFrame":     # placed on the frame of its stations
+                    el, txt = leaf_text(c.el, "socket_point_a")
+                    st, _ = self.resolve(path, txt or "") if el is not None else (None, False)
+                    sc = self.comps.get(st) if st else None
+                    if sc is not None:
+                        el, txt = leaf_text(sc.el, "socket_parent_frame")
+                        if el is not None:
+                            parent, _ = self.resolve(st, txt or "", FRAME_KINDS)
             self._frame_parent[path] = parent
         return self.frame_base(self._frame_parent[path], _depth + 1)
 

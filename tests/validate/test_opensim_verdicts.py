@@ -30,11 +30,12 @@ TABLE_READS = {
     "trc_decimal_comma.trc": ("value", 4, 0, 1, 970.0),     # '970,5' -> 970
 }
 MODEL_LOADS = {"osim_utf16.osim": False, "osim_joint_loop.osim": True, "osim_body_cycle.osim": False,
-               "osim_long_attribute.osim": True, "osim_long_name.osim": True, "osim_bom.osim": True,
-               "osim_latin1_undeclared.osim": True, "osim_inertia_not_pd.osim": True}
+               "osim_long_attribute.osim": True, "osim_long_name.osim": True, "osim_bom.osim": True}
 # setup -> (IK run succeeds, motion file written)
 IK_RUNS = {"setup_all_apply_false.xml": (True, True), "setup_all_weights_zero.xml": (False, False),
            "setup_output_folder_missing.xml": (True, False)}
+# found by the model sweep (benchmarks/sweep_models.py): OpenSim loads these, so the validator warns only
+MODEL_LOADS.update({"osim_latin1_undeclared.osim": True, "osim_inertia_not_pd.osim": True})
 
 _SCRIPT = """
 import os
