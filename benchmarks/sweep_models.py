@@ -123,7 +123,9 @@ def fk_error(model, ref: dict) -> tuple[float, str]:
         missing = sorted(set(ref["names"]) ^ set(model.coordinate_names))
         if missing:
             return float("inf"), f"coordinates differ: {missing[:6]}"
-    order = [model.coordinate_index(n) for n in ref["names"]]
+    # same order as OpenSim's CoordinateSet (names may repeat across joints): position by position
+    order = list(range(model.n_coordinates)) if ref["names"] == model.coordinate_names else \
+        [model.coordinate_index(n) for n in ref["names"]]
     Q = np.zeros((len(ref["Q"]), model.n_coordinates))
     Q[:, order] = np.array(ref["Q"]).reshape(len(ref["Q"]), -1)
     X = model.body_transforms(Q)
