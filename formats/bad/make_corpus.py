@@ -205,7 +205,8 @@ lat_m = sub(sub(M, 'encoding="UTF-8"', 'encoding="ISO-8859-1"'), '<Marker name="
 model_case("osim_latin1_declared.osim", lat_m.encode("latin-1"), None, None, None,
            "Latin-1 declared in the XML declaration", "not measured")
 model_case("osim_latin1_undeclared.osim", sub(M, '<Marker name="KNEE">', '<Marker name="KN\u00c9E">').encode("latin-1"),
-           "OSL102", "error", None, "Latin-1 bytes in a document declared UTF-8", "not measured")
+           "OSL102", "warning", None, "Latin-1 bytes in a document declared UTF-8: read as Latin-1",
+           "loads it (the name keeps its raw byte)")
 case("osim_bom.osim", b"\xef\xbb\xbf" + M.encode(), None, None, None, "UTF-8 BOM before <?xml", "loads it")
 case("osim_crlf.osim", M.replace("\n", "\r\n"), None, None, None, "CRLF", "loads it")
 case("osim_tabs_and_spaces.osim", re.sub(r"^\t+", lambda m: "  " * len(m.group(0)), M, flags=re.M), None, None, None,
@@ -323,6 +324,10 @@ model_case("osim_no_model.osim", SETUP, "OSL103", "error", "<InverseKinematicsTo
            "accepts (empty model)")
 model_case("osim_old_version.osim", sub(M, 'Version="40000"', 'Version="10500"'), "OSL104", "error",
            "<OpenSimDocument", "Version 10500", "error")
+model_case("osim_inertia_not_pd.osim", sub(M, "<inertia>0.1 0.02 0.1 0 0 0</inertia>",
+                                           "<inertia>0.1 0.02 0.1 0.09 0 0</inertia>"), "OSL602", "warning",
+           "<inertia>0.1 0.02 0.1 0.09", "inertia with a negative principal moment (xy product too large)",
+           "loads it (realizes Dynamics)")
 case("osim_mixed_line_endings.osim", "".join(ln + ("\r\n" if i % 3 == 0 else "\n")
                                              for i, ln in enumerate(M.split("\n")[:-1])), None, None, None,
      "CR LF on every third line", "loads it")

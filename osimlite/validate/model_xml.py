@@ -88,6 +88,7 @@ class ModelXml:
         self.ground_name = "ground"
         self._frame_parent: dict[str, str | None] = {}
         self._joint_comps: list[Comp] = []        # every joint, duplicates included
+        self._joint_names = self._name_nameless_joints() if self.is3x else {}
         self._walk()
         self._collect_joints()
 
@@ -102,7 +103,7 @@ class ModelXml:
                 if not isinstance(tag, str) or (el is self.model_el and tag == "defaults"):
                     continue                      # <defaults> holds templates, not components
                 has_kids = any(isinstance(g.tag, str) for g in c)
-                name = c.get("name")
+                name = self._joint_names.get(c) or c.get("name")
                 path, comp_kind, cset = self._segment(c, el, base, name, set_tag)
                 if not has_kids:
                     self._leaf(c, base, owner_el)
@@ -113,6 +114,25 @@ class ModelXml:
                 elif has_kids:
                     todo.append((c, path, owner_el, cset))
             stack.extend(reversed(todo))
+
+    def _name_nameless_joints(self) -> dict:
+        """3.x joints inside bodies with no (or a blank) name: the lower-case class name, made
+        unique as OpenSim 4.6 and osimlite's reader do (``pinjoint``, ``pinjoint_0``, ...)."""
+        jels = [j for bs in kids(self.model_el, "BodySet") for objs in kids(bs, "objects") for b in kids(objs)
+                for jw in kids(b, "Joint") for j in kids(jw)]
+        seen = {"".join((j.get("name") or "").split()) for j in jels} - {""}
+        out = {}
+        for j in jels:
+            if "".join((j.get("name") or "").split()):
+                continue
+            base = uniq = str(j.tag).lower()
+            k = 0
+            while uniq in seen:
+                uniq = f"{base}_{k}"
+                k += 1
+            seen.add(uniq)
+            out[j] = uniq
+        return out
 
     def _segment(self, c, parent, base: str, name: str | None, set_tag: str | None):
         """(path, component kind or None, set tag) of child ``c`` of ``parent``."""
@@ -224,6 +244,8 @@ class ModelXml:
         """The body (or /ground) a frame path is ultimately attached to."""
         if path is None or _depth > 64:
             return None
+        if path == "/ground":          # also when the document has no ground element (30500..30504)
+            return path
         c = self.comps.get(path)
         if c is None:
             return None
@@ -294,15 +316,33 @@ class ModelXml:
                         if ref_el is not None:
                             break
                     path = None
-                    if ref_el is not None:
+                    if ref_el is None:
+                        ref_el = connector_ref(el, side)
+                        if ref_el is not None:  # 30500..30507: cut to the last path element, a body name
+                            name = (ref_el.text or "").strip().rstrip("/").split("/")[-1]
+                            path = "/ground" if name in ("ground", self.ground_name) else f"/bodyset/{name}"
+                            if path != "/ground" and (self.comps.get(path) is None or self.comps[path].kind != "body"):
+                                path = None
+                    elif ref_el is not None:
                         path, _ = self.resolve(comp.path, (ref_el.text or "").strip(), FRAME_KINDS)
                     setattr(j, f"{side}_ref", ref_el)
                     setattr(j, side, path)
             self.joints.append(j)
 
 
+def connector_ref(el: Any, side: str) -> Any:
+    """The ``<connectee_name>`` of a pre-30508 ``<connectors><Connector_X_ name="{side}_body"|"{side}_frame">``
+    (OpenSim 4.6 converts these joints in ``Joint::updateFromXMLNode``), or None."""
+    conns = leaf_text(el, "connectors")[0]
+    for c in kids(conns) if conns is not None else []:
+        if c.get("name") in (f"{side}_body", f"{side}_frame"):
+            return leaf_text(c, "connectee_name")[0]
+    return None
+
+
 STANDARD_DOF = {"WeldJoint": 0, "PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "BallJoint": 3,
-                "GimbalJoint": 3, "EllipsoidJoint": 3, "FreeJoint": 6, "PlanarJoint": 3}
+                "GimbalJoint": 3, "EllipsoidJoint": 3, "FreeJoint": 6, "PlanarJoint": 3,
+                "ScapulothoracicJoint": 4}
 
 
 @dataclass

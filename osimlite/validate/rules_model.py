@@ -16,7 +16,7 @@ from ..errors import ReadError
 from ..formats.osim import JOINT_TYPES
 from ..model.functions import FUNCTION_TAGS
 from .findings import Reporter
-from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelResult, ModelXml
+from .model_xml import FRAME_KINDS, STANDARD_DOF, Comp, ModelResult, ModelXml, connector_ref
 from .rules_functions import check_functions
 from .rules_kinematics import check_marker_distance, check_model_scale
 from .xmldoc import SQRT_EPS, XmlDoc, boolean, kids, leaf_text, numbers
@@ -66,10 +66,15 @@ def check_version(doc: XmlDoc, rep: Reporter) -> bool:
     if doc.version is None:
         rep.add("OSL104", f"Version attribute must be an integer such as 40000, got {raw!r}", doc.file, line, "/")
         return True
-    if doc.version < 30000:
-        rep.add("OSL104", f"document version {doc.version} is older than OpenSim 3.0; expected 30000 or "
-                "newer (osimlite reads 3.x and 4.x models)", doc.file, line, "/")
+    if doc.version < 10901:  # what OpenSim 4.6 (Model.cpp) and osimlite's reader refuse
+        rep.add("OSL104", f"document version {doc.version} is older than OpenSim 1.9.1; expected 10901 or "
+                "newer (OpenSim 4.6 and osimlite refuse it: open and save it in OpenSim 3.3 to upgrade it)",
+                doc.file, line, "/")
         return False
+    if doc.version < 30000:
+        rep.add("OSL104", f"document version {doc.version} predates OpenSim 3.0; OpenSim 4.6 and osimlite "
+                "convert it when reading (save it in OpenSim 4.x to upgrade the file)", doc.file, line, "/",
+                severity="info")
     if doc.version > LATEST_VERSION:
         rep.add("OSL105", f"document version {doc.version} is newer than OpenSim 4.6 ({LATEST_VERSION}); "
                 "properties added since may be ignored", doc.file, line, "/")
@@ -352,6 +357,14 @@ def _fn_children(ta) -> list:
     return out
 
 
+# OpenSim 4.6 joint types osimlite does not evaluate (``dir(opensim)``, measured): a model using one
+# is valid for OpenSim, so the validator warns instead of failing it
+OPENSIM_ONLY_JOINTS = frozenset({"ConstantCurvatureJoint"})
+
+# what osimlite's reader says when a valid OpenSim feature is beyond it (not a defect of the file)
+_LIMITATION_MARKERS = ("(not supported by osimlite)",)
+
+
 def check_joints(mx: ModelXml, rep: Reporter) -> None:
     """Joint types, coordinate counts, CustomJoint axes and their coordinates/functions."""
     f = mx.doc.file
@@ -359,9 +372,14 @@ def check_joints(mx: ModelXml, rep: Reporter) -> None:
         c = j.comp
         names = [ce.get("name") or "" for ce in j.coords]
         if c.tag not in JOINT_TYPES:
-            rep.add("OSL305", f"joint {c.name!r} is a <{c.tag}>, which osimlite cannot evaluate (it affects "
-                    f"kinematics); supported types: {', '.join(JOINT_TYPES)}", f, c.el.sourceline, c.path,
-                    severity="error")
+            if c.tag in OPENSIM_ONLY_JOINTS:
+                rep.add("OSL305", f"joint {c.name!r} is a <{c.tag}>: valid OpenSim model, not evaluable by osimlite "
+                        f"(osimlite's kinematics and IK refuse it; supported types: {', '.join(JOINT_TYPES)})", f,
+                        c.el.sourceline, c.path, severity="warning")
+            else:
+                rep.add("OSL305", f"joint {c.name!r} is a <{c.tag}>, which osimlite cannot evaluate (it affects "
+                        f"kinematics) and which is not an OpenSim 4.6 joint type either; supported types: "
+                        f"{', '.join(JOINT_TYPES)}", f, c.el.sourceline, c.path, severity="error")
             continue
         if c.tag != "CustomJoint":
             n = STANDARD_DOF[c.tag]
@@ -412,17 +430,16 @@ def check_joints(mx: ModelXml, rep: Reporter) -> None:
                         vecs[an] = vec / np.linalg.norm(vec)
             cel, ctxt = leaf_text(ta, "coordinates")
             cn = (ctxt or "").split()
-            if len(cn) > 1:
-                rep.add("OSL305", f"CustomJoint {c.name!r}: {an} names {len(cn)} coordinates {cn}; osimlite "
-                        "evaluates at most one coordinate per TransformAxis (kinematics affected)", f,
-                        ta.sourceline, w, severity="error")
             for name in cn:
                 used.add(name)
                 if name not in names:
                     rep.add("OSL202", f"CustomJoint {c.name!r}: {an} names coordinate {name!r}, which the joint "
                             f"does not define; expected one of {names}{_close(name, names)}", f,
                             (cel if cel is not None else ta).sourceline, w + "/coordinates")
-            if cn and not _fn_children(ta):
+            empty_fn = leaf_text(ta, "function")[0] is not None and not kids(leaf_text(ta, "function")[0])
+            if cn and not _fn_children(ta) and not (empty_fn and len(cn) == 1):
+                # an empty <function/> on a one-coordinate axis is LinearFunction(1, 0) in OpenSim 4.6
+                # (SpatialTransform::connectToJoint), as in osimlite's reader; a missing one is Constant(0)
                 rep.add("OSL401", f"CustomJoint {c.name!r}: {an} names coordinate {cn[0]!r} but has no function; "
                         "expected a <function> (OpenSim uses Constant(0) and the coordinate silently has no effect)",
                         f, ta.sourceline, w)
@@ -546,7 +563,8 @@ def check_inertia(mx: ModelXml, rep: Reporter) -> None:
         w = f"{b.path}/inertia"
         if ev[0] < -1e-9 * scale:
             rep.add("OSL602", f"body {b.name!r}: inertia {I} has principal moments {np.round(ev, 9).tolist()}; "
-                    "expected all >= 0 (not positive definite)", f, ln, w)
+                    "expected all >= 0 (not positive definite; OpenSim 4.6 loads it, kinematics are unaffected, dynamics "
+                    "are meaningless)", f, ln, w)
             continue
         if ev[0] <= 1e-9 * scale or ev.max() == 0:
             if mass:
@@ -572,6 +590,10 @@ def check_markers_xml(mx: ModelXml, rep: Reporter) -> None:
             if el is not None:
                 ref = (el, txt, tag)
                 break
+        if ref is None:                                  # 30500..30507: <connectors><Connector_X_ name="parent_frame">
+            el = connector_ref(m.el, "parent")
+            if el is not None:
+                ref = (el, (el.text or "").strip(), "connectee_name")
         if ref is None:
             rep.add("OSL201", f"marker {m.name!r} names no frame; expected <socket_parent_frame> (4.x) or <body> "
                     "(3.x)", f, m.el.sourceline, m.path)
@@ -701,6 +723,12 @@ def load_model(res: ModelResult, rep: Reporter) -> None:
     if rule_id == "OSL109" and rep.has(doc.file, severity="error"):
         rep.add("OSL109", f"osimlite cannot load the model ({msg}); marker-distance and unit checks were skipped",
                 doc.file, line, element, severity="info")
+        return
+    if any(k in msg for k in _LIMITATION_MARKERS) and not rep.has(doc.file, severity="error"):
+        # the XML checks found nothing wrong: a valid OpenSim model that osimlite cannot evaluate
+        rep.add(rule_id, f"valid OpenSim model, not evaluable by osimlite: {msg} (osimlite's kinematics and IK "
+                "cannot run on it; marker-distance and unit checks were skipped)", doc.file, line, element,
+                severity="warning")
         return
     rep.add(rule_id, f"{msg} (osimlite cannot load the model; marker-distance and unit checks were skipped)",
             doc.file, line, element, severity="error")

@@ -36,6 +36,8 @@ MODEL_LOADS = {"osim_utf16.osim": False, "osim_joint_loop.osim": True, "osim_bod
 # setup -> (IK run succeeds, motion file written)
 IK_RUNS = {"setup_all_apply_false.xml": (True, True), "setup_all_weights_zero.xml": (False, False),
            "setup_output_folder_missing.xml": (True, False)}
+# found by the model sweep (benchmarks/sweep_models.py): OpenSim loads these, so the validator warns only
+MODEL_LOADS.update({"osim_latin1_undeclared.osim": True, "osim_inertia_not_pd.osim": True})
 
 _SCRIPT = """
 import os
@@ -51,7 +53,8 @@ for f in TABLE:
 for f in MODELS:
     try:
         m = osim.Model(f)
-        m.initSystem()
+        s = m.initSystem()
+        m.realizeDynamics(s)
         out["model"][f] = {"ok": True}
     except Exception as e:
         out["model"][f] = {"ok": False, "error": str(e)[:300]}
