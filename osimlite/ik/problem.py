@@ -75,6 +75,7 @@ class IKProblem:
     prescribed_values: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (T, p) q(t) per frame
     loops: _Loops | None = None  # Point/WeldConstraints, enforced exactly by eliminating coordinates
     penalty: _Penalty | None = None  # finite constraint weight: the constraints as a penalty term of J
+    _plan: list | None = field(default=None, init=False, repr=False, compare=False)  # batched couplers
 
     @property
     def n_frames(self) -> int:
@@ -109,19 +110,69 @@ class IKProblem:
         return self._couple(Q, derivative, self.free)
 
     def _couple(self, Q: np.ndarray, derivative: bool, columns: np.ndarray):
-        """Apply the couplers to Q in place; with ``derivative`` also dQ/d(Q[:, columns])."""
+        """Apply the couplers to Q in place; with ``derivative`` also dQ/d(Q[:, columns]).
+
+        The couplers run level by level (a level's inputs are computed by earlier levels); within
+        a level, every SimmSpline of one coordinate is evaluated in one table evaluation (values
+        and derivatives together, bit-identical to the spline's own), the others one by one."""
         T, nc = Q.shape
         D = None
         if derivative and (self.couplers or self.loops is not None):
             D = np.zeros((T, nc, len(columns)))
             D[:, columns, np.arange(len(columns))] = 1.0
-        for cp in self.couplers:
-            Xin = Q[:, cp.indep_idx]
-            Q[:, cp.dep_idx] = cp.scale * np.asarray(cp.function.value_n(Xin), float)
-            if D is not None:
-                G = cp.scale * np.asarray(cp.function.gradient_n(Xin), float).reshape(T, -1)
-                D[:, cp.dep_idx, :] = np.einsum("tk,tkz->tz", G, D[:, cp.indep_idx, :])
+        if not self.couplers:
+            return Q, D
+        if self._plan is None:
+            self._plan = _coupler_plan(self.couplers)
+        for table, deps, indeps, scale, others in self._plan:
+            if table is not None:
+                v, dv = table(Q[:, indeps], D is not None)
+                Q[:, deps] = scale * v
+                if D is not None:
+                    D[:, deps, :] = (scale * dv)[:, :, None] * D[:, indeps, :]
+            for cp in others:
+                Xin = Q[:, cp.indep_idx]
+                Q[:, cp.dep_idx] = cp.scale * np.asarray(cp.function.value_n(Xin), float)
+                if D is not None:
+                    G = cp.scale * np.asarray(cp.function.gradient_n(Xin), float).reshape(T, -1)
+                    D[:, cp.dep_idx, :] = np.einsum("tk,tkz->tz", G, D[:, cp.indep_idx, :])
         return Q, D
+
+
+def _coupler_plan(couplers: list) -> list:
+    """Couplers (in evaluation order) grouped by dependency level: per level (table, dependent
+    indices, independent indices, scales, other couplers), the table a
+    :class:`~osimlite.model.kinematics._SplineTable` of the level's single-input SimmSpline
+    couplers (None if there are none)."""
+    from ..model.functions import MultiplierFunction, SimmSpline
+    from ..model.kinematics import _SplineTable
+    level_of: dict[int, int] = {}
+    levels: list[list] = []
+    for cp in couplers:
+        lv = 1 + max((level_of.get(int(i), -1) for i in cp.indep_idx), default=-1)
+        level_of[int(cp.dep_idx)] = lv
+        while len(levels) <= lv:
+            levels.append([])
+        levels[lv].append(cp)
+    plan = []
+    for group in levels:
+        rows, others = [], []
+        for cp in group:
+            fn, scale = cp.function, 1.0
+            if isinstance(fn, MultiplierFunction) and isinstance(fn.function, SimmSpline):
+                fn, scale = fn.function, fn.scale
+            if (len(cp.indep_idx) == 1 and isinstance(fn, SimmSpline)
+                    and getattr(fn, "_search", None) is not None):
+                rows.append((int(cp.dep_idx), int(cp.indep_idx[0]), fn, scale, cp.scale))
+            else:
+                others.append(cp)
+        if rows:
+            deps, indeps, fns, scales, cscales = zip(*rows)
+            plan.append((_SplineTable(deps, indeps, fns, scales), np.array(deps), np.array(indeps),
+                         np.array(cscales, float), others))
+        else:
+            plan.append((None, None, None, None, others))
+    return plan
 
 
 @dataclass
