@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
+from .heap import pad_heap
 from .joints import mobility_for
 
 GROUND = -1
@@ -189,6 +190,7 @@ class Kinematics:
     """The compiled kinematic tree of a model; evaluates poses and Jacobians for many frames."""
 
     def __init__(self, model):
+        pad_heap()   # keep freed temporaries' memory for the next call (glibc; see model/heap.py)
         self.model = model
         self.n_coords = len(model.coordinates)
         self.body_index = {b.path: i for i, b in enumerate(model.bodies)}
