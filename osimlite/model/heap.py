@@ -18,7 +18,7 @@ import ctypes
 import os
 import sys
 
-TOP_PAD = 64 << 20     # bytes (64 MiB: the working set of a 512-frame evaluation chunk)
+TOP_PAD = 256 << 20    # bytes (256 MiB: solve_ik_many on 15 trials still gained from 128 to 256 MiB)
 _M_TOP_PAD = -2        # glibc <malloc.h>
 _applied: bool | None = None
 
