@@ -502,16 +502,20 @@ class Kinematics:
             if ploc is pM:
                 ploc = pM.copy()
             ploc[:, ri] = -np.einsum("tsij,tsj->tsi", Rt, ploc[:, ri])
-        Rb = np.empty((T, nb, 3, 3))
-        pb = np.empty((T, nb, 3))
+        # the chain on [R | p] (3 × 4): X_GB = R_GK·[R_loc | p_loc] + [0 | p_GK], one product per level
+        Xl = np.empty((T, ns, 3, 4))
+        Xl[..., :3] = Rloc
+        Xl[..., 3] = ploc
+        Xb = np.empty((T, nb, 3, 4))
         for lv, kn, mv, from_ground in self._levels:   # only the first level hangs on ground
             if from_ground:
-                Rb[:, mv] = Rloc[:, lv]
-                pb[:, mv] = ploc[:, lv]
+                Xb[:, mv] = Xl[:, lv]
             else:
-                Rk = Rb[:, kn]
-                Rb[:, mv] = Rk @ Rloc[:, lv]
-                pb[:, mv] = pb[:, kn] + np.einsum("tsij,tsj->tsi", Rk, ploc[:, lv])
+                Xk = Xb[:, kn]
+                Xn = Xk[..., :3] @ Xl[:, lv]
+                Xn[..., 3] += Xk[..., 3]
+                Xb[:, mv] = Xn
+        Rb, pb = Xb[..., :3], Xb[..., 3]
         if not twists:
             return Rb, pb
         # F in ground (R_GF) and M's origin in ground (p_GM) of every joint
