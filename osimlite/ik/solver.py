@@ -143,7 +143,7 @@ class BatchSolver:
             X = self.kin.marker_positions(Q, pr.marker_index)
             self._remember(Z, frames, X)
         w = self._w[frames]
-        e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
+        e = np.where(w[..., None] > 0, X - self._obs0[frames], 0.0)
         cost = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
         if pr.task_coords.size:
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
@@ -151,6 +151,14 @@ class BatchSolver:
         if pr.penalty is not None:
             cost = cost + pr.penalty.cost(Q, frames)
         return cost
+
+    @property
+    def _obs0(self) -> np.ndarray:
+        """The problem's observed markers (T, m, 3) with NaN (missing) as 0, made once per array."""
+        obs = self.problem.observed
+        if getattr(self, "_obs0_of", None) is not obs:
+            self._obs0_cache, self._obs0_of = np.nan_to_num(obs), obs
+        return self._obs0_cache
 
     @property
     def _w(self) -> np.ndarray:
@@ -162,6 +170,7 @@ class BatchSolver:
         """Call after the model's markers moved (observations or weights changed)."""
         self.kin = self.problem.model.kinematics
         self._wcache = None
+        self._obs0_of = None
         self._xs = None
 
     def _remember(self, Z: np.ndarray, frames: np.ndarray, X: np.ndarray) -> None:
@@ -635,7 +644,7 @@ class BatchSolver:
         if len(frames) > CHUNK:
             return np.concatenate([self._pair_cost(X[c], Q[c], frames[c]) for c in _chunks(len(frames))])
         w = self._w[frames]
-        e = np.where(w[..., None] > 0, X - np.nan_to_num(pr.observed[frames]), 0.0)
+        e = np.where(w[..., None] > 0, X - self._obs0[frames], 0.0)
         J = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
         if pr.task_coords.size:
             d = Q[:, pr.task_coords] - pr.task_targets[frames]
