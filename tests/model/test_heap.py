@@ -36,3 +36,37 @@ def test_pad_set_once_by_kinematics():
 def test_pad_off_when_disabled_or_user_set():
     assert _run(OSIMLITE_HEAP_PAD="0") == ["False", "False"]
     assert _run(MALLOC_TOP_PAD_="1048576") == ["False", "False"]
+
+
+FAULTS = """
+import resource, sys
+import numpy as np
+from osimlite.model import heap
+heap.pad_heap()   # first thing: before any large block was freed (glibc's mmap threshold still 128 KiB)
+from osimlite import demo, read_model
+m = read_model(demo.DEMO_DIR / 'demo_true.osim')
+kin = m.kinematics
+Q = np.tile(m.default_coordinates(), (3000, 1)) + np.random.default_rng(0).normal(0, 0.1, (3000, m.n_coordinates))
+idx = np.arange(len(m.markers))
+for _ in range(3):
+    kin.marker_positions(Q, idx)
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    kin.marker_positions(Q, idx)
+print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20)
+"""
+
+
+@pytest.mark.skipif(not _glibc(), reason="glibc only")
+def test_pad_stops_page_faults_whatever_the_process_history():
+    """The point of the pad: repeated FK of 3000 frames faults no page back in, even when the pad
+    is set before any large free (setting M_TOP_PAD alone then froze the mmap threshold at
+    128 KiB and doubled the faults; measured 10071 vs 5197 per call without the threshold)."""
+    def faults(**env):
+        e = {k: v for k, v in os.environ.items() if k not in ("MALLOC_TOP_PAD_", "OSIMLITE_HEAP_PAD")}
+        e.update(env)
+        out = subprocess.run([sys.executable, "-c", FAULTS], env=e, capture_output=True, text=True, check=True)
+        return float(out.stdout.split()[-1])
+    off, on = faults(OSIMLITE_HEAP_PAD="0"), faults()
+    assert off > 100, f"expected page faults without the pad (the test's premise), got {off}"
+    assert on <= 0.05 * off, f"expected the pad to remove the page faults, got {on} per call vs {off} without"
