@@ -25,7 +25,8 @@ from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, BodyConstra
 from ..xmlsafe import child, children, read_xml, text
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
-               "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint", "ScapulothoracicJoint")
+               "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint", "ScapulothoracicJoint",
+               "ConstantCurvatureJoint")
 
 # Axes of the non-Custom joint types: (kind, axis, index of the joint coordinate), see §2.4.
 _EX, _EY, _EZ = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
@@ -311,6 +312,18 @@ class _Reader:
                       "winging_direction": self.number(jel, "scapula_winging_axis_direction", 0.0, where)}
             if not np.all(np.isfinite(params["radii"])):
                 raise self.err("<thoracic_ellipsoid_radii_x_y_z> must hold three finite numbers", jel, where)
+            coord_order = order
+        elif kind == "ConstantCurvatureJoint":  # evaluated by osimlite/model/joints.py
+            if len(order) > 3:
+                raise self.err(f"{kind} {name!r} has {len(order)} coordinates, expected 3 (x, z, y)", jel, where)
+            for k in range(len(order), 3):
+                cn = f"{name}_coord_{k}"
+                coords[cn] = Coordinate(name=cn, joint=name, line=jel.sourceline)
+                order.append(cn)
+            params = {"neutral": self.floats(jel, "neutral_angle_x_z_y", 3, default=(0, 0, 0), where=where),
+                      "length": self.number(jel, "length", 1.0, where)}
+            if not (np.all(np.isfinite(params["neutral"])) and np.isfinite(params["length"])):
+                raise self.err("<neutral_angle_x_z_y> and <length> must be finite numbers", jel, where)
             coord_order = order
         elif kind == "CustomJoint":
             st = child(jel, "SpatialTransform")

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ModelError
 
-__all__ = ["SPECIAL_JOINTS", "ScapulothoracicMobility", "mobility_for"]
+__all__ = ["SPECIAL_JOINTS", "ConstantCurvatureMobility", "ScapulothoracicMobility", "mobility_for"]
 
 
 def _rot_xyz(q: np.ndarray) -> np.ndarray:
@@ -106,16 +106,99 @@ class ScapulothoracicMobility:
         return R, p, W, D
 
 
-SPECIAL_JOINTS = ("ScapulothoracicJoint",)
+class ConstantCurvatureMobility:
+    """OpenSim's ConstantCurvatureJoint (4.6, ``ConstantCurvatureJoint::getTransform``): a segment
+    of length L bending with constant curvature, e.g. a spine. With a = clamp(q + neutral) (the
+    coordinates in the joint's order x, z, y; each clamped to ±(π/2 − 0.01) rad, as OpenSim does):
+
+    * R_FM = the body-fixed X-Z-Y rotation of the angles a;
+    * with u = R_FM's y column = (−sin a_z, cos a_x cos a_z, sin a_x cos a_z) and s = √(u_x² + u_z²):
+      if 0.001 ≤ s ≤ 0.999, θ = asin s, r = L/θ and p_FM = (r(1 − cos θ)·u_x/s, r·s, r(1 − cos θ)·u_z/s)
+      (the end of an arc of length L leaving along F's y axis); otherwise p_FM = R_FM·(0, L, 0).
+
+    (``extendInitStateFromProperties`` also calls ``setClamped(true)`` on the three coordinates,
+    but measured in OpenSim 4.6 they stay unclamped — ``getClamped`` is false and values outside
+    the range are kept — so, as there, only the joint's own ±(π/2 − 0.01) clamp applies.)
+
+    The derivatives are taken by complex step (every step above is analytic, the branch is decided
+    on the real part): exact to round-off, ∂f/∂q_c = Im f(a + i·h·e_c)/h with h = 1e-30. A
+    coordinate held at a clamp has zero derivative.
+    """
+
+    n_coords = 3
+    BOUND = np.pi / 2 - 0.01
+    _H = 1e-30
+
+    def __init__(self, neutral, length: float):
+        self.neutral = np.asarray(neutral, float).reshape(3)
+        self.length = float(length)
+
+    def _transform(self, a: np.ndarray):
+        """R (T, 3, 3), p (T, 3) at angles a (T, 3) — real or complex (complex step)."""
+        cx, sx = np.cos(a[:, 0]), np.sin(a[:, 0])
+        cz, sz = np.cos(a[:, 1]), np.sin(a[:, 1])
+        cy, sy = np.cos(a[:, 2]), np.sin(a[:, 2])
+        R = np.empty(a.shape[:1] + (3, 3), dtype=a.dtype)
+        R[:, 0, 0] = cy * cz
+        R[:, 1, 0] = sx * sy + cx * cy * sz
+        R[:, 2, 0] = -cx * sy + cy * sx * sz
+        R[:, 0, 1] = -sz
+        R[:, 1, 1] = cx * cz
+        R[:, 2, 1] = cz * sx
+        R[:, 0, 2] = cz * sy
+        R[:, 1, 2] = -cy * sx + cx * sy * sz
+        R[:, 2, 2] = cx * cy + sx * sy * sz
+        ux, uz = -sz, cz * sx
+        s = np.sqrt(ux * ux + uz * uz)
+        L = self.length
+        straight = (s.real < 0.001) | (s.real > 0.999)
+        p = np.empty(a.shape[:1] + (3,), dtype=a.dtype)
+        p[straight] = L * R[straight, :, 1]
+        b = ~straight
+        if b.any():
+            sb = s[b]
+            theta = np.arcsin(sb)
+            r = L / theta
+            h = r - r * np.cos(theta)
+            p[b, 0] = h * ux[b] / sb
+            p[b, 1] = r * sb
+            p[b, 2] = h * uz[b] / sb
+        return R, p
+
+    def evaluate(self, q: np.ndarray, twists: bool = False):
+        raw = np.asarray(q, float) + self.neutral
+        a = np.clip(raw, -self.BOUND, self.BOUND)
+        R, p = self._transform(a)
+        if not twists:
+            return R, p
+        T = a.shape[0]
+        W = np.zeros((T, 3, 3))
+        D = np.zeros((T, 3, 3))
+        free = np.abs(raw) < self.BOUND      # a clamped angle does not move the joint
+        for c in range(3):
+            ac = a.astype(complex)
+            ac[:, c] += 1j * self._H
+            Rc, pc = self._transform(ac)
+            dR = Rc.imag / self._H           # ∂R/∂q_c = [ω_c]× R
+            Om = dR @ np.swapaxes(R, 1, 2)
+            w = 0.5 * np.stack([Om[:, 2, 1] - Om[:, 1, 2], Om[:, 0, 2] - Om[:, 2, 0], Om[:, 1, 0] - Om[:, 0, 1]], axis=1)
+            W[:, c] = np.where(free[:, c, None], w, 0.0)
+            D[:, c] = np.where(free[:, c, None], pc.imag / self._H, 0.0)
+        return R, p, W, D
 
 
-def mobility_for(joint) -> ScapulothoracicMobility | None:
+SPECIAL_JOINTS = ("ScapulothoracicJoint", "ConstantCurvatureJoint")
+
+
+def mobility_for(joint):
     """The mobility object of a :class:`osimlite.model.model.Joint` of a type listed in
     ``SPECIAL_JOINTS`` (None for every other joint, evaluated from its axes)."""
-    if joint.kind != "ScapulothoracicJoint":
+    if joint.kind not in SPECIAL_JOINTS:
         return None
     prm = joint.params or {}
     try:
+        if joint.kind == "ConstantCurvatureJoint":
+            return ConstantCurvatureMobility(prm["neutral"], prm["length"])
         return ScapulothoracicMobility(prm["radii"], prm["winging_origin"], prm["winging_direction"])
     except KeyError as exc:
-        raise ModelError(f"ScapulothoracicJoint {joint.name!r} lacks parameter {exc}") from None
+        raise ModelError(f"{joint.kind} {joint.name!r} lacks parameter {exc}") from None

@@ -342,7 +342,7 @@ def connector_ref(el: Any, side: str) -> Any:
 
 STANDARD_DOF = {"WeldJoint": 0, "PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "BallJoint": 3,
                 "GimbalJoint": 3, "EllipsoidJoint": 3, "FreeJoint": 6, "PlanarJoint": 3,
-                "ScapulothoracicJoint": 4}
+                "ScapulothoracicJoint": 4, "ConstantCurvatureJoint": 3}
 
 
 @dataclass

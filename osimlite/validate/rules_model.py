@@ -359,7 +359,7 @@ def _fn_children(ta) -> list:
 
 # OpenSim 4.6 joint types osimlite does not evaluate (``dir(opensim)``, measured): a model using one
 # is valid for OpenSim, so the validator warns instead of failing it
-OPENSIM_ONLY_JOINTS = frozenset({"ConstantCurvatureJoint"})
+OPENSIM_ONLY_JOINTS: frozenset[str] = frozenset()  # none at present (ConstantCurvatureJoint is evaluated)
 
 # what osimlite's reader says when a valid OpenSim feature is beyond it (not a defect of the file)
 _LIMITATION_MARKERS = ("(not supported by osimlite)",)

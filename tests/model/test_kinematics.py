@@ -135,3 +135,32 @@ def test_fk_matches_oracle_at_random_poses(path, tmp_path):
     np.testing.assert_allclose(X[..., :3, :3], Ro, rtol=0, atol=1e-9)
     if model.markers:
         np.testing.assert_allclose(model.marker_positions(Q), np.array(out["P"]), rtol=0, atol=1e-9)
+
+
+@oracle
+def test_constant_curvature_joint_branches_and_clamp_match_oracle(tmp_path):
+    """ConstantCurvatureJoint at the poses random ones miss: the default pose (the neck's straight
+    branch, s = 0), either side of the branch switches s = 0.001 and s = 0.999 (s = |(R_FM's y
+    axis)_xz|), and angles beyond the joint's ±(π/2 − 0.01) clamp (OpenSim clamps and warns)."""
+    path = FIXTURES / "models" / "constant_curvature.osim"
+    model = osimlite.read_model(path)
+    names = model.coordinate_names
+    base = model.default_coordinates()
+    poses = [base.copy()]
+    for nz in (0.000999, 0.001001, np.arcsin(0.999) - 0.001, np.arcsin(0.999) + 0.001):   # neck_z alone: s = |sin|
+        q = base.copy()
+        q[names.index("neck_z")] = -nz
+        poses.append(q)
+    for v in (1.5, 1.6, -2.0):   # at, and beyond, the joint's clamp (1.5608 rad)
+        q = base.copy()
+        q[names.index("neck_x")] = v
+        q[names.index("lumbar_y")] = -v
+        poses.append(q)
+    Q = np.array(poses)
+    np.savez(tmp_path / "q.npz", Q=Q)
+    out = run_opensim(ORACLE_FK.format(npz=str(tmp_path / "q.npz"), model=str(path)), cwd=tmp_path)
+    order = [out["paths"].index(b.path) for b in model.bodies]
+    X = model.body_transforms(Q)
+    np.testing.assert_allclose(X[..., :3, 3], np.array(out["B"])[:, order], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(X[..., :3, :3], np.array(out["R"])[:, order], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.marker_positions(Q), np.array(out["P"]), rtol=0, atol=1e-12)

@@ -60,7 +60,7 @@ CCJ_COORDS = """<coordinates>
 
 def _ccj_model(tmp_path):
     """The validator's minimal model with its hip a ConstantCurvatureJoint (an OpenSim 4.6 joint
-    type osimlite does not evaluate)."""
+    type, evaluated by osimlite/model/joints.py)."""
     text = (FIXTURES / "validate" / "minimal.osim").read_text()
     start, end = text.index('<PinJoint name="hip">'), text.index("</PinJoint>") + len("</PinJoint>")
     hip = text[start:end].replace("PinJoint", "ConstantCurvatureJoint")
@@ -71,19 +71,20 @@ def _ccj_model(tmp_path):
     return p
 
 
-def test_valid_opensim_joint_osimlite_cannot_evaluate_is_a_warning(tmp_path):
+def test_constant_curvature_joint_reads_and_validates(tmp_path):
     p = _ccj_model(tmp_path)
-    with pytest.raises(osimlite.ReadError, match="ConstantCurvatureJoint"):
-        osimlite.read_model(p)                      # a clear refusal, not a traceback
+    model = osimlite.read_model(p)
+    assert model.joint("hip").kind == "ConstantCurvatureJoint"
+    assert len([c for c in model.coordinates if c.joint == "hip"]) == 3
     findings = validate_paths([str(p)])
     assert not [f for f in findings if f.severity == "error"], findings
-    hits = [f for f in findings if f.rule == "OSL305" and f.severity == "warning"]
-    assert hits and "valid OpenSim model, not evaluable by osimlite" in hits[0].message
-    assert hits[0].element == "/jointset/hip"
-    # an unknown type is still an error
+    assert not [f for f in findings if f.rule == "OSL305"], findings
+    # a joint type OpenSim does not know either is an error
     q = tmp_path / "mystery.osim"
     q.write_text(p.read_text().replace("ConstantCurvatureJoint", "MysteryJoint"))
     assert [f for f in validate_paths([str(q)]) if f.rule == "OSL305" and f.severity == "error"]
+    with pytest.raises(osimlite.ReadError, match="MysteryJoint"):
+        osimlite.read_model(q)                      # a clear refusal, not a traceback
 
 
 @oracle
