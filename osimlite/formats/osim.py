@@ -28,6 +28,9 @@ JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "Universal
                "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint", "ScapulothoracicJoint",
                "ConstantCurvatureJoint")
 
+# Joint types with their own X_FM(q) (osimlite/model/joints.py): coordinate count, and their order
+_OWN_MOBILITY = {"ScapulothoracicJoint": (4, ""), "ConstantCurvatureJoint": (3, " (x, z, y)")}
+
 # Axes of the non-Custom joint types: (kind, axis, index of the joint coordinate), see §2.4.
 _EX, _EY, _EZ = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
 _STANDARD_AXES = {
@@ -300,31 +303,26 @@ class _Reader:
         axes: list[TransformAxis] = []
         radii = None
         params = None
-        if kind == "ScapulothoracicJoint":  # evaluated by osimlite/model/joints.py
-            if len(order) > 4:
-                raise self.err(f"{kind} {name!r} has {len(order)} coordinates, expected 4", jel, where)
-            for k in range(len(order), 4):
+        if kind in _OWN_MOBILITY:  # evaluated by osimlite/model/joints.py
+            n, what = _OWN_MOBILITY[kind]
+            if len(order) > n:
+                raise self.err(f"{kind} {name!r} has {len(order)} coordinates, expected {n}{what}", jel, where)
+            for k in range(len(order), n):   # missing ones: default coordinates, as OpenSim constructs them
                 cn = f"{name}_coord_{k}"
                 coords[cn] = Coordinate(name=cn, joint=name, line=jel.sourceline)
                 order.append(cn)
+            coord_order = order
+        if kind == "ScapulothoracicJoint":
             params = {"radii": self.floats(jel, "thoracic_ellipsoid_radii_x_y_z", 3, where=where),
                       "winging_origin": self.floats(jel, "scapula_winging_axis_origin", 2, default=(0, 0), where=where),
                       "winging_direction": self.number(jel, "scapula_winging_axis_direction", 0.0, where)}
             if not np.all(np.isfinite(params["radii"])):
                 raise self.err("<thoracic_ellipsoid_radii_x_y_z> must hold three finite numbers", jel, where)
-            coord_order = order
-        elif kind == "ConstantCurvatureJoint":  # evaluated by osimlite/model/joints.py
-            if len(order) > 3:
-                raise self.err(f"{kind} {name!r} has {len(order)} coordinates, expected 3 (x, z, y)", jel, where)
-            for k in range(len(order), 3):
-                cn = f"{name}_coord_{k}"
-                coords[cn] = Coordinate(name=cn, joint=name, line=jel.sourceline)
-                order.append(cn)
+        elif kind == "ConstantCurvatureJoint":
             params = {"neutral": self.floats(jel, "neutral_angle_x_z_y", 3, default=(0, 0, 0), where=where),
                       "length": self.number(jel, "length", 1.0, where)}
             if not (np.all(np.isfinite(params["neutral"])) and np.isfinite(params["length"])):
                 raise self.err("<neutral_angle_x_z_y> and <length> must be finite numbers", jel, where)
-            coord_order = order
         elif kind == "CustomJoint":
             st = child(jel, "SpatialTransform")
             if st is None:

@@ -173,12 +173,17 @@ def _solve_alone(problem: IKProblem, options: SolverOptions | None, name: str, t
     finally:
         if bar is not None:
             bar.close()
-    res = _result(problem, solver, Z, time.perf_counter() - t0, name)
+    return _warn_skipped(_result(problem, solver, Z, time.perf_counter() - t0, name))
+
+
+def _warn_skipped(res: IKResult, stacklevel: int = 4) -> IKResult:
+    """Warn (and record in ``res.warnings``) when frames with no observed weighted marker were
+    skipped; returns ``res``. ``stacklevel``: that of the public function's caller."""
     if len(res.skipped_times):
-        msg = (f"{len(res.skipped_times)} frame(s) {f'of trial {name} ' if name else ''}have no observed "
+        msg = (f"{len(res.skipped_times)} frame(s) {f'of trial {res.name} ' if res.name else ''}have no observed "
                f"weighted marker and were skipped (OpenSim would abort the whole run): "
                f"t = {', '.join(f'{t:.5g}' for t in res.skipped_times[:10])}")
-        warnings.warn(msg, IKWarning, stacklevel=3)
+        warnings.warn(msg, IKWarning, stacklevel=stacklevel)
         res.warnings.append(msg)
     return res
 
@@ -262,12 +267,5 @@ def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: So
     seconds = (time.perf_counter() - t0) / len(trials)
     out = []
     for t, p, (a, b) in zip(trials, problems, segments):
-        res = _result(p, BatchSolver(p, options), Z[a:b], seconds, t.name)
-        if len(res.skipped_times):
-            msg = (f"{len(res.skipped_times)} frame(s) of trial {t.name or '?'} have no observed weighted marker "
-                   f"and were skipped (OpenSim would abort the whole run): "
-                   f"t = {', '.join(f'{x:.5g}' for x in res.skipped_times[:10])}")
-            warnings.warn(msg, IKWarning, stacklevel=2)
-            res.warnings.append(msg)
-        out.append(res)
+        out.append(_warn_skipped(_result(p, BatchSolver(p, options), Z[a:b], seconds, t.name), stacklevel=3))
     return out

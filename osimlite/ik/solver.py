@@ -142,15 +142,7 @@ class BatchSolver:
             self.cost_evaluations += len(frames)
             X = self.kin.marker_positions(Q, pr.marker_index)
             self._remember(Z, frames, X)
-        w = self._w[frames]
-        e = np.where(w[..., None] > 0, X - self._obs0[frames], 0.0)
-        cost = 0.5 * np.einsum("tm,tmi,tmi->t", w, e, e)
-        if pr.task_coords.size:
-            d = Q[:, pr.task_coords] - pr.task_targets[frames]
-            cost = cost + 0.5 * (self._tw[frames] * d * d).sum(axis=1)
-        if pr.penalty is not None:
-            cost = cost + pr.penalty.cost(Q, frames)
-        return cost
+        return self._pair_cost(X, Q, frames)
 
     @property
     def _obs0(self) -> np.ndarray:
