@@ -122,12 +122,16 @@ class IKResult:
                 f"worst markers (mean error): {w}.{skipped}")
 
 
-def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "") -> IKResult:
+def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "",
+            positions=None) -> IKResult:
+    """The IKResult of ``problem`` solved at free coordinates ``Z`` (T, nz; NaN rows: skipped).
+    ``positions(frames, Zs, Q)``: the (n, m, 3) positions of the problem's markers at those
+    frames, if the caller has them (else from the solver's last check, or forward kinematics)."""
     ok = np.all(np.isfinite(Z), axis=1) if Z.shape[1] else solver._w.sum(axis=1) > 0
     Zs = Z[ok]
     frames = np.flatnonzero(ok)
     Q, _ = problem.expand(Zs, frames=frames)
-    X = solver.marker_positions_at(Zs, frames, Q)   # one forward kinematics (or none: the solver's last)
+    X = (solver.marker_positions_at if positions is None else positions)(Zs, frames, Q)
     obs = problem.observed[ok]
     err = np.sqrt(((X - obs) ** 2).sum(axis=2))
     err = np.where(np.isfinite(err), err, 0.0)
@@ -266,6 +270,12 @@ def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: So
     Z = solver.solve()
     seconds = (time.perf_counter() - t0) / len(trials)
     out = []
+    col = {int(i): k for k, i in enumerate(stacked.marker_index)}
     for t, p, (a, b) in zip(trials, problems, segments):
-        out.append(_warn_skipped(_result(p, BatchSolver(p, options), Z[a:b], seconds, t.name), stacklevel=3))
+        cols = np.array([col[int(i)] for i in p.marker_index], dtype=int)
+
+        def positions(Zs, frames, Q, a=a, cols=cols):  # the stacked solve's, this trial's markers
+            return solver.marker_positions_at(Zs, frames + a, Q)[:, cols]
+        out.append(_warn_skipped(_result(p, BatchSolver(p, options), Z[a:b], seconds, t.name, positions),
+                                 stacklevel=3))
     return out
