@@ -33,10 +33,6 @@ GROUND = -1
 _SYM_I = np.array([0, 1, 2, 0, 0, 1])
 _SYM_J = np.array([0, 1, 2, 1, 2, 2])
 _SYM_FULL = np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])
-# the marker moments w·yᵢyⱼ of y = (1, x, e) that the normal equations need: w, w x (3), w e (3),
-# w x xᵀ (6 unique, in _SYM order), w x eᵀ (9, row-major)
-_MOM_I = np.array([0, 0, 0, 0, 0, 0, 0] + list(_SYM_I + 1) + [1, 1, 1, 2, 2, 2, 3, 3, 3])
-_MOM_J = np.array([0, 1, 2, 3, 4, 5, 6] + list(_SYM_J + 1) + [4, 5, 6, 4, 5, 6, 4, 5, 6])
 
 
 def rotation_xyz(angles) -> np.ndarray:
@@ -77,6 +73,48 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ax, ay, az = a[..., 0, :], a[..., 1, :], a[..., 2, :]
     bx, by, bz = b[..., 0, None], b[..., 1, None], b[..., 2, None]
     return np.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), axis=-2)
+
+
+def _cross_soa(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b over axis 1 of (n, 3, T) arrays (frames last), broadcasting."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def _vex(P: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """The vector of P's skew part, (P₁₂ − P₂₁, P₂₀ − P₀₂, P₀₁ − P₁₀), of (n, 3, 3, T) P into
+    (n, 3, T) ``out``: Σ w x × e from P = Σ w x eᵀ."""
+    np.subtract(P[:, 1, 2], P[:, 2, 1], out=out[:, 0])
+    np.subtract(P[:, 2, 0], P[:, 0, 2], out=out[:, 1])
+    np.subtract(P[:, 0, 1], P[:, 1, 0], out=out[:, 2])
+    return out
+
+
+def _soa_length(T: int) -> int:
+    """Length of the frames axis of the frames-last arrays for T frames: T, or T + 8 when T is a
+    multiple of 64 (rows of 64·k doubles share cache sets; transposing a (529, 512) array took
+    2.6 ms, a (529, 520) one 0.45 ms)."""
+    return T + 8 if T % 64 == 0 else T
+
+
+def _to_soa(a: np.ndarray, axes: tuple, n: int) -> np.ndarray:
+    """``a`` (frames first) transposed by ``axes`` (frames last) into a new C-contiguous array
+    whose frames axis has length ``n`` ≥ T (the padding is zero)."""
+    at = np.transpose(a, axes)
+    if n == at.shape[-1]:
+        return np.ascontiguousarray(at)
+    out = np.zeros(at.shape[:-1] + (n,))
+    out[..., :at.shape[-1]] = at
+    return out
+
+
+def _from_soa(a: np.ndarray, T: int) -> np.ndarray:
+    """(k, j, n) or (k, n) frames-last ``a`` back to frames first, (T, k, j) or (T, k)."""
+    a = a[..., :T]
+    return np.ascontiguousarray(np.transpose(a, (2, 0, 1)) if a.ndim == 3 else a.T)
 
 
 @dataclass
@@ -304,6 +342,7 @@ class Kinematics:
         self.marker_body[i] = b
         self.marker_offset[i] = p + R @ np.asarray(m.location, float)
         self._layout = None
+        self._mcache = None
 
     # ----------------------------------------------------------------- evaluation
     def _compile_axes(self) -> None:
@@ -734,99 +773,141 @@ class Kinematics:
         only, (T, k) and (T, k, k) (what a solver with locked coordinates needs: less work).
 
         Computed without forming J: a marker's Jacobian column is Aₘξ_c with
-        Aₘ = [−[xₘ]×, I] and ξ_c the coordinate's ground twist, so
-        g_c = ξ_cᵀ Σₘ wₘ(xₘ × eₘ; eₘ) and H_ac = ξ_aᵀ (Σₘ wₘ AₘᵀAₘ) ξ_c, the sums running
-        over the markers moved by both coordinates (the subtree of the deeper joint).
-        All the per-marker moments are products of two entries of yₘ = (1, xₘ, eₘ), so they
-        are formed in one product and summed over every subtree in one matrix product.
-        ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
+        Aₘ = [−[xₘ]×, I] and ξ_c = (ω_c; v_c) the coordinate's ground twist, so
+        g_c = ξ_cᵀ (Σ w x × e; Σ w e) and H_ac = ξ_aᵀ M̄_c ξ_c with
+        M̄ = Σ w AᵀA = [[tr S₂ I − S₂, [S₁]×], [−[S₁]×, S₀ I]], the sums running over the markers
+        moved by both coordinates (the subtree of the deeper joint): S₀ = Σ w, S₁ = Σ w x,
+        S₂ = Σ w x xᵀ, Ē = Σ w e, P̄ = Σ w x eᵀ (x × e is the skew part of x eᵀ).
+
+        The moments are formed per body from the markers' fixed offsets r in the body
+        (x = R r + p): Σ w, Σ w r, Σ w r rᵀ and Σ w e, Σ w r eᵀ are two matrix products over the
+        markers, then S₁ = R Σ w r + S₀ p, S₂ = R (Σ w r rᵀ) Rᵀ + h pᵀ + p hᵀ (h = S₁ − S₀p/2)
+        and P̄ = p Ēᵀ + R Σ w r eᵀ (no cancellation: e itself enters); a subtree's moments are
+        the sums of its bodies'. This part runs with the frames on the last axis (one long
+        vector per matrix entry: the 3 × 3 products of many bodies and frames are then a few
+        vectorised operations instead of NumPy's per-matrix loop).
 
         ``curvature``: also return (as a fifth element) the residual-curvature term
-        C = Σₘ wₘ eₘ·∂²xₘ/∂q_a∂q_c (T, nc, nc), so that H + C is a Newton Hessian. For a coordinate a at or before c on the chain,
-        ∂J_c/∂q_a = ω_a × J_c (twists of a product of exponentials), so the term is
-        ω_aᵀ N_c with N_c = Σₘ wₘ J_mc × eₘ = v_c × Ē + (P̄ − tr P̄ I) ω_c, P̄ = Σ w x eᵀ and
-        Ē = Σ w e over c's subtree. Left out (they only slow convergence): second derivatives
-        of nonlinear axis functions (f''), and within-joint terms between a coordinate's
-        translation and rotation slots.
+        C = Σₘ wₘ eₘ·∂²xₘ/∂q_a∂q_c (T, nc, nc), so that H + C is a Newton Hessian. For a
+        coordinate a at or before c on the chain, ∂J_c/∂q_a = ω_a × J_c (twists of a product of
+        exponentials), so the term is ω_aᵀ N_c with N_c = Σₘ wₘ J_mc × eₘ = v_c × Ē +
+        (P̄ − tr P̄ I) ω_c over c's subtree. Left out (they only slow convergence): second
+        derivatives of nonlinear axis functions (f''), and within-joint terms between a
+        coordinate's translation and rotation slots.
+        ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
         """
         R, p, Xi = self.evaluate(Q, twists=True) if evaluated is None else evaluated
         X = self._marker_points(R, p, markers)
-        T = Q.shape[0]
+        T, m = X.shape[:2]
         e = np.where(weights[..., None] > 0, X - observed, 0.0)
         e[~np.isfinite(e)] = 0.0
-        sub, cbody = self._subtree_sums(markers)
-        if coords is not None:
-            cbody = cbody[coords]
-        xi = np.swapaxes(Xi, 1, 2) if coords is None else np.swapaxes(Xi[:, :, coords], 1, 2)
-        xi = np.ascontiguousarray(xi)                                     # (T, nc, 6)
+        cost = 0.5 * np.einsum("tm,tmi,tmi->t", weights, e, e)
+        basis = self._moment_basis(markers, coords)
+        mb, nu, cu = basis["bodies"], basis["n_subtrees"], basis["subtree_of"]
+        nmb = len(mb)
+        n = _soa_length(T)   # frames axis (padded: see _soa_length)
+        Xs = Xi if coords is None else Xi[:, :, coords]
+        k = Xs.shape[2]
+        # per-body moments of the markers, frames last: E = Σ w e, RM = R Σ w r eᵀ
+        we = _to_soa(weights[..., None] * e, (1, 2, 0), n)                              # (m, 3, n)
+        G2 = (basis["A2"] @ we.reshape(m, 3 * n)).reshape(nmb, 4, 3, n)
+        Rb = _to_soa(R[:, mb], (1, 2, 3, 0), n)                                           # (nmb, 3, 3, n)
+        pb = _to_soa(p[:, mb], (1, 2, 0), n)                                              # (nmb, 3, n)
+        E = G2[:, 0]
+        P = np.einsum("bikT,bkjT->bijT", Rb, G2[:, 1:]) + pb[:, :, None] * E[:, None]    # Σ w x eᵀ
         if not hessian:
-            we = weights[..., None] * e
-            cost = 0.5 * np.einsum("tmi,tmi->t", we, e)
-            Dm = np.empty((T, len(markers), 6))
-            Dm[..., 0:3] = _cross3(X, we)
-            Dm[..., 3:6] = we
-            Sc = (sub @ Dm)[:, cbody]
-            return cost, np.einsum("tck,tck->tc", xi, Sc), None, X
-        # per-marker moments w·yᵢyⱼ of y = (1, x, e): [w, w x, w e, w x xᵀ (6 unique), w x eᵀ (9)],
-        # summed over each coordinate's subtree in one product (Σ w x × e is the skew part of Σ w x eᵀ)
-        Y = np.empty((T, len(markers), 7))
-        Y[..., 0] = 1.0
-        Y[..., 1:4] = X
-        Y[..., 4:7] = e
-        wY = Y * weights[..., None]
-        cost = 0.5 * np.einsum("tmi,tmi->t", wY[..., 4:7], e)
-        Dm = np.take(wY, _MOM_I, axis=-1)
-        Dm *= np.take(Y, _MOM_J, axis=-1)
-        Sc = (sub @ Dm)[:, cbody]                                         # (T, nc, 22)
-        S0, S1, E = Sc[..., 0], Sc[..., 1:4], Sc[..., 4:7]
-        P = Sc[..., 13:22].reshape(T, -1, 3, 3)                           # Σ w x eᵀ
-        w_, v_ = xi[..., :3], xi[..., 3:]
-        xe = np.stack((P[..., 1, 2] - P[..., 2, 1], P[..., 2, 0] - P[..., 0, 2], P[..., 0, 1] - P[..., 1, 0]), axis=-1)
-        g = np.einsum("tci,tci->tc", w_, xe) + np.einsum("tci,tci->tc", v_, E)
-        # B_c = M̄_c ξ_c with M̄ = Σ w AᵀA, A = [−[x]×, I]: (tr S2 ω − S2 ω + S1 × v; S0 v − S1 × ω)
-        S2 = Sc[..., 7:13][..., _SYM_FULL]                                # (T, nc, 3, 3)
-        tr2 = Sc[..., 7] + Sc[..., 8] + Sc[..., 9]
-        B = np.empty_like(xi)
-        B[..., :3] = tr2[..., None] * w_ - (S2 @ w_[..., None])[..., 0] + _cross3(S1, v_)
-        B[..., 3:] = S0[..., None] * v_ - _cross3(S1, w_)
+            Mb = np.empty((nmb, 6, n))
+            _vex(P, Mb[:, 0:3])
+            Mb[:, 3:] = E
+            Sc = (basis["sub"] @ Mb.reshape(nmb, 6 * n)).reshape(nu, 6, n)[cu]          # (k, 6, n)
+            g = _from_soa((Sc * _to_soa(Xs, (2, 1, 0), n)).sum(axis=1), T)              # ξ_c · (Σ w x × e; Ē)
+            return cost, g, None, X
+        W1 = _to_soa(weights, (1, 0), n)                                                  # (m, n)
+        G1 = (basis["A1"] @ W1).reshape(nmb, 10, n)                                       # Σ w, Σ w r, Σ w r rᵀ
+        W = G1[:, 0]
+        Mb = np.empty((nmb, 25, n))   # per body: S0, S1 (3), Ē (3), S2 (9), P̄ (9)
+        Mb[:, 0] = W
+        S1 = Mb[:, 1:4]
+        np.add(np.einsum("bikT,bkT->biT", Rb, G1[:, 1:4]), W[:, None] * pb, out=S1)
+        Mb[:, 4:7] = E
+        RL = np.einsum("bikT,bkjT->bijT", Rb, G1[:, 4:10][:, _SYM_FULL])
+        h = S1 - 0.5 * W[:, None] * pb
+        S2 = np.einsum("bikT,bjkT->bijT", RL, Rb) + h[:, :, None] * pb[:, None] + pb[:, :, None] * h[:, None]
+        Mb[:, 7:16] = S2.reshape(nmb, 9, n)
+        Mb[:, 16:25] = P.reshape(nmb, 9, n)
+        Sc = (basis["sub"] @ Mb.reshape(nmb, 25 * n)).reshape(nu, 25, n)[cu]             # (k, 25, n)
+        S0, S1c, Ec = Sc[:, 0], Sc[:, 1:4], Sc[:, 4:7]
+        S2c = Sc[:, 7:16].reshape(k, 3, 3, n)
+        Pc = Sc[:, 16:25].reshape(k, 3, 3, n)
+        xi = _to_soa(Xs, (2, 1, 0), n)                                                    # (k, 6, n)
+        w_, v_ = xi[:, :3], xi[:, 3:]
+        # per coordinate: B_c = M̄_c ξ_c, the gradient and (curvature) N_c, frames last
+        kB = 10 if curvature else 7
+        BN = np.empty((k, kB, n))
+        tr2 = S2c[:, 0, 0] + S2c[:, 1, 1] + S2c[:, 2, 2]
+        BN[:, 0:3] = tr2[:, None] * w_ - np.einsum("cijT,cjT->ciT", S2c, w_) + _cross_soa(S1c, v_)
+        BN[:, 3:6] = S0[:, None] * v_ - _cross_soa(S1c, w_)
+        xe = _vex(Pc, np.empty((k, 3, n)))
+        BN[:, 6] = (w_ * xe).sum(axis=1) + (v_ * Ec).sum(axis=1)                          # g
+        if curvature:
+            trP = Pc[:, 0, 0] + Pc[:, 1, 1] + Pc[:, 2, 2]
+            BN[:, 7:10] = _cross_soa(v_, Ec) + np.einsum("cijT,cjT->ciT", Pc, w_) - trP[:, None] * w_
+        BN = _from_soa(BN, T)                                                             # (T, k, kB)
+        g = BN[..., 6].copy()
         # H_ac = ξ_aᵀ M̄_c ξ_c for a at or before c on the chain (rank order: joints from ground
         # outward, translations then rotations within a joint), mirrored below the diagonal
-        # (0 for coordinates on different branches)
         # (one gather of the flat (a, c) or (c, a) entry, then 0 for coordinates on different branches)
+        xif = np.ascontiguousarray(np.swapaxes(Xs, 1, 2))                                 # (T, k, 6)
         pick, related = self._chain_order(coords)
-        k = xi.shape[1]
-        G = xi @ np.swapaxes(B, 1, 2)                                     # (T, nc, nc): ξ_aᵀ M̄_c ξ_c
+        G = xif @ np.swapaxes(BN[..., 0:6], 1, 2)                                         # (T, k, k): ξ_aᵀ M̄_c ξ_c
         H = np.take(G.reshape(T, k * k), pick, axis=1)
         H *= related
         if curvature:
-            trP = Sc[..., 13] + Sc[..., 17] + Sc[..., 21]
-            N = _cross3(v_, E) + (P @ w_[..., None])[..., 0] - trP[..., None] * w_
-            C = w_ @ np.swapaxes(N, 1, 2)                                 # (T, nc, nc): ω_aᵀ N_c
+            C = xif[..., :3] @ np.swapaxes(BN[..., 7:10], 1, 2)                           # (T, k, k): ω_aᵀ N_c
             C = np.take(C.reshape(T, k * k), pick, axis=1)
             C *= related
             return cost, g, H.reshape(T, k, k), X, C.reshape(T, k, k)
         return cost, g, H.reshape(T, k, k), X
 
-    def _subtree_sums(self, markers):
-        """(nu, m) 0/1 matrix: marker m lies in the subtree of the u-th distinct body that a
-        coordinate's joint moves, and each coordinate's row in it (markers on ground: none)."""
-        key = np.asarray(markers).tobytes()
-        cache = getattr(self, "_subcache", None)
-        if cache is not None and cache[0] == key and cache[1] is self.marker_body:
-            return cache[2], cache[3]
+    def _moment_basis(self, markers, coords=None) -> dict:
+        """Constant data of :meth:`marker_normal_equations` for a marker and coordinate
+        selection (cached; rebuilt after a marker moved): the bodies carrying those markers,
+        the per-marker rows A1 = (1, r, r rᵀ (6 unique)) and A2 = (1, r) of each body's moments
+        (r: the marker's offset in its body), and which of those bodies lie in the subtree of
+        each coordinate's joint (``sub`` (nu, nb'), ``subtree_of`` (k,): each coordinate's row)."""
+        key = (np.asarray(markers).tobytes(), None if coords is None else np.asarray(coords).tobytes())
+        cache = getattr(self, "_mcache", None)
+        if cache is None:
+            cache = self._mcache = {}
+        if key in cache:
+            return cache[key]
+        markers = np.asarray(markers, dtype=int)
+        mbody = self.marker_body[markers]
+        bodies = np.unique(mbody[mbody != GROUND])
+        at = {int(b): i for i, b in enumerate(bodies)}
+        nmb, m = len(bodies), len(markers)
+        A1 = np.zeros((nmb, 10, m))
+        A2 = np.zeros((nmb, 4, m))
+        for i, b in enumerate(mbody):
+            if b == GROUND:   # markers on ground: no coordinate moves them
+                continue
+            r = self.marker_offset[markers[i]]
+            A1[at[int(b)], :, i] = [1.0, *r, *(r[_SYM_I] * r[_SYM_J])]
+            A2[at[int(b)], :, i] = [1.0, *r]
         self._coord_tree()
-        ubody, cbody = np.unique(self._coord_body, return_inverse=True)
-        bodies = self.marker_body[markers]
-        sub = np.zeros((len(ubody), len(bodies)))
-        for k, b in enumerate(ubody):
-            # markers on b or on a body below it: the bodies whose path to ground passes b
-            below = {b}
+        cb = self._coord_body if coords is None else self._coord_body[coords]
+        ub, cu = np.unique(cb, return_inverse=True)
+        sub = np.zeros((len(ub), nmb))
+        for u, b in enumerate(ub):
+            below = {int(b)}   # b and the bodies whose path to ground passes b
             for st in self.steps:
                 if st.known in below:
                     below.add(st.moving)
-            sub[k] = [bb in below for bb in bodies]
-        self._subcache = (key, self.marker_body, sub, cbody)
-        return sub, cbody
+            sub[u] = [int(bb) in below for bb in bodies]
+        out = {"bodies": bodies, "A1": A1.reshape(nmb * 10, m), "A2": A2.reshape(nmb * 4, m),
+               "sub": sub, "n_subtrees": len(ub), "subtree_of": cu}
+        cache[key] = out
+        return out
 
     def _chain_order(self, coords=None) -> tuple[np.ndarray, np.ndarray]:
         """For the (k × k) matrices over ``coords`` (all coordinates if None), flattened: which
