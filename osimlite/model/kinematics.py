@@ -93,6 +93,24 @@ def _vex(P: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
+_EYE_T = np.eye(3)[:, :, None]   # the identity, broadcast along a frames-last axis
+
+
+def _mul33(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Batched A·B of (s, 3, 3, n) and (s, 3, k, n) matrices, frames last."""
+    return np.einsum("sikT,skjT->sijT", A, B)
+
+
+def _mulv(A: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Batched A·v of (s, 3, 3, n) matrices and (s, 3, n) vectors, frames last."""
+    return np.einsum("sijT,sjT->siT", A, v)
+
+
+def _from_soa_n(a: np.ndarray, T: int) -> np.ndarray:
+    """Frames-last (..., n) ``a`` to frames first (T, ...), the padding dropped."""
+    return np.ascontiguousarray(np.moveaxis(a[..., :T], -1, 0))
+
+
 def _soa_length(T: int) -> int:
     """Length of the frames axis of the frames-last arrays for T frames: T, or T + 8 when T is a
     multiple of 64 (rows of 64·k doubles share cache sets; transposing a (529, 512) array took
@@ -341,7 +359,6 @@ class Kinematics:
         b, R, p = self.frame_in_base(m.parent_frame)
         self.marker_body[i] = b
         self.marker_offset[i] = p + R @ np.asarray(m.location, float)
-        self._layout = None
         self._mcache = None
 
     # ----------------------------------------------------------------- evaluation
@@ -399,12 +416,12 @@ class Kinematics:
         self._rot_idx = idx
         self._rot2 = np.flatnonzero(idx[:, 1] < nr)
         self._rot3 = np.flatnonzero(idx[:, 2] < nr)
-        # translation: p_FM (T, ns*3) = F_t (T, nt) @ A_t
+        # translation: p_FM (ns*3, n) = A_tᵀ (ns*3, nt) @ F_t (nt, n)
         nt = len(tra)
         At = np.zeros((nt, ns * 3))
         for i, (j, _, ax) in enumerate(tra):
             At[i, 3 * j:3 * j + 3] = ax.axis
-        self._tra_A = At
+        self._tra_AT = np.ascontiguousarray(At.T)   # (ns*3, nt): p_FM (ns*3, n) = A_tᵀ F_t (frames last)
         # scatter of slot twists onto coordinates, with the joint's direction sign
         S = np.zeros((len(slots), self.n_coords))
         for i, (j, _, ax) in enumerate(slots):
@@ -413,6 +430,8 @@ class Kinematics:
         self._multi = [(i, ax.multi, ax.function, -1.0 if self.steps[j].reversed else 1.0)
                        for i, (j, _, ax) in enumerate(slots) if ax.multi is not None]
         self._slot_scatter = S
+        self._SrT = np.ascontiguousarray(S[:len(rot)].T)   # (nc, nr), (nc, nt): slot twists onto coordinates
+        self._StT = np.ascontiguousarray(S[len(rot):].T)
         self._ellipsoids = [j for j, st in enumerate(self.steps) if st.radii is not None]
         self._mobilities = [(j, st.mobility, np.array(st.coords, dtype=int))
                             for j, st in enumerate(self.steps) if st.mobility is not None]
@@ -489,114 +508,135 @@ class Kinematics:
         Returns R (T, nb, 3, 3) and p (T, nb, 3) (X_GB of each body) and, with ``twists``,
         Xi (T, 6, nc): for each coordinate c the ground-frame twist (ω_c; v0_c) such that a
         point x fixed in any body moved by c has ∂x/∂q_c = v0_c + ω_c × x.
-
-        Every joint's local transform X_PB = X_PF·X_FM(q)·X_BM⁻¹ (inverted for a reversed
-        joint) is computed for all joints at once; the chain is then composed one tree-depth
-        level at a time (all joints of a level in one batched product).
+        (Computed frames last by :meth:`_evaluate_soa`, then transposed.)
         """
+        Q = self._check_q(Q)
+        T = Q.shape[0]
+        out = self._evaluate_soa(Q, twists)
+        R, p = _from_soa_n(out[0], T), _from_soa_n(out[1], T)
+        if not twists:
+            return R, p
+        return R, p, np.ascontiguousarray(np.transpose(out[2][..., :T], (2, 1, 0)))
+
+    def _check_q(self, Q) -> np.ndarray:
         Q = np.asarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.n_coords:
             raise ModelError(f"coordinates must have shape (T, {self.n_coords}), got {Q.shape}")
+        return Q
+
+    def _evaluate_soa(self, Q: np.ndarray, twists: bool = False):
+        """:meth:`evaluate` with the frames on the last axis, of length n = _soa_length(T)
+        (the padded frames are the pose with every slot value 0): R (nb, 3, 3, n), p (nb, 3, n)
+        and, with ``twists``, Xi (nc, 6, n).
+
+        Every joint's local transform X_PB = X_PF·X_FM(q)·X_BM⁻¹ (inverted for a reversed
+        joint) is computed for all joints at once; the chain is then composed one tree-depth
+        level at a time (all joints of a level in one batched product). With the frames last,
+        every 3 × 3 product of many joints and frames is a few vectorised operations over long
+        frame vectors (NumPy's matmul loops over the matrices one by one: ~10× slower at
+        hundreds of frames).
+        """
         T, nc = Q.shape
         ns, nr, nb = len(self.steps), self._nr, self.nb
+        n = _soa_length(T)
         F, dF = self._slot_values(Q, twists)
         multi = self._multi_values(Q, F, dF, twists)  # -- hook (models branch)
+        Fs = _to_soa(F, (1, 0), n)                                                     # (slots, n)
+        dFs = _to_soa(dF, (1, 0), n) if twists else None
         # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
-        Fr = F[:, :nr]
+        Fr = Fs[:nr]
         sn, cs = np.sin(Fr), np.cos(Fr)
-        Rall = np.empty((T, nr + 1, 3, 3))
-        Rall[:, :nr] = np.eye(3) + sn[..., None, None] * self._rot_K + (1.0 - cs)[..., None, None] * self._rot_K2
-        Rall[:, nr] = np.eye(3)
+        Rall = np.empty((nr + 1, 3, 3, n))
+        Rall[:nr] = _EYE_T + self._rot_K[..., None] * sn[:, None, None, :] + self._rot_K2[..., None] * (1.0 - cs)[:, None, None, :]
+        Rall[nr] = _EYE_T
         idx, j2, j3 = self._rot_idx, self._rot2, self._rot3
-        R1 = Rall[:, idx[:, 0]]
+        R1 = Rall[idx[:, 0]]
         R12 = R1.copy() if j2.size else R1          # products only for joints with 2 or 3 rotations
         if j2.size:
-            R12[:, j2] = R1[:, j2] @ Rall[:, idx[j2, 1]]
+            R12[j2] = _mul33(R1[j2], Rall[idx[j2, 1]])
         RFM = R12.copy() if j3.size else R12
         if j3.size:
-            RFM[:, j3] = R12[:, j3] @ Rall[:, idx[j3, 2]]
-        pFM = (F[:, nr:] @ self._tra_A).reshape(T, ns, 3)
+            RFM[j3] = _mul33(R12[j3], Rall[idx[j3, 2]])
+        pFM = (self._tra_AT @ Fs[nr:]).reshape(ns, 3, n)
         for j in self._ellipsoids:  # EllipsoidJoint: p = radii * (M's z axis in F)
-            pFM[:, j] = self.steps[j].radii * RFM[:, j, :, 2]
+            pFM[j] = self.steps[j].radii[:, None] * RFM[j, :, 2]
         mob_out = self._mobility_transforms(Q, RFM, pFM, twists)  # -- hook (models branch)
         # local transforms of every joint, X_PB = X_PF X_FM X_BM^-1: R = R_PF R_FM R_BMᵀ,
         # p = p_PF + R_PF p_FM − R p_BM (products only for the joints whose constants need them)
         nzPF, nzBM, nzpBM, ri = self._nzPF, self._nzBM, self._nzpBM, self._rev_idx
-        pM = self._pPF + pFM                                                # M's origin in P
-        Rloc = RFM
-        if nzPF.size or nzBM.size or ri.size:
-            Rloc = RFM.copy()
+        pM = self._pPF[..., None] + pFM                                                # M's origin in P
+        Rloc = RFM.copy() if (nzPF.size or nzBM.size or ri.size) else RFM
         if nzPF.size:
-            Rloc[:, nzPF] = self._RPF[nzPF] @ RFM[:, nzPF]
-            pM[:, nzPF] = self._pPF[nzPF] + np.einsum("sij,tsj->tsi", self._RPF[nzPF], pFM[:, nzPF])
+            Rloc[nzPF] = np.einsum("sik,skjT->sijT", self._RPF[nzPF], RFM[nzPF])
+            pM[nzPF] = self._pPF[nzPF, :, None] + np.einsum("sij,sjT->siT", self._RPF[nzPF], pFM[nzPF])
         if nzBM.size:
-            Rloc[:, nzBM] = Rloc[:, nzBM] @ self._RBMt[nzBM]
+            Rloc[nzBM] = np.einsum("sikT,skj->sijT", Rloc[nzBM], self._RBMt[nzBM])
         ploc = pM
         if nzpBM.size:
             ploc = pM.copy()
-            ploc[:, nzpBM] -= np.einsum("tsij,sj->tsi", Rloc[:, nzpBM], self._pBM[nzpBM])
+            ploc[nzpBM] -= np.einsum("sijT,sj->siT", Rloc[nzpBM], self._pBM[nzpBM])
         if ri.size:  # reversed joints: the known body is B, X_BP = X_PB^-1
-            Rt = np.swapaxes(Rloc[:, ri], -1, -2)
-            Rloc[:, ri] = Rt
+            Rt = np.swapaxes(Rloc[ri], 1, 2)
+            Rloc[ri] = Rt
             if ploc is pM:
                 ploc = pM.copy()
-            ploc[:, ri] = -np.einsum("tsij,tsj->tsi", Rt, ploc[:, ri])
+            ploc[ri] = -np.einsum("sijT,sjT->siT", Rt, ploc[ri])
         # the chain on [R | p] (3 × 4): X_GB = R_GK·[R_loc | p_loc] + [0 | p_GK], one product per level
-        Xl = np.empty((T, ns, 3, 4))
-        Xl[..., :3] = Rloc
-        Xl[..., 3] = ploc
-        Xb = np.empty((T, nb, 3, 4))
+        Xl = np.empty((ns, 3, 4, n))
+        Xl[:, :, :3] = Rloc
+        Xl[:, :, 3] = ploc
+        Xb = np.empty((nb, 3, 4, n))
         for lv, kn, mv, from_ground in self._levels:   # only the first level hangs on ground
             if from_ground:
-                Xb[:, mv] = Xl[:, lv]
+                Xb[mv] = Xl[lv]
             else:
-                Xk = Xb[:, kn]
-                Xn = Xk[..., :3] @ Xl[:, lv]
-                Xn[..., 3] += Xk[..., 3]
-                Xb[:, mv] = Xn
-        Rb, pb = Xb[..., :3], Xb[..., 3]
+                Xk = Xb[kn]
+                Xn = _mul33(Xk[:, :, :3], Xl[lv])
+                Xn[:, :, 3] += Xk[:, :, 3]
+                Xb[mv] = Xn
+        Rb, pb = Xb[:, :, :3], Xb[:, :, 3]
         if not twists:
             return Rb, pb
         # F in ground (R_GF) and M's origin in ground (p_GM) of every joint
         g, ng, kng = self._on_ground, self._off_ground, self._known[self._off_ground]
-        Rk = np.empty((T, ns, 3, 3))
-        pk = np.empty((T, ns, 3))
-        Rk[:, ng], pk[:, ng] = Rb[:, kng], pb[:, kng]
-        Rk[:, g], pk[:, g] = np.eye(3), 0.0
+        Rk = np.empty((ns, 3, 3, n))
+        pk = np.empty((ns, 3, n))
+        Rk[ng], pk[ng] = Rb[kng], pb[kng]
+        Rk[g], pk[g] = _EYE_T, 0.0
         RGF = Rk
         if nzPF.size:
             RGF = Rk.copy()
-            RGF[:, nzPF] = Rk[:, nzPF] @ self._RPF[nzPF]
-        pGM = pk + np.einsum("tsij,tsj->tsi", Rk, pM)
+            RGF[nzPF] = np.einsum("sikT,skj->sijT", Rk[nzPF], self._RPF[nzPF])
+        pGM = pk + np.einsum("sijT,sjT->siT", Rk, pM)
         if ri.size:  # reversed: the known body is B, R_GF = R_GB R_BM R_FMᵀ, p_GM = p_GB + R_GB p_BM
             if RGF is Rk:
                 RGF = Rk.copy()
-            RGF[:, ri] = (Rk[:, ri] @ self._RBM[ri]) @ np.swapaxes(RFM[:, ri], -1, -2)
-            pGM[:, ri] = pk[:, ri] + np.einsum("tsij,sj->tsi", Rk[:, ri], self._pBM[ri])
+            RGF[ri] = np.einsum("sikT,sjkT->sijT", np.einsum("sikT,skj->sijT", Rk[ri], self._RBM[ri]), RFM[ri])
+            pGM[ri] = pk[ri] + np.einsum("sijT,sj->siT", Rk[ri], self._pBM[ri])
         # slot twists in F: rotation slots ω_F = f'·(R1…R_{k-1})â, translation slots ∂p = f'·â
-        WF = np.empty((T, nr, 3))
+        WF = np.empty((nr, 3, n))
         st_r, ax_r = self._slot_step[:nr], self._slot_axis[:nr]
         p0, p1, p2 = self._pos_groups
-        WF[:, p0] = ax_r[p0]
+        WF[p0] = ax_r[p0, :, None]
         if p1.size:
-            WF[:, p1] = np.einsum("tnij,nj->tni", R1[:, st_r[p1]], ax_r[p1])
+            WF[p1] = np.einsum("sijT,sj->siT", R1[st_r[p1]], ax_r[p1])
         if p2.size:
-            WF[:, p2] = np.einsum("tnij,nj->tni", R12[:, st_r[p2]], ax_r[p2])
-        WF *= dF[:, :nr, None]
-        PFt = dF[:, nr:, None] * self._slot_axis[nr:]                               # (T, nt, 3)
-        w_r = np.einsum("tnij,tnj->tni", RGF[:, st_r], WF)                          # (T, nr, 3) in ground
-        v_r = -_cross3(w_r, pGM[:, st_r])
+            WF[p2] = np.einsum("sijT,sj->siT", R12[st_r[p2]], ax_r[p2])
+        WF *= dFs[:nr, None, :]
+        PFt = dFs[nr:, None, :] * self._slot_axis[nr:, :, None]                        # (nt, 3, n)
+        w_r = _mulv(RGF[st_r], WF)                                                      # (nr, 3, n) in ground
+        v_r = -_cross_soa(w_r, pGM[st_r])
         for j in self._ellipsoids:  # the ellipsoid's M origin also moves with its rotations
             sel = np.flatnonzero(st_r == j)
-            dpe = self.steps[j].radii * _cross3(WF[:, sel], RFM[:, j, None, :, 2])
-            v_r[:, sel] += np.einsum("tij,tnj->tni", RGF[:, j], dpe)
-        v_t = np.einsum("tnij,tnj->tni", RGF[:, self._slot_step[nr:]], PFt)          # (T, nt, 3)
-        Xi = np.empty((T, 6, nc))
-        Sr, St = self._slot_scatter[:nr], self._slot_scatter[nr:]
-        Xi[:, :3] = np.swapaxes(w_r, 1, 2) @ Sr
-        Xi[:, 3:] = np.swapaxes(v_r, 1, 2) @ Sr + np.swapaxes(v_t, 1, 2) @ St
-        self._mobility_twists(Xi, mob_out, RGF, pGM)  # -- hook (models branch)
-        self._multi_twists(Xi, multi, w_r, v_r, v_t)  # -- hook (models branch)
+            dpe = self.steps[j].radii[:, None] * _cross_soa(WF[sel], RFM[j, None, :, 2])
+            v_r[sel] += np.einsum("ijT,sjT->siT", RGF[j], dpe)
+        v_t = _mulv(RGF[self._slot_step[nr:]], PFt)                                     # (nt, 3, n)
+        nt = v_t.shape[0]
+        Xi = np.empty((nc, 6, n))
+        Xi[:, :3] = (self._SrT @ w_r.reshape(nr, 3 * n)).reshape(nc, 3, n)
+        Xi[:, 3:] = (self._SrT @ v_r.reshape(nr, 3 * n) + self._StT @ v_t.reshape(nt, 3 * n)).reshape(nc, 3, n)
+        self._mobility_twists(Xi, mob_out, RGF, pGM, n)  # -- hook (models branch)
+        self._multi_twists(Xi, multi, w_r, v_r, v_t, n)  # -- hook (models branch)
         return Rb, pb, Xi
 
     # -- hook (models branch): TransformAxes driven by several coordinates ----------------------------
@@ -612,35 +652,40 @@ class Kinematics:
                 out.append((i, cols, sign * np.asarray(fn.gradient_n(X), float).reshape(len(Q), -1)))
         return out
 
-    def _multi_twists(self, Xi, multi, w_r, v_r, v_t):
-        """Scatter the unit-f twists of multi-coordinate slots onto their coordinates: ξ_c += ξ_slot ∂f/∂q_c."""
+    def _multi_twists(self, Xi, multi, w_r, v_r, v_t, n):
+        """Scatter the unit-f twists of multi-coordinate slots onto their coordinates: ξ_c += ξ_slot ∂f/∂q_c
+        (frames last: Xi (nc, 6, n), slot twists (slots, 3, n))."""
         nr = self._nr
         for i, cols, G in multi:
+            Gs = _to_soa(G, (1, 0), n)[:, None, :]                                      # (k, 1, n)
             if i < nr:
-                Xi[:, :3, cols] += w_r[:, i, :, None] * G[:, None, :]
-                Xi[:, 3:, cols] += v_r[:, i, :, None] * G[:, None, :]
+                Xi[cols, :3] += w_r[i] * Gs
+                Xi[cols, 3:] += v_r[i] * Gs
             else:
-                Xi[:, 3:, cols] += v_t[:, i - nr, :, None] * G[:, None, :]
+                Xi[cols, 3:] += v_t[i - nr] * Gs
 
     # -- hook (models branch): joints with their own X_FM(q) (osimlite/model/joints.py) -------------
     def _mobility_transforms(self, Q, RFM, pFM, twists):
-        """Overwrite RFM/pFM of the joints evaluated by a mobility object; their F-frame twists."""
+        """Overwrite RFM (ns, 3, 3, n) / pFM (ns, 3, n) of the joints evaluated by a mobility
+        object; their F-frame twists (frames first, as the mobility returns them)."""
         out = []
+        T = Q.shape[0]
         for j, mob, cols in self._mobilities:
             res = mob.evaluate(Q[:, cols], twists)
-            RFM[:, j], pFM[:, j] = res[0], res[1]
+            RFM[j, ..., :T] = np.transpose(res[0], (1, 2, 0))
+            pFM[j, :, :T] = res[1].T
             if twists:
                 out.append((j, cols, res[2], res[3]))
         return out
 
-    def _mobility_twists(self, Xi, mob_out, RGF, pGM):
-        """Ground twists (ω; v0 = R_GF·∂p − ω × p_GM) of those joints' coordinates, added to Xi."""
+    def _mobility_twists(self, Xi, mob_out, RGF, pGM, n):
+        """Ground twists (ω; v0 = R_GF·∂p − ω × p_GM) of those joints' coordinates, added to Xi (nc, 6, n)."""
         for j, cols, W, D in mob_out:
             sign = -1.0 if self.steps[j].reversed else 1.0
-            w = np.einsum("tij,tkj->tki", RGF[:, j], W)
-            v = np.einsum("tij,tkj->tki", RGF[:, j], D) - _cross3(w, pGM[:, j, None, :])
-            Xi[:, :3, cols] += sign * np.swapaxes(w, 1, 2)
-            Xi[:, 3:, cols] += sign * np.swapaxes(v, 1, 2)
+            w = np.einsum("ijT,kjT->kiT", RGF[j], _to_soa(W, (1, 2, 0), n))
+            v = np.einsum("ijT,kjT->kiT", RGF[j], _to_soa(D, (1, 2, 0), n)) - _cross_soa(w, pGM[j, None])
+            Xi[cols, :3] += sign * w
+            Xi[cols, 3:] += sign * v
 
     @staticmethod
     def _as2d(Q):
@@ -673,44 +718,33 @@ class Kinematics:
             X[:, :3, 3] = p[:, b] + R[:, b] @ pf
         return X[0] if single else X
 
-    def _marker_layout(self):
-        """Markers grouped by body, padded: offsets (nb, 3, K) and each marker's slot."""
-        if getattr(self, "_layout", None) is None:
-            counts = np.zeros(self.nb, dtype=int)
-            slot = np.zeros(len(self.marker_body), dtype=int)
-            for i, b in enumerate(self.marker_body):
-                if b != GROUND:
-                    slot[i] = counts[b]
-                    counts[b] += 1
-            K = max(1, int(counts.max()) if self.nb else 1)
-            offs = np.zeros((self.nb, 3, K))
-            for i, b in enumerate(self.marker_body):
-                if b != GROUND:
-                    offs[b, :, slot[i]] = self.marker_offset[i]
-            self._layout = (offs, slot)
-        return self._layout
-
-    def _marker_points(self, R, p, idx=None):
-        """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses."""
-        offs, slot = self._marker_layout()
+    def _marker_points_soa(self, Rb: np.ndarray, pb: np.ndarray, idx=None) -> np.ndarray:
+        """(m, 3, n) ground positions of the markers ``idx`` (all if None), frames last, from
+        frames-last body poses Rb (nb, 3, 3, n), pb (nb, 3, n): x = R_b r + p_b."""
         bodies = self.marker_body if idx is None else self.marker_body[idx]
-        slots = slot if idx is None else slot[idx]
-        # every body's markers at once: (T, nb, 3, K), viewed as (T, nb, K, 3)
-        allp = np.swapaxes(R @ offs + p[..., None], -1, -2)
+        offs = self.marker_offset if idx is None else self.marker_offset[idx]
         ng = bodies != GROUND
         if ng.all():
-            return allp[:, bodies, slots]
-        T = R.shape[0]
-        out = np.empty((T, len(bodies), 3))
-        out[:, ~ng] = (self.marker_offset if idx is None else self.marker_offset[idx])[~ng]
-        out[:, ng] = allp[:, bodies[ng], slots[ng]]
+            return np.einsum("mikT,mk->miT", Rb[bodies], offs) + pb[bodies]
+        out = np.empty((len(bodies), 3, Rb.shape[-1]))
+        out[~ng] = offs[~ng][:, :, None]
+        b = bodies[ng]
+        out[ng] = np.einsum("mikT,mk->miT", Rb[b], offs[ng]) + pb[b]
         return out
+
+    def _marker_points(self, R, p, idx=None):
+        """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses R
+        (T, nb, 3, 3), p (T, nb, 3) as :meth:`evaluate` returns them."""
+        T = R.shape[0]
+        n = _soa_length(T)
+        return _from_soa_n(self._marker_points_soa(_to_soa(R, (1, 2, 3, 0), n), _to_soa(p, (1, 2, 0), n), idx), T)
 
     def marker_positions(self, Q, markers=None) -> np.ndarray:
         """(..., n_markers, 3) marker positions in ground (m); ``markers`` = optional index array."""
         Q2, single = self._as2d(Q)
-        R, p = self.evaluate(Q2)
-        X = self._marker_points(R, p, markers)
+        Q2 = self._check_q(Q2)
+        Rb, pb = self._evaluate_soa(Q2)
+        X = _from_soa_n(self._marker_points_soa(Rb, pb, markers), Q2.shape[0])
         return X[0] if single else X
 
     def marker_positions_and_jacobian(self, Q, markers=None, evaluated=None):
@@ -796,23 +830,26 @@ class Kinematics:
         coordinate's translation and rotation slots.
         ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
         """
-        R, p, Xi = self.evaluate(Q, twists=True) if evaluated is None else evaluated
-        X = self._marker_points(R, p, markers)
-        T, m = X.shape[:2]
+        T = Q.shape[0]
+        n = _soa_length(T)   # frames axis (padded: see _soa_length)
+        if evaluated is None:
+            Rs, ps, Xis = self._evaluate_soa(self._check_q(Q), twists=True)
+        else:
+            Rs, ps, Xis = (_to_soa(a, ax, n) for a, ax in zip(evaluated, ((1, 2, 3, 0), (1, 2, 0), (2, 1, 0))))
+        X = _from_soa_n(self._marker_points_soa(Rs, ps, markers), T)
+        m = X.shape[1]
         e = np.where(weights[..., None] > 0, X - observed, 0.0)
         e[~np.isfinite(e)] = 0.0
         cost = 0.5 * np.einsum("tm,tmi,tmi->t", weights, e, e)
         basis = self._moment_basis(markers, coords)
         mb, nu, cu = basis["bodies"], basis["n_subtrees"], basis["subtree_of"]
         nmb = len(mb)
-        n = _soa_length(T)   # frames axis (padded: see _soa_length)
-        Xs = Xi if coords is None else Xi[:, :, coords]
-        k = Xs.shape[2]
+        xi = Xis if coords is None else Xis[coords]                                       # (k, 6, n)
+        k = xi.shape[0]
         # per-body moments of the markers, frames last: E = Σ w e, RM = R Σ w r eᵀ
         we = _to_soa(weights[..., None] * e, (1, 2, 0), n)                              # (m, 3, n)
         G2 = (basis["A2"] @ we.reshape(m, 3 * n)).reshape(nmb, 4, 3, n)
-        Rb = _to_soa(R[:, mb], (1, 2, 3, 0), n)                                           # (nmb, 3, 3, n)
-        pb = _to_soa(p[:, mb], (1, 2, 0), n)                                              # (nmb, 3, n)
+        Rb, pb = Rs[mb], ps[mb]                                                           # (nmb, 3, 3, n), (nmb, 3, n)
         E = G2[:, 0]
         P = np.einsum("bikT,bkjT->bijT", Rb, G2[:, 1:]) + pb[:, :, None] * E[:, None]    # Σ w x eᵀ
         if not hessian:
@@ -820,7 +857,7 @@ class Kinematics:
             _vex(P, Mb[:, 0:3])
             Mb[:, 3:] = E
             Sc = (basis["sub"] @ Mb.reshape(nmb, 6 * n)).reshape(nu, 6, n)[cu]          # (k, 6, n)
-            g = _from_soa((Sc * _to_soa(Xs, (2, 1, 0), n)).sum(axis=1), T)              # ξ_c · (Σ w x × e; Ē)
+            g = _from_soa((Sc * xi).sum(axis=1), T)                                       # ξ_c · (Σ w x × e; Ē)
             return cost, g, None, X
         W1 = _to_soa(weights, (1, 0), n)                                                  # (m, n)
         G1 = (basis["A1"] @ W1).reshape(nmb, 10, n)                                       # Σ w, Σ w r, Σ w r rᵀ
@@ -839,7 +876,6 @@ class Kinematics:
         S0, S1c, Ec = Sc[:, 0], Sc[:, 1:4], Sc[:, 4:7]
         S2c = Sc[:, 7:16].reshape(k, 3, 3, n)
         Pc = Sc[:, 16:25].reshape(k, 3, 3, n)
-        xi = _to_soa(Xs, (2, 1, 0), n)                                                    # (k, 6, n)
         w_, v_ = xi[:, :3], xi[:, 3:]
         # per coordinate: B_c = M̄_c ξ_c, the gradient and (curvature) N_c, frames last
         kB = 10 if curvature else 7
@@ -857,7 +893,7 @@ class Kinematics:
         # H_ac = ξ_aᵀ M̄_c ξ_c for a at or before c on the chain (rank order: joints from ground
         # outward, translations then rotations within a joint), mirrored below the diagonal
         # (one gather of the flat (a, c) or (c, a) entry, then 0 for coordinates on different branches)
-        xif = np.ascontiguousarray(np.swapaxes(Xs, 1, 2))                                 # (T, k, 6)
+        xif = _from_soa(xi, T)                                                            # (T, k, 6)
         pick, related = self._chain_order(coords)
         G = xif @ np.swapaxes(BN[..., 0:6], 1, 2)                                         # (T, k, k): ξ_aᵀ M̄_c ξ_c
         H = np.take(G.reshape(T, k * k), pick, axis=1)
