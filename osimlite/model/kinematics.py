@@ -386,6 +386,8 @@ class Kinematics:
         self._slot_axis = axes
         self._rot_K = np.array([ax.K for _, _, ax in rot]).reshape(-1, 3, 3)
         self._rot_K2 = np.array([ax.K2 for _, _, ax in rot]).reshape(-1, 3, 3)
+        self._rot_basis = np.stack([np.tile(np.eye(3).ravel(), (nr, 1)), self._rot_K.reshape(nr, 9),
+                                    self._rot_K2.reshape(nr, 9)], axis=2)   # (nr, 9, 3)
         lin, lin_c, lin_a, lin_b, const, const_v, other = [], [], [], [], [], [], []
         for i, (_, _, ax) in enumerate(slots):
             fn = ax.function
@@ -544,10 +546,15 @@ class Kinematics:
         Fs = _to_soa(F, (1, 0), n)                                                     # (slots, n)
         dFs = _to_soa(dF, (1, 0), n) if twists else None
         # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
-        Fr = Fs[:nr]
-        sn, cs = np.sin(Fr), np.cos(Fr)
+        # R = I + sin θ K + (1 − cos θ) K²: each slot's 9 entries are its (9, 3) basis [I | K | K²]
+        # times (1, sin θ, 1 − cos θ), one stacked matrix product for all slots
+        V = np.empty((nr, 3, n))
+        V[:, 0] = 1.0
+        np.sin(Fs[:nr], out=V[:, 1])
+        np.cos(Fs[:nr], out=V[:, 2])
+        np.subtract(1.0, V[:, 2], out=V[:, 2])
         Rall = np.empty((nr + 1, 3, 3, n))
-        Rall[:nr] = _EYE_T + self._rot_K[..., None] * sn[:, None, None, :] + self._rot_K2[..., None] * (1.0 - cs)[:, None, None, :]
+        np.matmul(self._rot_basis, V, out=Rall[:nr].reshape(nr, 9, n))
         Rall[nr] = _EYE_T
         idx, j2, j3 = self._rot_idx, self._rot2, self._rot3
         R1 = Rall[idx[:, 0]]
