@@ -246,8 +246,10 @@ class BatchSolver:
             A = Ha + S[active] if opt.secant else Ha.copy()
             A.reshape(len(active), -1)[:, ::nz + 1] += dd
             nr_ = near[active]
-            if newton and nr_.any():
-                A += C[active] * nr_[:, None, None]
+            if newton and nr_.all():
+                A += C[active]
+            elif newton and nr_.any():
+                A[nr_] += C[active[nr_]]
             rhs = -ga
             hold = None
             if bounded.any():  # active set: variables on a bound pushed outward stay there
