@@ -113,7 +113,8 @@ class _SplineTable:
     """Every axis driven by a SimmSpline of its coordinate (possibly inside a
     MultiplierFunction) evaluated in one set of array operations: knots padded to a common
     length, OpenSim's segment choice reproduced (on a knot, the bisection's segment, as
-    :class:`~osimlite.model.functions.SimmSpline` does), the same cubic and the same end rules."""
+    :class:`~osimlite.model.functions.SimmSpline` does), the same cubic and the same end rules
+    (the same floating-point operations, so bit-identical to the spline's own evaluation)."""
 
     def __init__(self, slots, coords, splines, scales):
         from ..model.functions import ROUNDOFF
@@ -122,24 +123,39 @@ class _SplineTable:
         self.roundoff = ROUNDOFF
         S = len(splines)
         n = max(len(sp.x) for sp in splines)
-        self.X = np.full((S, n), np.inf)
-        self.Y, self.B, self.C, self.D = (np.zeros((S, n)) for _ in range(4))
-        self.at_knot = np.zeros((S, n), dtype=np.intp)
-        self.last = np.array([len(sp.x) - 1 for sp in splines])
-        self.small = np.array([len(sp.x) < 3 for sp in splines])
+        X = np.full((S, n), np.inf)
+        Y, B, C, D = (np.zeros((S, n)) for _ in range(4))
+        at_knot = np.zeros((S, n), dtype=np.intp)
+        last = np.array([len(sp.x) - 1 for sp in splines])
+        small = np.array([len(sp.x) < 3 for sp in splines])
         for k, sp in enumerate(splines):
             m = len(sp.x)
-            self.X[k, :m], self.Y[k, :m], self.B[k, :m], self.C[k, :m], self.D[k, :m] = sp.x, sp.y, sp.b, sp.c, sp.d
-            self.at_knot[k, :m] = sp._search.at_knot
+            X[k, :m], Y[k, :m], B[k, :m], C[k, :m], D[k, :m] = sp.x, sp.y, sp.b, sp.c, sp.d
+            at_knot[k, :m] = sp._search.at_knot
         r = np.arange(S)
-        self.x0, self.xn = self.X[:, 0], self.X[r, self.last]
-        self.y0, self.yn = self.Y[:, 0], self.Y[r, self.last]
-        self.b0, self.bn = self.B[:, 0], self.B[r, self.last]
-        self.scale = np.array(scales, float)
-        self.offset = r * n
-        self.Xf, self.at_knot_f = self.X.ravel(), self.at_knot.ravel()
-        self.last1 = np.maximum(self.last - 1, 0)
-        self.any_small = bool(self.small.any())
+        col = (lambda a: np.asarray(a, float)[:, None])
+        self.x0, self.xn = col(X[:, 0]), col(X[r, last])
+        self.y0, self.yn = col(Y[:, 0]), col(Y[r, last])
+        self.b0, self.bn = col(B[:, 0]), col(B[r, last])
+        self.scale = col(scales)
+        offset = (r * n)[:, None]
+        self.lo, self.hi = offset, offset + last[:, None]         # flat index of each spline's first, last knot
+        # the segment (flat) from the last knot m <= a: on a knot the bisection's, else min(m, last-1)
+        # (segment 0 for splines of fewer than 3 knots)
+        seg = np.minimum(np.arange(n)[None, :], np.maximum(last - 1, 0)[:, None])
+        seg = np.where(small[:, None], 0, seg) + offset
+        onk = np.where(small[:, None], 0, at_knot) + offset
+        self.segs = np.stack((onk.ravel(), seg.ravel()))            # (2, S·n)
+        self.Xf = X.ravel()
+        self.coef = np.stack((X.ravel(), Y.ravel(), B.ravel(), C.ravel(), D.ravel()))   # (5, S·n)
+        # knots as complex keys (spline, x): one binary search for all splines
+        self.keys = np.empty(S * n, complex)
+        self.keys.real, self.keys.imag = np.repeat(r, n), X.ravel()
+        self.sid = r[:, None].astype(float)
+        # strictly inside [x0, xn] by more than the roundoff (with a margin): no end rule applies
+        margin = 2.0 * ROUNDOFF + 1e-12 * (1.0 + np.maximum(np.abs(self.x0), np.abs(self.xn)))
+        self.in_lo, self.in_hi = self.x0 + margin, self.xn - margin
+        self.n = n
 
     @classmethod
     def build(cls, other):
@@ -158,32 +174,37 @@ class _SplineTable:
 
     def __call__(self, A: np.ndarray, jac: bool):
         """Values (and derivatives) (T, S) at coordinate values ``A`` (T, S)."""
-        X = self.X
+        v, dv = self.frames_last(A.T, jac)
+        return v.T, None if dv is None else dv.T
+
+    def frames_last(self, A: np.ndarray, jac: bool):
+        """Values (and derivatives) (S, T) at coordinate values ``A`` (S, T)."""
         with np.errstate(all="ignore"):
-            m = (A[..., None] >= X).sum(axis=-1) - 1                     # last knot <= a
-            m = np.minimum(np.maximum(m, 0), self.last)                  # (np.clip: slower on small arrays)
-            flat_m = m + self.offset
-            on_knot = self.Xf[flat_m] == A
-            k = np.where(on_knot, self.at_knot_f[flat_m], np.minimum(m, self.last1))
-            if self.any_small:
-                k = np.where(self.small, 0, k)
-            fk = k + self.offset
-            dx = A - X.ravel()[fk]
-            bk, ck, dk = self.B.ravel()[fk], self.C.ravel()[fk], self.D.ravel()[fk]
-            v = self.Y.ravel()[fk] + dx * (bk + dx * (ck + dx * dk))
-            at_hi = np.abs(A - self.xn) <= self.roundoff
-            at_lo = np.abs(A - self.x0) <= self.roundoff
-            hi, lo = A > self.xn, A < self.x0
-            v = np.where(at_hi, self.yn, v)
-            v = np.where(at_lo, self.y0, v)
-            v = np.where(hi, self.yn + (A - self.xn) * self.bn, v)
-            v = np.where(lo, self.y0 + (A - self.x0) * self.b0, v)
-            if not jac:
-                return v * self.scale, None
-            dv = bk + dx * (2.0 * ck + 3.0 * dx * dk)
-            dv = np.where(hi | at_hi, self.bn, dv)
-            dv = np.where(lo | at_lo, self.b0, dv)
-        return v * self.scale, dv * self.scale
+            if A.size * self.n > 2048:     # the flat index of the last knot <= a: a binary search
+                q = np.empty(A.shape, complex)
+                q.real, q.imag = self.sid, A
+                m = np.searchsorted(self.keys, q, side="right") - 1
+            else:
+                m = (A[..., None] >= self.Xf.reshape(-1, self.n)[:, None]).sum(axis=-1) + (self.lo - 1)
+            m = np.minimum(np.maximum(m, self.lo), self.hi)
+            sg = self.segs.take(m, axis=1)
+            fk = np.where(self.Xf[m] == A, sg[0], sg[1])
+            xk, yk, bk, ck, dk = self.coef.take(fk, axis=1)
+            dx = A - xk
+            v = yk + dx * (bk + dx * (ck + dx * dk))
+            dv = bk + dx * (2.0 * ck + 3.0 * dx * dk) if jac else None
+            if not ((A > self.in_lo) & (A < self.in_hi)).all():    # end rules (as SimmSpline)
+                at_hi = np.abs(A - self.xn) <= self.roundoff
+                at_lo = np.abs(A - self.x0) <= self.roundoff
+                hi, lo = A > self.xn, A < self.x0
+                v = np.where(at_hi, self.yn, v)
+                v = np.where(at_lo, self.y0, v)
+                v = np.where(hi, self.yn + (A - self.xn) * self.bn, v)
+                v = np.where(lo, self.y0 + (A - self.x0) * self.b0, v)
+                if jac:
+                    dv = np.where(hi | at_hi, self.bn, dv)
+                    dv = np.where(lo | at_lo, self.b0, dv)
+        return v * self.scale, None if dv is None else dv * self.scale
 
 
 class Kinematics:
@@ -312,7 +333,6 @@ class Kinematics:
         Rotation slots (one per rotation axis) and translation slots (one per translation
         axis); each slot's function value f and derivative f' come from a LinearFunction
         (a·q + b, vectorised over slots), a constant, or the function itself."""
-        ns = len(self.steps)
         rot, tra = [], []        # (step, position, axis, coord, function, const)
         for j, st in enumerate(self.steps):
             k = 0
@@ -323,7 +343,7 @@ class Kinematics:
                 else:
                     tra.append((j, 0, ax))
         slots = rot + tra
-        self._nr = nr = len(rot)
+        self._nr = len(rot)
         self._slot_step = np.array([j for j, _, _ in slots], dtype=int)
         self._rot_pos = np.array([k for _, k, _ in rot], dtype=int)
         axes = np.array([ax.axis for _, _, ax in slots]).reshape(-1, 3)
@@ -349,23 +369,11 @@ class Kinematics:
             else:
                 other.append((i, ax.coord, fn))
         self._lin = (np.array(lin, dtype=int), np.array(lin_c, dtype=int), np.array(lin_a), np.array(lin_b))
+        self._lin_unit = bool(np.all(self._lin[2] == 1.0) and np.all(self._lin[3] == 0.0))
         self._const = (np.array(const, dtype=int), np.array(const_v))
         self._splines = _SplineTable.build(other)
         done = set() if self._splines is None else set(self._splines.slots.tolist())
         self._other = [o for o in other if o[0] not in done]
-        # per step: indices of its up-to-three rotation slots (nr = identity padding)
-        idx = np.full((ns, 3), nr, dtype=int)
-        for i, (j, k, _) in enumerate(rot):
-            idx[j, k] = i
-        self._rot_idx = idx
-        self._rot2 = np.flatnonzero(idx[:, 1] < nr)
-        self._rot3 = np.flatnonzero(idx[:, 2] < nr)
-        # translation: p_FM (T, ns*3) = F_t (T, nt) @ A_t
-        nt = len(tra)
-        At = np.zeros((nt, ns * 3))
-        for i, (j, _, ax) in enumerate(tra):
-            At[i, 3 * j:3 * j + 3] = ax.axis
-        self._tra_A = At
         # scatter of slot twists onto coordinates, with the joint's direction sign
         S = np.zeros((len(slots), self.n_coords))
         for i, (j, _, ax) in enumerate(slots):
@@ -382,67 +390,226 @@ class Kinematics:
                 raise ModelError(f"joint {self.steps[j].name!r}: a {type(self.steps[j].mobility).__name__[:-8]}"
                                  "Joint's child body is nearer ground than its parent; osimlite (like OpenSim's "
                                  "implementation) evaluates it only from parent to child")
-        pos = self._rot_pos
-        self._pos_groups = (np.flatnonzero(pos == 0), np.flatnonzero(pos == 1), np.flatnonzero(pos == 2))
 
     def _slot_values(self, Q: np.ndarray, jac: bool):
+        """Every slot's function value f and (with ``jac``) derivative f', frames last:
+        (n_slots + 1, T), the last row 0 (the value of a missing translation)."""
         T = Q.shape[0]
         n = len(self._slot_step)
-        F = np.empty((T, n))
-        dF = np.empty((T, n)) if jac else None
+        F = np.empty((n + 1, T))
+        F[n] = 0.0
+        dF = np.empty((n, T)) if jac else None
+        QT = Q.T
         li, lc, la, lb = self._lin
         if li.size:
-            F[:, li] = Q[:, lc] * la + lb
+            if self._lin_unit:      # f = q (Identity or LinearFunction(1, 0)): no arithmetic
+                F[li] = QT[lc]
+            else:
+                F[li] = QT[lc] * la[:, None] + lb[:, None]
             if jac:
-                dF[:, li] = la
+                dF[li] = la[:, None]
         ci, cv = self._const
         if ci.size:
-            F[:, ci] = cv
+            F[ci] = cv[:, None]
             if jac:
-                dF[:, ci] = 0.0
+                dF[ci] = 0.0
         if self._splines is not None:
             sp = self._splines
-            v, d = sp(Q[:, sp.coords], jac)
-            F[:, sp.slots] = v
+            F[sp.slots], d = sp.frames_last(QT[sp.coords], jac)
             if jac:
-                dF[:, sp.slots] = d
+                dF[sp.slots] = d
         for i, c, fn in self._other:
             q = Q[:, c]
             if jac and hasattr(fn, "value_and_derivative"):
-                F[:, i], dF[:, i] = fn.value_and_derivative(q)
+                F[i], dF[i] = fn.value_and_derivative(q)
                 continue
-            F[:, i] = fn.value(q)
+            F[i] = fn.value(q)
             if jac:
-                dF[:, i] = fn.derivative(q)
+                dF[i] = fn.derivative(q)
         return F, dF
 
     def _compile_levels(self) -> None:
-        """Constant per-joint data for the batched chain: every joint's F and M frames stacked
-        (with the joints whose R_PF, R_BM, p_BM are not identity / zero listed, so that only
-        those pay for the products), the joints grouped by tree depth (one batched product per
-        depth level; only the first level hangs on ground)."""
-        ns, nb = len(self.steps), self.nb
-        st = self.steps
-        self._RPF = np.array([s.R_PF for s in st]).reshape(ns, 3, 3)
-        self._pPF = np.array([s.p_PF for s in st]).reshape(ns, 3)
-        self._RBM = np.array([s.R_BM for s in st]).reshape(ns, 3, 3)
-        self._pBM = np.array([s.p_BM for s in st]).reshape(ns, 3)
-        self._RBMt = np.swapaxes(self._RBM, 1, 2).copy()
-        self._nzPF = np.array([j for j, s in enumerate(st) if not s.R_PF_is_I], dtype=int)
-        self._nzBM = np.array([j for j, s in enumerate(st) if not s.R_BM_is_I], dtype=int)
-        self._nzpBM = np.array([j for j, s in enumerate(st) if np.any(s.p_BM)], dtype=int)
-        self._rev_idx = np.array([j for j, s in enumerate(st) if s.reversed], dtype=int)
-        self._known = np.array([nb if s.known == GROUND else s.known for s in st], dtype=int)
-        self._on_ground = np.flatnonzero(self._known == nb)
-        self._off_ground = np.flatnonzero(self._known != nb)
-        moving = np.array([s.moving for s in st], dtype=int)
+        """The plan of :meth:`evaluate`, which works frames last (arrays (…, T), so that every
+        NumPy operation runs over whole rows of frames).
+
+        A rotation about â by θ is A₀ + cos θ·A₁ + sin θ·A₂ (A₀ = I + K², A₁ = −K², A₂ = K,
+        K = [â]×), so a joint's local transform X_PF·X_FM·X_BM⁻¹ (or its inverse, reversed) and
+        the direction, in the known body, of each of its slots' twists are constant linear
+        combinations of the 3ᵏ products u₁⊗…⊗uₖ of its k rotation slots' u = (1, cos θ, sin θ)
+        and of its translation values f_t (whose directions are constant but for a reversed
+        rotating joint; those are linear combinations of the products too): one matrix product
+        per group of joints with the same number of rotations gives them all. The chain is
+        then composed one tree-depth level at a time on homogeneous, column-major blocks
+        (X_GB = X_GK·X_loc as [R | p]ᵀ (4, 3) = X_locᵀ (4, 4) · [R | p]ᵀ_K). Joints are held in
+        tree-depth order, each with the body it moves (ground last), so that every level is a
+        slice. EllipsoidJoints and joints with their own X_FM (mobilities) are evaluated one
+        by one (``_special_*``)."""
+        import itertools
+        ns, nb, nr = len(self.steps), self.nb, self._nr
+        steps = self.steps
+        slot_step = self._slot_step
+        nsl = len(slot_step)
+        I3 = np.eye(3)
+        special = set(self._ellipsoids) | {j for j, _, _ in self._mobilities}
+        rot_of = [[i for i in range(nr) if slot_step[i] == j] for j in range(ns)]
+        tra_of = [[i for i in range(nr, nsl) if slot_step[i] == j] for j in range(ns)]
+        varying = [bool(steps[j].reversed and rot_of[j] and tra_of[j]) for j in range(ns)]
         depth = np.zeros(ns, dtype=int)
         body_depth = {GROUND: 0}
-        for j, s in enumerate(st):
+        for j, s in enumerate(steps):
             depth[j] = body_depth[s.known] + 1
             body_depth[s.moving] = depth[j]
-        levels = [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)] if ns else []
-        self._levels = [(lv, self._known[lv], moving[lv], bool(np.all(self._known[lv] == nb))) for lv in levels]
+
+        def key(j):
+            return (1, 0, 0) if j in special else (0, len(rot_of[j]), len(tra_of[j]) if varying[j] else 0)
+        order = sorted(range(ns), key=lambda j: (depth[j], key(j), j))
+        pos = np.empty(ns, dtype=int)
+        pos[order] = np.arange(ns)
+        bpos = np.empty(nb, dtype=int)            # internal index of every body (that of the joint moving it)
+        for j, s in enumerate(steps):
+            bpos[s.moving] = pos[j]
+        self._soa_bpos = bpos
+        known = np.array([nb if s.known == GROUND else bpos[s.known] for s in steps], dtype=int)
+        bodyB = np.array([known[j] if s.reversed else pos[j] for j, s in enumerate(steps)], dtype=int)
+
+        def coefficients(j):
+            """Rows: X_locᵀ (16, row-major), the rotation slots' directions (3 each), the
+            varying translation directions (3 each); columns: the 3ᵏ products, then f_t."""
+            st = steps[j]
+            rs, ts = rot_of[j], tra_of[j]
+            k = len(rs)
+            A = [(I3 + self._rot_K2[i], -self._rot_K2[i], self._rot_K[i]) for i in rs]
+            monos = list(itertools.product(range(3), repeat=k))
+            nm = len(monos)
+            pose = np.zeros((16, nm + (0 if varying[j] else len(ts))))
+            dirs = np.zeros((3 * k, nm))
+            dtr = np.zeros((3 * len(ts), nm))
+            for m, a in enumerate(monos):
+                def prod(lo, hi, a=a):
+                    P = I3
+                    for n in range(lo, hi):
+                        P = P @ A[n][a[n]]
+                    return P
+                Mfm = prod(0, k)
+                Rl = st.R_PF @ Mfm @ st.R_BM.T
+                if st.reversed:
+                    Rl = Rl.T
+                g = -(Rl @ (st.p_PF if st.reversed else st.p_BM))
+                if m == 0:
+                    g = g + (st.p_BM if st.reversed else st.p_PF)
+                L = np.zeros((4, 4))
+                L[:3, :3], L[3, :3] = Rl.T, g
+                if m == 0:
+                    L[3, 3] = 1.0
+                pose[:, m] = L.reshape(16)
+                for n in range(k):
+                    ax = self._slot_axis[rs[n]]
+                    if not st.reversed and not any(a[n:]):       # R_PF·R₁…R_{n−1}·âₙ
+                        dirs[3 * n:3 * n + 3, m] = st.R_PF @ prod(0, n) @ ax
+                    elif st.reversed and not any(a[:n]):         # R_BM·R_FMᵀ·R₁…R_{n−1}·âₙ = R_BM·(Rₙ…R_k)ᵀ·âₙ
+                        dirs[3 * n:3 * n + 3, m] = st.R_BM @ prod(n, k).T @ ax
+                for q, t in enumerate(ts):                       # R_BM·R_FMᵀ·â_t (reversed)
+                    dtr[3 * q:3 * q + 3, m] = st.R_BM @ Mfm.T @ self._slot_axis[t]
+            if not varying[j]:
+                for q, t in enumerate(ts):   # constant directions: p_loc += ±d_t·f_t
+                    d = (st.R_BM if st.reversed else st.R_PF) @ self._slot_axis[t]
+                    pose[12:15, nm + q] = -d if st.reversed else d
+            return pose, dirs, dtr
+
+        groups, urot = [], []
+        for kk in sorted({key(j) for j in range(ns) if j not in special}):
+            js = sorted((j for j in range(ns) if j not in special and key(j) == kk), key=lambda j: pos[j])
+            k, n = kk[1], len(js)
+            co = [coefficients(j) for j in js]
+            ntg = 0 if kk[2] else max(len(tra_of[j]) for j in js)
+            nm = 3 ** k
+            pose = np.zeros((n, 16, nm + ntg))
+            for q, c in enumerate(co):
+                pose[q, :, :c[0].shape[1]] = c[0]
+            tr = np.full((n, ntg), nsl, dtype=int)
+            for q, j in enumerate(js):
+                if ntg:
+                    tr[q, :len(tra_of[j])] = tra_of[j]
+            ip = pos[js]
+            runs, q0 = [], 0
+            for q in range(1, n + 1):
+                if q == n or ip[q] != ip[q - 1] + 1:
+                    runs.append((slice(int(ip[q0]), int(ip[q - 1]) + 1), slice(q0, q),
+                                 np.ascontiguousarray(pose[q0:q])))
+                    q0 = q
+            r0 = len(urot)
+            for j in js:
+                urot += rot_of[j]
+            groups.append({
+                "k": k, "n": n, "nm": nm + ntg, "idx": [np.array([rot_of[j][p] for j in js]) for p in range(k)],
+                "tr": tr if ntg else None, "runs": runs, "direct": k == 1 and not ntg,
+                "dirs": np.ascontiguousarray(np.array([c[1] for c in co])) if k else None,
+                "units": slice(r0, len(urot)),
+                "dtr": np.ascontiguousarray(np.array([c[2] for c in co])) if kk[2] else None,
+                "tslots": np.array([tra_of[j] for j in js], dtype=int) if kk[2] else None,
+                "js": ip, "tunits": None})
+        self._soa_groups = groups
+        # units: one per slot (generic rotations by group, generic translations, the special joints' slots)
+        utra, uconst, dconst = [], [], []
+        for j in order:
+            if j in special:
+                continue
+            st = steps[j]
+            for t in tra_of[j]:
+                if not varying[j]:
+                    uconst.append(len(urot) + len(utra))
+                    dconst.append((st.R_BM if st.reversed else st.R_PF) @ self._slot_axis[t])
+                utra.append(t)
+        for g in groups:
+            if g["dtr"] is not None:
+                first = len(urot) + utra.index(int(g["tslots"][0, 0]))
+                g["tunits"] = slice(first, first + g["tslots"].size)
+        self._soa_dconst = (np.array(uconst, dtype=int), np.array(dconst).reshape(-1, 3, 1))
+        spec = sorted(special, key=lambda j: pos[j])
+        uspec = [i for j in spec for i in rot_of[j] + tra_of[j]]
+        units = np.array(urot + utra + uspec, dtype=int)
+        uidx = np.empty(nsl, dtype=int)
+        uidx[units] = np.arange(nsl)
+        self._soa_units, self._soa_uidx = units, uidx
+        nuR, nuG = len(urot), len(urot) + len(utra)
+        self._soa_nu = (nuR, nuG, nsl)
+        self._soa_ukb = known[slot_step[units[:nuG]]]
+        self._soa_uB = bodyB[slot_step[units[:nuR]]]
+        pBM = np.array([steps[j].p_BM for j in slot_step[units[:nuR]]]).reshape(-1, 3)
+        self._soa_upBM = pBM if np.any(pBM) else None
+        # twists onto coordinates: each coordinate's first unit (and sign), the others in rounds
+        S = self._slot_scatter
+        nc = self.n_coords
+        prim = np.full(nc, nsl)
+        psign = np.ones(nc)
+        extra = []
+        for c in range(nc):
+            us = [(int(uidx[i]), float(S[i, c])) for i in np.flatnonzero(S[:, c])]
+            if us:
+                prim[c], psign[c] = us[0]
+                extra += [(c, u, s, r) for r, (u, s) in enumerate(us[1:])]
+        self._soa_prim = prim
+        self._soa_pneg = np.flatnonzero(psign < 0)
+        rounds = []
+        for r in range(max((e[3] for e in extra), default=-1) + 1):
+            ex = [e for e in extra if e[3] == r]
+            rounds.append((np.array([e[0] for e in ex]), np.array([e[1] for e in ex]),
+                           np.array([e[2] for e in ex])[:, None]))
+        self._soa_rounds = rounds
+        # chain levels: slices of the depth order (only the first hangs on ground)
+        levels = []
+        for d in range(1, int(depth.max()) + 1 if ns else 1):
+            li = np.sort(pos[depth == d])
+            kn = known[np.argsort(pos)[li]]
+            one = int(kn[0]) if np.all(kn == kn[0]) else None
+            levels.append((slice(int(li[0]), int(li[-1]) + 1), kn, one, bool(np.all(kn == nb))))
+        self._soa_levels = levels
+        self._soa_special = [(j, pos[j], [int(uidx[i]) for i in rot_of[j]], rot_of[j],
+                              [int(uidx[i]) for i in tra_of[j]], tra_of[j]) for j in spec]
+        self._soa_known, self._soa_bodyB = known, bodyB
+        ground = np.zeros((4, 3, 1))
+        ground[:3, :, 0] = I3
+        self._soa_ground = ground
 
     def evaluate(self, Q, twists: bool = False):
         """Body poses in ground for coordinates ``Q`` (T, n_coords).
@@ -453,7 +620,8 @@ class Kinematics:
 
         Every joint's local transform X_PB = X_PF·X_FM(q)·X_BM⁻¹ (inverted for a reversed
         joint) is computed for all joints at once; the chain is then composed one tree-depth
-        level at a time (all joints of a level in one batched product).
+        level at a time (all joints of a level in one batched product). Internally frames are
+        the last axis (see :meth:`_compile_levels`).
         """
         Q = np.asarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.n_coords:
@@ -461,104 +629,175 @@ class Kinematics:
         T, nc = Q.shape
         ns, nr, nb = len(self.steps), self._nr, self.nb
         F, dF = self._slot_values(Q, twists)
-        multi = self._multi_values(Q, F, dF, twists)  # -- hook (models branch)
-        # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
-        Fr = F[:, :nr]
-        sn, cs = np.sin(Fr), np.cos(Fr)
-        Rall = np.empty((T, nr + 1, 3, 3))
-        Rall[:, :nr] = np.eye(3) + sn[..., None, None] * self._rot_K + (1.0 - cs)[..., None, None] * self._rot_K2
-        Rall[:, nr] = np.eye(3)
-        idx, j2, j3 = self._rot_idx, self._rot2, self._rot3
-        R1 = Rall[:, idx[:, 0]]
-        R12 = R1.copy() if j2.size else R1          # products only for joints with 2 or 3 rotations
-        if j2.size:
-            R12[:, j2] = R1[:, j2] @ Rall[:, idx[j2, 1]]
-        RFM = R12.copy() if j3.size else R12
-        if j3.size:
-            RFM[:, j3] = R12[:, j3] @ Rall[:, idx[j3, 2]]
-        pFM = (F[:, nr:] @ self._tra_A).reshape(T, ns, 3)
-        for j in self._ellipsoids:  # EllipsoidJoint: p = radii * (M's z axis in F)
-            pFM[:, j] = self.steps[j].radii * RFM[:, j, :, 2]
-        mob_out = self._mobility_transforms(Q, RFM, pFM, twists)  # -- hook (models branch)
-        # local transforms of every joint, X_PB = X_PF X_FM X_BM^-1: R = R_PF R_FM R_BMᵀ,
-        # p = p_PF + R_PF p_FM − R p_BM (products only for the joints whose constants need them)
-        nzPF, nzBM, nzpBM, ri = self._nzPF, self._nzBM, self._nzpBM, self._rev_idx
-        pM = self._pPF + pFM                                                # M's origin in P
-        Rloc = RFM
-        if nzPF.size or nzBM.size or ri.size:
-            Rloc = RFM.copy()
-        if nzPF.size:
-            Rloc[:, nzPF] = self._RPF[nzPF] @ RFM[:, nzPF]
-            pM[:, nzPF] = self._pPF[nzPF] + np.einsum("sij,tsj->tsi", self._RPF[nzPF], pFM[:, nzPF])
-        if nzBM.size:
-            Rloc[:, nzBM] = Rloc[:, nzBM] @ self._RBMt[nzBM]
-        ploc = pM
-        if nzpBM.size:
-            ploc = pM.copy()
-            ploc[:, nzpBM] -= np.einsum("tsij,sj->tsi", Rloc[:, nzpBM], self._pBM[nzpBM])
-        if ri.size:  # reversed joints: the known body is B, X_BP = X_PB^-1
-            Rt = np.swapaxes(Rloc[:, ri], -1, -2)
-            Rloc[:, ri] = Rt
-            if ploc is pM:
-                ploc = pM.copy()
-            ploc[:, ri] = -np.einsum("tsij,tsj->tsi", Rt, ploc[:, ri])
-        # the chain on [R | p] (3 × 4): X_GB = R_GK·[R_loc | p_loc] + [0 | p_GK], one product per level
-        Xl = np.empty((T, ns, 3, 4))
-        Xl[..., :3] = Rloc
-        Xl[..., 3] = ploc
-        Xb = np.empty((T, nb, 3, 4))
-        for lv, kn, mv, from_ground in self._levels:   # only the first level hangs on ground
-            if from_ground:
-                Xb[:, mv] = Xl[:, lv]
+        multi = self._multi_values(Q, F.T, None if dF is None else dF.T, twists)  # -- hook (models branch)
+        # u = (1, cos θ, sin θ) of every rotation slot
+        U = np.empty((nr, 3, T))
+        U[:, 0] = 1.0
+        np.cos(F[:nr], out=U[:, 1])
+        np.sin(F[:nr], out=U[:, 2])
+        # every joint's X_locᵀ (4, 4) and its slots' twist directions, group by group
+        Xl = np.empty((ns, 4, 4, T))
+        Xl16 = Xl.reshape(ns, 16, T)
+        nuR, nuG, nu = self._soa_nu
+        D = np.empty((nuG, 3, T)) if twists else None
+        for g in self._soa_groups:
+            k, n, ix = g["k"], g["n"], g["idx"]
+            if g["direct"]:
+                M = U[ix[0]]
             else:
-                Xk = Xb[:, kn]
-                Xn = Xk[..., :3] @ Xl[:, lv]
-                Xn[..., 3] += Xk[..., 3]
-                Xb[:, mv] = Xn
-        Rb, pb = Xb[..., :3], Xb[..., 3]
+                M = np.empty((n, g["nm"], T))
+                if k == 0:
+                    M[:, 0] = 1.0
+                elif k == 1:
+                    M[:, :3] = U[ix[0]]
+                elif k == 2:
+                    np.multiply(U[ix[0]][:, :, None], U[ix[1]][:, None], out=M[:, :9].reshape(n, 3, 3, T))
+                else:
+                    M2 = U[ix[0]][:, :, None] * U[ix[1]][:, None]
+                    np.multiply(M2[:, :, :, None], U[ix[2]][:, None, None], out=M[:, :27].reshape(n, 3, 3, 3, T))
+                if g["tr"] is not None:
+                    M[:, 3 ** k:] = F[g["tr"]]
+            for xs, ms, C in g["runs"]:
+                np.matmul(C, M[ms], out=Xl16[xs])
+            if twists and k:
+                np.matmul(g["dirs"], M[:, :3 ** k], out=D[g["units"]].reshape(n, 3 * k, T))
+            if g["dtr"] is not None:   # reversed rotating joints with translations: p −= Σ f_t·d_t(q)
+                Dt = np.matmul(g["dtr"], M[:, :3 ** k]).reshape(n, -1, 3, T)
+                Xl[g["js"], 3, :3] -= (Dt * F[g["tslots"]][:, :, None]).sum(axis=1)
+                if twists:
+                    D[g["tunits"]] = Dt.reshape(-1, 3, T)
+        spec = self._special_poses(Q, F, U, Xl, twists) if self._soa_special else None
+        # the chain on column-major blocks [R | p]ᵀ (4, 3), in depth order; ground last
+        Tp = T + 1 - T % 2        # an odd row length: no cache-set aliasing in the transposes
+        Xb = np.empty((nb + 1, 4, 3, Tp))
+        Xv = Xb[..., :T]
+        Xb[nb] = self._soa_ground
+        Xb[..., T:] = 0.0
+        for lv, kn, one, from_ground in self._soa_levels:
+            if from_ground:
+                Xv[lv] = Xl[lv, :, :3]
+            elif one is not None:
+                np.einsum("njkt,kit->njit", Xl[lv], Xv[one], out=Xv[lv])
+            else:
+                np.einsum("njkt,nkit->njit", Xl[lv], Xv[kn], out=Xv[lv])
+        Y = Xb.transpose(0, 2, 1, 3)[self._soa_bpos]           # (nb, 3, 4, Tp), model body order
+        out = np.empty((T, nb, 3, 4))
+        out[...] = Y[..., :T].transpose(3, 0, 1, 2)
+        Rb, pb = out[..., :3], out[..., 3]
+        self._soa_last = (Rb, pb, Xb)
         if not twists:
             return Rb, pb
-        # F in ground (R_GF) and M's origin in ground (p_GM) of every joint
-        g, ng, kng = self._on_ground, self._off_ground, self._known[self._off_ground]
-        Rk = np.empty((T, ns, 3, 3))
-        pk = np.empty((T, ns, 3))
-        Rk[:, ng], pk[:, ng] = Rb[:, kng], pb[:, kng]
-        Rk[:, g], pk[:, g] = np.eye(3), 0.0
-        RGF = Rk
-        if nzPF.size:
-            RGF = Rk.copy()
-            RGF[:, nzPF] = Rk[:, nzPF] @ self._RPF[nzPF]
-        pGM = pk + np.einsum("tsij,tsj->tsi", Rk, pM)
-        if ri.size:  # reversed: the known body is B, R_GF = R_GB R_BM R_FMᵀ, p_GM = p_GB + R_GB p_BM
-            if RGF is Rk:
-                RGF = Rk.copy()
-            RGF[:, ri] = (Rk[:, ri] @ self._RBM[ri]) @ np.swapaxes(RFM[:, ri], -1, -2)
-            pGM[:, ri] = pk[:, ri] + np.einsum("tsij,sj->tsi", Rk[:, ri], self._pBM[ri])
-        # slot twists in F: rotation slots ω_F = f'·(R1…R_{k-1})â, translation slots ∂p = f'·â
-        WF = np.empty((T, nr, 3))
-        st_r, ax_r = self._slot_step[:nr], self._slot_axis[:nr]
-        p0, p1, p2 = self._pos_groups
-        WF[:, p0] = ax_r[p0]
-        if p1.size:
-            WF[:, p1] = np.einsum("tnij,nj->tni", R1[:, st_r[p1]], ax_r[p1])
-        if p2.size:
-            WF[:, p2] = np.einsum("tnij,nj->tni", R12[:, st_r[p2]], ax_r[p2])
-        WF *= dF[:, :nr, None]
-        PFt = dF[:, nr:, None] * self._slot_axis[nr:]                               # (T, nt, 3)
-        w_r = np.einsum("tnij,tnj->tni", RGF[:, st_r], WF)                          # (T, nr, 3) in ground
-        v_r = -_cross3(w_r, pGM[:, st_r])
-        for j in self._ellipsoids:  # the ellipsoid's M origin also moves with its rotations
-            sel = np.flatnonzero(st_r == j)
-            dpe = self.steps[j].radii * _cross3(WF[:, sel], RFM[:, j, None, :, 2])
-            v_r[:, sel] += np.einsum("tij,tnj->tni", RGF[:, j], dpe)
-        v_t = np.einsum("tnij,tnj->tni", RGF[:, self._slot_step[nr:]], PFt)          # (T, nt, 3)
+        # every slot's unit twist (ω; v0) in ground, frames last: ω = R_K·d·f', v0 = p_GM × ω
+        # (rotations); v0 = R_K·d·f' (translations)
+        Wall = np.empty((6, nu + 1, Tp))
+        Wall[:, nu] = 0.0
+        Wall[..., T:] = 0.0
+        if nuG:
+            uc, dc = self._soa_dconst
+            if uc.size:
+                D[uc] = dc
+            W = np.einsum("ukit,ukt->uit", Xv[self._soa_ukb, :3], D)
+            W *= dF[self._soa_units[:nuG], None]
+            Wall[:3, :nuR, :T] = W[:nuR].transpose(1, 0, 2)
+            if nuR:
+                B = self._soa_uB
+                pG = Xv[B, 3]
+                if self._soa_upBM is not None:
+                    pG = pG + np.einsum("ukit,uk->uit", Xv[B, :3], self._soa_upBM)
+                w = W[:nuR]
+                v = Wall[3:, :nuR, :T]
+                np.multiply(pG[:, 1], w[:, 2], out=v[0])
+                v[0] -= pG[:, 2] * w[:, 1]
+                np.multiply(pG[:, 2], w[:, 0], out=v[1])
+                v[1] -= pG[:, 0] * w[:, 2]
+                np.multiply(pG[:, 0], w[:, 1], out=v[2])
+                v[2] -= pG[:, 1] * w[:, 0]
+            Wall[:3, nuR:nuG] = 0.0
+            Wall[3:, nuR:nuG, :T] = W[nuR:].transpose(1, 0, 2)
+        mob = self._special_twists(spec, Xv, dF, Wall, T) if spec is not None else None
+        Xs = Wall.take(self._soa_prim, axis=1)                   # (6, nc, Tp)
+        if self._soa_pneg.size:
+            Xs[:, self._soa_pneg] *= -1.0
+        for ce, ue, se in self._soa_rounds:
+            Xs[:, ce] += Wall[:, ue] * se
         Xi = np.empty((T, 6, nc))
-        Sr, St = self._slot_scatter[:nr], self._slot_scatter[nr:]
-        Xi[:, :3] = np.swapaxes(w_r, 1, 2) @ Sr
-        Xi[:, 3:] = np.swapaxes(v_r, 1, 2) @ Sr + np.swapaxes(v_t, 1, 2) @ St
-        self._mobility_twists(Xi, mob_out, RGF, pGM)  # -- hook (models branch)
-        self._multi_twists(Xi, multi, w_r, v_r, v_t)  # -- hook (models branch)
+        Xi[...] = Xs[..., :T].transpose(2, 0, 1)
+        if mob is not None:
+            self._mobility_twists(Xi, *mob)  # -- hook (models branch)
+        if multi:
+            self._multi_twists(Xi, multi, *self._slot_twists(Wall, T))  # -- hook (models branch)
         return Rb, pb, Xi
+
+    def _slot_twists(self, Wall, T):
+        """The unit twists of the multi-coordinate slots, frames first, by slot: ω and v0 of the
+        rotation slots (T, nr, 3) and v0 of the translation slots (T, nt, 3)."""
+        nr = self._nr
+        nt = len(self._slot_step) - nr
+        w_r, v_r, v_t = np.zeros((T, nr, 3)), np.zeros((T, nr, 3)), np.zeros((T, nt, 3))
+        for i, _, _, _ in self._multi:
+            u = self._soa_uidx[i]
+            if i < nr:
+                w_r[:, i] = Wall[:3, u, :T].T
+                v_r[:, i] = Wall[3:, u, :T].T
+            else:
+                v_t[:, i - nr] = Wall[3:, u, :T].T
+        return w_r, v_r, v_t
+
+    def _special_poses(self, Q, F, U, Xl, twists):
+        """Local transforms of the EllipsoidJoints and mobility joints, one joint at a time,
+        frames first (R_FM as successive Rodrigues rotations; a mobility's own X_FM)."""
+        T, ns = Q.shape[0], len(self.steps)
+        RFMt, pFMt = np.empty((T, ns, 3, 3)), np.empty((T, ns, 3))
+        mob_out = self._mobility_transforms(Q, RFMt, pFMt, twists)  # -- hook (models branch)
+        out = []
+        for j, jj, _, rslots, _, _ in self._soa_special:
+            st = self.steps[j]
+            partial = [np.broadcast_to(np.eye(3), (T, 3, 3))]
+            if st.mobility is None:     # EllipsoidJoint: p = radii * (M's z axis in F)
+                R = partial[0]
+                for i in rslots:
+                    Ri = np.eye(3) + U[i, 2][:, None, None] * self._rot_K[i] + (1.0 - U[i, 1])[:, None, None] * self._rot_K2[i]
+                    R = R @ Ri
+                    partial.append(R)
+                RFMt[:, j] = R
+                pFMt[:, j] = st.radii * R[:, :, 2]
+            RFM, pFM = RFMt[:, j], pFMt[:, j]
+            Rloc = st.R_PF @ RFM @ st.R_BM.T
+            ploc = st.p_PF + pFM @ st.R_PF.T - Rloc @ st.p_BM
+            if st.reversed:
+                Rloc = np.swapaxes(Rloc, 1, 2)
+                ploc = -(Rloc @ ploc[..., None])[..., 0]
+            Xl[jj, :3, :3] = Rloc.transpose(2, 1, 0)
+            Xl[jj, :3, 3] = 0.0
+            Xl[jj, 3, :3] = ploc.T
+            Xl[jj, 3, 3] = 1.0
+            out.append((RFM, partial))
+        return out, mob_out
+
+    def _special_twists(self, spec, Xv, dF, Wall, T):
+        """Unit twists of the special joints' slots (written into Wall) and the arguments of the
+        mobility hook."""
+        out, mob_out = spec
+        ns = len(self.steps)
+        RGFt, pGMt = np.empty((T, ns, 3, 3)), np.empty((T, ns, 3))
+        for (j, _, ur, rslots, ut, tslots), (RFM, partial) in zip(self._soa_special, out):
+            st = self.steps[j]
+            Rk = Xv[self._soa_known[j], :3].transpose(2, 1, 0)
+            RGF = Rk @ st.R_BM @ np.swapaxes(RFM, 1, 2) if st.reversed else Rk @ st.R_PF
+            b = self._soa_bodyB[j]
+            pGM = Xv[b, 3].T + Xv[b, :3].transpose(2, 1, 0) @ st.p_BM
+            RGFt[:, j], pGMt[:, j] = RGF, pGM
+            for n, (u, i) in enumerate(zip(ur, rslots)):
+                WF = (partial[n] @ self._slot_axis[i]) * dF[i][:, None]
+                w = (RGF @ WF[..., None])[..., 0]
+                v = -_cross3(w, pGM)
+                if st.radii is not None:   # the ellipsoid's M origin also moves with its rotations
+                    v += (RGF @ (st.radii * _cross3(WF, RFM[:, :, 2]))[..., None])[..., 0]
+                Wall[:3, u, :T], Wall[3:, u, :T] = w.T, v.T
+            for u, i in zip(ut, tslots):
+                Wall[:3, u] = 0.0
+                Wall[3:, u, :T] = (RGF @ (dF[i][:, None] * self._slot_axis[i])[..., None])[..., 0].T
+        return mob_out, RGFt, pGMt
 
     # -- hook (models branch): TransformAxes driven by several coordinates ----------------------------
     def _multi_values(self, Q, F, dF, twists):
@@ -635,36 +874,48 @@ class Kinematics:
         return X[0] if single else X
 
     def _marker_layout(self):
-        """Markers grouped by body, padded: offsets (nb, 3, K) and each marker's slot."""
+        """Markers grouped by body (markers on ground: body nb), padded: homogeneous offsets
+        (nb + 1, K, 4) and each marker's flat slot b·K + k."""
         if getattr(self, "_layout", None) is None:
-            counts = np.zeros(self.nb, dtype=int)
-            slot = np.zeros(len(self.marker_body), dtype=int)
-            for i, b in enumerate(self.marker_body):
-                if b != GROUND:
-                    slot[i] = counts[b]
-                    counts[b] += 1
-            K = max(1, int(counts.max()) if self.nb else 1)
-            offs = np.zeros((self.nb, 3, K))
-            for i, b in enumerate(self.marker_body):
-                if b != GROUND:
-                    offs[b, :, slot[i]] = self.marker_offset[i]
-            self._layout = (offs, slot)
+            nb = self.nb
+            body = np.where(self.marker_body == GROUND, nb, self._soa_bpos[self.marker_body])
+            counts = np.zeros(nb + 1, dtype=int)
+            slot = np.zeros(len(body), dtype=int)
+            for i, b in enumerate(body):
+                slot[i] = counts[b]
+                counts[b] += 1
+            K = max(1, int(counts.max()))
+            H = np.zeros((nb + 1, K, 4))
+            H[body, slot, :3] = self.marker_offset
+            H[body, slot, 3] = 1.0
+            self._layout = (H, body * K + slot)
         return self._layout
 
+    def _soa_poses(self, R, p):
+        """Body poses (T, nb, 3, 3), (T, nb, 3) as :meth:`evaluate` keeps them: column-major
+        [R | p]ᵀ blocks (nb + 1, 4, 3, Tp), frames last (Tp odd, padded with 0), ground last."""
+        T, nb = R.shape[0], self.nb
+        Tp = T + 1 - T % 2
+        Xb = np.empty((nb + 1, 4, 3, Tp))
+        Xb[self._soa_bpos, :3, :, :T] = R.transpose(1, 3, 2, 0)
+        Xb[self._soa_bpos, 3, :, :T] = p.transpose(1, 2, 0)
+        Xb[nb] = self._soa_ground
+        Xb[..., T:] = 0.0
+        return Xb
+
     def _marker_points(self, R, p, idx=None):
-        """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses."""
-        offs, slot = self._marker_layout()
-        bodies = self.marker_body if idx is None else self.marker_body[idx]
-        slots = slot if idx is None else slot[idx]
-        # every body's markers at once: (T, nb, 3, K), viewed as (T, nb, K, 3)
-        allp = np.swapaxes(R @ offs + p[..., None], -1, -2)
-        ng = bodies != GROUND
-        if ng.all():
-            return allp[:, bodies, slots]
+        """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses: every
+        body's markers in one product of its [R | p] with their homogeneous offsets."""
+        H, flat = self._marker_layout()
+        if idx is not None:
+            flat = flat[idx]
+        last = getattr(self, "_soa_last", None)
+        Xb = last[2] if last is not None and R is last[0] and p is last[1] else self._soa_poses(R, p)
+        nb1, Tp = Xb.shape[0], Xb.shape[-1]
         T = R.shape[0]
-        out = np.empty((T, len(bodies), 3))
-        out[:, ~ng] = (self.marker_offset if idx is None else self.marker_offset[idx])[~ng]
-        out[:, ng] = allp[:, bodies[ng], slots[ng]]
+        P = np.matmul(H, Xb.reshape(nb1, 4, 3 * Tp)).reshape(-1, 3, Tp)
+        out = np.empty((T, len(flat), 3))
+        out[...] = P.take(flat, axis=0)[..., :T].transpose(2, 0, 1)
         return out
 
     def marker_positions(self, Q, markers=None) -> np.ndarray:
