@@ -47,21 +47,22 @@ from osimlite import demo, read_model
 m = read_model(demo.DEMO_DIR / 'demo_true.osim')
 kin = m.kinematics
 Q = np.tile(m.default_coordinates(), (3000, 1)) + np.random.default_rng(0).normal(0, 0.1, (3000, m.n_coordinates))
-idx = np.arange(len(m.markers))
 for _ in range(3):
-    kin.marker_positions(Q, idx)
+    kin.evaluate(Q, twists=True)
 f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(20):
-    kin.marker_positions(Q, idx)
+    kin.evaluate(Q, twists=True)
 print((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20)
 """
 
 
 @pytest.mark.skipif(not _glibc(), reason="glibc only")
 def test_pad_stops_page_faults_whatever_the_process_history():
-    """The point of the pad: repeated FK of 3000 frames faults no page back in, even when the pad
-    is set before any large free (setting M_TOP_PAD alone then froze the mmap threshold at
-    128 KiB and doubled the faults; measured 10071 vs 5197 per call without the threshold)."""
+    """The point of the pad: repeated FK with twists of 3000 frames faults no page back in, even
+    when the pad is set before any large free (setting M_TOP_PAD alone then froze the mmap
+    threshold at 128 KiB and doubled the faults; measured 10071 vs 5197 per call without the
+    threshold, on marker positions; with FK frames last those fault ~76 times per call without
+    the pad, evaluate with twists ~2400)."""
     def faults(**env):
         e = {k: v for k, v in os.environ.items() if k not in ("MALLOC_TOP_PAD_", "OSIMLITE_HEAP_PAD")}
         e.update(env)
