@@ -36,6 +36,7 @@ _SYM_FULL = np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])
 # the marker moments w·yᵢyⱼ of y = (1, x, e) that the normal equations need: w, w x (3), w e (3),
 # w x xᵀ (6 unique, in _SYM order), w x eᵀ (9, row-major)
 _MOM_I = np.array([0, 0, 0, 0, 0, 0, 0] + list(_SYM_I + 1) + [1, 1, 1, 2, 2, 2, 3, 3, 3])
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])   # the components i+1, i+2 (mod 3) of a cross product
 _MOM_J = np.array([0, 1, 2, 3, 4, 5, 6] + list(_SYM_J + 1) + [4, 5, 6, 4, 5, 6, 4, 5, 6])
 
 
@@ -152,6 +153,7 @@ class _SplineTable:
         self.keys = np.empty(S * n, complex)
         self.keys.real, self.keys.imag = np.repeat(r, n), X.ravel()
         self.sid = r[:, None].astype(float)
+        self.knots = list(X)
         # strictly inside [x0, xn] by more than the roundoff (with a margin): no end rule applies
         margin = 2.0 * ROUNDOFF + 1e-12 * (1.0 + np.maximum(np.abs(self.x0), np.abs(self.xn)))
         self.in_lo, self.in_hi = self.x0 + margin, self.xn - margin
@@ -180,12 +182,17 @@ class _SplineTable:
     def frames_last(self, A: np.ndarray, jac: bool):
         """Values (and derivatives) (S, T) at coordinate values ``A`` (S, T)."""
         with np.errstate(all="ignore"):
-            if A.size * self.n > 2048:     # the flat index of the last knot <= a: a binary search
+            # the flat index of the last knot <= a: a binary search on (spline, knot) keys, or (on
+            # many frames, where complex comparisons cost more) one per spline
+            if A.shape[-1] <= 64:
                 q = np.empty(A.shape, complex)
                 q.real, q.imag = self.sid, A
                 m = np.searchsorted(self.keys, q, side="right") - 1
             else:
-                m = (A[..., None] >= self.Xf.reshape(-1, self.n)[:, None]).sum(axis=-1) + (self.lo - 1)
+                m = np.empty(A.shape, dtype=np.intp)
+                for s, x in enumerate(self.knots):
+                    m[s] = np.searchsorted(x, A[s], side="right")
+                m += self.lo - 1
             m = np.minimum(np.maximum(m, self.lo), self.hi)
             sg = self.segs.take(m, axis=1)
             fk = np.where(self.Xf[m] == A, sg[0], sg[1])
@@ -193,7 +200,7 @@ class _SplineTable:
             dx = A - xk
             v = yk + dx * (bk + dx * (ck + dx * dk))
             dv = bk + dx * (2.0 * ck + 3.0 * dx * dk) if jac else None
-            if not ((A > self.in_lo) & (A < self.in_hi)).all():    # end rules (as SimmSpline)
+            if np.count_nonzero((A > self.in_lo) & (A < self.in_hi)) < A.size:    # end rules (as SimmSpline)
                 at_hi = np.abs(A - self.xn) <= self.roundoff
                 at_lo = np.abs(A - self.x0) <= self.roundoff
                 hi, lo = A > self.xn, A < self.x0
@@ -542,6 +549,7 @@ class Kinematics:
                 urot += rot_of[j]
             groups.append({
                 "k": k, "n": n, "nm": nm + ntg, "idx": [np.array([rot_of[j][p] for j in js]) for p in range(k)],
+                "iall": np.array([rot_of[j] for j in js], dtype=int).reshape(n, k),
                 "tr": tr if ntg else None, "runs": runs, "direct": k == 1 and not ntg,
                 "dirs": np.ascontiguousarray(np.array([c[1] for c in co])) if k else None,
                 "units": slice(r0, len(urot)),
@@ -589,12 +597,16 @@ class Kinematics:
                 prim[c], psign[c] = us[0]
                 extra += [(c, u, s, r) for r, (u, s) in enumerate(us[1:])]
         self._soa_prim = prim
+        SuT = np.zeros((nc, nsl + 1))
+        SuT[:, uidx] = S.T
+        self._soa_SuT = SuT
         self._soa_pneg = np.flatnonzero(psign < 0)
         rounds = []
         for r in range(max((e[3] for e in extra), default=-1) + 1):
             ex = [e for e in extra if e[3] == r]
+            sg = np.array([e[2] for e in ex])[:, None]
             rounds.append((np.array([e[0] for e in ex]), np.array([e[1] for e in ex]),
-                           np.array([e[2] for e in ex])[:, None]))
+                           1.0 if np.all(sg == 1.0) else -1.0 if np.all(sg == -1.0) else sg))
         self._soa_rounds = rounds
         # chain levels: slices of the depth order (only the first hangs on ground)
         levels = []
@@ -650,11 +662,13 @@ class Kinematics:
                     M[:, 0] = 1.0
                 elif k == 1:
                     M[:, :3] = U[ix[0]]
-                elif k == 2:
-                    np.multiply(U[ix[0]][:, :, None], U[ix[1]][:, None], out=M[:, :9].reshape(n, 3, 3, T))
                 else:
-                    M2 = U[ix[0]][:, :, None] * U[ix[1]][:, None]
-                    np.multiply(M2[:, :, :, None], U[ix[2]][:, None, None], out=M[:, :27].reshape(n, 3, 3, 3, T))
+                    Uk = U[g["iall"]]                                  # (n, k, 3, T)
+                    if k == 2:
+                        np.multiply(Uk[:, 0, :, None], Uk[:, 1, None], out=M[:, :9].reshape(n, 3, 3, T))
+                    else:
+                        M2 = Uk[:, 0, :, None] * Uk[:, 1, None]
+                        np.multiply(M2[:, :, :, None], Uk[:, 2, None, None], out=M[:, :27].reshape(n, 3, 3, 3, T))
                 if g["tr"] is not None:
                     M[:, 3 ** k:] = F[g["tr"]]
             for xs, ms, C in g["runs"]:
@@ -683,6 +697,7 @@ class Kinematics:
         Y = Xb.transpose(0, 2, 1, 3)[self._soa_bpos]           # (nb, 3, 4, Tp), model body order
         out = np.empty((T, nb, 3, 4))
         out[...] = Y[..., :T].transpose(3, 0, 1, 2)
+        out.flags.writeable = False     # read-only: _marker_points reuses Xb for these very arrays
         Rb, pb = out[..., :3], out[..., 3]
         self._soa_last = (Rb, pb, Xb)
         if not twists:
@@ -704,22 +719,25 @@ class Kinematics:
                 pG = Xv[B, 3]
                 if self._soa_upBM is not None:
                     pG = pG + np.einsum("ukit,uk->uit", Xv[B, :3], self._soa_upBM)
-                w = W[:nuR]
-                v = Wall[3:, :nuR, :T]
-                np.multiply(pG[:, 1], w[:, 2], out=v[0])
-                v[0] -= pG[:, 2] * w[:, 1]
-                np.multiply(pG[:, 2], w[:, 0], out=v[1])
-                v[1] -= pG[:, 0] * w[:, 2]
-                np.multiply(pG[:, 0], w[:, 1], out=v[2])
-                v[2] -= pG[:, 1] * w[:, 0]
+                w = W[:nuR]                    # v0 = p × ω: v0ᵢ = p_{i+1}·ω_{i+2} − p_{i+2}·ω_{i+1}
+                np.subtract(pG[:, _NEXT] * w[:, _PREV], pG[:, _PREV] * w[:, _NEXT],
+                            out=Wall[3:, :nuR, :T].transpose(1, 0, 2))
             Wall[:3, nuR:nuG] = 0.0
             Wall[3:, nuR:nuG, :T] = W[nuR:].transpose(1, 0, 2)
         mob = self._special_twists(spec, Xv, dF, Wall, T) if spec is not None else None
-        Xs = Wall.take(self._soa_prim, axis=1)                   # (6, nc, Tp)
-        if self._soa_pneg.size:
-            Xs[:, self._soa_pneg] *= -1.0
-        for ce, ue, se in self._soa_rounds:
-            Xs[:, ce] += Wall[:, ue] * se
+        if T <= 48:     # few frames: Σ ±(unit twists) of each coordinate as one product
+            Xs = np.matmul(self._soa_SuT, Wall)                  # (6, nc, Tp)
+        else:           # many: each coordinate's first unit, then the others (a product costs more)
+            Xs = Wall.take(self._soa_prim, axis=1)
+            if self._soa_pneg.size:
+                Xs[:, self._soa_pneg] *= -1.0
+            for ce, ue, se in self._soa_rounds:
+                if isinstance(se, np.ndarray):
+                    Xs[:, ce] += Wall[:, ue] * se
+                elif se > 0:
+                    Xs[:, ce] += Wall[:, ue]
+                else:
+                    Xs[:, ce] -= Wall[:, ue]
         Xi = np.empty((T, 6, nc))
         Xi[...] = Xs[..., :T].transpose(2, 0, 1)
         if mob is not None:
@@ -874,8 +892,9 @@ class Kinematics:
         return X[0] if single else X
 
     def _marker_layout(self):
-        """Markers grouped by body (markers on ground: body nb), padded: homogeneous offsets
-        (nb + 1, K, 4) and each marker's flat slot b·K + k."""
+        """Markers grouped by body (markers on ground: body nb), in two forms: padded,
+        homogeneous offsets (nb + 1, K, 4) and each marker's row b·K + k; and, for each body
+        with markers, its (k_b, 4) offsets and rows (each marker's row in that order)."""
         if getattr(self, "_layout", None) is None:
             nb = self.nb
             body = np.where(self.marker_body == GROUND, nb, self._soa_bpos[self.marker_body])
@@ -888,7 +907,10 @@ class Kinematics:
             H = np.zeros((nb + 1, K, 4))
             H[body, slot, :3] = self.marker_offset
             H[body, slot, 3] = 1.0
-            self._layout = (H, body * K + slot)
+            start = np.concatenate(([0], np.cumsum(counts)))
+            per_body = [(b, slice(int(start[b]), int(start[b + 1])), np.ascontiguousarray(H[b, :counts[b]]))
+                        for b in range(nb + 1) if counts[b]]
+            self._layout = (H, body * K + slot, per_body, start[body] + slot)
         return self._layout
 
     def _soa_poses(self, R, p):
@@ -905,15 +927,25 @@ class Kinematics:
 
     def _marker_points(self, R, p, idx=None):
         """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses: every
-        body's markers in one product of its [R | p] with their homogeneous offsets."""
-        H, flat = self._marker_layout()
-        if idx is not None:
-            flat = flat[idx]
+        body's markers in one product of its [R | p] with their homogeneous offsets (all bodies
+        padded to as many markers as the most in one product; one product per body from 192
+        frames on, where the padding costs more than the calls)."""
+        H, flat, per_body, rows = self._marker_layout()
         last = getattr(self, "_soa_last", None)
         Xb = last[2] if last is not None and R is last[0] and p is last[1] else self._soa_poses(R, p)
         nb1, Tp = Xb.shape[0], Xb.shape[-1]
         T = R.shape[0]
-        P = np.matmul(H, Xb.reshape(nb1, 4, 3 * Tp)).reshape(-1, 3, Tp)
+        X3 = Xb.reshape(nb1, 4, 3 * Tp)
+        if T < 192:
+            P = np.matmul(H, X3).reshape(-1, 3, Tp)
+        else:
+            flat = rows
+            P = np.empty((len(rows), 3 * Tp))
+            for b, sl, h in per_body:
+                np.matmul(h, X3[b], out=P[sl])
+            P = P.reshape(-1, 3, Tp)
+        if idx is not None:
+            flat = flat[idx]
         out = np.empty((T, len(flat), 3))
         out[...] = P.take(flat, axis=0)[..., :T].transpose(2, 0, 1)
         return out
