@@ -11,7 +11,8 @@ X_GP = X_GB · X_BM · X_FM(q)⁻¹ · X_PF⁻¹. For a CustomJoint (and every o
 expressed as the same six axes) R_FM = R(â₁,f₁)·R(â₂,f₂)·R(â₃,f₃) (successive body-fixed
 rotations, Rodrigues) and p_FM = f₄â₄ + f₅â₅ + f₆â₆ (along axes fixed in F). All joints'
 X_FM are evaluated at once from flat arrays of "slots" (one per axis); the chain is then
-composed from ground outward.
+composed from ground outward. Internally the frames are the last axis of every array, so
+that each NumPy operation runs over rows of frames (``Kinematics._compile_levels``).
 
 Jacobian: each coordinate c has a ground twist ξ_c = (ω_c; v0_c) such that any point x
 fixed in a body that c moves has ∂x/∂q_c = v0_c + ω_c × x. A rotation axis contributes
@@ -20,6 +21,7 @@ translation axis contributes v0 = R_GF·f'·â; a reversed joint contributes the
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -533,6 +535,19 @@ class Kinematics:
             pose = np.zeros((n, 16, nm + ntg))
             for q, c in enumerate(co):
                 pose[q, :, :c[0].shape[1]] = c[0]
+            dirs = np.array([c[1] for c in co]) if k else None
+            dtr = np.array([c[2] for c in co]) if kk[2] else None
+            # products that no coefficient uses (most, for rotations about the frame's axes): left out
+            used = np.any(pose[:, :, :nm] != 0, axis=(0, 1))
+            for c in (dirs, dtr):
+                if c is not None:
+                    used |= np.any(c != 0, axis=(0, 1))
+            keep = np.flatnonzero(used) if k >= 2 and used.sum() <= 0.75 * nm else None
+            if keep is not None:
+                pose = np.concatenate((pose[:, :, keep], pose[:, :, nm:]), axis=2)
+                dirs = dirs[:, :, keep]
+                dtr = None if dtr is None else dtr[:, :, keep]
+                nm = len(keep)
             tr = np.full((n, ntg), nsl, dtype=int)
             for q, j in enumerate(js):
                 if ntg:
@@ -548,12 +563,13 @@ class Kinematics:
             for j in js:
                 urot += rot_of[j]
             groups.append({
-                "k": k, "n": n, "nm": nm + ntg, "idx": [np.array([rot_of[j][p] for j in js]) for p in range(k)],
+                "k": k, "n": n, "nm": nm + ntg, "nk": nm, "keep": keep,
+                "idx": [np.array([rot_of[j][p] for j in js]) for p in range(k)],
                 "iall": np.array([rot_of[j] for j in js], dtype=int).reshape(n, k),
                 "tr": tr if ntg else None, "runs": runs, "direct": k == 1 and not ntg,
-                "dirs": np.ascontiguousarray(np.array([c[1] for c in co])) if k else None,
+                "dirs": None if dirs is None else np.ascontiguousarray(dirs),
                 "units": slice(r0, len(urot)),
-                "dtr": np.ascontiguousarray(np.array([c[2] for c in co])) if kk[2] else None,
+                "dtr": None if dtr is None else np.ascontiguousarray(dtr),
                 "tslots": np.array([tra_of[j] for j in js], dtype=int) if kk[2] else None,
                 "js": ip, "tunits": None})
         self._soa_groups = groups
@@ -633,7 +649,7 @@ class Kinematics:
         Every joint's local transform X_PB = X_PF·X_FM(q)·X_BM⁻¹ (inverted for a reversed
         joint) is computed for all joints at once; the chain is then composed one tree-depth
         level at a time (all joints of a level in one batched product). Internally frames are
-        the last axis (see :meth:`_compile_levels`).
+        the last axis (see :meth:`_compile_levels`). R and p are read-only (views of one array).
         """
         Q = np.asarray(Q, dtype=float)
         if Q.ndim != 2 or Q.shape[1] != self.n_coords:
@@ -664,26 +680,30 @@ class Kinematics:
                     M[:, :3] = U[ix[0]]
                 else:
                     Uk = U[g["iall"]]                                  # (n, k, 3, T)
-                    if k == 2:
-                        np.multiply(Uk[:, 0, :, None], Uk[:, 1, None], out=M[:, :9].reshape(n, 3, 3, T))
-                    else:
-                        M2 = Uk[:, 0, :, None] * Uk[:, 1, None]
-                        np.multiply(M2[:, :, :, None], Uk[:, 2, None, None], out=M[:, :27].reshape(n, 3, 3, 3, T))
+                    Mk = M[:, :9].reshape(n, 3, 3, T) if k == 2 and g["keep"] is None else None
+                    Mk = np.multiply(Uk[:, 0, :, None], Uk[:, 1, None], out=Mk)
+                    if k == 3:
+                        Mk = np.multiply(Mk[:, :, :, None], Uk[:, 2, None, None],
+                                         out=M[:, :27].reshape(n, 3, 3, 3, T) if g["keep"] is None else None)
+                    if g["keep"] is not None:
+                        M[:, :g["nk"]] = Mk.reshape(n, 3 ** k, T)[:, g["keep"]]
                 if g["tr"] is not None:
-                    M[:, 3 ** k:] = F[g["tr"]]
+                    M[:, g["nk"]:] = F[g["tr"]]
             for xs, ms, C in g["runs"]:
                 np.matmul(C, M[ms], out=Xl16[xs])
             if twists and k:
-                np.matmul(g["dirs"], M[:, :3 ** k], out=D[g["units"]].reshape(n, 3 * k, T))
+                np.matmul(g["dirs"], M[:, :g["nk"]], out=D[g["units"]].reshape(n, 3 * k, T))
             if g["dtr"] is not None:   # reversed rotating joints with translations: p −= Σ f_t·d_t(q)
-                Dt = np.matmul(g["dtr"], M[:, :3 ** k]).reshape(n, -1, 3, T)
+                Dt = np.matmul(g["dtr"], M[:, :g["nk"]]).reshape(n, g["tslots"].shape[1], 3, T)
                 Xl[g["js"], 3, :3] -= (Dt * F[g["tslots"]][:, :, None]).sum(axis=1)
                 if twists:
-                    D[g["tunits"]] = Dt.reshape(-1, 3, T)
+                    D[g["tunits"]] = Dt.reshape(g["tslots"].size, 3, T)
         spec = self._special_poses(Q, F, U, Xl, twists) if self._soa_special else None
         # the chain on column-major blocks [R | p]ᵀ (4, 3), in depth order; ground last
         Tp = T + 1 - T % 2        # an odd row length: no cache-set aliasing in the transposes
-        Xb = np.empty((nb + 1, 4, 3, Tp))
+        n_out = T * nb * 12       # the returned poses and these blocks share one buffer (see below)
+        buf = np.empty(n_out + (nb + 1) * 12 * Tp)
+        Xb = buf[n_out:].reshape(nb + 1, 4, 3, Tp)
         Xv = Xb[..., :T]
         Xb[nb] = self._soa_ground
         Xb[..., T:] = 0.0
@@ -695,11 +715,13 @@ class Kinematics:
             else:
                 np.einsum("njkt,nkit->njit", Xl[lv], Xv[kn], out=Xv[lv])
         Y = Xb.transpose(0, 2, 1, 3)[self._soa_bpos]           # (nb, 3, 4, Tp), model body order
-        out = np.empty((T, nb, 3, 4))
+        out = buf[:n_out].reshape(T, nb, 3, 4)
         out[...] = Y[..., :T].transpose(3, 0, 1, 2)
-        out.flags.writeable = False     # read-only: _marker_points reuses Xb for these very arrays
+        # R and p are read-only views of the buffer that also holds Xb, which _marker_points reuses
+        # when given these very arrays (kept alive by them, not by this object)
+        out.flags.writeable = False
         Rb, pb = out[..., :3], out[..., 3]
-        self._soa_last = (Rb, pb, Xb)
+        self._soa_last = (weakref.ref(Rb), weakref.ref(pb), n_out, Xb.shape)
         if not twists:
             return Rb, pb
         # every slot's unit twist (ω; v0) in ground, frames last: ω = R_K·d·f', v0 = p_GM × ω
@@ -932,7 +954,10 @@ class Kinematics:
         frames on, where the padding costs more than the calls)."""
         H, flat, per_body, rows = self._marker_layout()
         last = getattr(self, "_soa_last", None)
-        Xb = last[2] if last is not None and R is last[0] and p is last[1] else self._soa_poses(R, p)
+        if last is not None and R is last[0]() and p is last[1]():
+            Xb = R.base[last[2]:].reshape(last[3])          # evaluate's own blocks of these poses
+        else:
+            Xb = self._soa_poses(R, p)
         nb1, Tp = Xb.shape[0], Xb.shape[-1]
         T = R.shape[0]
         X3 = Xb.reshape(nb1, 4, 3 * Tp)
