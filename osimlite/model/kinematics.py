@@ -11,7 +11,8 @@ X_GP = X_GB · X_BM · X_FM(q)⁻¹ · X_PF⁻¹. For a CustomJoint (and every o
 expressed as the same six axes) R_FM = R(â₁,f₁)·R(â₂,f₂)·R(â₃,f₃) (successive body-fixed
 rotations, Rodrigues) and p_FM = f₄â₄ + f₅â₅ + f₆â₆ (along axes fixed in F). All joints'
 X_FM are evaluated at once from flat arrays of "slots" (one per axis); the chain is then
-composed from ground outward.
+composed from ground outward. Internally the frames are the last axis of every array, so
+that each NumPy operation runs over rows of frames (``Kinematics._compile_levels``).
 
 Jacobian: each coordinate c has a ground twist ξ_c = (ω_c; v0_c) such that any point x
 fixed in a body that c moves has ∂x/∂q_c = v0_c + ω_c × x. A rotation axis contributes
@@ -20,6 +21,7 @@ translation axis contributes v0 = R_GF·f'·â; a reversed joint contributes the
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +35,8 @@ GROUND = -1
 _SYM_I = np.array([0, 1, 2, 0, 0, 1])
 _SYM_J = np.array([0, 1, 2, 1, 2, 2])
 _SYM_FULL = np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
+  # the components i+1, i+2 (mod 3) of a cross product
 
 
 def rotation_xyz(angles) -> np.ndarray:
@@ -93,34 +97,10 @@ def _vex(P: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
-_EYE_T = np.eye(3)[:, :, None]   # the identity, broadcast along a frames-last axis
-
-
-def _mul33(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Batched A·B of (s, 3, 3, n) and (s, 3, k, n) matrices, frames last."""
-    return np.einsum("sikT,skjT->sijT", A, B)
-
-
-def _mulv(A: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Batched A·v of (s, 3, 3, n) matrices and (s, 3, n) vectors, frames last."""
-    return np.einsum("sijT,sjT->siT", A, v)
-
-
-def _from_soa_n(a: np.ndarray, T: int) -> np.ndarray:
-    """Frames-last (..., n) ``a`` to frames first (T, ...), the padding dropped."""
-    return np.ascontiguousarray(np.moveaxis(a[..., :T], -1, 0))
-
-
-def _soa_length(T: int) -> int:
-    """Length of the frames axis of the frames-last arrays for T frames: T, or T + 8 when T is a
-    multiple of 64 (rows of 64·k doubles share cache sets; transposing a (529, 512) array took
-    2.6 ms, a (529, 520) one 0.45 ms)."""
-    return T + 8 if T % 64 == 0 else T
-
-
 def _to_soa(a: np.ndarray, axes: tuple, n: int) -> np.ndarray:
     """``a`` (frames first) transposed by ``axes`` (frames last) into a new C-contiguous array
-    whose frames axis has length ``n`` ≥ T (the padding is zero)."""
+    whose frames axis has length ``n`` ≥ T (the padding is zero; n as the body blocks of
+    :meth:`Kinematics._evaluate_soa` have it)."""
     at = np.transpose(a, axes)
     if n == at.shape[-1]:
         return np.ascontiguousarray(at)
@@ -169,7 +149,8 @@ class _SplineTable:
     """Every axis driven by a SimmSpline of its coordinate (possibly inside a
     MultiplierFunction) evaluated in one set of array operations: knots padded to a common
     length, OpenSim's segment choice reproduced (on a knot, the bisection's segment, as
-    :class:`~osimlite.model.functions.SimmSpline` does), the same cubic and the same end rules."""
+    :class:`~osimlite.model.functions.SimmSpline` does), the same cubic and the same end rules
+    (the same floating-point operations, so bit-identical to the spline's own evaluation)."""
 
     def __init__(self, slots, coords, splines, scales):
         from ..model.functions import ROUNDOFF
@@ -178,24 +159,40 @@ class _SplineTable:
         self.roundoff = ROUNDOFF
         S = len(splines)
         n = max(len(sp.x) for sp in splines)
-        self.X = np.full((S, n), np.inf)
-        self.Y, self.B, self.C, self.D = (np.zeros((S, n)) for _ in range(4))
-        self.at_knot = np.zeros((S, n), dtype=np.intp)
-        self.last = np.array([len(sp.x) - 1 for sp in splines])
-        self.small = np.array([len(sp.x) < 3 for sp in splines])
+        X = np.full((S, n), np.inf)
+        Y, B, C, D = (np.zeros((S, n)) for _ in range(4))
+        at_knot = np.zeros((S, n), dtype=np.intp)
+        last = np.array([len(sp.x) - 1 for sp in splines])
+        small = np.array([len(sp.x) < 3 for sp in splines])
         for k, sp in enumerate(splines):
             m = len(sp.x)
-            self.X[k, :m], self.Y[k, :m], self.B[k, :m], self.C[k, :m], self.D[k, :m] = sp.x, sp.y, sp.b, sp.c, sp.d
-            self.at_knot[k, :m] = sp._search.at_knot
+            X[k, :m], Y[k, :m], B[k, :m], C[k, :m], D[k, :m] = sp.x, sp.y, sp.b, sp.c, sp.d
+            at_knot[k, :m] = sp._search.at_knot
         r = np.arange(S)
-        self.x0, self.xn = self.X[:, 0], self.X[r, self.last]
-        self.y0, self.yn = self.Y[:, 0], self.Y[r, self.last]
-        self.b0, self.bn = self.B[:, 0], self.B[r, self.last]
-        self.scale = np.array(scales, float)
-        self.offset = r * n
-        self.Xf, self.at_knot_f = self.X.ravel(), self.at_knot.ravel()
-        self.last1 = np.maximum(self.last - 1, 0)
-        self.any_small = bool(self.small.any())
+        col = (lambda a: np.asarray(a, float)[:, None])
+        self.x0, self.xn = col(X[:, 0]), col(X[r, last])
+        self.y0, self.yn = col(Y[:, 0]), col(Y[r, last])
+        self.b0, self.bn = col(B[:, 0]), col(B[r, last])
+        self.scale = col(scales)
+        offset = (r * n)[:, None]
+        self.lo, self.hi = offset, offset + last[:, None]         # flat index of each spline's first, last knot
+        # the segment (flat) from the last knot m <= a: on a knot the bisection's, else min(m, last-1)
+        # (segment 0 for splines of fewer than 3 knots)
+        seg = np.minimum(np.arange(n)[None, :], np.maximum(last - 1, 0)[:, None])
+        seg = np.where(small[:, None], 0, seg) + offset
+        onk = np.where(small[:, None], 0, at_knot) + offset
+        self.segs = np.stack((onk.ravel(), seg.ravel()))            # (2, S·n)
+        self.Xf = X.ravel()
+        self.coef = np.stack((X.ravel(), Y.ravel(), B.ravel(), C.ravel(), D.ravel()))   # (5, S·n)
+        # knots as complex keys (spline, x): one binary search for all splines
+        self.keys = np.empty(S * n, complex)
+        self.keys.real, self.keys.imag = np.repeat(r, n), X.ravel()
+        self.sid = r[:, None].astype(float)
+        self.knots = list(X)
+        # strictly inside [x0, xn] by more than the roundoff (with a margin): no end rule applies
+        margin = 2.0 * ROUNDOFF + 1e-12 * (1.0 + np.maximum(np.abs(self.x0), np.abs(self.xn)))
+        self.in_lo, self.in_hi = self.x0 + margin, self.xn - margin
+        self.n = n
 
     @classmethod
     def build(cls, other):
@@ -214,32 +211,42 @@ class _SplineTable:
 
     def __call__(self, A: np.ndarray, jac: bool):
         """Values (and derivatives) (T, S) at coordinate values ``A`` (T, S)."""
-        X = self.X
+        v, dv = self.frames_last(A.T, jac)
+        return v.T, None if dv is None else dv.T
+
+    def frames_last(self, A: np.ndarray, jac: bool):
+        """Values (and derivatives) (S, T) at coordinate values ``A`` (S, T)."""
         with np.errstate(all="ignore"):
-            m = (A[..., None] >= X).sum(axis=-1) - 1                     # last knot <= a
-            m = np.minimum(np.maximum(m, 0), self.last)                  # (np.clip: slower on small arrays)
-            flat_m = m + self.offset
-            on_knot = self.Xf[flat_m] == A
-            k = np.where(on_knot, self.at_knot_f[flat_m], np.minimum(m, self.last1))
-            if self.any_small:
-                k = np.where(self.small, 0, k)
-            fk = k + self.offset
-            dx = A - X.ravel()[fk]
-            bk, ck, dk = self.B.ravel()[fk], self.C.ravel()[fk], self.D.ravel()[fk]
-            v = self.Y.ravel()[fk] + dx * (bk + dx * (ck + dx * dk))
-            at_hi = np.abs(A - self.xn) <= self.roundoff
-            at_lo = np.abs(A - self.x0) <= self.roundoff
-            hi, lo = A > self.xn, A < self.x0
-            v = np.where(at_hi, self.yn, v)
-            v = np.where(at_lo, self.y0, v)
-            v = np.where(hi, self.yn + (A - self.xn) * self.bn, v)
-            v = np.where(lo, self.y0 + (A - self.x0) * self.b0, v)
-            if not jac:
-                return v * self.scale, None
-            dv = bk + dx * (2.0 * ck + 3.0 * dx * dk)
-            dv = np.where(hi | at_hi, self.bn, dv)
-            dv = np.where(lo | at_lo, self.b0, dv)
-        return v * self.scale, dv * self.scale
+            # the flat index of the last knot <= a: a binary search on (spline, knot) keys, or (on
+            # many frames, where complex comparisons cost more) one per spline
+            if A.shape[-1] <= 64:
+                q = np.empty(A.shape, complex)
+                q.real, q.imag = self.sid, A
+                m = np.searchsorted(self.keys, q, side="right") - 1
+            else:
+                m = np.empty(A.shape, dtype=np.intp)
+                for s, x in enumerate(self.knots):
+                    m[s] = np.searchsorted(x, A[s], side="right")
+                m += self.lo - 1
+            m = np.minimum(np.maximum(m, self.lo), self.hi)
+            sg = self.segs.take(m, axis=1)
+            fk = np.where(self.Xf[m] == A, sg[0], sg[1])
+            xk, yk, bk, ck, dk = self.coef.take(fk, axis=1)
+            dx = A - xk
+            v = yk + dx * (bk + dx * (ck + dx * dk))
+            dv = bk + dx * (2.0 * ck + 3.0 * dx * dk) if jac else None
+            if np.count_nonzero((A > self.in_lo) & (A < self.in_hi)) < A.size:    # end rules (as SimmSpline)
+                at_hi = np.abs(A - self.xn) <= self.roundoff
+                at_lo = np.abs(A - self.x0) <= self.roundoff
+                hi, lo = A > self.xn, A < self.x0
+                v = np.where(at_hi, self.yn, v)
+                v = np.where(at_lo, self.y0, v)
+                v = np.where(hi, self.yn + (A - self.xn) * self.bn, v)
+                v = np.where(lo, self.y0 + (A - self.x0) * self.b0, v)
+                if jac:
+                    dv = np.where(hi | at_hi, self.bn, dv)
+                    dv = np.where(lo | at_lo, self.b0, dv)
+        return v * self.scale, None if dv is None else dv * self.scale
 
 
 class Kinematics:
@@ -359,6 +366,7 @@ class Kinematics:
         b, R, p = self.frame_in_base(m.parent_frame)
         self.marker_body[i] = b
         self.marker_offset[i] = p + R @ np.asarray(m.location, float)
+        self._layout = None
         self._mcache = None
 
     # ----------------------------------------------------------------- evaluation
@@ -368,7 +376,6 @@ class Kinematics:
         Rotation slots (one per rotation axis) and translation slots (one per translation
         axis); each slot's function value f and derivative f' come from a LinearFunction
         (a·q + b, vectorised over slots), a constant, or the function itself."""
-        ns = len(self.steps)
         rot, tra = [], []        # (step, position, axis, coord, function, const)
         for j, st in enumerate(self.steps):
             k = 0
@@ -379,15 +386,13 @@ class Kinematics:
                 else:
                     tra.append((j, 0, ax))
         slots = rot + tra
-        self._nr = nr = len(rot)
+        self._nr = len(rot)
         self._slot_step = np.array([j for j, _, _ in slots], dtype=int)
         self._rot_pos = np.array([k for _, k, _ in rot], dtype=int)
         axes = np.array([ax.axis for _, _, ax in slots]).reshape(-1, 3)
         self._slot_axis = axes
         self._rot_K = np.array([ax.K for _, _, ax in rot]).reshape(-1, 3, 3)
         self._rot_K2 = np.array([ax.K2 for _, _, ax in rot]).reshape(-1, 3, 3)
-        self._rot_basis = np.stack([np.tile(np.eye(3).ravel(), (nr, 1)), self._rot_K.reshape(nr, 9),
-                                    self._rot_K2.reshape(nr, 9)], axis=2)   # (nr, 9, 3)
         lin, lin_c, lin_a, lin_b, const, const_v, other = [], [], [], [], [], [], []
         for i, (_, _, ax) in enumerate(slots):
             fn = ax.function
@@ -407,23 +412,11 @@ class Kinematics:
             else:
                 other.append((i, ax.coord, fn))
         self._lin = (np.array(lin, dtype=int), np.array(lin_c, dtype=int), np.array(lin_a), np.array(lin_b))
+        self._lin_unit = bool(np.all(self._lin[2] == 1.0) and np.all(self._lin[3] == 0.0))
         self._const = (np.array(const, dtype=int), np.array(const_v))
         self._splines = _SplineTable.build(other)
         done = set() if self._splines is None else set(self._splines.slots.tolist())
         self._other = [o for o in other if o[0] not in done]
-        # per step: indices of its up-to-three rotation slots (nr = identity padding)
-        idx = np.full((ns, 3), nr, dtype=int)
-        for i, (j, k, _) in enumerate(rot):
-            idx[j, k] = i
-        self._rot_idx = idx
-        self._rot2 = np.flatnonzero(idx[:, 1] < nr)
-        self._rot3 = np.flatnonzero(idx[:, 2] < nr)
-        # translation: p_FM (ns*3, n) = A_tᵀ (ns*3, nt) @ F_t (nt, n)
-        nt = len(tra)
-        At = np.zeros((nt, ns * 3))
-        for i, (j, _, ax) in enumerate(tra):
-            At[i, 3 * j:3 * j + 3] = ax.axis
-        self._tra_AT = np.ascontiguousarray(At.T)   # (ns*3, nt): p_FM (ns*3, n) = A_tᵀ F_t (frames last)
         # scatter of slot twists onto coordinates, with the joint's direction sign
         S = np.zeros((len(slots), self.n_coords))
         for i, (j, _, ax) in enumerate(slots):
@@ -432,8 +425,6 @@ class Kinematics:
         self._multi = [(i, ax.multi, ax.function, -1.0 if self.steps[j].reversed else 1.0)
                        for i, (j, _, ax) in enumerate(slots) if ax.multi is not None]
         self._slot_scatter = S
-        self._SrT = np.ascontiguousarray(S[:len(rot)].T)   # (nc, nr), (nc, nt): slot twists onto coordinates
-        self._StT = np.ascontiguousarray(S[len(rot):].T)
         self._ellipsoids = [j for j, st in enumerate(self.steps) if st.radii is not None]
         self._mobilities = [(j, st.mobility, np.array(st.coords, dtype=int))
                             for j, st in enumerate(self.steps) if st.mobility is not None]
@@ -442,67 +433,245 @@ class Kinematics:
                 raise ModelError(f"joint {self.steps[j].name!r}: a {type(self.steps[j].mobility).__name__[:-8]}"
                                  "Joint's child body is nearer ground than its parent; osimlite (like OpenSim's "
                                  "implementation) evaluates it only from parent to child")
-        pos = self._rot_pos
-        self._pos_groups = (np.flatnonzero(pos == 0), np.flatnonzero(pos == 1), np.flatnonzero(pos == 2))
 
     def _slot_values(self, Q: np.ndarray, jac: bool):
+        """Every slot's function value f and (with ``jac``) derivative f', frames last:
+        (n_slots + 1, T), the last row 0 (the value of a missing translation)."""
         T = Q.shape[0]
         n = len(self._slot_step)
-        F = np.empty((T, n))
-        dF = np.empty((T, n)) if jac else None
+        F = np.empty((n + 1, T))
+        F[n] = 0.0
+        dF = np.empty((n, T)) if jac else None
+        QT = Q.T
         li, lc, la, lb = self._lin
         if li.size:
-            F[:, li] = Q[:, lc] * la + lb
+            if self._lin_unit:      # f = q (Identity or LinearFunction(1, 0)): no arithmetic
+                F[li] = QT[lc]
+            else:
+                F[li] = QT[lc] * la[:, None] + lb[:, None]
             if jac:
-                dF[:, li] = la
+                dF[li] = la[:, None]
         ci, cv = self._const
         if ci.size:
-            F[:, ci] = cv
+            F[ci] = cv[:, None]
             if jac:
-                dF[:, ci] = 0.0
+                dF[ci] = 0.0
         if self._splines is not None:
             sp = self._splines
-            v, d = sp(Q[:, sp.coords], jac)
-            F[:, sp.slots] = v
+            F[sp.slots], d = sp.frames_last(QT[sp.coords], jac)
             if jac:
-                dF[:, sp.slots] = d
+                dF[sp.slots] = d
         for i, c, fn in self._other:
             q = Q[:, c]
             if jac and hasattr(fn, "value_and_derivative"):
-                F[:, i], dF[:, i] = fn.value_and_derivative(q)
+                F[i], dF[i] = fn.value_and_derivative(q)
                 continue
-            F[:, i] = fn.value(q)
+            F[i] = fn.value(q)
             if jac:
-                dF[:, i] = fn.derivative(q)
+                dF[i] = fn.derivative(q)
         return F, dF
 
     def _compile_levels(self) -> None:
-        """Constant per-joint data for the batched chain: every joint's F and M frames stacked
-        (with the joints whose R_PF, R_BM, p_BM are not identity / zero listed, so that only
-        those pay for the products), the joints grouped by tree depth (one batched product per
-        depth level; only the first level hangs on ground)."""
-        ns, nb = len(self.steps), self.nb
-        st = self.steps
-        self._RPF = np.array([s.R_PF for s in st]).reshape(ns, 3, 3)
-        self._pPF = np.array([s.p_PF for s in st]).reshape(ns, 3)
-        self._RBM = np.array([s.R_BM for s in st]).reshape(ns, 3, 3)
-        self._pBM = np.array([s.p_BM for s in st]).reshape(ns, 3)
-        self._RBMt = np.swapaxes(self._RBM, 1, 2).copy()
-        self._nzPF = np.array([j for j, s in enumerate(st) if not s.R_PF_is_I], dtype=int)
-        self._nzBM = np.array([j for j, s in enumerate(st) if not s.R_BM_is_I], dtype=int)
-        self._nzpBM = np.array([j for j, s in enumerate(st) if np.any(s.p_BM)], dtype=int)
-        self._rev_idx = np.array([j for j, s in enumerate(st) if s.reversed], dtype=int)
-        self._known = np.array([nb if s.known == GROUND else s.known for s in st], dtype=int)
-        self._on_ground = np.flatnonzero(self._known == nb)
-        self._off_ground = np.flatnonzero(self._known != nb)
-        moving = np.array([s.moving for s in st], dtype=int)
+        """The plan of :meth:`evaluate`, which works frames last (arrays (…, T), so that every
+        NumPy operation runs over whole rows of frames).
+
+        A rotation about â by θ is A₀ + cos θ·A₁ + sin θ·A₂ (A₀ = I + K², A₁ = −K², A₂ = K,
+        K = [â]×), so a joint's local transform X_PF·X_FM·X_BM⁻¹ (or its inverse, reversed) and
+        the direction, in the known body, of each of its slots' twists are constant linear
+        combinations of the 3ᵏ products u₁⊗…⊗uₖ of its k rotation slots' u = (1, cos θ, sin θ)
+        and of its translation values f_t (whose directions are constant but for a reversed
+        rotating joint; those are linear combinations of the products too): one matrix product
+        per group of joints with the same number of rotations gives them all. The chain is
+        then composed one tree-depth level at a time on homogeneous, column-major blocks
+        (X_GB = X_GK·X_loc as [R | p]ᵀ (4, 3) = X_locᵀ (4, 4) · [R | p]ᵀ_K). Joints are held in
+        tree-depth order, each with the body it moves (ground last), so that every level is a
+        slice. EllipsoidJoints and joints with their own X_FM (mobilities) are evaluated one
+        by one (``_special_*``)."""
+        import itertools
+        ns, nb, nr = len(self.steps), self.nb, self._nr
+        steps = self.steps
+        slot_step = self._slot_step
+        nsl = len(slot_step)
+        I3 = np.eye(3)
+        special = set(self._ellipsoids) | {j for j, _, _ in self._mobilities}
+        rot_of = [[i for i in range(nr) if slot_step[i] == j] for j in range(ns)]
+        tra_of = [[i for i in range(nr, nsl) if slot_step[i] == j] for j in range(ns)]
+        varying = [bool(steps[j].reversed and rot_of[j] and tra_of[j]) for j in range(ns)]
         depth = np.zeros(ns, dtype=int)
         body_depth = {GROUND: 0}
-        for j, s in enumerate(st):
+        for j, s in enumerate(steps):
             depth[j] = body_depth[s.known] + 1
             body_depth[s.moving] = depth[j]
-        levels = [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)] if ns else []
-        self._levels = [(lv, self._known[lv], moving[lv], bool(np.all(self._known[lv] == nb))) for lv in levels]
+
+        def key(j):
+            return (1, 0, 0) if j in special else (0, len(rot_of[j]), len(tra_of[j]) if varying[j] else 0)
+        order = sorted(range(ns), key=lambda j: (depth[j], key(j), j))
+        pos = np.empty(ns, dtype=int)
+        pos[order] = np.arange(ns)
+        bpos = np.empty(nb, dtype=int)            # internal index of every body (that of the joint moving it)
+        for j, s in enumerate(steps):
+            bpos[s.moving] = pos[j]
+        self._soa_bpos = bpos
+        known = np.array([nb if s.known == GROUND else bpos[s.known] for s in steps], dtype=int)
+        bodyB = np.array([known[j] if s.reversed else pos[j] for j, s in enumerate(steps)], dtype=int)
+
+        def coefficients(j):
+            """Rows: X_locᵀ (16, row-major), the rotation slots' directions (3 each), the
+            varying translation directions (3 each); columns: the 3ᵏ products, then f_t."""
+            st = steps[j]
+            rs, ts = rot_of[j], tra_of[j]
+            k = len(rs)
+            A = [(I3 + self._rot_K2[i], -self._rot_K2[i], self._rot_K[i]) for i in rs]
+            monos = list(itertools.product(range(3), repeat=k))
+            nm = len(monos)
+            pose = np.zeros((16, nm + (0 if varying[j] else len(ts))))
+            dirs = np.zeros((3 * k, nm))
+            dtr = np.zeros((3 * len(ts), nm))
+            for m, a in enumerate(monos):
+                def prod(lo, hi, a=a):
+                    P = I3
+                    for n in range(lo, hi):
+                        P = P @ A[n][a[n]]
+                    return P
+                Mfm = prod(0, k)
+                Rl = st.R_PF @ Mfm @ st.R_BM.T
+                if st.reversed:
+                    Rl = Rl.T
+                g = -(Rl @ (st.p_PF if st.reversed else st.p_BM))
+                if m == 0:
+                    g = g + (st.p_BM if st.reversed else st.p_PF)
+                L = np.zeros((4, 4))
+                L[:3, :3], L[3, :3] = Rl.T, g
+                if m == 0:
+                    L[3, 3] = 1.0
+                pose[:, m] = L.reshape(16)
+                for n in range(k):
+                    ax = self._slot_axis[rs[n]]
+                    if not st.reversed and not any(a[n:]):       # R_PF·R₁…R_{n−1}·âₙ
+                        dirs[3 * n:3 * n + 3, m] = st.R_PF @ prod(0, n) @ ax
+                    elif st.reversed and not any(a[:n]):         # R_BM·R_FMᵀ·R₁…R_{n−1}·âₙ = R_BM·(Rₙ…R_k)ᵀ·âₙ
+                        dirs[3 * n:3 * n + 3, m] = st.R_BM @ prod(n, k).T @ ax
+                for q, t in enumerate(ts):                       # R_BM·R_FMᵀ·â_t (reversed)
+                    dtr[3 * q:3 * q + 3, m] = st.R_BM @ Mfm.T @ self._slot_axis[t]
+            if not varying[j]:
+                for q, t in enumerate(ts):   # constant directions: p_loc += ±d_t·f_t
+                    d = (st.R_BM if st.reversed else st.R_PF) @ self._slot_axis[t]
+                    pose[12:15, nm + q] = -d if st.reversed else d
+            return pose, dirs, dtr
+
+        groups, urot = [], []
+        for kk in sorted({key(j) for j in range(ns) if j not in special}):
+            js = sorted((j for j in range(ns) if j not in special and key(j) == kk), key=lambda j: pos[j])
+            k, n = kk[1], len(js)
+            co = [coefficients(j) for j in js]
+            ntg = 0 if kk[2] else max(len(tra_of[j]) for j in js)
+            nm = 3 ** k
+            pose = np.zeros((n, 16, nm + ntg))
+            for q, c in enumerate(co):
+                pose[q, :, :c[0].shape[1]] = c[0]
+            dirs = np.array([c[1] for c in co]) if k else None
+            dtr = np.array([c[2] for c in co]) if kk[2] else None
+            # products that no coefficient uses (most, for rotations about the frame's axes): left out
+            used = np.any(pose[:, :, :nm] != 0, axis=(0, 1))
+            for c in (dirs, dtr):
+                if c is not None:
+                    used |= np.any(c != 0, axis=(0, 1))
+            keep = np.flatnonzero(used) if k >= 2 and used.sum() <= 0.75 * nm else None
+            if keep is not None:
+                pose = np.concatenate((pose[:, :, keep], pose[:, :, nm:]), axis=2)
+                dirs = dirs[:, :, keep]
+                dtr = None if dtr is None else dtr[:, :, keep]
+                nm = len(keep)
+            tr = np.full((n, ntg), nsl, dtype=int)
+            for q, j in enumerate(js):
+                if ntg:
+                    tr[q, :len(tra_of[j])] = tra_of[j]
+            ip = pos[js]
+            runs, q0 = [], 0
+            for q in range(1, n + 1):
+                if q == n or ip[q] != ip[q - 1] + 1:
+                    runs.append((slice(int(ip[q0]), int(ip[q - 1]) + 1), slice(q0, q),
+                                 np.ascontiguousarray(pose[q0:q])))
+                    q0 = q
+            r0 = len(urot)
+            for j in js:
+                urot += rot_of[j]
+            groups.append({
+                "k": k, "n": n, "nm": nm + ntg, "nk": nm, "keep": keep,
+                "idx": [np.array([rot_of[j][p] for j in js]) for p in range(k)],
+                "iall": np.array([rot_of[j] for j in js], dtype=int).reshape(n, k),
+                "tr": tr if ntg else None, "runs": runs, "direct": k == 1 and not ntg,
+                "dirs": None if dirs is None else np.ascontiguousarray(dirs),
+                "units": slice(r0, len(urot)),
+                "dtr": None if dtr is None else np.ascontiguousarray(dtr),
+                "tslots": np.array([tra_of[j] for j in js], dtype=int) if kk[2] else None,
+                "js": ip, "tunits": None})
+        self._soa_groups = groups
+        # units: one per slot (generic rotations by group, generic translations, the special joints' slots)
+        utra, uconst, dconst = [], [], []
+        for j in order:
+            if j in special:
+                continue
+            st = steps[j]
+            for t in tra_of[j]:
+                if not varying[j]:
+                    uconst.append(len(urot) + len(utra))
+                    dconst.append((st.R_BM if st.reversed else st.R_PF) @ self._slot_axis[t])
+                utra.append(t)
+        for g in groups:
+            if g["dtr"] is not None:
+                first = len(urot) + utra.index(int(g["tslots"][0, 0]))
+                g["tunits"] = slice(first, first + g["tslots"].size)
+        self._soa_dconst = (np.array(uconst, dtype=int), np.array(dconst).reshape(-1, 3, 1))
+        spec = sorted(special, key=lambda j: pos[j])
+        uspec = [i for j in spec for i in rot_of[j] + tra_of[j]]
+        units = np.array(urot + utra + uspec, dtype=int)
+        uidx = np.empty(nsl, dtype=int)
+        uidx[units] = np.arange(nsl)
+        self._soa_units, self._soa_uidx = units, uidx
+        nuR, nuG = len(urot), len(urot) + len(utra)
+        self._soa_nu = (nuR, nuG, nsl)
+        self._soa_ukb = known[slot_step[units[:nuG]]]
+        self._soa_uB = bodyB[slot_step[units[:nuR]]]
+        pBM = np.array([steps[j].p_BM for j in slot_step[units[:nuR]]]).reshape(-1, 3)
+        self._soa_upBM = pBM if np.any(pBM) else None
+        # twists onto coordinates: each coordinate's first unit (and sign), the others in rounds
+        S = self._slot_scatter
+        nc = self.n_coords
+        prim = np.full(nc, nsl)
+        psign = np.ones(nc)
+        extra = []
+        for c in range(nc):
+            us = [(int(uidx[i]), float(S[i, c])) for i in np.flatnonzero(S[:, c])]
+            if us:
+                prim[c], psign[c] = us[0]
+                extra += [(c, u, s, r) for r, (u, s) in enumerate(us[1:])]
+        self._soa_prim = prim
+        SuT = np.zeros((nc, nsl + 1))
+        SuT[:, uidx] = S.T
+        self._soa_SuT = SuT
+        self._soa_pneg = np.flatnonzero(psign < 0)
+        rounds = []
+        for r in range(max((e[3] for e in extra), default=-1) + 1):
+            ex = [e for e in extra if e[3] == r]
+            sg = np.array([e[2] for e in ex])[:, None]
+            rounds.append((np.array([e[0] for e in ex]), np.array([e[1] for e in ex]),
+                           1.0 if np.all(sg == 1.0) else -1.0 if np.all(sg == -1.0) else sg))
+        self._soa_rounds = rounds
+        # chain levels: slices of the depth order (only the first hangs on ground)
+        levels = []
+        for d in range(1, int(depth.max()) + 1 if ns else 1):
+            li = np.sort(pos[depth == d])
+            kn = known[np.argsort(pos)[li]]
+            one = int(kn[0]) if np.all(kn == kn[0]) else None
+            levels.append((slice(int(li[0]), int(li[-1]) + 1), kn, one, bool(np.all(kn == nb))))
+        self._soa_levels = levels
+        self._soa_special = [(j, pos[j], [int(uidx[i]) for i in rot_of[j]], rot_of[j],
+                              [int(uidx[i]) for i in tra_of[j]], tra_of[j]) for j in spec]
+        self._soa_known, self._soa_bodyB = known, bodyB
+        ground = np.zeros((4, 3, 1))
+        ground[:3, :, 0] = I3
+        self._soa_ground = ground
 
     def evaluate(self, Q, twists: bool = False):
         """Body poses in ground for coordinates ``Q`` (T, n_coords).
@@ -510,141 +679,225 @@ class Kinematics:
         Returns R (T, nb, 3, 3) and p (T, nb, 3) (X_GB of each body) and, with ``twists``,
         Xi (T, 6, nc): for each coordinate c the ground-frame twist (ω_c; v0_c) such that a
         point x fixed in any body moved by c has ∂x/∂q_c = v0_c + ω_c × x.
-        (Computed frames last by :meth:`_evaluate_soa`, then transposed.)
-        """
-        Q = self._check_q(Q)
-        T = Q.shape[0]
-        out = self._evaluate_soa(Q, twists)
-        R, p = _from_soa_n(out[0], T), _from_soa_n(out[1], T)
-        if not twists:
-            return R, p
-        return R, p, np.ascontiguousarray(np.transpose(out[2][..., :T], (2, 1, 0)))
-
-    def _check_q(self, Q) -> np.ndarray:
-        Q = np.asarray(Q, dtype=float)
-        if Q.ndim != 2 or Q.shape[1] != self.n_coords:
-            raise ModelError(f"coordinates must have shape (T, {self.n_coords}), got {Q.shape}")
-        return Q
-
-    def _evaluate_soa(self, Q: np.ndarray, twists: bool = False):
-        """:meth:`evaluate` with the frames on the last axis, of length n = _soa_length(T)
-        (the padded frames are the pose with every slot value 0): R (nb, 3, 3, n), p (nb, 3, n)
-        and, with ``twists``, Xi (nc, 6, n).
 
         Every joint's local transform X_PB = X_PF·X_FM(q)·X_BM⁻¹ (inverted for a reversed
         joint) is computed for all joints at once; the chain is then composed one tree-depth
-        level at a time (all joints of a level in one batched product). With the frames last,
-        every 3 × 3 product of many joints and frames is a few vectorised operations over long
-        frame vectors (NumPy's matmul loops over the matrices one by one: ~10× slower at
-        hundreds of frames).
+        level at a time (all joints of a level in one batched product). Internally frames are
+        the last axis (see :meth:`_compile_levels`). R and p are read-only (views of one array).
         """
+        return self._evaluate(Q, twists, soa=False)
+
+    def _evaluate_soa(self, Q, twists: bool = False):
+        """:meth:`evaluate` with the frames on the last axis, as computed: the column-major body
+        blocks Xb (nb + 1, 4, 3, Tp) = [R | p]ᵀ in depth order (row ``_soa_bpos[b]`` for body b,
+        ground last; Tp = T or T + 1, odd; padded frames 0) and, with ``twists``, Xs (6, nc, Tp)."""
+        return self._evaluate(Q, twists, soa=True)
+
+    def _evaluate(self, Q, twists: bool, soa: bool):
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.n_coords:
+            raise ModelError(f"coordinates must have shape (T, {self.n_coords}), got {Q.shape}")
         T, nc = Q.shape
         ns, nr, nb = len(self.steps), self._nr, self.nb
-        n = _soa_length(T)
         F, dF = self._slot_values(Q, twists)
-        multi = self._multi_values(Q, F, dF, twists)  # -- hook (models branch)
-        Fs = _to_soa(F, (1, 0), n)                                                     # (slots, n)
-        dFs = _to_soa(dF, (1, 0), n) if twists else None
-        # all rotation slots at once (Rodrigues), then R_FM = R1 R2 R3 for every joint
-        # R = I + sin θ K + (1 − cos θ) K²: each slot's 9 entries are its (9, 3) basis [I | K | K²]
-        # times (1, sin θ, 1 − cos θ), one stacked matrix product for all slots
-        V = np.empty((nr, 3, n))
-        V[:, 0] = 1.0
-        np.sin(Fs[:nr], out=V[:, 1])
-        np.cos(Fs[:nr], out=V[:, 2])
-        np.subtract(1.0, V[:, 2], out=V[:, 2])
-        Rall = np.empty((nr + 1, 3, 3, n))
-        np.matmul(self._rot_basis, V, out=Rall[:nr].reshape(nr, 9, n))
-        Rall[nr] = _EYE_T
-        idx, j2, j3 = self._rot_idx, self._rot2, self._rot3
-        R1 = Rall[idx[:, 0]]
-        R12 = R1.copy() if j2.size else R1          # products only for joints with 2 or 3 rotations
-        if j2.size:
-            R12[j2] = _mul33(R1[j2], Rall[idx[j2, 1]])
-        RFM = R12.copy() if j3.size else R12
-        if j3.size:
-            RFM[j3] = _mul33(R12[j3], Rall[idx[j3, 2]])
-        pFM = (self._tra_AT @ Fs[nr:]).reshape(ns, 3, n)
-        for j in self._ellipsoids:  # EllipsoidJoint: p = radii * (M's z axis in F)
-            pFM[j] = self.steps[j].radii[:, None] * RFM[j, :, 2]
-        mob_out = self._mobility_transforms(Q, RFM, pFM, twists)  # -- hook (models branch)
-        # local transforms of every joint, X_PB = X_PF X_FM X_BM^-1: R = R_PF R_FM R_BMᵀ,
-        # p = p_PF + R_PF p_FM − R p_BM (products only for the joints whose constants need them)
-        nzPF, nzBM, nzpBM, ri = self._nzPF, self._nzBM, self._nzpBM, self._rev_idx
-        pM = self._pPF[..., None] + pFM                                                # M's origin in P
-        Rloc = RFM.copy() if (nzPF.size or nzBM.size or ri.size) else RFM
-        if nzPF.size:
-            Rloc[nzPF] = np.einsum("sik,skjT->sijT", self._RPF[nzPF], RFM[nzPF])
-            pM[nzPF] = self._pPF[nzPF, :, None] + np.einsum("sij,sjT->siT", self._RPF[nzPF], pFM[nzPF])
-        if nzBM.size:
-            Rloc[nzBM] = np.einsum("sikT,skj->sijT", Rloc[nzBM], self._RBMt[nzBM])
-        ploc = pM
-        if nzpBM.size:
-            ploc = pM.copy()
-            ploc[nzpBM] -= np.einsum("sijT,sj->siT", Rloc[nzpBM], self._pBM[nzpBM])
-        if ri.size:  # reversed joints: the known body is B, X_BP = X_PB^-1
-            Rt = np.swapaxes(Rloc[ri], 1, 2)
-            Rloc[ri] = Rt
-            if ploc is pM:
-                ploc = pM.copy()
-            ploc[ri] = -np.einsum("sijT,sjT->siT", Rt, ploc[ri])
-        # the chain on [R | p] (3 × 4): X_GB = R_GK·[R_loc | p_loc] + [0 | p_GK], one product per level
-        Xl = np.empty((ns, 3, 4, n))
-        Xl[:, :, :3] = Rloc
-        Xl[:, :, 3] = ploc
-        Xb = np.empty((nb, 3, 4, n))
-        for lv, kn, mv, from_ground in self._levels:   # only the first level hangs on ground
-            if from_ground:
-                Xb[mv] = Xl[lv]
+        multi = self._multi_values(Q, F.T, None if dF is None else dF.T, twists)  # -- hook (models branch)
+        # u = (1, cos θ, sin θ) of every rotation slot
+        U = np.empty((nr, 3, T))
+        U[:, 0] = 1.0
+        np.cos(F[:nr], out=U[:, 1])
+        np.sin(F[:nr], out=U[:, 2])
+        # every joint's X_locᵀ (4, 4) and its slots' twist directions, group by group
+        Xl = np.empty((ns, 4, 4, T))
+        Xl16 = Xl.reshape(ns, 16, T)
+        nuR, nuG, nu = self._soa_nu
+        D = np.empty((nuG, 3, T)) if twists else None
+        for g in self._soa_groups:
+            k, n, ix = g["k"], g["n"], g["idx"]
+            if g["direct"]:
+                M = U[ix[0]]
             else:
-                Xk = Xb[kn]
-                Xn = _mul33(Xk[:, :, :3], Xl[lv])
-                Xn[:, :, 3] += Xk[:, :, 3]
-                Xb[mv] = Xn
-        Rb, pb = Xb[:, :, :3], Xb[:, :, 3]
-        if not twists:
-            return Rb, pb
-        # F in ground (R_GF) and M's origin in ground (p_GM) of every joint
-        g, ng, kng = self._on_ground, self._off_ground, self._known[self._off_ground]
-        Rk = np.empty((ns, 3, 3, n))
-        pk = np.empty((ns, 3, n))
-        Rk[ng], pk[ng] = Rb[kng], pb[kng]
-        Rk[g], pk[g] = _EYE_T, 0.0
-        RGF = Rk
-        if nzPF.size:
-            RGF = Rk.copy()
-            RGF[nzPF] = np.einsum("sikT,skj->sijT", Rk[nzPF], self._RPF[nzPF])
-        pGM = pk + np.einsum("sijT,sjT->siT", Rk, pM)
-        if ri.size:  # reversed: the known body is B, R_GF = R_GB R_BM R_FMᵀ, p_GM = p_GB + R_GB p_BM
-            if RGF is Rk:
-                RGF = Rk.copy()
-            RGF[ri] = np.einsum("sikT,sjkT->sijT", np.einsum("sikT,skj->sijT", Rk[ri], self._RBM[ri]), RFM[ri])
-            pGM[ri] = pk[ri] + np.einsum("sijT,sj->siT", Rk[ri], self._pBM[ri])
-        # slot twists in F: rotation slots ω_F = f'·(R1…R_{k-1})â, translation slots ∂p = f'·â
-        WF = np.empty((nr, 3, n))
-        st_r, ax_r = self._slot_step[:nr], self._slot_axis[:nr]
-        p0, p1, p2 = self._pos_groups
-        WF[p0] = ax_r[p0, :, None]
-        if p1.size:
-            WF[p1] = np.einsum("sijT,sj->siT", R1[st_r[p1]], ax_r[p1])
-        if p2.size:
-            WF[p2] = np.einsum("sijT,sj->siT", R12[st_r[p2]], ax_r[p2])
-        WF *= dFs[:nr, None, :]
-        PFt = dFs[nr:, None, :] * self._slot_axis[nr:, :, None]                        # (nt, 3, n)
-        w_r = _mulv(RGF[st_r], WF)                                                      # (nr, 3, n) in ground
-        v_r = -_cross_soa(w_r, pGM[st_r])
-        for j in self._ellipsoids:  # the ellipsoid's M origin also moves with its rotations
-            sel = np.flatnonzero(st_r == j)
-            dpe = self.steps[j].radii[:, None] * _cross_soa(WF[sel], RFM[j, None, :, 2])
-            v_r[sel] += np.einsum("ijT,sjT->siT", RGF[j], dpe)
-        v_t = _mulv(RGF[self._slot_step[nr:]], PFt)                                     # (nt, 3, n)
-        nt = v_t.shape[0]
-        Xi = np.empty((nc, 6, n))
-        Xi[:, :3] = (self._SrT @ w_r.reshape(nr, 3 * n)).reshape(nc, 3, n)
-        Xi[:, 3:] = (self._SrT @ v_r.reshape(nr, 3 * n) + self._StT @ v_t.reshape(nt, 3 * n)).reshape(nc, 3, n)
-        self._mobility_twists(Xi, mob_out, RGF, pGM, n)  # -- hook (models branch)
-        self._multi_twists(Xi, multi, w_r, v_r, v_t, n)  # -- hook (models branch)
+                M = np.empty((n, g["nm"], T))
+                if k == 0:
+                    M[:, 0] = 1.0
+                elif k == 1:
+                    M[:, :3] = U[ix[0]]
+                else:
+                    Uk = U[g["iall"]]                                  # (n, k, 3, T)
+                    Mk = M[:, :9].reshape(n, 3, 3, T) if k == 2 and g["keep"] is None else None
+                    Mk = np.multiply(Uk[:, 0, :, None], Uk[:, 1, None], out=Mk)
+                    if k == 3:
+                        Mk = np.multiply(Mk[:, :, :, None], Uk[:, 2, None, None],
+                                         out=M[:, :27].reshape(n, 3, 3, 3, T) if g["keep"] is None else None)
+                    if g["keep"] is not None:
+                        M[:, :g["nk"]] = Mk.reshape(n, 3 ** k, T)[:, g["keep"]]
+                if g["tr"] is not None:
+                    M[:, g["nk"]:] = F[g["tr"]]
+            for xs, ms, C in g["runs"]:
+                np.matmul(C, M[ms], out=Xl16[xs])
+            if twists and k:
+                np.matmul(g["dirs"], M[:, :g["nk"]], out=D[g["units"]].reshape(n, 3 * k, T))
+            if g["dtr"] is not None:   # reversed rotating joints with translations: p −= Σ f_t·d_t(q)
+                Dt = np.matmul(g["dtr"], M[:, :g["nk"]]).reshape(n, g["tslots"].shape[1], 3, T)
+                Xl[g["js"], 3, :3] -= (Dt * F[g["tslots"]][:, :, None]).sum(axis=1)
+                if twists:
+                    D[g["tunits"]] = Dt.reshape(g["tslots"].size, 3, T)
+        spec = self._special_poses(Q, F, U, Xl, twists) if self._soa_special else None
+        # the chain on column-major blocks [R | p]ᵀ (4, 3), in depth order; ground last
+        Tp = T + 1 - T % 2        # an odd row length: no cache-set aliasing in the transposes
+        n_out = 0 if soa else T * nb * 12   # the returned poses and these blocks share one buffer (see below)
+        buf = np.empty(n_out + (nb + 1) * 12 * Tp)
+        Xb = buf[n_out:].reshape(nb + 1, 4, 3, Tp)
+        Xv = Xb[..., :T]
+        Xb[nb] = self._soa_ground
+        Xb[..., T:] = 0.0
+        for lv, kn, one, from_ground in self._soa_levels:
+            if from_ground:
+                Xv[lv] = Xl[lv, :, :3]
+            elif one is not None:
+                np.einsum("njkt,kit->njit", Xl[lv], Xv[one], out=Xv[lv])
+            else:
+                np.einsum("njkt,nkit->njit", Xl[lv], Xv[kn], out=Xv[lv])
+        if soa and not twists:
+            return Xb, None
+        if not soa:
+            Rb, pb = self._frames_first_poses(buf, T, Xb)
+            if not twists:
+                return Rb, pb
+        # every slot's unit twist (ω; v0) in ground, frames last: ω = R_K·d·f', v0 = p_GM × ω
+        # (rotations); v0 = R_K·d·f' (translations)
+        Wall = np.empty((6, nu + 1, Tp))
+        Wall[:, nu] = 0.0
+        Wall[..., T:] = 0.0
+        if nuG:
+            uc, dc = self._soa_dconst
+            if uc.size:
+                D[uc] = dc
+            W = np.einsum("ukit,ukt->uit", Xv[self._soa_ukb, :3], D)
+            W *= dF[self._soa_units[:nuG], None]
+            Wall[:3, :nuR, :T] = W[:nuR].transpose(1, 0, 2)
+            if nuR:
+                B = self._soa_uB
+                pG = Xv[B, 3]
+                if self._soa_upBM is not None:
+                    pG = pG + np.einsum("ukit,uk->uit", Xv[B, :3], self._soa_upBM)
+                w = W[:nuR]                    # v0 = p × ω: v0ᵢ = p_{i+1}·ω_{i+2} − p_{i+2}·ω_{i+1}
+                np.subtract(pG[:, _NEXT] * w[:, _PREV], pG[:, _PREV] * w[:, _NEXT],
+                            out=Wall[3:, :nuR, :T].transpose(1, 0, 2))
+            Wall[:3, nuR:nuG] = 0.0
+            Wall[3:, nuR:nuG, :T] = W[nuR:].transpose(1, 0, 2)
+        mob = self._special_twists(spec, Xv, dF, Wall, T) if spec is not None else None
+        if T <= 48:     # few frames: Σ ±(unit twists) of each coordinate as one product
+            Xs = np.matmul(self._soa_SuT, Wall)                  # (6, nc, Tp)
+        else:           # many: each coordinate's first unit, then the others (a product costs more)
+            Xs = Wall.take(self._soa_prim, axis=1)
+            if self._soa_pneg.size:
+                Xs[:, self._soa_pneg] *= -1.0
+            for ce, ue, se in self._soa_rounds:
+                if isinstance(se, np.ndarray):
+                    Xs[:, ce] += Wall[:, ue] * se
+                elif se > 0:
+                    Xs[:, ce] += Wall[:, ue]
+                else:
+                    Xs[:, ce] -= Wall[:, ue]
+        if soa and mob is None and not multi:
+            return Xb, Xs
+        Xi = np.empty((T, 6, nc))
+        Xi[...] = Xs[..., :T].transpose(2, 0, 1)
+        if mob is not None:
+            self._mobility_twists(Xi, *mob)  # -- hook (models branch)
+        if multi:
+            self._multi_twists(Xi, multi, *self._slot_twists(Wall, T))  # -- hook (models branch)
+        if soa:   # the hooks add to the twists frames first
+            Xs[..., :T] = Xi.transpose(1, 2, 0)
+            return Xb, Xs
         return Rb, pb, Xi
+
+    def _frames_first_poses(self, buf, T, Xb):
+        """R (T, nb, 3, 3), p (T, nb, 3) in model body order from the blocks ``Xb``, written to
+        the first T·nb·12 entries of ``buf`` (whose rest holds Xb): read-only views, which
+        :meth:`_marker_points` recognises (it then reuses Xb)."""
+        nb = self.nb
+        n_out = T * nb * 12
+        Y = Xb.transpose(0, 2, 1, 3)[self._soa_bpos]           # (nb, 3, 4, Tp), model body order
+        out = buf[:n_out].reshape(T, nb, 3, 4)
+        out[...] = Y[..., :T].transpose(3, 0, 1, 2)
+        # R and p are read-only views of the buffer that also holds Xb, which _marker_points reuses
+        # when given these very arrays (kept alive by them, not by this object)
+        out.flags.writeable = False
+        Rb, pb = out[..., :3], out[..., 3]
+        self._soa_last = (weakref.ref(Rb), weakref.ref(pb), n_out, Xb.shape)
+        return Rb, pb
+
+    def _slot_twists(self, Wall, T):
+        """The unit twists of the multi-coordinate slots, frames first, by slot: ω and v0 of the
+        rotation slots (T, nr, 3) and v0 of the translation slots (T, nt, 3)."""
+        nr = self._nr
+        nt = len(self._slot_step) - nr
+        w_r, v_r, v_t = np.zeros((T, nr, 3)), np.zeros((T, nr, 3)), np.zeros((T, nt, 3))
+        for i, _, _, _ in self._multi:
+            u = self._soa_uidx[i]
+            if i < nr:
+                w_r[:, i] = Wall[:3, u, :T].T
+                v_r[:, i] = Wall[3:, u, :T].T
+            else:
+                v_t[:, i - nr] = Wall[3:, u, :T].T
+        return w_r, v_r, v_t
+
+    def _special_poses(self, Q, F, U, Xl, twists):
+        """Local transforms of the EllipsoidJoints and mobility joints, one joint at a time,
+        frames first (R_FM as successive Rodrigues rotations; a mobility's own X_FM)."""
+        T, ns = Q.shape[0], len(self.steps)
+        RFMt, pFMt = np.empty((T, ns, 3, 3)), np.empty((T, ns, 3))
+        mob_out = self._mobility_transforms(Q, RFMt, pFMt, twists)  # -- hook (models branch)
+        out = []
+        for j, jj, _, rslots, _, _ in self._soa_special:
+            st = self.steps[j]
+            partial = [np.broadcast_to(np.eye(3), (T, 3, 3))]
+            if st.mobility is None:     # EllipsoidJoint: p = radii * (M's z axis in F)
+                R = partial[0]
+                for i in rslots:
+                    Ri = np.eye(3) + U[i, 2][:, None, None] * self._rot_K[i] + (1.0 - U[i, 1])[:, None, None] * self._rot_K2[i]
+                    R = R @ Ri
+                    partial.append(R)
+                RFMt[:, j] = R
+                pFMt[:, j] = st.radii * R[:, :, 2]
+            RFM, pFM = RFMt[:, j], pFMt[:, j]
+            Rloc = st.R_PF @ RFM @ st.R_BM.T
+            ploc = st.p_PF + pFM @ st.R_PF.T - Rloc @ st.p_BM
+            if st.reversed:
+                Rloc = np.swapaxes(Rloc, 1, 2)
+                ploc = -(Rloc @ ploc[..., None])[..., 0]
+            Xl[jj, :3, :3] = Rloc.transpose(2, 1, 0)
+            Xl[jj, :3, 3] = 0.0
+            Xl[jj, 3, :3] = ploc.T
+            Xl[jj, 3, 3] = 1.0
+            out.append((RFM, partial))
+        return out, mob_out
+
+    def _special_twists(self, spec, Xv, dF, Wall, T):
+        """Unit twists of the special joints' slots (written into Wall) and the arguments of the
+        mobility hook."""
+        out, mob_out = spec
+        ns = len(self.steps)
+        RGFt, pGMt = np.empty((T, ns, 3, 3)), np.empty((T, ns, 3))
+        for (j, _, ur, rslots, ut, tslots), (RFM, partial) in zip(self._soa_special, out):
+            st = self.steps[j]
+            Rk = Xv[self._soa_known[j], :3].transpose(2, 1, 0)
+            RGF = Rk @ st.R_BM @ np.swapaxes(RFM, 1, 2) if st.reversed else Rk @ st.R_PF
+            b = self._soa_bodyB[j]
+            pGM = Xv[b, 3].T + Xv[b, :3].transpose(2, 1, 0) @ st.p_BM
+            RGFt[:, j], pGMt[:, j] = RGF, pGM
+            for n, (u, i) in enumerate(zip(ur, rslots)):
+                WF = (partial[n] @ self._slot_axis[i]) * dF[i][:, None]
+                w = (RGF @ WF[..., None])[..., 0]
+                v = -_cross3(w, pGM)
+                if st.radii is not None:   # the ellipsoid's M origin also moves with its rotations
+                    v += (RGF @ (st.radii * _cross3(WF, RFM[:, :, 2]))[..., None])[..., 0]
+                Wall[:3, u, :T], Wall[3:, u, :T] = w.T, v.T
+            for u, i in zip(ut, tslots):
+                Wall[:3, u] = 0.0
+                Wall[3:, u, :T] = (RGF @ (dF[i][:, None] * self._slot_axis[i])[..., None])[..., 0].T
+        return mob_out, RGFt, pGMt
 
     # -- hook (models branch): TransformAxes driven by several coordinates ----------------------------
     def _multi_values(self, Q, F, dF, twists):
@@ -659,40 +912,35 @@ class Kinematics:
                 out.append((i, cols, sign * np.asarray(fn.gradient_n(X), float).reshape(len(Q), -1)))
         return out
 
-    def _multi_twists(self, Xi, multi, w_r, v_r, v_t, n):
-        """Scatter the unit-f twists of multi-coordinate slots onto their coordinates: ξ_c += ξ_slot ∂f/∂q_c
-        (frames last: Xi (nc, 6, n), slot twists (slots, 3, n))."""
+    def _multi_twists(self, Xi, multi, w_r, v_r, v_t):
+        """Scatter the unit-f twists of multi-coordinate slots onto their coordinates: ξ_c += ξ_slot ∂f/∂q_c."""
         nr = self._nr
         for i, cols, G in multi:
-            Gs = _to_soa(G, (1, 0), n)[:, None, :]                                      # (k, 1, n)
             if i < nr:
-                Xi[cols, :3] += w_r[i] * Gs
-                Xi[cols, 3:] += v_r[i] * Gs
+                Xi[:, :3, cols] += w_r[:, i, :, None] * G[:, None, :]
+                Xi[:, 3:, cols] += v_r[:, i, :, None] * G[:, None, :]
             else:
-                Xi[cols, 3:] += v_t[i - nr] * Gs
+                Xi[:, 3:, cols] += v_t[:, i - nr, :, None] * G[:, None, :]
 
     # -- hook (models branch): joints with their own X_FM(q) (osimlite/model/joints.py) -------------
     def _mobility_transforms(self, Q, RFM, pFM, twists):
-        """Overwrite RFM (ns, 3, 3, n) / pFM (ns, 3, n) of the joints evaluated by a mobility
-        object; their F-frame twists (frames first, as the mobility returns them)."""
+        """Overwrite RFM/pFM of the joints evaluated by a mobility object; their F-frame twists."""
         out = []
-        T = Q.shape[0]
         for j, mob, cols in self._mobilities:
             res = mob.evaluate(Q[:, cols], twists)
-            RFM[j, ..., :T] = np.transpose(res[0], (1, 2, 0))
-            pFM[j, :, :T] = res[1].T
+            RFM[:, j], pFM[:, j] = res[0], res[1]
             if twists:
                 out.append((j, cols, res[2], res[3]))
         return out
 
-    def _mobility_twists(self, Xi, mob_out, RGF, pGM, n):
-        """Ground twists (ω; v0 = R_GF·∂p − ω × p_GM) of those joints' coordinates, added to Xi (nc, 6, n)."""
+    def _mobility_twists(self, Xi, mob_out, RGF, pGM):
+        """Ground twists (ω; v0 = R_GF·∂p − ω × p_GM) of those joints' coordinates, added to Xi."""
         for j, cols, W, D in mob_out:
             sign = -1.0 if self.steps[j].reversed else 1.0
-            w = np.einsum("ijT,kjT->kiT", RGF[j], _to_soa(W, (1, 2, 0), n))
-            v = np.einsum("ijT,kjT->kiT", RGF[j], _to_soa(D, (1, 2, 0), n)) - _cross_soa(w, pGM[j, None])
-            Xi[cols, :3] += sign * w
-            Xi[cols, 3:] += sign * v
+            w = np.einsum("tij,tkj->tki", RGF[:, j], W)
+            v = np.einsum("tij,tkj->tki", RGF[:, j], D) - _cross3(w, pGM[:, j, None, :])
+            Xi[:, :3, cols] += sign * np.swapaxes(w, 1, 2)
+            Xi[:, 3:, cols] += sign * np.swapaxes(v, 1, 2)
 
     @staticmethod
     def _as2d(Q):
@@ -725,33 +973,77 @@ class Kinematics:
             X[:, :3, 3] = p[:, b] + R[:, b] @ pf
         return X[0] if single else X
 
-    def _marker_points_soa(self, Rb: np.ndarray, pb: np.ndarray, idx=None) -> np.ndarray:
-        """(m, 3, n) ground positions of the markers ``idx`` (all if None), frames last, from
-        frames-last body poses Rb (nb, 3, 3, n), pb (nb, 3, n): x = R_b r + p_b."""
-        bodies = self.marker_body if idx is None else self.marker_body[idx]
-        offs = self.marker_offset if idx is None else self.marker_offset[idx]
-        ng = bodies != GROUND
-        if ng.all():
-            return np.einsum("mikT,mk->miT", Rb[bodies], offs) + pb[bodies]
-        out = np.empty((len(bodies), 3, Rb.shape[-1]))
-        out[~ng] = offs[~ng][:, :, None]
-        b = bodies[ng]
-        out[ng] = np.einsum("mikT,mk->miT", Rb[b], offs[ng]) + pb[b]
-        return out
+    def _marker_layout(self):
+        """Markers grouped by body (markers on ground: body nb), in two forms: padded,
+        homogeneous offsets (nb + 1, K, 4) and each marker's row b·K + k; and, for each body
+        with markers, its (k_b, 4) offsets and rows (each marker's row in that order)."""
+        if getattr(self, "_layout", None) is None:
+            nb = self.nb
+            body = np.where(self.marker_body == GROUND, nb, self._soa_bpos[self.marker_body])
+            counts = np.zeros(nb + 1, dtype=int)
+            slot = np.zeros(len(body), dtype=int)
+            for i, b in enumerate(body):
+                slot[i] = counts[b]
+                counts[b] += 1
+            K = max(1, int(counts.max()))
+            H = np.zeros((nb + 1, K, 4))
+            H[body, slot, :3] = self.marker_offset
+            H[body, slot, 3] = 1.0
+            start = np.concatenate(([0], np.cumsum(counts)))
+            per_body = [(b, slice(int(start[b]), int(start[b + 1])), np.ascontiguousarray(H[b, :counts[b]]))
+                        for b in range(nb + 1) if counts[b]]
+            self._layout = (H, body * K + slot, per_body, start[body] + slot)
+        return self._layout
+
+    def _soa_poses(self, R, p):
+        """Body poses (T, nb, 3, 3), (T, nb, 3) as :meth:`evaluate` keeps them: column-major
+        [R | p]ᵀ blocks (nb + 1, 4, 3, Tp), frames last (Tp odd, padded with 0), ground last."""
+        T, nb = R.shape[0], self.nb
+        Tp = T + 1 - T % 2
+        Xb = np.empty((nb + 1, 4, 3, Tp))
+        Xb[self._soa_bpos, :3, :, :T] = R.transpose(1, 3, 2, 0)
+        Xb[self._soa_bpos, 3, :, :T] = p.transpose(1, 2, 0)
+        Xb[nb] = self._soa_ground
+        Xb[..., T:] = 0.0
+        return Xb
 
     def _marker_points(self, R, p, idx=None):
-        """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses R
-        (T, nb, 3, 3), p (T, nb, 3) as :meth:`evaluate` returns them."""
-        T = R.shape[0]
-        n = _soa_length(T)
-        return _from_soa_n(self._marker_points_soa(_to_soa(R, (1, 2, 3, 0), n), _to_soa(p, (1, 2, 0), n), idx), T)
+        """(T, m, 3) ground positions of the markers ``idx`` (all if None) from body poses: every
+        body's markers in one product of its [R | p] with their homogeneous offsets (all bodies
+        padded to as many markers as the most in one product; one product per body from 192
+        frames on, where the padding costs more than the calls)."""
+        last = getattr(self, "_soa_last", None)
+        if last is not None and R is last[0]() and p is last[1]():
+            Xb = R.base[last[2]:].reshape(last[3])          # evaluate's own blocks of these poses
+        else:
+            Xb = self._soa_poses(R, p)
+        return self._points_from_blocks(Xb, R.shape[0], idx)
+
+    def _points_from_blocks(self, Xb, T: int, idx=None) -> np.ndarray:
+        """(T, m, 3) ground positions of the markers ``idx`` from the frames-last body blocks
+        Xb (nb + 1, 4, 3, Tp) of :meth:`_evaluate_soa` (see :meth:`_marker_points`)."""
+        H, flat, per_body, rows = self._marker_layout()
+        nb1, Tp = Xb.shape[0], Xb.shape[-1]
+        X3 = Xb.reshape(nb1, 4, 3 * Tp)
+        if T < 192:
+            P = np.matmul(H, X3).reshape(-1, 3, Tp)
+        else:
+            flat = rows
+            P = np.empty((len(rows), 3 * Tp))
+            for b, sl, h in per_body:
+                np.matmul(h, X3[b], out=P[sl])
+            P = P.reshape(-1, 3, Tp)
+        if idx is not None:
+            flat = flat[idx]
+        out = np.empty((T, len(flat), 3))
+        out[...] = P.take(flat, axis=0)[..., :T].transpose(2, 0, 1)
+        return out
 
     def marker_positions(self, Q, markers=None) -> np.ndarray:
         """(..., n_markers, 3) marker positions in ground (m); ``markers`` = optional index array."""
         Q2, single = self._as2d(Q)
-        Q2 = self._check_q(Q2)
-        Rb, pb = self._evaluate_soa(Q2)
-        X = _from_soa_n(self._marker_points_soa(Rb, pb, markers), Q2.shape[0])
+        Xb, _ = self._evaluate_soa(Q2)
+        X = self._points_from_blocks(Xb, Q2.shape[0], markers)
         return X[0] if single else X
 
     def marker_positions_and_jacobian(self, Q, markers=None, evaluated=None):
@@ -838,12 +1130,13 @@ class Kinematics:
         ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
         """
         T = Q.shape[0]
-        n = _soa_length(T)   # frames axis (padded: see _soa_length)
         if evaluated is None:
-            Rs, ps, Xis = self._evaluate_soa(self._check_q(Q), twists=True)
-        else:
-            Rs, ps, Xis = (_to_soa(a, ax, n) for a, ax in zip(evaluated, ((1, 2, 3, 0), (1, 2, 0), (2, 1, 0))))
-        X = _from_soa_n(self._marker_points_soa(Rs, ps, markers), T)
+            Xb, Xs = self._evaluate_soa(Q, twists=True)
+        else:   # frames first, as evaluate() returns them
+            Xb = self._soa_poses(evaluated[0], evaluated[1])
+            Xs = _to_soa(evaluated[2], (1, 2, 0), Xb.shape[-1])
+        n = Xb.shape[-1]                                                                  # frames axis (padded)
+        X = self._points_from_blocks(Xb, T, markers)
         m = X.shape[1]
         e = np.where(weights[..., None] > 0, X - observed, 0.0)
         e[~np.isfinite(e)] = 0.0
@@ -851,14 +1144,15 @@ class Kinematics:
         basis = self._moment_basis(markers, coords)
         mb, nu, cu = basis["bodies"], basis["n_subtrees"], basis["subtree_of"]
         nmb = len(mb)
-        xi = Xis if coords is None else Xis[coords]                                       # (k, 6, n)
+        xi = np.ascontiguousarray((Xs if coords is None else Xs[:, coords]).transpose(1, 0, 2))  # (k, 6, n)
         k = xi.shape[0]
         # per-body moments of the markers, frames last: E = Σ w e, RM = R Σ w r eᵀ
         we = _to_soa(weights[..., None] * e, (1, 2, 0), n)                              # (m, 3, n)
         G2 = (basis["A2"] @ we.reshape(m, 3 * n)).reshape(nmb, 4, 3, n)
-        Rb, pb = Rs[mb], ps[mb]                                                           # (nmb, 3, 3, n), (nmb, 3, n)
+        XR = Xb[self._soa_bpos[mb]]                                                       # (nmb, 4, 3, n): [R | p]ᵀ
+        Rt, pb = XR[:, :3], XR[:, 3]                                                      # Rt[b, k, i] = R[b, i, k]
         E = G2[:, 0]
-        P = np.einsum("bikT,bkjT->bijT", Rb, G2[:, 1:]) + pb[:, :, None] * E[:, None]    # Σ w x eᵀ
+        P = np.einsum("bkiT,bkjT->bijT", Rt, G2[:, 1:]) + pb[:, :, None] * E[:, None]    # Σ w x eᵀ
         if not hessian:
             Mb = np.empty((nmb, 6, n))
             _vex(P, Mb[:, 0:3])
@@ -872,11 +1166,11 @@ class Kinematics:
         Mb = np.empty((nmb, 25, n))   # per body: S0, S1 (3), Ē (3), S2 (9), P̄ (9)
         Mb[:, 0] = W
         S1 = Mb[:, 1:4]
-        np.add(np.einsum("bikT,bkT->biT", Rb, G1[:, 1:4]), W[:, None] * pb, out=S1)
+        np.add(np.einsum("bkiT,bkT->biT", Rt, G1[:, 1:4]), W[:, None] * pb, out=S1)
         Mb[:, 4:7] = E
-        RL = np.einsum("bikT,bkjT->bijT", Rb, G1[:, 4:10][:, _SYM_FULL])
+        RL = np.einsum("bkiT,bkjT->bijT", Rt, G1[:, 4:10][:, _SYM_FULL])
         h = S1 - 0.5 * W[:, None] * pb
-        S2 = np.einsum("bikT,bjkT->bijT", RL, Rb) + h[:, :, None] * pb[:, None] + pb[:, :, None] * h[:, None]
+        S2 = np.einsum("bikT,bkjT->bijT", RL, Rt) + h[:, :, None] * pb[:, None] + pb[:, :, None] * h[:, None]
         Mb[:, 7:16] = S2.reshape(nmb, 9, n)
         Mb[:, 16:25] = P.reshape(nmb, 9, n)
         Sc = (basis["sub"] @ Mb.reshape(nmb, 25 * n)).reshape(nu, 25, n)[cu]             # (k, 25, n)
