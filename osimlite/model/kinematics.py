@@ -1129,6 +1129,7 @@ class Kinematics:
         coordinate's translation and rotation slots.
         ``evaluated``: the (R, p, Xi) of ``evaluate(Q, twists=True)`` if already at hand.
         """
+        Q = np.asarray(Q, dtype=float)
         T = Q.shape[0]
         if evaluated is None:
             Xb, Xs = self._evaluate_soa(Q, twists=True)
