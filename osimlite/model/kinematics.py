@@ -140,8 +140,6 @@ class _Step:
     axes: list
     coords: list            # coordinate indices driven by this joint (unique)
     radii: np.ndarray | None
-    R_PF_is_I: bool = False
-    R_BM_is_I: bool = False
     mobility: object = None  # a joint of osimlite/model/joints.py (own X_FM), else None
 
 
@@ -311,9 +309,6 @@ class Kinematics:
                 names = ", ".join(repr(r[0].name) for r in remaining)
                 raise ModelError(f"joints {names} are not connected to ground")
         self.steps = steps
-        for st in steps:
-            st.R_PF_is_I = bool(np.array_equal(st.R_PF, np.eye(3)))
-            st.R_BM_is_I = bool(np.array_equal(st.R_BM, np.eye(3)))
         # which coordinates move each body: those of the joints on its path to ground
         self.body_coord_mask = np.zeros((self.nb, self.n_coords), dtype=bool)
         self.step_of_body = {}
