@@ -125,7 +125,7 @@ class IKResult:
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "",
             positions=None) -> IKResult:
     """The IKResult of ``problem`` solved at free coordinates ``Z`` (T, nz; NaN rows: skipped).
-    ``positions(frames, Zs, Q)``: the (n, m, 3) positions of the problem's markers at those
+    ``positions(Zs, frames, Q)``: the (n, m, 3) positions of the problem's markers at those
     frames, if the caller has them (else from the solver's last check, or forward kinematics)."""
     ok = np.all(np.isfinite(Z), axis=1) if Z.shape[1] else solver._w.sum(axis=1) > 0
     Zs = Z[ok]

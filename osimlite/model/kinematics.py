@@ -1007,12 +1007,15 @@ class Kinematics:
         body's markers in one product of its [R | p] with their homogeneous offsets (all bodies
         padded to as many markers as the most in one product; one product per body from 192
         frames on, where the padding costs more than the calls)."""
+        return self._points_from_blocks(self._blocks(R, p), R.shape[0], idx)
+
+    def _blocks(self, R, p):
+        """The frames-last body blocks of poses R, p (frames first): :meth:`evaluate`'s own
+        when these are the very arrays it returned last, else built (:meth:`_soa_poses`)."""
         last = getattr(self, "_soa_last", None)
         if last is not None and R is last[0]() and p is last[1]():
-            Xb = R.base[last[2]:].reshape(last[3])          # evaluate's own blocks of these poses
-        else:
-            Xb = self._soa_poses(R, p)
-        return self._points_from_blocks(Xb, R.shape[0], idx)
+            return R.base[last[2]:].reshape(last[3])
+        return self._soa_poses(R, p)
 
     def _points_from_blocks(self, Xb, T: int, idx=None) -> np.ndarray:
         """(T, m, 3) ground positions of the markers ``idx`` from the frames-last body blocks
@@ -1129,7 +1132,7 @@ class Kinematics:
         if evaluated is None:
             Xb, Xs = self._evaluate_soa(Q, twists=True)
         else:   # frames first, as evaluate() returns them
-            Xb = self._soa_poses(evaluated[0], evaluated[1])
+            Xb = self._blocks(evaluated[0], evaluated[1])
             Xs = _to_soa(evaluated[2], (1, 2, 0), Xb.shape[-1])
         n = Xb.shape[-1]                                                                  # frames axis (padded)
         X = self._points_from_blocks(Xb, T, markers)

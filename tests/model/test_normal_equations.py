@@ -6,8 +6,8 @@ Jacobian (itself checked against finite differences in test_kinematics.py), to 1
 the Newton Hessian H + C against central differences of the gradient (1e-6 relative) wherever
 the docstring says it is exact: everywhere on models whose axis functions are linear, and on
 the gait models everywhere except the knee's own diagonal entry (the second derivative of its
-spline translations, left out by design). The frame counts include multiples of 64, where the
-frames-last arrays are padded.
+spline translations, left out by design). The frame counts include an even one, where the
+frames-last axis is padded by a frame.
 """
 from __future__ import annotations
 
