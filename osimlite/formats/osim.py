@@ -867,10 +867,13 @@ class _Reader:
         markers = self.markers(model_el, resolver)
         self.body_constraints = []
         couplers = self.constraints(model_el, {c.name for c in coords})
-        return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
-                     path=self.path, document=self.doc, unsupported=self.unsupported,
-                     ground_name=self.ground_name, length_units=self.length_units,
-                     constraints=self.body_constraints)
+        model = Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
+                      path=self.path, document=self.doc, unsupported=self.unsupported,
+                      ground_name=self.ground_name, length_units=self.length_units,
+                      constraints=self.body_constraints)
+        from .osim_paths import read_paths
+        model._path_loader = read_paths   # the ForceSet's paths, read on first use (formats/osim_paths.py)
+        return model
 
     def resolve(self, owner: str, ref: str, elem, where) -> str:
         """Resolve a socket path ``ref`` owned by component ``owner`` to an absolute frame path."""

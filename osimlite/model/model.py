@@ -182,6 +182,9 @@ class Model:
             self._coord_index.setdefault(c.name, i)
         self._joint_index = {j.name: i for i, j in enumerate(joints)}
         self._kin = None
+        self._path_loader = None   # set by the reader: model -> PathData (read on first use of .paths)
+        self._path_data = None
+        self._path_set = None
 
     # ------------------------------------------------------------------ names
     @property
@@ -258,6 +261,52 @@ class Model:
     def marker_jacobian(self, Q) -> np.ndarray:
         """(..., n_markers, 3, n_coords): d(marker position in ground)/dq, analytic."""
         return self.kinematics.marker_jacobian(Q)
+
+    # ------------------------------------------------------------------ paths
+    def _paths(self):
+        if self._path_data is None:
+            from .paths import PathData
+            self._path_data = PathData([]) if self._path_loader is None else self._path_loader(self)
+        return self._path_data
+
+    @property
+    def paths(self) -> list:
+        """The GeometryPaths of the ForceSet's forces (muscles, PathActuators, Ligaments,
+        PathSprings), in ForceSet order (:class:`osimlite.model.paths.GeometryPath`)."""
+        return self._paths().paths
+
+    @property
+    def wrap_objects(self) -> dict:
+        """The wrap objects of the bodies (and ground) by name."""
+        return self._paths().wrap_objects
+
+    @property
+    def path_names(self) -> list[str]:
+        """Names of the path-carrying forces, in ForceSet order (the columns of :meth:`path_lengths`)."""
+        return [p.name for p in self.paths]
+
+    def _path_evaluator(self):
+        kin = self.kinematics
+        if self._path_set is None or self._path_set.kin is not kin:
+            from .paths import PathSet
+            self._path_set = PathSet(self, kin)
+        return self._path_set
+
+    def path_lengths(self, Q) -> np.ndarray:
+        """(n_paths,) or (T, n_paths) path lengths (m) at coordinates ``Q`` ((n_coords,) or
+        (T, n_coords), CoordinateSet order, rad / m), as OpenSim's ``GeometryPath.getLength``.
+        Raises ModelError naming the path when one cannot be evaluated."""
+        return self._path_evaluator().lengths(Q)
+
+    def moment_arms(self, Q) -> np.ndarray:
+        """(n_paths, n_coords) or (T, n_paths, n_coords) moment arms (m, or dimensionless for
+        translational coordinates) = −∂L/∂q, as OpenSim's ``computeMomentArm`` (coupled
+        coordinates: along the constraint; see ``docs/paths.md``)."""
+        return self._path_evaluator().lengths_and_moment_arms(Q)[1]
+
+    def path_lengths_and_moment_arms(self, Q) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`path_lengths` and :meth:`moment_arms` from one evaluation."""
+        return self._path_evaluator().lengths_and_moment_arms(Q)
 
     # ------------------------------------------------------------------ editing
     def marker_location(self, name: str) -> np.ndarray:
@@ -344,11 +393,13 @@ class Model:
         import copy
         kin, self._kin = self._kin, None
         doc, self.document = self.document, None
+        pset, self._path_set = self._path_set, None
         try:
             new = copy.deepcopy(self)
         finally:
             self._kin = kin
             self.document = doc
+            self._path_set = pset
         new.document = doc
         return new
 

@@ -1,0 +1,357 @@
+"""Muscle and ligament paths (OpenSim's GeometryPath): lengths and moment arms over many frames.
+
+A path is the polyline through its *active* path points, in PathPointSet order, with the
+wrapping points of its PathWraps inserted (``model/wrap.py``). OpenSim 4.6's rules, as its source
+computes them (``GeometryPath::computePath``, ``ConditionalPathPoint::isActive``,
+``MovingPathPoint::getLocation``, ``GeometryPath::produceForces``, ``MomentArmSolver``):
+
+* a PathPoint is fixed in its frame;
+* a ConditionalPathPoint is active when its coordinate's value q satisfies
+  range_min − 1e-5 ≤ q ≤ range_max + 1e-5 (a point with no coordinate is never active);
+* a MovingPathPoint's location in its frame is (f_x(q_x), f_y(q_y), f_z(q_z)) with each q clamped
+  to its coordinate's range (a component without a coordinate is f(0));
+* length = Σ |x_{k+1} − x_k| over consecutive points of the current path (ground positions), m.
+
+Moment arm (``computeMomentArm``): a unit tension is applied along the path, as point forces
+between consecutive points on *different* bodies (a segment between two points on one body applies
+no force, whatever its points do), plus, for a MovingPathPoint of such a segment, the generalized
+force (R_GB·∂loc/∂q)·f on its x coordinate (∂loc/∂q at the unclamped value); the resulting
+generalized forces g (= −∂L/∂q inside the ranges) are combined with the constraint coupling vector
+C_i (the speeds after lighting u_i = 1 and projecting onto the velocity constraints, divided by
+the new u_i) as r_i = C_i · g. For a model without constraints r_i = −∂L/∂q_i. With an enforced
+CoordinateCouplerConstraint q_d = s·f(q_a): r_a = −(∂L/∂q_a + s f'(q_a) ∂L/∂q_d) (the total
+derivative along the constraint) and r_d = −(∂L/∂q_d + ∂L/∂q_a / (s f'(q_a))).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import ModelError
+
+# Point kinds, as OpenSim 4.6 registers them (old names are aliases it renames on load)
+POINT_KINDS = {"PathPoint": "PathPoint", "MusclePoint": "PathPoint",
+               "ConditionalPathPoint": "ConditionalPathPoint", "MuscleViaPoint": "ConditionalPathPoint",
+               "MovingPathPoint": "MovingPathPoint", "MovingMusclePoint": "MovingPathPoint"}
+CONDITIONAL_TOL = 1e-5   # ConditionalPathPoint::isActive widens the range by this (rad or m)
+
+
+@dataclass
+class PathPoint:
+    """One point of a path. ``frame`` is a frame path, ``location`` (m) is expressed in it.
+
+    ``kind`` is 'PathPoint', 'ConditionalPathPoint' or 'MovingPathPoint'. A ConditionalPathPoint
+    has ``coordinate`` (index into ``model.coordinates``, None if unconnected: never active) and
+    ``range`` (rad or m). A MovingPathPoint has ``functions`` (f_x, f_y, f_z; None = Constant 0)
+    and ``coordinates`` (an index per component, None = evaluated at 0); ``location`` is unused."""
+    name: str
+    kind: str
+    frame: str
+    location: np.ndarray
+    coordinate: int | None = None
+    range: tuple[float, float] | None = None
+    functions: tuple = (None, None, None)
+    coordinates: tuple = (None, None, None)
+    line: int | None = None
+
+
+@dataclass
+class PathWrap:
+    """A PathWrap: the wrap object named ``wrap_object``, ``method`` ('hybrid', 'midpoint',
+    'axial'), ``range`` (1-based first and last path point considered; -1 = the path's end)."""
+    wrap_object: str
+    method: str = "hybrid"
+    range: tuple[int, int] = (-1, -1)
+    line: int | None = None
+
+
+@dataclass
+class WrapObject:
+    """A wrap surface fixed in ``frame`` (a body or ground path): pose ``translation`` (m) and
+    ``rotation`` (body-fixed XYZ, rad) in that frame; ``kind`` its class ('WrapCylinder', ...);
+    ``quadrant`` as written ('all', '+x', '-y', ...); ``params`` the shape's numbers (m):
+    radius, length, dimensions (ellipsoid radii), inner_radius, outer_radius."""
+    name: str
+    kind: str
+    frame: str
+    translation: np.ndarray
+    rotation: np.ndarray
+    active: bool = True
+    quadrant: str = "all"
+    params: dict = field(default_factory=dict)
+    line: int | None = None
+
+
+@dataclass
+class GeometryPath:
+    """The path of one force of the ForceSet: ``name`` and ``kind`` (XML class, e.g.
+    'Thelen2003Muscle', 'Ligament') are the force's; ``line`` its line in the file.
+    ``unsupported`` lists why osimlite cannot evaluate it (asking for its length then raises)."""
+    name: str
+    kind: str
+    line: int | None
+    points: list[PathPoint]
+    wraps: list[PathWrap] = field(default_factory=list)
+    unsupported: list[str] = field(default_factory=list)
+
+
+@dataclass
+class PathData:
+    """What the reader gives a model: its paths (ForceSet order) and wrap objects by name."""
+    paths: list[GeometryPath]
+    wrap_objects: dict[str, WrapObject] = field(default_factory=dict)
+
+
+def _as2d(Q, nc: int) -> tuple[np.ndarray, bool]:
+    Q = np.asarray(Q, dtype=float)
+    single = Q.ndim == 1
+    Q2 = Q[None, :] if single else Q
+    if Q2.ndim != 2 or Q2.shape[1] != nc:
+        raise ModelError(f"coordinates must have shape (n_coords,) or (T, n_coords) with n_coords = {nc}, "
+                         f"got {Q.shape}")
+    return Q2, single
+
+
+class PathSet:
+    """The compiled paths of a model: every point as (base body, offset) and the paths as a
+    padded (n_paths, K) table of point slots, so that one set of array operations evaluates all
+    paths at all frames. Built by :meth:`osimlite.Model.path_lengths` & co.; rebuilt when the
+    model's kinematics are."""
+
+    def __init__(self, model, kin):
+        from .kinematics import GROUND
+        self.model, self.kin = model, kin
+        self.paths = list(model.paths)
+        nb = kin.nb
+        self.nc = nc = model.n_coordinates
+        pts, slots = [], []
+        for gp in self.paths:
+            row = []
+            for pt in gp.points:
+                row.append(len(pts))
+                pts.append(pt)
+            slots.append(row)
+        self.points = pts
+        n = len(pts)
+        self.body = np.full(n, nb, dtype=int)            # nb = ground
+        self.R_off = np.tile(np.eye(3), (n, 1, 1))       # frame in base body
+        self.p_off = np.zeros((n, 3))
+        self.offset = np.zeros((n, 3))                   # fixed points: location in base body
+        self.bad: dict[int, str] = {}
+        for i, pt in enumerate(pts):
+            try:
+                b, R, p = kin.frame_in_base(pt.frame)
+            except (ModelError, KeyError) as exc:
+                self.bad[i] = f"path point {pt.name!r}: frame {pt.frame!r}: {exc}"
+                continue
+            self.body[i] = nb if b == GROUND else b
+            self.R_off[i], self.p_off[i] = R, p
+            self.offset[i] = p + R @ np.asarray(pt.location, float)
+        K = max([len(r) for r in slots] + [1])
+        self.K = K
+        self.slot = np.zeros((len(self.paths), K), dtype=int)
+        self.slot_used = np.zeros((len(self.paths), K), dtype=bool)
+        for j, row in enumerate(slots):
+            self.slot[j, :len(row)] = row
+            self.slot_used[j, :len(row)] = True
+        self.cond = [i for i, pt in enumerate(pts) if pt.kind == "ConditionalPathPoint"]
+        self.cond_coord = np.array([-1 if pts[i].coordinate is None else pts[i].coordinate for i in self.cond], int)
+        self.cond_lo = np.array([pts[i].range[0] for i in self.cond], float) - CONDITIONAL_TOL
+        self.cond_hi = np.array([pts[i].range[1] for i in self.cond], float) + CONDITIONAL_TOL
+        self.moving = [i for i, pt in enumerate(pts) if pt.kind == "MovingPathPoint"]
+        rng = np.array([c.range for c in model.coordinates], float).reshape(-1, 2)
+        self.coord_lo, self.coord_hi = rng[:, 0], rng[:, 1]
+        # the body-coordinate mask of each slot's body (ground moves with nothing)
+        mask = np.zeros((nb + 1, nc))
+        mask[:nb] = kin.body_coord_mask
+        self.slot_mask = mask[self.body[self.slot]]      # (n_paths, K, nc)
+        self.slot_body = self.body[self.slot]
+
+    # ------------------------------------------------------------------ evaluation
+    def check(self, which=None) -> None:
+        """Raise ModelError for a path that cannot be evaluated."""
+        for j, gp in enumerate(self.paths):
+            if which is not None and j not in which:
+                continue
+            reasons = list(gp.unsupported)
+            wos = self.model.wrap_objects
+            if any(wos[w.wrap_object].active for w in gp.wraps if w.wrap_object in wos):
+                reasons.append("wrapping over wrap objects is not evaluated yet")
+            reasons += [self.bad[self.slot[j, k]] for k in range(len(gp.points)) if self.slot[j, k] in self.bad]
+            if reasons:
+                where = f"{self.model.path}: " if self.model.path else ""
+                raise ModelError(f"{where}path of {gp.kind} {gp.name!r} (line {gp.line}) cannot be evaluated: "
+                                 + "; ".join(reasons))
+
+    def _points(self, Q, R, p, derivs: bool):
+        """Ground positions X (T, P, 3), activity A (T, P), and for moving points their
+        ∂x/∂q_x in ground (T, m, 3) with the x coordinate of each."""
+        T = Q.shape[0]
+        Rg = np.concatenate([R, np.broadcast_to(np.eye(3), (T, 1, 3, 3))], axis=1)
+        pg = np.concatenate([p, np.zeros((T, 1, 3))], axis=1)
+        Rb = Rg[:, self.body]                              # (T, P, 3, 3)
+        X = pg[:, self.body] + np.einsum("tpij,pj->tpi", Rb, self.offset)
+        A = np.ones((T, len(self.points)), dtype=bool)
+        if self.cond:
+            qc = np.where(self.cond_coord >= 0, Q[:, np.maximum(self.cond_coord, 0)], np.nan)
+            A[:, self.cond] = (qc >= self.cond_lo) & (qc <= self.cond_hi) & (self.cond_coord >= 0)
+        dX = None
+        if self.moving:
+            dX = np.zeros((T, len(self.moving), 3))
+            for m, i in enumerate(self.moving):
+                pt = self.points[i]
+                loc = np.zeros((T, 3))
+                dloc = np.zeros((T, 3))
+                for a in range(3):
+                    f, c = pt.functions[a], pt.coordinates[a]
+                    if f is None:
+                        continue
+                    if c is None:
+                        loc[:, a] = float(np.asarray(f.value(0.0)))
+                        continue
+                    q = Q[:, c]
+                    loc[:, a] = f.value(np.clip(q, self.coord_lo[c], self.coord_hi[c]))
+                    if derivs:
+                        dloc[:, a] = f.derivative(q)
+                R_f = np.einsum("tij,jk->tik", Rb[:, i], self.R_off[i])
+                X[:, i] = pg[:, self.body[i]] + Rb[:, i] @ self.p_off[i] + np.einsum("tij,tj->ti", R_f, loc)
+                if derivs:
+                    dX[:, m] = np.einsum("tij,tj->ti", R_f, dloc)
+        return X, A, dX
+
+    def _segments(self, X, A):
+        """Per slot: the previous active slot ``prev`` (T, n, K) (-1 none), the segment vector
+        d = x_k − x_prev (T, n, K, 3), its length and whether slot k ends a segment."""
+        slot = self.slot
+        As = A[:, slot] & self.slot_used                   # (T, n, K)
+        Xs = X[:, slot]                                    # (T, n, K, 3)
+        K = self.K
+        idx = np.where(As, np.arange(K), -1)
+        last = np.maximum.accumulate(idx, axis=-1)
+        prev = np.concatenate([np.full(last.shape[:-1] + (1,), -1), last[..., :-1]], axis=-1)
+        valid = As & (prev >= 0)
+        pc = np.maximum(prev, 0)
+        Xp = np.take_along_axis(Xs, pc[..., None], axis=2)
+        d = Xs - Xp
+        seg = np.sqrt(np.einsum("tnki,tnki->tnk", d, d))
+        seg = np.where(valid, seg, 0.0)
+        return prev, pc, valid, d, seg
+
+    def lengths(self, Q) -> np.ndarray:
+        Q2, single = _as2d(Q, self.nc)
+        self.check()
+        R, p = self.kin.evaluate(Q2)
+        X, A, _ = self._points(Q2, R, p, derivs=False)
+        L = self._segments(X, A)[4].sum(axis=-1)
+        return L[0] if single else L
+
+    def lengths_and_moment_arms(self, Q) -> tuple[np.ndarray, np.ndarray]:
+        Q2, single = _as2d(Q, self.nc)
+        self.check()
+        R, p, Xi = self.kin.evaluate(Q2, twists=True)
+        X, A, dX = self._points(Q2, R, p, derivs=True)
+        prev, pc, valid, d, seg = self._segments(X, A)
+        L = seg.sum(axis=-1)
+        T, n, K = seg.shape
+        # unit force pulling each segment's end forward (+u) and its start back (−u), only
+        # between points on different bodies (GeometryPath::produceForces)
+        sb = self.slot_body
+        other = np.take_along_axis(np.broadcast_to(sb, (T, n, K)), pc, axis=2) != sb
+        act = valid & other
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u = np.where(act[..., None], d / np.where(act, seg, 1.0)[..., None], 0.0)
+        # force on slot k: +u as the end of its segment, −u as the start of the next one
+        onehot = pc[..., None] == np.arange(K)                              # (T, n, K_end, K_start)
+        F = u - np.einsum("tnjk,tnji->tnki", onehot, u, optimize=True)
+        Xs = X[:, self.slot]
+        Mo = np.cross(Xs, F)                               # moment about ground origin
+        F6 = np.concatenate([Mo, F], axis=-1)              # (T, n, K, 6) matched with (ω; v0)
+        G = np.einsum("tnks,nkc,tsc->tnc", F6, self.slot_mask, Xi, optimize=True)   # = ∂L/∂q
+        if self.moving:
+            self._moving_terms(G, F, dX)
+        MA = -self._couple(Q2, G)
+        return (L[0], MA[0]) if single else (L, MA)
+
+    def _moving_terms(self, G, F, dX):
+        """Add (R_GB ∂loc/∂q)·f of each MovingPathPoint (f its slot's force) to its x coordinate
+        (OpenSim attributes the whole ∂loc/∂q to x_coordinate, which must be y's and z's too)."""
+        pos = {i: m for m, i in enumerate(self.moving)}
+        for j, k in zip(*np.nonzero(self.slot_used)):
+            m = pos.get(int(self.slot[j, k]))
+            if m is None:
+                continue
+            c = self.points[self.slot[j, k]].coordinates[0]
+            if c is not None:
+                G[:, j, c] += np.einsum("ti,ti->t", dX[:, m], F[:, j, k])
+
+    def _couple(self, Q, G) -> np.ndarray:
+        """C · G per coordinate (MomentArmSolver::computeCouplingVector): the identity unless
+        enforced CoordinateCouplerConstraints tie coordinates together."""
+        cpl = coupling_vectors(self.model, Q)
+        if cpl is None:
+            return G
+        idx, C = cpl                                       # coords idx, C (T, len(idx), nc)
+        out = G.copy()
+        out[:, :, idx] = np.einsum("tic,tnc->tni", C, G)
+        return out
+
+
+def coupling_vectors(model, Q) -> tuple[np.ndarray, np.ndarray] | None:
+    """OpenSim's coupling vectors (MomentArmSolver::computeCouplingVector) for the coordinates
+    that enforced CoordinateCouplerConstraints involve: ``(idx, C)`` with C (T, len(idx), nc), where
+    C[:, a] are the speeds after setting u_idx[a] = 1 and projecting (least squares, unit weights)
+    onto the couplers' velocity constraints u_d = s·Σ_k ∂f/∂q_k u_k (and u = 0 of the other locked
+    coordinates they involve), divided by the resulting u_idx[a]. None when there are none."""
+    cps = [c for c in model.couplers if c.enforced]
+    if not cps:
+        return None
+    T, nc = Q.shape
+    rows = []
+    involved: list[int] = []
+    for cp in cps:
+        d = model.coordinate_index(cp.dependent)
+        ind = [model.coordinate_index(n) for n in cp.independent]
+        X = Q[:, ind]
+        f = cp.function
+        if len(ind) == 1:
+            g = np.asarray(f.derivative(X[:, 0]), float).reshape(T, 1)
+        else:
+            g = _multi_gradient(f, X)
+        row = np.zeros((T, nc))
+        row[:, d] = 1.0
+        for k, i in enumerate(ind):
+            row[:, i] -= cp.scale_factor * g[:, k]
+        rows.append(row)
+        involved += [d] + ind
+    idx = np.array(sorted(set(involved)), dtype=int)
+    G0 = np.stack(rows, axis=1)                           # (T, m, nc)
+    locked = [i for i in idx if model.coordinates[i].locked]
+    C = np.zeros((T, len(idx), nc))
+    for a, i in enumerate(idx):
+        extra = [k for k in locked if k != i]
+        Gm = G0
+        if extra:
+            L = np.zeros((T, len(extra), nc))
+            L[:, np.arange(len(extra)), extra] = 1.0
+            Gm = np.concatenate([G0, L], axis=1)
+        u0 = np.zeros(nc)
+        u0[i] = 1.0
+        r = Gm @ u0                                        # (T, m)
+        GGt = np.einsum("tmc,tkc->tmk", Gm, Gm)
+        lam = np.linalg.solve(GGt, r[..., None])[..., 0]
+        u = u0 - np.einsum("tmc,tm->tc", Gm, lam)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            C[:, a] = u / u[:, i:i + 1]
+    return idx, C
+
+
+def _multi_gradient(f, X) -> np.ndarray:
+    """(T, k) gradient of a function of several coordinates."""
+    if hasattr(f, "gradient_n"):
+        return np.asarray(f.gradient_n(X), float)
+    if hasattr(f, "derivative_n"):
+        return np.stack([np.asarray(f.derivative_n(X, k), float) for k in range(X.shape[1])], axis=1)
+    raise ModelError(f"coupler function {getattr(f, 'kind', type(f).__name__)} of several coordinates has no "
+                     "gradient in osimlite")
