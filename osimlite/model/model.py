@@ -292,21 +292,22 @@ class Model:
             self._path_set = PathSet(self, kin)
         return self._path_set
 
-    def path_lengths(self, Q) -> np.ndarray:
+    def path_lengths(self, Q, errors: str = "raise") -> np.ndarray:
         """(n_paths,) or (T, n_paths) path lengths (m) at coordinates ``Q`` ((n_coords,) or
         (T, n_coords), CoordinateSet order, rad / m), as OpenSim's ``GeometryPath.getLength``.
-        Raises ModelError naming the path when one cannot be evaluated."""
-        return self._path_evaluator().lengths(Q)
+        A path osimlite cannot evaluate raises ModelError naming it (``errors='nan'``: its column
+        is NaN instead)."""
+        return self._path_evaluator().lengths(Q, errors)
 
-    def moment_arms(self, Q) -> np.ndarray:
+    def moment_arms(self, Q, errors: str = "raise") -> np.ndarray:
         """(n_paths, n_coords) or (T, n_paths, n_coords) moment arms (m, or dimensionless for
         translational coordinates) = −∂L/∂q, as OpenSim's ``computeMomentArm`` (coupled
         coordinates: along the constraint; see ``docs/paths.md``)."""
-        return self._path_evaluator().lengths_and_moment_arms(Q)[1]
+        return self._path_evaluator().lengths_and_moment_arms(Q, errors)[1]
 
-    def path_lengths_and_moment_arms(self, Q) -> tuple[np.ndarray, np.ndarray]:
+    def path_lengths_and_moment_arms(self, Q, errors: str = "raise") -> tuple[np.ndarray, np.ndarray]:
         """:meth:`path_lengths` and :meth:`moment_arms` from one evaluation."""
-        return self._path_evaluator().lengths_and_moment_arms(Q)
+        return self._path_evaluator().lengths_and_moment_arms(Q, errors)
 
     # ------------------------------------------------------------------ editing
     def marker_location(self, name: str) -> np.ndarray:

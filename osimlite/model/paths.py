@@ -168,22 +168,58 @@ class PathSet:
         mask[:nb] = kin.body_coord_mask
         self.slot_mask = mask[self.body[self.slot]]      # (n_paths, K, nc)
         self.slot_body = self.body[self.slot]
+        self.mask = mask
+        self.moving_pos = {i: m for m, i in enumerate(self.moving)}
+        self._compile_wraps(model, kin, nb)
+
+    def _compile_wraps(self, model, kin, nb) -> None:
+        """Per path, its PathWraps placed on their bodies; ``wrapped`` lists the paths that have an
+        active wrap object (evaluated frame by frame), ``wrap_bad`` why a path's wraps cannot be."""
+        from .wrapping import SUPPORTED, _CompiledWrap, quadrant
+        self.wraps: dict[int, list] = {}
+        self.wrap_bad: dict[int, list[str]] = {}
+        wos = model.wrap_objects
+        for j, gp in enumerate(self.paths):
+            if not gp.wraps:
+                continue
+            cw, bad = [], []
+            for pw in gp.wraps:
+                wo = wos.get(pw.wrap_object)
+                if wo is None:
+                    continue   # recorded by the reader in gp.unsupported
+                if pw.method not in ("hybrid", "midpoint", "axial", "unassigned"):
+                    bad.append(f"PathWrap at line {pw.line}: method {pw.method!r} is not hybrid, midpoint or axial")
+                if quadrant(wo.quadrant) is None:
+                    bad.append(f"wrap object {wo.name!r}: quadrant {wo.quadrant!r} is not one OpenSim reads")
+                if wo.active and wo.kind not in SUPPORTED:
+                    bad.append(f"wrap object {wo.name!r} is a {wo.kind}, which osimlite does not evaluate "
+                               f"(supported: {', '.join(SUPPORTED)})")
+                try:
+                    cw.append(_CompiledWrap(pw, wo, kin, nb))
+                except (ModelError, KeyError) as exc:
+                    bad.append(f"wrap object {wo.name!r}: frame {wo.frame!r}: {exc}")
+            self.wraps[j] = cw
+            if bad:
+                self.wrap_bad[j] = bad
+        self.wrapped = [j for j, cw in self.wraps.items() if any(w.active for w in cw)]
 
     # ------------------------------------------------------------------ evaluation
-    def check(self, which=None) -> None:
-        """Raise ModelError for a path that cannot be evaluated."""
+    def check(self, errors: str = "raise") -> list[int]:
+        """The indices of the paths that cannot be evaluated; with ``errors='raise'`` a ModelError
+        naming the first (``'nan'``: their results are NaN)."""
+        if errors not in ("raise", "nan"):
+            raise ModelError(f"errors must be 'raise' or 'nan', got {errors!r}")
+        bad = []
         for j, gp in enumerate(self.paths):
-            if which is not None and j not in which:
-                continue
-            reasons = list(gp.unsupported)
-            wos = self.model.wrap_objects
-            if any(wos[w.wrap_object].active for w in gp.wraps if w.wrap_object in wos):
-                reasons.append("wrapping over wrap objects is not evaluated yet")
+            reasons = list(gp.unsupported) + self.wrap_bad.get(j, [])
             reasons += [self.bad[self.slot[j, k]] for k in range(len(gp.points)) if self.slot[j, k] in self.bad]
             if reasons:
-                where = f"{self.model.path}: " if self.model.path else ""
-                raise ModelError(f"{where}path of {gp.kind} {gp.name!r} (line {gp.line}) cannot be evaluated: "
-                                 + "; ".join(reasons))
+                if errors == "raise":
+                    where = f"{self.model.path}: " if self.model.path else ""
+                    raise ModelError(f"{where}path of {gp.kind} {gp.name!r} (line {gp.line}) cannot be evaluated: "
+                                     + "; ".join(reasons))
+                bad.append(j)
+        return bad
 
     def _points(self, Q, R, p, derivs: bool):
         """Ground positions X (T, P, 3), activity A (T, P), and for moving points their
@@ -239,17 +275,41 @@ class PathSet:
         seg = np.where(valid, seg, 0.0)
         return prev, pc, valid, d, seg
 
-    def lengths(self, Q) -> np.ndarray:
+    def lengths(self, Q, errors: str = "raise") -> np.ndarray:
         Q2, single = _as2d(Q, self.nc)
-        self.check()
+        bad = self.check(errors)
         R, p = self.kin.evaluate(Q2)
         X, A, _ = self._points(Q2, R, p, derivs=False)
         L = self._segments(X, A)[4].sum(axis=-1)
+        if self.wrapped:
+            Rg, pg = self._ground_ext(R, p)
+            for j in self.wrapped:
+                if j in bad:
+                    continue
+                for t in range(Q2.shape[0]):
+                    L[t, j] = _path_length(self._current_path(j, t, X, A, Rg, pg))
+        L[:, bad] = np.nan
         return L[0] if single else L
 
-    def lengths_and_moment_arms(self, Q) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def _ground_ext(R, p):
+        T = R.shape[0]
+        Rg = np.concatenate([R, np.broadcast_to(np.eye(3), (T, 1, 3, 3))], axis=1)
+        pg = np.concatenate([p, np.zeros((T, 1, 3))], axis=1)
+        return Rg, pg
+
+    def _current_path(self, j, t, X, A, Rg, pg):
+        """The wrapped path of path ``j`` at frame ``t`` (``model/wrapping.py``)."""
+        from .wrapping import _Item, wrap_path
+        n = len(self.paths[j].points)
+        ids = self.slot[j, :n]
+        act = A[t, ids]
+        items = [_Item(int(self.body[i]), tuple(X[t, i]), point=int(i)) for i, a in zip(ids, act) if a]
+        return wrap_path(items, list(act), n, self.wraps[j], Rg[t], pg[t], {k: int(i) for k, i in enumerate(ids)})
+
+    def lengths_and_moment_arms(self, Q, errors: str = "raise") -> tuple[np.ndarray, np.ndarray]:
         Q2, single = _as2d(Q, self.nc)
-        self.check()
+        bad = self.check(errors)
         R, p, Xi = self.kin.evaluate(Q2, twists=True)
         X, A, dX = self._points(Q2, R, p, derivs=True)
         prev, pc, valid, d, seg = self._segments(X, A)
@@ -271,7 +331,18 @@ class PathSet:
         G = np.einsum("tnks,nkc,tsc->tnc", F6, self.slot_mask, Xi, optimize=True)   # = ∂L/∂q
         if self.moving:
             self._moving_terms(G, F, dX)
+        if self.wrapped:
+            Rg, pg = self._ground_ext(R, p)
+            for j in self.wrapped:
+                if j in bad:
+                    continue
+                for t in range(T):
+                    items = self._current_path(j, t, X, A, Rg, pg)
+                    L[t, j] = _path_length(items)
+                    G[t, j] = self._generalized_force(items, Xi[t], None if dX is None else dX[t])
         MA = -self._couple(Q2, G)
+        L[:, bad] = np.nan
+        MA[:, bad] = np.nan
         return (L[0], MA[0]) if single else (L, MA)
 
     def _moving_terms(self, G, F, dX):
@@ -286,6 +357,33 @@ class PathSet:
             if c is not None:
                 G[:, j, c] += np.einsum("ti,ti->t", dX[:, m], F[:, j, k])
 
+    def _generalized_force(self, items, Xi_t, dX_t) -> np.ndarray:
+        """∂L/∂q of one frame's current path: unit forces along the straight segments between
+        points of different bodies, mapped through the coordinate twists ``Xi_t`` (6, nc); a
+        MovingPathPoint adds (R ∂loc/∂q)·f on its x coordinate."""
+        m = len(items)
+        Xp = np.array([it.x for it in items])
+        bodies = np.array([it.body for it in items])
+        F = np.zeros((m, 3))
+        for a in range(m - 1):
+            A, B = items[a], items[a + 1]
+            if A.body == B.body:
+                continue
+            d = Xp[a + 1] - Xp[a]
+            u = d / np.sqrt(d @ d)
+            F[a + 1] += u
+            F[a] -= u
+        F6 = np.concatenate([np.cross(Xp, F), F], axis=1)          # (m, 6)
+        g = np.einsum("ms,mc,sc->c", F6, self.mask[bodies], Xi_t)
+        if dX_t is not None:
+            for a, it in enumerate(items):
+                mpos = self.moving_pos.get(it.point) if it.point >= 0 else None
+                if mpos is not None:
+                    c = self.points[it.point].coordinates[0]
+                    if c is not None:
+                        g[c] += dX_t[mpos] @ F[a]
+        return g
+
     def _couple(self, Q, G) -> np.ndarray:
         """C · G per coordinate (MomentArmSolver::computeCouplingVector): the identity unless
         enforced CoordinateCouplerConstraints tie coordinates together."""
@@ -296,6 +394,11 @@ class PathSet:
         out = G.copy()
         out[:, :, idx] = np.einsum("tic,tnc->tni", C, G)
         return out
+
+
+def _path_length(items) -> float:
+    from .wrapping import _length
+    return _length(items)
 
 
 def coupling_vectors(model, Q) -> tuple[np.ndarray, np.ndarray] | None:

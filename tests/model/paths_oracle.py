@@ -83,5 +83,10 @@ if __name__ == "__main__":  # pragma: no cover - a manual check
     Q = random_poses(m, int(sys.argv[2]) if len(sys.argv) > 2 else 3)
     names, coords, L, MA = opensim_paths(sys.argv[1], Q)
     assert names == m.path_names, (names[:5], m.path_names[:5])
-    L2, MA2 = m.path_lengths_and_moment_arms(Q)
-    print(json.dumps({"dL": float(np.abs(L2 - L).max()), "dMA": float(np.abs(MA2 - MA).max())}))
+    L2, MA2 = m.path_lengths_and_moment_arms(Q, errors="nan")
+    dL = np.nanmax(np.abs(L2 - L), axis=0)
+    dM = np.nanmax(np.abs(MA2 - MA), axis=(0, 2))
+    for k, n in enumerate(names):
+        print(f"{n:20s} dL {dL[k]:.2e} dMA {dM[k]:.2e}")
+    print(json.dumps({"dL": float(np.nanmax(dL)), "dMA": float(np.nanmax(dM)),
+                      "unsupported": int(np.isnan(L2[0]).sum())}))
