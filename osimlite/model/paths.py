@@ -362,14 +362,15 @@ class PathSet:
         points of different bodies, mapped through the coordinate twists ``Xi_t`` (6, nc); a
         MovingPathPoint adds (R ∂loc/∂q)·f on its x coordinate."""
         m = len(items)
-        Xp = np.array([it.x for it in items])
+        Xp = np.array([it.x for it in items])       # where the forces act
+        Xd = np.array([it.xs for it in items])      # what OpenSim measures directions from (wrapping.py)
         bodies = np.array([it.body for it in items])
         F = np.zeros((m, 3))
         for a in range(m - 1):
             A, B = items[a], items[a + 1]
             if A.body == B.body:
                 continue
-            d = Xp[a + 1] - Xp[a]
+            d = Xd[a + 1] - Xd[a]
             u = d / np.sqrt(d @ d)
             F[a + 1] += u
             F[a] -= u

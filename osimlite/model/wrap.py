@@ -294,6 +294,8 @@ def _spiral(p1, p2, r1, r2, radius, far_side, single_wrap, display):
         def point(t, r1=r1, theta=theta, axial=axial):
             q = _rot_z(r1, sense * t * theta)
             return (q[0], q[1], q[2] + t * axial)
+        # (OpenSim's lambda captures r1 by reference: after r1 is adjusted, the r2 check below
+        # rotates the adjusted r1 with the old angle and pitch)
 
         if not display and single_wrap:
             return r1, r2, wlen, [point(0.0), point(1.0)]
@@ -306,7 +308,7 @@ def _spiral(p1, p2, r1, r2, radius, far_side, single_wrap, display):
             w = point(t)
             if i == 1 and iterations < _MAX_ITER and not single_wrap:
                 r1n, adj1 = _adjust_tangent(p1, r1, w)
-                r2n, adj2 = _adjust_tangent(p2, r2, point(1.0 - t))
+                r2n, adj2 = _adjust_tangent(p2, r2, point(1.0 - t, r1=r1n))
                 if adj1 or adj2:
                     r1, r2 = r1n, r2n
                     iterations += 1

@@ -21,7 +21,7 @@ import numpy as np
 from .kinematics import rotation_xyz
 from .wrap import INSIDE, MANDATORY, NO_WRAP, WRAPPED, wrap_cylinder, wrap_sphere
 
-SUPPORTED = ("WrapCylinder", "WrapSphere")
+SUPPORTED = ("WrapCylinder", "WrapSphere", "WrapEllipsoid")
 _QUADRANTS = {"-x": (0, -1), "x": (0, 1), "+x": (0, 1), "-y": (1, -1), "y": (1, 1), "+y": (1, 1),
               "-z": (2, -1), "z": (2, 1), "+z": (2, 1)}
 
@@ -66,21 +66,24 @@ class _CompiledWrap:
 
 class _Item:
     """A point of the current path: a path point (``point`` its index) or a wrap point (``wrap``
-    its PathWrap index, ``which`` 1 or 2, ``wlen`` the surface length ending at it)."""
-    __slots__ = ("body", "x", "point", "wrap", "which", "wlen")
+    its PathWrap index, ``which`` 1 or 2, ``wlen`` the surface length ending at it). ``x`` is its
+    ground position, ``xs`` the one OpenSim uses for lengths and directions (see :func:`wrap_path`)."""
+    __slots__ = ("body", "x", "xs", "point", "wrap", "which", "wlen")
 
     def __init__(self, body, x, point=-1, wrap=-1, which=0, wlen=0.0):
         self.body, self.x, self.point, self.wrap, self.which, self.wlen = body, x, point, wrap, which, wlen
+        self.xs = x
 
 
-def _length(items) -> float:
-    """GeometryPath::calcLengthAfterPathComputation."""
+def _length(items, gx=None) -> float:
+    """GeometryPath::calcLengthAfterPathComputation (positions ``gx(item)``, default ``item.xs``)."""
     L = 0.0
     for a, b in zip(items, items[1:]):
         if a.wrap >= 0 and b.wrap >= 0 and a.wrap == b.wrap:
             L += b.wlen
         else:
-            d = (a.x[0] - b.x[0], a.x[1] - b.x[1], a.x[2] - b.x[2])
+            pa, pb = (a.xs, b.xs) if gx is None else (gx(a), gx(b))
+            d = (pa[0] - pb[0], pa[1] - pb[1], pa[2] - pb[2])
             L += math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
     return L
 
@@ -94,7 +97,14 @@ def wrap_path(items: list, all_points_active: list[bool], n_pathpoints: int, wra
     """The current path (GeometryPath::applyWrapObjects) of one frame. ``items`` are the active
     path points in order; ``all_points_active[k]`` whether PathPointSet point k is active;
     ``point_slot[k]`` the global index of PathPointSet point k; Rg, pg the base bodies' poses in
-    ground (ground last)."""
+    ground (ground last).
+
+    OpenSim 4.6 caches each point's location in ground (``Point::getLocationInGround``, a
+    Position-stage cache variable) the first time it is asked for in a pose, and moving a wrap point
+    (``PathWrapPoint::setLocation``) does not invalidate it: with several wrap objects, the passes
+    after the first measure straight segments — and the moment arm's force directions — from where
+    each wrap point was when first measured. The wrap computations themselves use the current
+    locations. Reproduced here: each returned item's ``xs`` is that first-measured position."""
     nw = len(wraps)
     if nw < 1:
         return items
@@ -119,6 +129,13 @@ def wrap_path(items: list, all_points_active: list[bool], n_pathpoints: int, wra
         R, o = to_wrap[k]
         v = R @ np.asarray(r) + o
         return (float(v[0]), float(v[1]), float(v[2]))
+
+    seen: dict = {}
+
+    def gx(it):
+        if it.wrap < 0:
+            return it.x
+        return seen.setdefault((it.wrap, it.which), it.x)
 
     for kk in range(max_it):
         for i in range(nw):
@@ -157,19 +174,22 @@ def wrap_path(items: list, all_points_active: list[bool], n_pathpoints: int, wra
                     break
                 if res.code == WRAPPED:
                     g1, g2 = to_ground(k, res.r1), to_ground(k, res.r2)
-                    change = _dist(A.x, g1) + res.length + _dist(B.x, g2) - _dist(A.x, B.x)
+                    xa, xb = gx(A), gx(B)
+                    change = _dist(xa, g1) + res.length + _dist(xb, g2) - _dist(xa, xb)
                     if change < min_change:
                         best, best_at, min_change = res, a + 1, change
             if best is not None and best.points:
                 items.insert(best_at, _Item(w.body, to_ground(k, best.r1), wrap=k, which=1))
                 items.insert(best_at + 1, _Item(w.body, to_ground(k, best.r2), wrap=k, which=2, wlen=best.length))
-        length = _length(items)
+        length = _length(items, gx)
         if abs(length - last) < 0.0005:
             break
         last = length
         if kk == 0 and nw > 1 and result[0] == NO_WRAP and result[1] == INSIDE:
             order[0], order[1] = 1, 0
             items = [it for it in items if it.wrap != 0]
+    for it in items:
+        it.xs = gx(it)
     return items
 
 
