@@ -20,7 +20,7 @@ LAYERS = {
     "osimlite.xmlsafe": 1, "osimlite.fileio": 1, "osimlite.cli": 1, "osimlite.parallel": 1,
     "osimlite.model": 2,
     "osimlite.formats": 3,
-    "osimlite.ik": 4, "osimlite.demo": 4, "osimlite.convert": 4,
+    "osimlite.ik": 4, "osimlite.demo": 4, "osimlite.convert": 4, "osimlite.analyze": 4,
     "osimlite.refine": 5,
     "osimlite.validate": 6, "osimlite.report": 6,
     "osimlite": 7,          # the public API (osimlite/__init__.py)
