@@ -171,6 +171,18 @@ class PathSet:
         self.mask = mask
         self.moving_pos = {i: m for m, i in enumerate(self.moving)}
         self._compile_wraps(model, kin, nb)
+        # Ball and Free joints: OpenSim's speeds u of the rotations are w_FM expressed in F (Simbody's
+        # Ball/Free mobilizers), not q̇; the moment arm is taken along them (MomentArmSolver)
+        cidx = {}
+        for i, c in enumerate(model.coordinates):
+            cidx.setdefault((c.joint, c.name), i)
+        self.u_joints = []
+        for j in model.joints:
+            if j.kind in ("BallJoint", "FreeJoint", "EllipsoidJoint") and len(j.coordinates) >= 3:
+                cs = [cidx.get((j.name, n)) for n in j.coordinates[:3]]
+                if None not in cs:
+                    radii = None if j.kind != "EllipsoidJoint" or j.radii is None else np.asarray(j.radii, float)
+                    self.u_joints.append((j.parent_frame, j.child_frame, cs, radii))
 
     def _compile_wraps(self, model, kin, nb) -> None:
         """Per path, its PathWraps placed on their bodies; ``wrapped`` lists the paths that have an
@@ -311,6 +323,8 @@ class PathSet:
         Q2, single = _as2d(Q, self.nc)
         bad = self.check(errors)
         R, p, Xi = self.kin.evaluate(Q2, twists=True)
+        if self.u_joints:
+            Xi = self._speed_twists(Q2, Xi)
         X, A, dX = self._points(Q2, R, p, derivs=True)
         prev, pc, valid, d, seg = self._segments(X, A)
         L = seg.sum(axis=-1)
@@ -356,6 +370,28 @@ class PathSet:
             c = self.points[self.slot[j, k]].coordinates[0]
             if c is not None:
                 G[:, j, c] += np.einsum("ti,ti->t", dX[:, m], F[:, j, k])
+
+    def _speed_twists(self, Q, Xi) -> np.ndarray:
+        """Xi with the rotational columns of Ball and Free joints replaced by the twists of their
+        speeds: a unit rotation about F's axis k through M's origin (ω = R_GF e_k, v0 = p_GM × ω); an
+        EllipsoidJoint's origin p_FM = radii ∘ z_M also moves: v0 += R_GF (radii ∘ (e_k × z_M))."""
+        Xi = Xi.copy()
+        for pf, cf, cs, radii in self.u_joints:
+            XF = self.kin.frame_transform(pf, Q)
+            XM = self.kin.frame_transform(cf, Q)
+            pM = XM[:, :3, 3]
+            RGF = XF[:, :3, :3]
+            zM = np.einsum("tji,tj->ti", RGF, XM[:, :3, 2]) if radii is not None else None
+            for k, c in enumerate(cs):
+                w = RGF[:, :, k]
+                Xi[:, :3, c] = w
+                v = np.cross(pM, w)
+                if radii is not None:
+                    e = np.zeros(3)
+                    e[k] = 1.0
+                    v = v + np.einsum("tij,tj->ti", RGF, radii * np.cross(e, zM))
+                Xi[:, 3:, c] = v
+        return Xi
 
     def _generalized_force(self, items, Xi_t, dX_t) -> np.ndarray:
         """∂L/∂q of one frame's current path: unit forces along the straight segments between
