@@ -12,8 +12,12 @@ OpenSim in a subprocess (``tests/model/paths_oracle.py``: each coordinate set wi
 ``setValue(s, v, False)``, locked ones unlocked for the call) and osimlite
 (``Model.path_lengths_and_moment_arms(Q, errors='nan')``). Reported per model: the number of
 paths, of those with wrap objects, of those osimlite cannot evaluate, and the worst length (m) and
-moment-arm (m or 1) differences over every path, pose and coordinate. Categories: ``ok`` (lengths
-within ``--tol-length`` 1e-9 m, moment arms within ``--tol-ma`` 1e-6), ``mismatch``,
+moment-arm (m or 1) differences over every path, pose and coordinate (the dependent coordinates
+of enforced couplers separately, relative to max(1, |r|): OpenSim's ``projectU`` reaches 1e-10 on
+the constraint, which 1/f' amplifies). Categories: ``ok`` (lengths within ``--tol-length`` 1e-9 m,
+moment arms within ``--tol-ma`` 1e-6, dependent ones within 1e-4 relative), ``mismatch``,
+``constraint-not-evaluated`` (moment arms differ and the model has an enforced constraint type
+osimlite does not evaluate, e.g. ConstantDistanceConstraint),
 ``unsupported`` (some path osimlite does not evaluate; the others compared), ``opensim-fails``,
 ``osimlite-fails``.
 """
@@ -66,9 +70,19 @@ def sweep_one(path: Path, poses: int, timeout: float, seed: int = 0) -> dict:
         row.update(status="mismatch", note="path or coordinate names differ from OpenSim's")
         return row
     ok = ~bad
+    dep = np.zeros(len(coords), bool)   # dependents of enforced couplers: OpenSim's projectU tolerance
+    for cp in m.couplers:
+        if cp.enforced:
+            dep[m.coordinate_index(cp.dependent)] = True
+    row["constraints_not_evaluated"] = [u.kind for u in m.unsupported
+                                        if u.affects_kinematics and u.element.startswith("/constraintset")]
+    if ok.any() and dep.any():
+        a, b = MA[:, ok][:, :, dep], MA0[:, ok][:, :, dep]
+        rel = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+        row["dMA_dependent_rel"] = float(np.nanmax(rel)) if np.isfinite(rel).any() else float("nan")
     if ok.any():
         dL = np.abs(L[:, ok] - L0[:, ok])
-        dM = np.abs(MA[:, ok] - MA0[:, ok])
+        dM = np.abs(MA[:, ok][:, :, ~dep] - MA0[:, ok][:, :, ~dep])
         row["dL"] = float(np.nanmax(dL)) if np.isfinite(dL).any() else float("nan")
         row["dMA"] = float(np.nanmax(dM)) if np.isfinite(dM).any() else float("nan")
         both_nan = np.isnan(L[:, ok]) & np.isnan(L0[:, ok])
@@ -89,8 +103,9 @@ def _reason(m, j) -> str:
 def categorise(row, tol_l, tol_ma) -> str:
     if "status" in row:
         return row["status"]
-    if row["dL"] is not None and (not row["dL"] <= tol_l or not row["dMA"] <= tol_ma or row.get("nan_mismatch")):
-        return "mismatch"
+    if row["dL"] is not None and (not row["dL"] <= tol_l or not row["dMA"] <= tol_ma or row.get("nan_mismatch")
+                                  or not row.get("dMA_dependent_rel", 0.0) <= 1e-4):
+        return "constraint-not-evaluated" if row.get("constraints_not_evaluated") else "mismatch"
     return "unsupported" if row["unsupported"] else "ok"
 
 
@@ -117,14 +132,14 @@ def main(argv=None) -> int:
         def fmt(v):
             return "-" if v is None else f"{v:.1e}"
         print(f"{row['category']:14s} {row['paths']:4d} paths {row['wrapped']:3d} wrapped {row['unsupported']:3d} unsup "
-              f"dL {fmt(row['dL']):>8} dMA {fmt(row['dMA']):>8}  {f}"
+              f"dL {fmt(row['dL']):>8} dMA {fmt(row['dMA']):>8} dep {fmt(row.get('dMA_dependent_rel')):>8}  {f}"
               + (f"  [{row.get('note', '')}]" if row.get("note") else ""), flush=True)
-    lines = ["| model | paths | wrapped | not evaluated | worst length diff (m) | worst moment-arm diff | category |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| model | paths | wrapped | not evaluated | worst length diff (m) | worst moment-arm diff | "
+             "dependent coords (rel) | category |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         fmt = (lambda v: "" if v is None else f"{v:.1e}")
         lines.append(f"| {r['file']} | {r['paths']} | {r['wrapped']} | {r['unsupported']} | {fmt(r['dL'])} | "
-                     f"{fmt(r['dMA'])} | {r['category']} |")
+                     f"{fmt(r['dMA'])} | {fmt(r.get('dMA_dependent_rel'))} | {r['category']} |")
     counts = {}
     for r in rows:
         counts[r["category"]] = counts.get(r["category"], 0) + 1

@@ -354,7 +354,7 @@ class PathSet:
                     items = self._current_path(j, t, X, A, Rg, pg)
                     L[t, j] = _path_length(items)
                     G[t, j] = self._generalized_force(items, Xi[t], None if dX is None else dX[t])
-        MA = -self._couple(Q2, G)
+        MA = -self._couple(Q2, G, R, p, Xi)
         L[:, bad] = np.nan
         MA[:, bad] = np.nan
         return (L[0], MA[0]) if single else (L, MA)
@@ -421,13 +421,21 @@ class PathSet:
                         g[c] += dX_t[mpos] @ F[a]
         return g
 
-    def _couple(self, Q, G) -> np.ndarray:
-        """C · G per coordinate (MomentArmSolver::computeCouplingVector): the identity unless
-        enforced CoordinateCouplerConstraints tie coordinates together."""
-        cpl = coupling_vectors(self.model, Q)
-        if cpl is None:
+    def _couple(self, Q, G, R, p, Xi) -> np.ndarray:
+        """C · G per coordinate (MomentArmSolver): the identity unless enforced constraints tie
+        coordinates together (see :func:`coupling_vectors`)."""
+        skipped = [u for u in self.model.unsupported
+                   if u.affects_kinematics and u.element.startswith("/constraintset")]
+        if skipped and not getattr(self, "_warned", False):
+            import warnings
+            self._warned = True
+            warnings.warn(f"model {self.model.name!r}: moment arms ignore {', '.join(f'{u.kind} {u.name!r}' for u in skipped)}"
+                          " (a constraint type osimlite does not evaluate); OpenSim's computeMomentArm follows it",
+                          UserWarning, stacklevel=4)
+        rows = constraint_rows(self.model, self.kin, Q, R, p, Xi)
+        if rows is None:
             return G
-        idx, C = cpl                                       # coords idx, C (T, len(idx), nc)
+        idx, C = coupling_vectors(self.model, rows)
         out = G.copy()
         out[:, :, idx] = np.einsum("tic,tnc->tni", C, G)
         return out
@@ -438,53 +446,86 @@ def _path_length(items) -> float:
     return _length(items)
 
 
-def coupling_vectors(model, Q) -> tuple[np.ndarray, np.ndarray] | None:
-    """OpenSim's coupling vectors (MomentArmSolver::computeCouplingVector) for the coordinates
-    that enforced CoordinateCouplerConstraints involve: ``(idx, C)`` with C (T, len(idx), nc), where
-    C[:, a] are the speeds after setting u_idx[a] = 1 and projecting (least squares, unit weights)
-    onto the couplers' velocity constraints u_d = s·Σ_k ∂f/∂q_k u_k (and u = 0 of the other locked
-    coordinates they involve), divided by the resulting u_idx[a]. None when there are none."""
-    cps = [c for c in model.couplers if c.enforced]
-    if not cps:
-        return None
+def constraint_rows(model, kin, Q, R, p, Xi) -> np.ndarray | None:
+    """The velocity constraints of the enforced constraints in the speeds the twists ``Xi`` (T, 6, nc)
+    describe, (T, m, nc) (None when there are none): per CoordinateCouplerConstraint
+    u_d − s·Σ ∂f/∂q_k u_k; per PointConstraint the relative velocity of its two stations (each on its
+    own body; ``location_body_N`` in the socket's base body, as OpenSim builds the Ball); per
+    WeldConstraint the relative angular velocity and the velocity of frame 2's origin as a point of
+    body 2 minus as a point of body 1."""
+    from .kinematics import GROUND
     T, nc = Q.shape
     rows = []
-    involved: list[int] = []
-    for cp in cps:
+    for cp in model.couplers:
+        if not cp.enforced:
+            continue
         d = model.coordinate_index(cp.dependent)
         ind = [model.coordinate_index(n) for n in cp.independent]
         X = Q[:, ind]
-        f = cp.function
-        if len(ind) == 1:
-            g = np.asarray(f.derivative(X[:, 0]), float).reshape(T, 1)
-        else:
-            g = _multi_gradient(f, X)
-        row = np.zeros((T, nc))
-        row[:, d] = 1.0
+        g = (np.asarray(cp.function.derivative(X[:, 0]), float).reshape(T, 1) if len(ind) == 1
+             else _multi_gradient(cp.function, X))
+        row = np.zeros((T, 1, nc))
+        row[:, 0, d] = 1.0
         for k, i in enumerate(ind):
-            row[:, i] -= cp.scale_factor * g[:, k]
+            row[:, 0, i] -= cp.scale_factor * g[:, k]
         rows.append(row)
-        involved += [d] + ind
-    idx = np.array(sorted(set(involved)), dtype=int)
-    G0 = np.stack(rows, axis=1)                           # (T, m, nc)
-    locked = [i for i in idx if model.coordinates[i].locked]
-    C = np.zeros((T, len(idx), nc))
-    for a, i in enumerate(idx):
+    for c in model.constraints:
+        if not c.enforced:
+            continue
+        sides = []
+        for frame, loc in ((c.frame1, c.location1), (c.frame2, c.location2)):
+            b, Rf, pf = kin.frame_in_base(frame)
+            loc = np.asarray(loc, float)
+            st = loc if c.kind == "PointConstraint" else pf + Rf @ loc
+            x = st if b == GROUND else p[:, b] + np.einsum("tij,j->ti", R[:, b], st)
+            sides.append((b, np.broadcast_to(x, (T, 3))))
+        # a Ball's error is x₂ − x₁ in ground: each station moves with its body; a Weld's is frame 2's
+        # origin in frame 1: its rate is the velocity of that one point on body 2 minus on body 1
+        pts = [sides[0][1], sides[1][1]] if c.kind == "PointConstraint" else [sides[1][1], sides[1][1]]
+        ends = []
+        for (b, _), x in zip(sides, pts):
+            if b == GROUND:
+                ends.append((np.zeros((T, 3, nc)), np.zeros((T, 3, nc))))
+                continue
+            mask = kin.body_coord_mask[b]
+            Jw = Xi[:, :3] * mask
+            Jx = (Xi[:, 3:] + np.cross(Xi[:, :3], x[:, :, None], axis=1)) * mask
+            ends.append((Jw, Jx))
+        (Jw1, Jx1), (Jw2, Jx2) = ends
+        if c.kind == "WeldConstraint":
+            rows.append(Jw2 - Jw1)
+        rows.append(Jx2 - Jx1)
+    return np.concatenate(rows, axis=1) if rows else None
+
+
+def coupling_vectors(model, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenSim's coupling vectors (MomentArmSolver::computeCouplingVector) from the velocity
+    constraints G (T, m, nc): ``(idx, C)`` with C (T, len(idx), nc) for the coordinates ``idx`` the
+    constraints involve. C[:, a] are the speeds after lighting u_idx[a] = 1 and projecting onto the
+    constraints (Simbody's projectU: least squares with unit weights, redundant rows dropped — a
+    pseudo-inverse here), with the other locked coordinates held (u = 0), divided by the new u_idx[a]."""
+    T, m, nc = G.shape
+    involved = np.nonzero(np.any(np.abs(G) > 0, axis=(0, 1)))[0]
+    locked = [int(i) for i in involved if model.coordinates[i].locked]
+    C = np.zeros((T, len(involved), nc))
+    base = None
+    for a, i in enumerate(involved):
         extra = [k for k in locked if k != i]
-        Gm = G0
-        if extra:
-            L = np.zeros((T, len(extra), nc))
-            L[:, np.arange(len(extra)), extra] = 1.0
-            Gm = np.concatenate([G0, L], axis=1)
-        u0 = np.zeros(nc)
-        u0[i] = 1.0
-        r = Gm @ u0                                        # (T, m)
-        GGt = np.einsum("tmc,tkc->tmk", Gm, Gm)
-        lam = np.linalg.solve(GGt, r[..., None])[..., 0]
-        u = u0 - np.einsum("tmc,tm->tc", Gm, lam)
+        if extra or base is None:
+            Gm = G
+            if extra:
+                Lk = np.zeros((T, len(extra), nc))
+                Lk[:, np.arange(len(extra)), extra] = 1.0
+                Gm = np.concatenate([G, Lk], axis=1)
+            P = np.eye(nc) - np.linalg.pinv(Gm, rcond=1e-10) @ Gm      # projector onto the null space
+            if not extra:
+                base = P
+        else:
+            P = base
+        u = P[:, :, i]
         with np.errstate(divide="ignore", invalid="ignore"):
             C[:, a] = u / u[:, i:i + 1]
-    return idx, C
+    return involved, C
 
 
 def _multi_gradient(f, X) -> np.ndarray:
