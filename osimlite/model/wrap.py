@@ -79,6 +79,15 @@ def _dist2(a, b):
     return _dot(d, d)
 
 
+def _div(a: float, b: float) -> float:
+    """a / b with C's IEEE results for b = 0 (±inf, or NaN for 0/0)."""
+    if b == 0.0:
+        if a == 0.0 or a != a:
+            return NAN
+        return math.copysign(math.inf, a) * math.copysign(1.0, b)
+    return a / b
+
+
 def _dsign(a):
     return 1 if a >= 0.0 else -1
 
@@ -114,7 +123,7 @@ def intersect_lines(p1, p2, p3, p4):
     pInt2 = _add(p3, _mul(vec2, t))
     s = _det3(row0, vec2, cp) / denom
     pInt1 = _add(p1, _mul(vec1, s))
-    return pInt1, s / mag1, pInt2, t / mag2
+    return pInt1, _div(s, mag1), pInt2, _div(t, mag2)
 
 
 def intersect_line_seg_plane(pt1, pt2, plane, d):
@@ -123,7 +132,7 @@ def intersect_line_seg_plane(pt1, pt2, plane, d):
     dotprod = _dot(vec, plane)
     if abs(dotprod) < LINE_EPSILON:
         return None
-    t = (-d - plane[0] * pt1[0] - plane[1] * pt1[1] - plane[2] * pt1[2]) / dotprod
+    t = _div(-d - plane[0] * pt1[0] - plane[1] * pt1[1] - plane[2] * pt1[2], dotprod)
     if t < -LINE_EPSILON or t > 1.0 + LINE_EPSILON:
         return None
     return _add(pt1, _mul(vec, t))
@@ -135,7 +144,7 @@ def closest_point_on_line(pt, line_pt, line):
     v2, mag2 = _normalize(line)
     t = _dot(v1, v2) * mag
     c = _add(line_pt, _mul(v2, t))
-    return c, t / mag2
+    return c, _div(t, mag2)
 
 
 def dist2_point_to_line(point, line_pt, line):
@@ -173,7 +182,7 @@ def wrap_cylinder(p1, p2, radius: float, length: float, wrap_sign: int, wrap_axi
 
     def tangents(p, pc):
         vv, pdist = _normalize(_sub(p, pc))
-        sin_t = radius / pdist
+        sin_t = _div(radius, pdist)
         dist = radius * sin_t
         pp = _add(pc, _mul(vv, dist))
         dist = _sqrt(r_sq - dist * dist)
@@ -233,7 +242,7 @@ def wrap_cylinder(p1, p2, radius: float, length: float, wrap_sign: int, wrap_axi
         else:
             r1, r2 = r1b, r2b
     # the plane through p1, p2 and the apex, to slide the tangent points along the axis
-    t = p11_dist / (p11_dist + p22_dist)
+    t = _div(p11_dist, p11_dist + p22_dist)
     mpt = _add(p1, _mul(_sub(p2, p1), t))
     axispt, _ = closest_point_on_line(mpt, _P0, _DN)
     l1, _ = _normalize(_sub(p1, axispt))
@@ -348,8 +357,8 @@ def wrap_sphere(p1, p2, radius: float, wrap_sign: int, wrap_axis: int, previous=
     disc = b * b - 4.0 * a * c
     if disc < 0.0:
         return Wrap(NO_WRAP)
-    l1 = (-b + math.sqrt(disc)) / (2.0 * a)
-    l2 = (-b - math.sqrt(disc)) / (2.0 * a)
+    l1 = _div(-b + math.sqrt(disc), 2.0 * a)
+    l2 = _div(-b - math.sqrt(disc), 2.0 * a)
     if not (0.0 < l1 < 1.0) or not (0.0 < l2 < 1.0):
         return Wrap(NO_WRAP)
     if l1 < l2:

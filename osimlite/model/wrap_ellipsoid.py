@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from .wrap import (INSIDE, MANDATORY, NAN, NO_WRAP, ROUNDOFF_ERROR, Wrap, _add, _cross, _dot, _dsign, _mul, _norm,
-                   _normalize, _sub)
+from .wrap import (INSIDE, MANDATORY, NAN, NO_WRAP, ROUNDOFF_ERROR, Wrap, _add, _cross, _div, _dot, _dsign, _mul,
+                   _norm, _normalize, _sub)
 
 TOL_1 = 1e-4
 TINY = 1e-8
@@ -26,15 +26,6 @@ MU_BLEND_MAX = 0.9
 NUM_FAN_SAMPLES = 300
 SV_BOUNDARY_BLEND = 0.3
 _NAN3 = (NAN, NAN, NAN)
-
-
-def _div(a: float, b: float) -> float:
-    """a / b with IEEE results for b = 0 (as C)."""
-    if b == 0.0:
-        if a == 0.0 or a != a:
-            return NAN
-        return math.copysign(math.inf, a) * math.copysign(1.0, b)
-    return a / b
 
 
 def _sqrt(x: float) -> float:
