@@ -449,10 +449,9 @@ def _path_length(items) -> float:
 def constraint_rows(model, kin, Q, R, p, Xi) -> np.ndarray | None:
     """The velocity constraints of the enforced constraints in the speeds the twists ``Xi`` (T, 6, nc)
     describe, (T, m, nc) (None when there are none): per CoordinateCouplerConstraint
-    u_d − s·Σ ∂f/∂q_k u_k; per PointConstraint the relative velocity of its two stations (each on its
-    own body; ``location_body_N`` in the socket's base body, as OpenSim builds the Ball); per
-    WeldConstraint the relative angular velocity and the velocity of frame 2's origin as a point of
-    body 2 minus as a point of body 1."""
+    u_d − s·Σ ∂f/∂q_k u_k; per PointConstraint the velocity of station 2 (``location_body_2`` in the
+    socket's base body, as OpenSim builds the Ball) as a point of body 2 minus as a point of body 1;
+    per WeldConstraint the relative angular velocity and the same for frame 2's origin."""
     from .kinematics import GROUND
     T, nc = Q.shape
     rows = []
@@ -479,9 +478,9 @@ def constraint_rows(model, kin, Q, R, p, Xi) -> np.ndarray | None:
             st = loc if c.kind == "PointConstraint" else pf + Rf @ loc
             x = st if b == GROUND else p[:, b] + np.einsum("tij,j->ti", R[:, b], st)
             sides.append((b, np.broadcast_to(x, (T, 3))))
-        # a Ball's error is x₂ − x₁ in ground: each station moves with its body; a Weld's is frame 2's
-        # origin in frame 1: its rate is the velocity of that one point on body 2 minus on body 1
-        pts = [sides[0][1], sides[1][1]] if c.kind == "PointConstraint" else [sides[1][1], sides[1][1]]
+        # Simbody measures both errors in body 1's frame: their rates are the velocity of the point on
+        # body 2 (station 2, or frame 2's origin) minus the velocity of that same point as a point of body 1
+        pts = [sides[1][1], sides[1][1]]
         ends = []
         for (b, _), x in zip(sides, pts):
             if b == GROUND:

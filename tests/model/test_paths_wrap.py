@@ -117,3 +117,24 @@ def test_arm26_equals_opensim():
     np.testing.assert_allclose(MA, MA0, rtol=0, atol=1e-6)
     counts = wrap_counts(m, Q)
     assert counts["TRIlong"].max() >= 4 and (counts["BIClong"] > 0).any()
+
+
+CONSTRAINED = CORPUS / "paths" / "constrained.osim"
+
+
+@oracle
+def test_moment_arms_with_constraints_equal_opensim():
+    """``formats/paths/constrained.osim``: a spline coupler (the dependent coordinate's moment arm
+    along the constraint too), a locked coordinate, a BallJoint and a FreeJoint (OpenSim's speeds:
+    angular velocity in F) and a PointConstraint loop, at the default and random poses (none
+    assembled). OpenSim's projectU stops at 1e-10: measured agreement 5e-12."""
+    from tests.model.paths_oracle import opensim_paths, random_poses
+    m = osimlite.read_model(CONSTRAINED)
+    Q = random_poses(m, 6, seed=2)
+    names, _, L0, MA0 = opensim_paths(CONSTRAINED, Q)
+    L, MA = m.path_lengths_and_moment_arms(Q)
+    np.testing.assert_allclose(L, L0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(MA, MA0, rtol=0, atol=1e-6)
+    # the coupler makes the knee's moment arm the total derivative along the constraint
+    free = MA0[:, :, m.coordinate_index("knee")]
+    assert np.abs(free).max() > 0.01
