@@ -13,9 +13,10 @@ OpenSim in a subprocess (``tests/model/paths_oracle.py``: each coordinate set wi
 (``Model.path_lengths_and_moment_arms(Q, errors='nan')``). Reported per model: the number of
 paths, of those with wrap objects, of those osimlite cannot evaluate, and the worst length (m) and
 moment-arm (m or 1) differences over every path, pose and coordinate (the dependent coordinates
-of enforced couplers separately, relative to max(1, |r|): OpenSim's ``projectU`` reaches 1e-10 on
-the constraint, which 1/f' amplifies). Categories: ``ok`` (lengths within ``--tol-length`` 1e-9 m,
-moment arms within ``--tol-ma`` 1e-6, dependent ones within 1e-4 relative), ``mismatch``,
+of enforced couplers separately, relative to max(1, |r|) and to the rounding noise of OpenSim's
+coupling vector, 1e-15/(s·f')², reported scaled so that 1e-4 is the limit: OpenSim's u_dep comes out
+of a cancellation). Categories: ``ok`` (lengths within ``--tol-length`` 1e-9 m, moment arms within
+``--tol-ma`` 1e-6, dependent ones within that), ``mismatch``,
 ``constraint-not-evaluated`` (moment arms differ and the model has an enforced constraint type
 osimlite does not evaluate, e.g. ConstantDistanceConstraint),
 ``unsupported`` (some path osimlite does not evaluate; the others compared), ``opensim-fails``,
@@ -77,9 +78,17 @@ def sweep_one(path: Path, poses: int, timeout: float, seed: int = 0) -> dict:
     row["constraints_not_evaluated"] = [u.kind for u in m.unsupported
                                         if u.affects_kinematics and u.element.startswith("/constraintset")]
     if ok.any() and dep.any():
+        # OpenSim's coupling vector of a dependent coordinate has u_dep ≈ (s·f')² after a cancellation:
+        # its moment arm (exactly r_indep / (s·f') for one coupler) carries rounding noise ≈ 1e-16/(s·f')²
+        slope = np.ones((len(Q), len(coords)))
+        for cp in m.couplers:
+            if cp.enforced and len(cp.independent) == 1:
+                q = Q[:, m.coordinate_index(cp.independent[0])]
+                slope[:, m.coordinate_index(cp.dependent)] = np.abs(cp.scale_factor * cp.function.derivative(q))
         a, b = MA[:, ok][:, :, dep], MA0[:, ok][:, :, dep]
-        rel = np.abs(a - b) / np.maximum(1.0, np.abs(b))
-        row["dMA_dependent_rel"] = float(np.nanmax(rel)) if np.isfinite(rel).any() else float("nan")
+        tol = np.maximum(1e-4, 1e-15 / np.maximum(slope[:, dep], 1e-300) ** 2)[:, None, :]
+        rel = np.abs(a - b) / np.maximum(1.0, np.abs(b)) / tol
+        row["dMA_dependent_rel"] = float(np.nanmax(rel)) * 1e-4 if np.isfinite(rel).any() else float("nan")
     if ok.any():
         dL = np.abs(L[:, ok] - L0[:, ok])
         dM = np.abs(MA[:, ok][:, :, ~dep] - MA0[:, ok][:, :, ~dep])

@@ -501,8 +501,9 @@ def coupling_vectors(model, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """OpenSim's coupling vectors (MomentArmSolver::computeCouplingVector) from the velocity
     constraints G (T, m, nc): ``(idx, C)`` with C (T, len(idx), nc) for the coordinates ``idx`` the
     constraints involve. C[:, a] are the speeds after lighting u_idx[a] = 1 and projecting onto the
-    constraints (Simbody's projectU: least squares with unit weights, redundant rows dropped — a
-    pseudo-inverse here), with the other locked coordinates held (u = 0), divided by the new u_idx[a]."""
+    constraints (Simbody's projectU: least squares with unit weights, redundant rows dropped; here the
+    exact projection, :func:`_null_projector`), with the other locked coordinates held (u = 0),
+    divided by the new u_idx[a]."""
     T, m, nc = G.shape
     involved = np.nonzero(np.any(np.abs(G) > 0, axis=(0, 1)))[0]
     locked = [int(i) for i in involved if model.coordinates[i].locked]
@@ -516,15 +517,28 @@ def coupling_vectors(model, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 Lk = np.zeros((T, len(extra), nc))
                 Lk[:, np.arange(len(extra)), extra] = 1.0
                 Gm = np.concatenate([G, Lk], axis=1)
-            P = np.eye(nc) - np.linalg.pinv(Gm, rcond=1e-10) @ Gm      # projector onto the null space
+            P = _null_projector(Gm)
             if not extra:
                 base = P
         else:
             P = base
         u = P[:, :, i]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            C[:, a] = u / u[:, i:i + 1]
+        ui = np.where(u[:, i] > 1e-9, u[:, i], np.nan)   # the constraints hold q_i still: no moment arm (OpenSim: NaN or noise)
+        C[:, a] = u / ui[:, None]
     return involved, C
+
+
+def _null_projector(G: np.ndarray) -> np.ndarray:
+    """(T, nc, nc) orthogonal projector onto the null space of G (T, m, nc), summed from its null
+    vectors (SVD; singular values below 1e-10·max count as zero) — not I − G⁺G, whose diagonal loses
+    every digit when a coupler's slope is tiny (the dependent coordinate's coupling vector is then
+    ~1/f' and OpenSim's own, which has that cancellation, only rounding noise)."""
+    T, m, nc = G.shape
+    _, sv, Vh = np.linalg.svd(G, full_matrices=True)
+    w = np.ones((T, nc))
+    k = sv.shape[1]
+    w[:, :k] = sv <= 1e-10 * np.maximum(sv[:, :1], np.finfo(float).tiny)
+    return np.einsum("tki,tk,tkj->tij", Vh, w, Vh)
 
 
 def _multi_gradient(f, X) -> np.ndarray:
