@@ -178,6 +178,12 @@ class PathSet:
             cidx.setdefault((c.joint, c.name), i)
         self.u_joints = []
         for j in model.joints:
+            if j.kind == "ScapulothoracicJoint" and len(j.coordinates) == 4:
+                cs = [cidx.get((j.name, n)) for n in j.coordinates]
+                if None not in cs:
+                    from .joints import mobility_for
+                    self.u_joints.append((j.parent_frame, j.child_frame, cs, mobility_for(j)))
+                continue
             if j.kind in ("BallJoint", "FreeJoint", "EllipsoidJoint") and len(j.coordinates) >= 3:
                 cs = [cidx.get((j.name, n)) for n in j.coordinates[:3]]
                 if None not in cs:
@@ -377,6 +383,9 @@ class PathSet:
         EllipsoidJoint's origin p_FM = radii ∘ z_M also moves: v0 += R_GF (radii ∘ (e_k × z_M))."""
         Xi = Xi.copy()
         for pf, cf, cs, radii in self.u_joints:
+            if not isinstance(radii, np.ndarray) and radii is not None:
+                self._scapulothoracic_twists(Q, Xi, pf, cs, radii)
+                continue
             XF = self.kin.frame_transform(pf, Q)
             XM = self.kin.frame_transform(cf, Q)
             pM = XM[:, :3, 3]
@@ -392,6 +401,33 @@ class PathSet:
                     v = v + np.einsum("tij,tj->ti", RGF, radii * np.cross(e, zM))
                 Xi[:, 3:, c] = v
         return Xi
+
+    def _scapulothoracic_twists(self, Q, Xi, pf, cs, mob) -> None:
+        """A ScapulothoracicJoint's first three speeds are its Ellipsoid mobilizer's (the angular
+        velocity in that mobilizer's F frame, the parent frame turned by Rz(π/2); its origin moves
+        on the ellipsoid); the winging Pin's speed is q̇ (its twist is kept)."""
+        from .joints import _rot_xyz, _rodrigues
+        q = Q[:, cs]
+        XF = self.kin.frame_transform(pf, Q)
+        RGF, pGF = XF[:, :3, :3], XF[:, :3, 3]
+        Rz = mob.Rz
+        RE = _rot_xyz(q[:, :3])
+        zE = RE[:, :, 2]
+        RV = Rz @ RE @ Rz.T
+        pV = (mob.radii * zE) @ Rz.T
+        Rw = _rodrigues(mob.d, q[:, 3])
+        pw = mob.o - Rw @ mob.o
+        Rpw = np.einsum("tij,tj->ti", RV, pw)
+        pFM = pV + Rpw
+        pGM = pGF + np.einsum("tij,tj->ti", RGF, pFM)
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = 1.0
+            W = np.broadcast_to(Rz @ e, (len(Q), 3))                          # in F
+            D = (mob.radii * np.cross(e, zE)) @ Rz.T + np.cross(W, Rpw)
+            wG = np.einsum("tij,tj->ti", RGF, W)
+            Xi[:, :3, cs[k]] = wG
+            Xi[:, 3:, cs[k]] = np.einsum("tij,tj->ti", RGF, D) + np.cross(pGM, wG)
 
     def _generalized_force(self, items, Xi_t, dX_t) -> np.ndarray:
         """∂L/∂q of one frame's current path: unit forces along the straight segments between
