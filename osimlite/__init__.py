@@ -4,6 +4,7 @@ refinement in NumPy/SciPy.
 Units are SI throughout: metres, radians, seconds. Positions are expressed in ground
 unless a name says otherwise.
 """
+from .analyze import MuscleAnalysis, muscle_analysis
 from .errors import ModelError, OsimliteError, ReadError, WriteError
 from .formats.c3d import read_c3d
 from .formats.markers import read_markers
@@ -19,9 +20,9 @@ from .version import __version__  # noqa: F401
 
 __all__ = [
     "Body", "Coordinate", "CoordinateCoupler", "CoordinateTask", "IKError", "IKResult", "IKSetup", "IKTrial",
-    "IKWarning", "Joint", "Marker", "Model", "ModelError", "OffsetFrame", "OsimliteError", "Penalty",
+    "IKWarning", "Joint", "Marker", "Model", "ModelError", "MuscleAnalysis", "OffsetFrame", "OsimliteError", "Penalty",
     "ReadError", "RefineError", "RefineResult", "RefineWarning", "TRCData", "Trial", "WriteError", "evaluate_trials",
-    "read_c3d", "read_ik_setup", "read_markers", "read_model", "read_mot", "read_sto", "read_trc",
+    "muscle_analysis", "read_c3d", "read_ik_setup", "read_markers", "read_model", "read_mot", "read_sto", "read_trc",
     "refine_markers", "refine_subject", "run_ik_setup", "solve_ik", "solve_ik_many", "write_model", "write_mot", "write_sto",
     "write_trc",
 ]
