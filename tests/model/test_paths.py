@@ -1,8 +1,12 @@
 """Path lengths and moment arms of GeometryPaths without wrapping, against OpenSim 4.6."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import osimlite
 from osimlite.errors import ModelError
@@ -96,3 +100,36 @@ def test_conditional_points_switch_where_opensim_switches(gait):
     L = gait.path_lengths(Q)
     np.testing.assert_allclose(L, L0, rtol=0, atol=1e-9)
     assert np.ptp(L, axis=0).max() > 1e-4   # some path did switch
+
+
+CONSTRAINED = Path(__file__).resolve().parents[2] / "formats" / "paths" / "constrained.osim"
+_TEMPLATE = CONSTRAINED.read_text() if CONSTRAINED.exists() else ""
+_TAGS = ["PathPoint", "ConditionalPathPoint", "MovingPathPoint", "MusclePoint", "FancyPoint"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(tag=st.sampled_from(_TAGS),
+       location=st.text(alphabet="0123456789 .-eE+nai", max_size=30),
+       frame=st.sampled_from(["/ground", "/bodyset/thigh", "thigh", "../../bodyset/shank", "/bodyset/nope", ""]),
+       extra=st.sampled_from(["", "<range>0 1</range>", "<range>x</range>", "<socket_coordinate>/jointset/knee/knee"
+                              "</socket_coordinate>", "<x_location><Constant><value>1</value></Constant></x_location>",
+                              "<socket_x_coordinate>nope</socket_x_coordinate>", "<x_location><Bogus/></x_location>"]))
+def test_any_path_point_leaves_the_model_loadable(tag, location, frame, extra):
+    """A path element osimlite cannot use never stops a model from loading; it raises a ModelError
+    only when that path is evaluated (and never another exception)."""
+    from xml.sax.saxutils import escape
+    from osimlite.formats.osim import read_model_bytes
+    old = '<PathPoint name="v">\n<socket_parent_frame>/bodyset/thigh</socket_parent_frame>\n<location>0.03 -0.2 0.01</location></PathPoint>'
+    assert old in _TEMPLATE
+    new = (f'<{tag} name="v"><socket_parent_frame>{escape(frame)}</socket_parent_frame>'
+           f'<location>{escape(location)}</location>{extra}</{tag}>')
+    m = read_model_bytes(_TEMPLATE.replace(old, new).encode(), "fuzz.osim")
+    assert m.path_names[0] == "hip_knee"
+    try:
+        L = m.path_lengths(m.default_coordinates())
+    except ModelError as exc:
+        assert "hip_knee" in str(exc)
+    else:
+        assert L.shape == (len(m.paths),)
+    L = m.path_lengths(m.default_coordinates(), errors="nan")
+    assert np.isfinite(L[1:]).all()
