@@ -269,4 +269,29 @@ def read_paths(model) -> PathData:
                 gp.unsupported.append(f"PathWrap at line {w.line} names wrap object {w.wrap_object!r}, which no "
                                       "body has" + (f" ({'; '.join(wbad)})" if wbad else ""))
         paths.append(gp)
-    return PathData(paths, wraps)
+    return PathData(paths, wraps, _distance_constraints(model, model_el, ctx))
+
+
+def _distance_constraints(model, model_el, ctx: _Context) -> list:
+    """The enforced ConstantDistanceConstraints (``model.unsupported`` records them for the
+    kinematics): (name, frame1, location_body_1, frame2, location_body_2). One that cannot be read
+    is left out (the moment arms then warn that they ignore it)."""
+    wanted = {u.name for u in model.unsupported if u.kind == "ConstantDistanceConstraint" and u.affects_kinematics}
+    out = []
+    cs = child(model_el, "ConstraintSet")
+    objs = child(cs, "objects") if cs is not None else None
+    for cel in children(objs) if objs is not None else []:
+        name = cel.get("name") or cel.tag.lower()
+        if cel.tag != "ConstantDistanceConstraint" or name not in wanted:
+            continue
+        try:
+            ends = []
+            for k in (1, 2):
+                ref = _socket(cel, f"body_{k}")
+                if ref is None:
+                    ref = (text(cel, f"body_{k}", "") or "").strip()
+                ends += [ctx.frame(ref, cel.sourceline), _floats(cel, f"location_body_{k}", 3, default=(0, 0, 0))]
+        except _Bad:
+            continue
+        out.append((name, *ends))
+    return out

@@ -99,9 +99,12 @@ class GeometryPath:
 
 @dataclass
 class PathData:
-    """What the reader gives a model: its paths (ForceSet order) and wrap objects by name."""
+    """What the reader gives a model: its paths (ForceSet order), wrap objects by name, and the
+    enforced ConstantDistanceConstraints (name, frame1, location1, frame2, location2; locations in
+    the sockets' frames) that the moment arms' coupling needs."""
     paths: list[GeometryPath]
     wrap_objects: dict[str, WrapObject] = field(default_factory=dict)
+    distance_constraints: list = field(default_factory=list)
 
 
 def _as2d(Q, nc: int) -> tuple[np.ndarray, bool]:
@@ -460,8 +463,9 @@ class PathSet:
     def _couple(self, Q, G, R, p, Xi) -> np.ndarray:
         """C · G per coordinate (MomentArmSolver): the identity unless enforced constraints tie
         coordinates together (see :func:`coupling_vectors`)."""
+        known = {d[0] for d in self.model._paths().distance_constraints}
         skipped = [u for u in self.model.unsupported
-                   if u.affects_kinematics and u.element.startswith("/constraintset")]
+                   if u.affects_kinematics and u.element.startswith("/constraintset") and u.name not in known]
         if skipped and not getattr(self, "_warned", False):
             import warnings
             self._warned = True
@@ -530,6 +534,19 @@ def constraint_rows(model, kin, Q, R, p, Xi) -> np.ndarray | None:
         if c.kind == "WeldConstraint":
             rows.append(Jw2 - Jw1)
         rows.append(Jx2 - Jx1)
+    for _, f1, l1, f2, l2 in model._paths().distance_constraints:
+        # Simbody's Rod: perr = (|p₂ − p₁|² − d²)/2, its rate (p₂ − p₁)·(v₂ − v₁), each station on its body
+        ends = []
+        for frame, loc in ((f1, l1), (f2, l2)):
+            b, Rf, pf = kin.frame_in_base(frame)
+            st = pf + Rf @ np.asarray(loc, float)
+            if b == GROUND:
+                ends.append((np.broadcast_to(st, (T, 3)), np.zeros((T, 3, nc))))
+                continue
+            x = p[:, b] + np.einsum("tij,j->ti", R[:, b], st)
+            ends.append((x, (Xi[:, 3:] + np.cross(Xi[:, :3], x[:, :, None], axis=1)) * kin.body_coord_mask[b]))
+        (x1, J1), (x2, J2) = ends
+        rows.append(np.einsum("ti,tic->tc", x2 - x1, J2 - J1)[:, None, :])
     return np.concatenate(rows, axis=1) if rows else None
 
 
