@@ -19,7 +19,9 @@ of a cancellation). Categories: ``ok`` (lengths within ``--tol-length`` 1e-9 m, 
 ``--tol-ma`` 1e-6, dependent ones within that), ``mismatch``,
 ``constraint-not-evaluated`` (moment arms differ and the model has an enforced constraint type
 osimlite does not evaluate, e.g. ConstantDistanceConstraint),
-``unsupported`` (some path osimlite does not evaluate; the others compared), ``opensim-fails``,
+``unsupported`` (some path osimlite does not evaluate; the others compared), ``opensim-nan``
+(OpenSim's moment arms are all NaN: ``MomentArmSolver`` keeps NaN body forces after a degenerate
+pose), ``opensim-fails``,
 ``osimlite-fails``.
 """
 from __future__ import annotations
@@ -96,6 +98,10 @@ def sweep_one(path: Path, poses: int, timeout: float, seed: int = 0) -> dict:
         row["dMA"] = float(np.nanmax(dM)) if np.isfinite(dM).any() else float("nan")
         both_nan = np.isnan(L[:, ok]) & np.isnan(L0[:, ok])
         row["nan_mismatch"] = int((np.isnan(L[:, ok]) != np.isnan(L0[:, ok])).sum() - 0 * both_nan.sum())
+        if np.isnan(MA0[:, ok]).all() and np.isfinite(MA[:, ok]).any():
+            row["status"] = "opensim-nan"
+            row["note"] = ("OpenSim's computeMomentArm is NaN throughout (once a path had coincident points its "
+                           "solver's body forces stay NaN); lengths compared")
         worst = np.nanargmax(np.nanmax(dM, axis=(0, 2))) if np.isfinite(dM).any() else 0
         row["worst_ma_path"] = names[int(np.nonzero(ok)[0][worst])]
     return row
@@ -111,6 +117,8 @@ def _reason(m, j) -> str:
 
 def categorise(row, tol_l, tol_ma) -> str:
     if "status" in row:
+        if row["status"] == "opensim-nan" and not row["dL"] <= tol_l:
+            return "mismatch"
         return row["status"]
     if row["dL"] is not None and (not row["dL"] <= tol_l or not row["dMA"] <= tol_ma or row.get("nan_mismatch")
                                   or not row.get("dMA_dependent_rel", 0.0) <= 1e-4):
