@@ -174,8 +174,8 @@ class PathSet:
         self.mask = mask
         self.moving_pos = {i: m for m, i in enumerate(self.moving)}
         self._compile_wraps(model, kin, nb)
-        # Ball and Free joints: OpenSim's speeds u of the rotations are w_FM expressed in F (Simbody's
-        # Ball/Free mobilizers), not q̇; the moment arm is taken along them (MomentArmSolver)
+        # joints whose OpenSim speeds u are not q̇ (Simbody's Ball, Free, Ellipsoid mobilizers: the
+        # angular velocity w_FM in F); the moment arm is taken along u (MomentArmSolver)
         cidx = {}
         for i, c in enumerate(model.coordinates):
             cidx.setdefault((c.joint, c.name), i)
@@ -185,13 +185,13 @@ class PathSet:
                 cs = [cidx.get((j.name, n)) for n in j.coordinates]
                 if None not in cs:
                     from .joints import mobility_for
-                    self.u_joints.append((j.parent_frame, j.child_frame, cs, mobility_for(j)))
+                    self.u_joints.append(("scapulothoracic", j.parent_frame, j.child_frame, cs, mobility_for(j)))
                 continue
             if j.kind in ("BallJoint", "FreeJoint", "EllipsoidJoint") and len(j.coordinates) >= 3:
                 cs = [cidx.get((j.name, n)) for n in j.coordinates[:3]]
                 if None not in cs:
                     radii = None if j.kind != "EllipsoidJoint" or j.radii is None else np.asarray(j.radii, float)
-                    self.u_joints.append((j.parent_frame, j.child_frame, cs, radii))
+                    self.u_joints.append(("rotation", j.parent_frame, j.child_frame, cs, radii))
 
     def _compile_wraps(self, model, kin, nb) -> None:
         """Per path, its PathWraps placed on their bodies; ``wrapped`` lists the paths that have an
@@ -385,9 +385,9 @@ class PathSet:
         speeds: a unit rotation about F's axis k through M's origin (ω = R_GF e_k, v0 = p_GM × ω); an
         EllipsoidJoint's origin p_FM = radii ∘ z_M also moves: v0 += R_GF (radii ∘ (e_k × z_M))."""
         Xi = Xi.copy()
-        for pf, cf, cs, radii in self.u_joints:
-            if not isinstance(radii, np.ndarray) and radii is not None:
-                self._scapulothoracic_twists(Q, Xi, pf, cs, radii)
+        for kind, pf, cf, cs, radii in self.u_joints:
+            if kind == "scapulothoracic":
+                self._scapulothoracic_twists(Q, Xi, pf, cs, radii)   # (radii: its mobility object)
                 continue
             XF = self.kin.frame_transform(pf, Q)
             XM = self.kin.frame_transform(cf, Q)
