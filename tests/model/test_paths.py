@@ -133,3 +133,22 @@ def test_any_path_point_leaves_the_model_loadable(tag, location, frame, extra):
         assert L.shape == (len(m.paths),)
     L = m.path_lengths(m.default_coordinates(), errors="nan")
     assert np.isfinite(L[1:]).all()
+
+
+@requires_shared
+def test_opensims_muscle_post_scale_is_the_path_length_ratio_at_the_default_pose():
+    """What the Scale tool needs: OpenSim 4.6 scaled gait2392 (``opensim-scale`` reference) and
+    rescaled every muscle's optimal fibre length and tendon slack length by L_after / L_before of
+    its path at the default pose — our lengths reproduce those factors to 1e-15 relative."""
+    from lxml import etree
+    base = SHARED / "opensim-scale" / "gait2392_subject01"
+    scaled = base / "reference" / "opensim-4.6" / "scaled_only.osim"
+    m0, m1 = osimlite.read_model(GAIT2392), osimlite.read_model(scaled)
+    ratio = m1.path_lengths(m1.default_coordinates()) / m0.path_lengths(m0.default_coordinates())
+
+    def values(f, tag):
+        return {e.get("name"): float(e.find(tag).text) for e in etree.parse(str(f)).iter("Thelen2003Muscle")}
+    for tag in ("optimal_fiber_length", "tendon_slack_length"):
+        v0, v1 = values(GAIT2392, tag), values(scaled, tag)
+        factors = np.array([v1[n] / v0[n] for n in m0.path_names])
+        np.testing.assert_allclose(factors, ratio, rtol=1e-12)
