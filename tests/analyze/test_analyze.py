@@ -117,3 +117,27 @@ def test_muscles_only_and_selections():
     np.testing.assert_array_equal(res.lengths, L[:, [m.path_names.index("conditional"), m.path_names.index("moving")]])
     with pytest.raises(osimlite.ModelError, match="no muscle"):
         muscle_analysis(m, df, muscles=["nope"])
+
+
+@oracle
+def test_locked_coordinates_are_held_as_opensims_analyzetool_holds_them(tmp_path):
+    """A locked coordinate keeps its default value whatever the motion says (AnalyzeTool's
+    ``Model::assemble``): the wrap corpus with θ locked at 0.1 rad, muscles over wrap objects."""
+    text = EDGE.read_text().replace('<Coordinate name="theta">\n<default_value>0</default_value>',
+                                    '<Coordinate name="theta">\n<default_value>0.1</default_value>\n<locked>true</locked>')
+    model = tmp_path / "locked.osim"
+    model.write_text(text)
+    t = np.linspace(0, 1, 11)
+    motion = tmp_path / "m.mot"
+    osimlite.write_mot(motion, pd.DataFrame({"time": t, "theta": 20 * t - 10, "s": 0.05 * t}), in_degrees=True)
+    assert main([str(model), str(motion), "--results-dir", str(tmp_path / "ours"), "-q"]) == 0
+    setup = tmp_path / "setup.xml"
+    setup.write_text(SETUP.format(name="wrap_edge_cases", model=model, out=tmp_path / "theirs", t0=0, t1=1, motion=motion))
+    run_opensim(f"osim.AnalyzeTool({str(setup)!r}).run()\nprint(json.dumps({{}}))")
+    for f in ("Length", "MomentArm_s"):
+        a = read_mot(tmp_path / "ours" / f"wrap_edge_cases_MuscleAnalysis_{f}.sto")
+        b = read_mot(tmp_path / "theirs" / f"wrap_edge_cases_MuscleAnalysis_{f}.sto")
+        assert list(a.columns) == list(b.columns)
+        np.testing.assert_allclose(a.values, b.values, rtol=0, atol=1e-8)
+    L = read_mot(tmp_path / "ours" / "wrap_edge_cases_MuscleAnalysis_Length.sto")
+    assert np.ptp(L["conditional"]) == 0 and np.ptp(L["moving"]) > 0   # θ held, s followed
