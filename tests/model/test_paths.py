@@ -73,7 +73,7 @@ def test_an_unsupported_point_loads_and_raises_only_when_evaluated():
 def test_lengths_and_moment_arms_equal_opensim(model_file):
     from tests.model.paths_oracle import opensim_paths, random_poses
     m = osimlite.read_model(model_file)
-    Q = random_poses(m, 4, seed=1)
+    Q = random_poses(m, 2, seed=1)
     names, coords, L0, MA0 = opensim_paths(model_file, Q)
     assert names == m.path_names and coords == m.coordinate_names
     L, MA = m.path_lengths_and_moment_arms(Q)

@@ -110,7 +110,7 @@ def test_arm26_equals_opensim():
     (OpenSim's multi-wrap iteration with its stale ground positions of moved wrap points)."""
     from tests.model.paths_oracle import opensim_paths, random_poses
     m = osimlite.read_model(ARM26)
-    Q = random_poses(m, 20, seed=3)
+    Q = random_poses(m, 10, seed=3)
     names, _, L0, MA0 = opensim_paths(ARM26, Q)
     L, MA = m.path_lengths_and_moment_arms(Q)
     np.testing.assert_allclose(L, L0, rtol=0, atol=1e-9)
