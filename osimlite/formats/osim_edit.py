@@ -1,0 +1,164 @@
+"""Text-level edits of an OpenSim document: the minimal-diff writer's general form.
+
+:class:`SourceEditor` maps each element of a parsed document onto its character span in the
+source text, and collects edits — a leaf's text, a whole element replaced, an element removed,
+text inserted at the end of an element — that are applied in one pass. Everything not edited
+stays byte-identical. ``formats/osim.py`` writes marker and frame edits through the same
+mapping; the Scale tool writes every scaled value through this editor.
+"""
+from __future__ import annotations
+
+import re
+
+from ..errors import WriteError
+from .osim import _fmt, _TextMap
+
+_NAME = re.compile(r"<([^\s/>]+)")
+
+
+def fmt_number(v: float) -> str:
+    """Shortest text that reads back to exactly ``v``."""
+    return _fmt(v)
+
+
+def fmt_vector(vals) -> str:
+    return " ".join(_fmt(v) for v in vals)
+
+
+class SourceEditor:
+    """Edits of one document's text, keyed by its lxml elements."""
+
+    def __init__(self, text: str, root):
+        self.text = text
+        self.tmap = _TextMap(text, root)
+        self._ends = self._element_ends(text)
+        self.edits: list[tuple[int, int, str]] = []
+
+    # ------------------------------------------------------------------ spans
+    def _element_ends(self, t: str) -> dict[int, int]:
+        """Start offset -> offset just after the element's end (its close tag or ``/>``)."""
+        ends: dict[int, int] = {}
+        stack: list[int] = []
+        # one scan over the text: start tags (as _TextMap finds them) and close tags
+        i, n = 0, len(t)
+        while True:
+            i = t.find("<", i)
+            if i < 0 or i >= n - 1:
+                break
+            if t.startswith("<!--", i):
+                j = t.find("-->", i + 4)
+                i = n if j < 0 else j + 3
+            elif t.startswith("<![CDATA[", i):
+                j = t.find("]]>", i)
+                i = n if j < 0 else j + 3
+            elif t.startswith("<?", i) or t.startswith("<!", i):
+                j = t.find(">", i)
+                i = n if j < 0 else j + 1
+            elif t.startswith("</", i):
+                j = t.find(">", i) + 1
+                if not stack:
+                    raise WriteError("unbalanced close tag in the source text")
+                ends[stack.pop()] = j
+                i = j
+            else:
+                if _NAME.match(t, i) is None:
+                    i += 1
+                    continue
+                end, selfclosing = self.tmap.tag_end(i)
+                if selfclosing:
+                    ends[i] = end
+                else:
+                    stack.append(i)
+                i = end
+        return ends
+
+    def span(self, elem) -> tuple[int, int]:
+        """(start, end) of the whole element in the source text."""
+        s = self.tmap.offsets[id(elem)]
+        return s, self._ends[s]
+
+    def source(self, elem) -> str:
+        s, e = self.span(elem)
+        return self.text[s:e]
+
+    def indent_of(self, elem) -> str:
+        """The whitespace before the element's start tag on its line."""
+        s = self.tmap.offsets[id(elem)]
+        j = self.text.rfind("\n", 0, s)
+        return self.text[j + 1:s] if self.text[j + 1:s].strip() == "" else ""
+
+    # ------------------------------------------------------------------ edits
+    def set_text(self, elem, new_text: str) -> None:
+        """Replace a leaf element's text content (keeps its tags)."""
+        s, e, selfclosing = self.tmap.leaf_span(elem)
+        if selfclosing:
+            self.edits.append((s, e, f"<{elem.tag}>{new_text}</{elem.tag}>"))
+        else:
+            self.edits.append((s, e, new_text))
+
+    def set_vector(self, elem, vals) -> None:
+        """A leaf of numbers, keeping the leading whitespace the file had."""
+        old = elem.text or ""
+        lead = old[: len(old) - len(old.lstrip())] if old.strip() else ""
+        self.set_text(elem, lead + fmt_vector(vals))
+
+    def set_attribute(self, elem, name: str, value: str) -> None:
+        """Set attribute ``name`` of ``elem``'s start tag (added if absent)."""
+        s = self.tmap.offsets[id(elem)]
+        end, _ = self.tmap.tag_end(s)
+        tag = self.text[s:end]
+        esc = value.replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
+        m = re.search(r'\s%s\s*=\s*(["\'])(.*?)\1' % re.escape(name), tag)
+        if m:
+            self.edits.append((s + m.start(2), s + m.end(2), esc))
+        else:
+            at = s + 1 + len(elem.tag)
+            self.edits.append((at, at, f' {name}="{esc}"'))
+
+    def replace(self, elem, new_source: str) -> None:
+        s, e = self.span(elem)
+        self.edits.append((s, e, new_source))
+
+    def remove(self, elem) -> None:
+        """Remove the element and the whitespace line it sat on."""
+        s, e = self.span(elem)
+        j = self.text.rfind("\n", 0, s)
+        if self.text[j + 1:s].strip() == "":
+            s = j if j >= 0 else s
+        self.edits.append((s, e, ""))
+
+    def insert_before_end(self, elem, new_source: str) -> None:
+        """Insert text just before ``elem``'s close tag (a self-closing element is opened up)."""
+        s, e = self.span(elem)
+        if self.text[e - 2:e] == "/>":
+            indent = self.indent_of(elem)
+            self.edits.append((e - 2, e, f">{new_source}\n{indent}</{elem.tag}>"))
+            return
+        close = self.text.rfind("</", s, e)
+        j = self.text.rfind("\n", 0, close)
+        at = j if self.text[j + 1:close].strip() == "" and j > s else close
+        self.edits.append((at, at, new_source))
+
+    # ------------------------------------------------------------------ output
+    def result(self) -> str:
+        if not self.edits:
+            return self.text
+        edits = sorted(self.edits, key=lambda x: (x[0], x[1]))
+        out, pos = [], 0
+        for s, e, new in edits:
+            if s < pos:
+                raise WriteError(f"overlapping edits of the source text at offset {s}")
+            out.append(self.text[pos:s])
+            out.append(new)
+            pos = e
+        out.append(self.text[pos:])
+        return "".join(out)
+
+
+def reindent(source: str, old_indent: str, new_indent: str) -> str:
+    """``source`` (an element's text whose first line had ``old_indent``) moved to ``new_indent``."""
+    lines = source.split("\n")
+    out = [lines[0]]
+    for ln in lines[1:]:
+        out.append(new_indent + ln[len(old_indent):] if ln.startswith(old_indent) else new_indent + ln.lstrip())
+    return "\n".join(out)
