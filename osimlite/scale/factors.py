@@ -86,7 +86,7 @@ def measure(model: Model, trc: TRCData, m: Measurement, time_range: tuple[float,
         model_len = float(np.linalg.norm(P[model.marker_index(a)] - P[model.marker_index(b)]))
         ia, ib = trc.marker_names.index(a), trc.marker_names.index(b)
         d = np.linalg.norm(trc.positions[s:e + 1, ib] - trc.positions[s:e + 1, ia], axis=1)
-        exp_len = float(np.sum(d) / (e - s + 1))
+        exp_len = float(sum(d.tolist()) / (e - s + 1))   # summed in frame order, as OpenSim
         if not np.isfinite(exp_len) or not np.isfinite(model_len):
             res.reason = (f"markers {a}, {b} are missing (NaN) in frames {s + 1}..{e + 1} of {trc.path}"
                           if not np.isfinite(exp_len) else f"model markers {a}, {b} are not finite")

@@ -229,7 +229,13 @@ def path_lengths_at_default(model: Model) -> dict[str, float]:
     names = list(getattr(model, "path_names", []) or [])
     if not names:
         return {}
-    L = np.asarray(model.path_lengths(default_pose(model)), float).reshape(-1)
+    try:
+        L = np.asarray(model.path_lengths(default_pose(model)), float).reshape(-1)
+    except ModelError as exc:
+        import warnings
+        warnings.warn(f"model {model.name!r}: path lengths cannot be evaluated, so muscle and ligament lengths are "
+                      f"not rescaled by their path-length change as OpenSim does: {exc}", UserWarning, stacklevel=3)
+        return {}
     return dict(zip(names, L.tolist()))
 
 
@@ -495,7 +501,12 @@ class _Scaler:
             f = self.fac(b.name)
             m = b.mass * abs(f[0] * f[1] * f[2]) if not self.preserve else b.mass
             new_mass[b.name] = m
-            new_inertia[b.name] = scale_inertia(b.inertia, b.mass, m, f, not self.preserve)
+            I0 = b.inertia
+            if self.model.version < 30500:
+                # OpenSim's 3.x converter writes inertia_xx.. into <inertia> with 6 significant digits
+                # (as it does the joint offsets): the scaling starts from those (measured, oracle test)
+                I0 = np.array([float("%g" % v) for v in I0])
+            new_inertia[b.name] = scale_inertia(I0, b.mass, m, f, not self.preserve)
         if self.mass > 0:
             total = sum(new_mass[b.name] for b in self.model.bodies)
             if total > 0:
