@@ -15,6 +15,7 @@ from .ik import (CoordinateTask, IKError, IKResult, IKSetup, IKTrial, IKWarning,
 from .model import Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame
 from .refine import (Penalty, RefineError, RefineResult, RefineWarning, Trial, evaluate_trials, refine_markers,
                      refine_subject)
+from .scale import ScaledModel, ScaleSetup, ScaleToolResult, read_scale_setup, run_scale_setup, scale_model
 from .version import __version__  # noqa: F401
 
 __all__ = [
@@ -22,6 +23,7 @@ __all__ = [
     "IKWarning", "Joint", "Marker", "Model", "ModelError", "OffsetFrame", "OsimliteError", "Penalty",
     "ReadError", "RefineError", "RefineResult", "RefineWarning", "TRCData", "Trial", "WriteError", "evaluate_trials",
     "read_c3d", "read_ik_setup", "read_markers", "read_model", "read_mot", "read_sto", "read_trc",
-    "refine_markers", "refine_subject", "run_ik_setup", "solve_ik", "solve_ik_many", "write_model", "write_mot", "write_sto",
+    "read_scale_setup", "refine_markers", "refine_subject", "run_ik_setup", "run_scale_setup", "scale_model",
+    "ScaledModel", "ScaleSetup", "ScaleToolResult", "solve_ik", "solve_ik_many", "write_model", "write_mot", "write_sto",
     "write_trc",
 ]

@@ -21,7 +21,7 @@ LAYERS = {
     "osimlite.model": 2,
     "osimlite.formats": 3,
     "osimlite.ik": 4, "osimlite.demo": 4, "osimlite.convert": 4,
-    "osimlite.refine": 5,
+    "osimlite.refine": 5, "osimlite.scale": 5,
     "osimlite.validate": 6, "osimlite.report": 6,
     "osimlite": 7,          # the public API (osimlite/__init__.py)
 }

@@ -993,42 +993,16 @@ class _TextMap:
         # same objects for these nodes later (a freed proxy's id can be reused by another one).
         self._alive = elements
 
-    @staticmethod
-    def _start_tags(t: str):
-        i, n = 0, len(t)
-        while True:
-            i = t.find("<", i)
-            if i < 0 or i >= n - 1:
-                return
-            if t.startswith("<!--", i):
-                j = t.find("-->", i + 4)
-                i = n if j < 0 else j + 3
-            elif t.startswith("<![CDATA[", i):
-                j = t.find("]]>", i)
-                i = n if j < 0 else j + 3
-            elif t.startswith("<?", i):
-                j = t.find("?>", i)
-                i = n if j < 0 else j + 2
-            elif t.startswith("<!", i):
-                depth, j = 0, i
-                while j < n:
-                    if t[j] == "[":
-                        depth += 1
-                    elif t[j] == "]":
-                        depth -= 1
-                    elif t[j] == ">" and depth <= 0:
-                        break
-                    j += 1
-                i = j + 1
-            elif t.startswith("</", i):
-                i = t.find(">", i) + 1
-            else:
-                m = re.match(r"<([^\s/>]+)", t[i:i + 200])   # any XML name (also · and other NameChars)
-                if m is None:
-                    i += 1
-                    continue
-                yield i, m.group(1)
-                i += 1
+    # comments, CDATA, processing instructions, DOCTYPE, close tags, and start tags (group 1: the name)
+    _TOKENS = re.compile(r"<!--.*?(?:-->|$)|<!\[CDATA\[.*?(?:\]\]>|$)|<\?.*?(?:\?>|$)|<!(?:[^\[>]|\[[^\]]*\])*>?"
+                         r"|</[^>]*>?|<([^\s/>]+)", re.S)
+
+    @classmethod
+    def _start_tags(cls, t: str):
+        """(offset, name) of every start tag, in document order (one regular-expression pass)."""
+        for m in cls._TOKENS.finditer(t):
+            if m.group(1) is not None:
+                yield m.start(), m.group(1)
 
     def tag_end(self, off: int) -> tuple[int, bool]:
         """Offset just after the start tag at ``off``, and whether it is self-closing."""

@@ -35,41 +35,23 @@ class SourceEditor:
         self.edits: list[tuple[int, int, str]] = []
 
     # ------------------------------------------------------------------ spans
+    _TOKENS = re.compile(r"<!--.*?(?:-->|$)|<!\[CDATA\[.*?(?:\]\]>|$)|<\?.*?(?:\?>|$)|<!(?:[^\[>]|\[[^\]]*\])*>?"
+                         r"|(</)[^>]*>?|<[^\s/>]+((?:[^>\"']|\"[^\"]*\"|'[^']*')*)>", re.S)
+
     def _element_ends(self, t: str) -> dict[int, int]:
         """Start offset -> offset just after the element's end (its close tag or ``/>``)."""
         ends: dict[int, int] = {}
         stack: list[int] = []
-        # one scan over the text: start tags (as _TextMap finds them) and close tags
-        i, n = 0, len(t)
-        while True:
-            i = t.find("<", i)
-            if i < 0 or i >= n - 1:
-                break
-            if t.startswith("<!--", i):
-                j = t.find("-->", i + 4)
-                i = n if j < 0 else j + 3
-            elif t.startswith("<![CDATA[", i):
-                j = t.find("]]>", i)
-                i = n if j < 0 else j + 3
-            elif t.startswith("<?", i) or t.startswith("<!", i):
-                j = t.find(">", i)
-                i = n if j < 0 else j + 1
-            elif t.startswith("</", i):
-                j = t.find(">", i) + 1
+        for m in self._TOKENS.finditer(t):
+            if m.group(1) is not None:          # a close tag
                 if not stack:
                     raise WriteError("unbalanced close tag in the source text")
-                ends[stack.pop()] = j
-                i = j
-            else:
-                if _NAME.match(t, i) is None:
-                    i += 1
-                    continue
-                end, selfclosing = self.tmap.tag_end(i)
-                if selfclosing:
-                    ends[i] = end
+                ends[stack.pop()] = m.end()
+            elif m.group(2) is not None:        # a start tag
+                if m.group(2).endswith("/"):
+                    ends[m.start()] = m.end()
                 else:
-                    stack.append(i)
-                i = end
+                    stack.append(m.start())
         return ends
 
     def span(self, elem) -> tuple[int, int]:
