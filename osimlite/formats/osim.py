@@ -981,28 +981,45 @@ class _TextMap:
         self.text = text
         self.offsets: dict[int, int] = {}
         elements = [e for e in root.iter() if isinstance(e.tag, str)]
-        starts = list(self._start_tags(text))
+        starts, ends, stack = [], {}, []
+        for m in self._TOKENS.finditer(text):   # one pass: start tags and where each element ends
+            if m.group(1) is not None:
+                if stack:
+                    ends[stack.pop()] = m.end()
+            elif m.group(2) is not None:
+                starts.append((m.start(), m.group(2)))
+                if (m.group(3) or "").endswith("/"):
+                    ends[m.start()] = m.end()
+                else:
+                    stack.append(m.start())
+        self._ends = ends
         if len(starts) != len(elements):
             raise WriteError("cannot map the model's elements onto its source text (unexpected markup)")
         for e, (off, name) in zip(elements, starts):
             local = e.tag.split("}")[-1]
-            if local != name.replace("::", "__").split(":")[-1]:
+            if local != name and local != name.replace("::", "__").split(":")[-1]:
                 raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
             self.offsets[id(e)] = off
         # Keys are ids of lxml proxy objects: keep the proxies alive, so that lxml hands out the
         # same objects for these nodes later (a freed proxy's id can be reused by another one).
         self._alive = elements
 
-    # comments, CDATA, processing instructions, DOCTYPE, close tags, and start tags (group 1: the name)
-    _TOKENS = re.compile(r"<!--.*?(?:-->|$)|<!\[CDATA\[.*?(?:\]\]>|$)|<\?.*?(?:\?>|$)|<!(?:[^\[>]|\[[^\]]*\])*>?"
-                         r"|</[^>]*>?|<([^\s/>]+)", re.S)
+    # comments, CDATA, processing instructions, DOCTYPE, close tags (group 1), and start tags (group 2: the
+    # name, group 3: the attributes, ending in "/" when the element is empty)
+    _TOKENS = re.compile(r"<!--.*?(?:-->|\Z)|<!\[CDATA\[.*?(?:\]\]>|\Z)|<\?.*?(?:\?>|\Z)|<!(?:[^\[>]|\[[^\]]*\])*>?"
+                         r"|(</)[^>]*>?|<([^\s/>]+)((?:[^>\"']+|\"[^\"]*\"|'[^']*')*)>?", re.S)
 
     @classmethod
     def _start_tags(cls, t: str):
         """(offset, name) of every start tag, in document order (one regular-expression pass)."""
         for m in cls._TOKENS.finditer(t):
-            if m.group(1) is not None:
-                yield m.start(), m.group(1)
+            if m.group(2) is not None:
+                yield m.start(), m.group(2)
+
+    @property
+    def ends(self) -> dict[int, int]:
+        """Start-tag offset -> offset just after the element's end (close tag or ``/>``)."""
+        return self._ends
 
     def tag_end(self, off: int) -> tuple[int, bool]:
         """Offset just after the start tag at ``off``, and whether it is self-closing."""

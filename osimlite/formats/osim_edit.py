@@ -13,8 +13,6 @@ import re
 from ..errors import WriteError
 from .osim import _fmt, _TextMap
 
-_NAME = re.compile(r"<([^\s/>]+)")
-
 
 def fmt_number(v: float) -> str:
     """Shortest text that reads back to exactly ``v``."""
@@ -31,29 +29,10 @@ class SourceEditor:
     def __init__(self, text: str, root):
         self.text = text
         self.tmap = _TextMap(text, root)
-        self._ends = self._element_ends(text)
+        self._ends = self.tmap.ends
         self.edits: list[tuple[int, int, str]] = []
 
     # ------------------------------------------------------------------ spans
-    _TOKENS = re.compile(r"<!--.*?(?:-->|$)|<!\[CDATA\[.*?(?:\]\]>|$)|<\?.*?(?:\?>|$)|<!(?:[^\[>]|\[[^\]]*\])*>?"
-                         r"|(</)[^>]*>?|<[^\s/>]+((?:[^>\"']|\"[^\"]*\"|'[^']*')*)>", re.S)
-
-    def _element_ends(self, t: str) -> dict[int, int]:
-        """Start offset -> offset just after the element's end (its close tag or ``/>``)."""
-        ends: dict[int, int] = {}
-        stack: list[int] = []
-        for m in self._TOKENS.finditer(t):
-            if m.group(1) is not None:          # a close tag
-                if not stack:
-                    raise WriteError("unbalanced close tag in the source text")
-                ends[stack.pop()] = m.end()
-            elif m.group(2) is not None:        # a start tag
-                if m.group(2).endswith("/"):
-                    ends[m.start()] = m.end()
-                else:
-                    stack.append(m.start())
-        return ends
-
     def span(self, elem) -> tuple[int, int]:
         """(start, end) of the whole element in the source text."""
         s = self.tmap.offsets[id(elem)]
