@@ -1116,6 +1116,25 @@ def _indent_after(t: str, pos: int) -> str:
     return t[nl:j]
 
 
+def _edited(model: Model, doc: Document) -> bool:
+    """Whether the model holds any value _edits_for would write (checked without mapping the text)."""
+    if set(doc.markers) != {m.name for m in model.markers}:
+        return True
+    for m in model.markers:
+        rec = doc.markers.get(m.name)
+        if rec is None or not np.array_equal(m.location, rec[1]) or m.parent_frame != rec[2]:
+            return True
+    for path, f in model.frames.items():
+        rec = doc.frames.get(path)
+        if rec is not None and (not np.array_equal(f.translation, rec[2]) or not np.array_equal(f.orientation, rec[3])):
+            return True
+    for c in model.coordinates:
+        rec = doc.coordinates.get((c.joint, c.name))
+        if rec is not None and bool(c.locked) != rec[1]:
+            return True
+    return False
+
+
 def model_to_bytes(model: Model) -> bytes:
     """The model's document with the API's edits applied (the input bytes if unedited)."""
     doc: Document = model.document
@@ -1126,6 +1145,8 @@ def model_to_bytes(model: Model) -> bytes:
         src = doc.data.decode(encoding)
     except (LookupError, UnicodeDecodeError) as exc:
         raise WriteError(f"cannot decode the source document as {encoding}: {exc}") from None
+    if not _edited(model, doc):
+        return doc.data
     tmap = _TextMap(src, doc.tree.getroot())
     edits = _edits_for(model, doc, tmap)
     if not edits:

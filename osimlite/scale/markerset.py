@@ -107,9 +107,10 @@ def _marker_source(spec: MarkerSpec, model: Model, indent: str) -> str:
             f"{i1}<fixed>{fixed}</fixed>\n{indent}</Marker>")
 
 
-def rewrite_markers(model: Model, markers: list[str | MarkerSpec]) -> Model:
+def rewrite_markers(model: Model, markers: list[str | MarkerSpec], name: str | None = None) -> Model:
     """A new model whose MarkerSet holds ``markers`` in that order: a name keeps the model's own
-    marker (its source text copied verbatim), a :class:`MarkerSpec` is written anew."""
+    marker (its source text copied verbatim), a :class:`MarkerSpec` is written anew; ``name``: a new
+    ``<Model name>`` too."""
     doc = model.document
     if doc is None:
         raise ModelError("rewriting markers needs a model read from a file")
@@ -140,9 +141,9 @@ def rewrite_markers(model: Model, markers: list[str | MarkerSpec]) -> Model:
             ed.insert_before_end(mset, f"\n{ind}\t{new_objs}")
         else:
             ed.replace(objs, new_objs)
-    new = read_model_bytes(ed.result().encode(enc), model.path)
-    new.name = model.name
-    return new
+    if name and name != model.name:
+        ed.set_attribute(model_el, "name", name)
+    return read_model_bytes(ed.result().encode(enc), model.path)
 
 
 def _chunks(markers, own, ed: SourceEditor, model: Model, indent: str) -> list[str]:
@@ -156,12 +157,12 @@ def _chunks(markers, own, ed: SourceEditor, model: Model, indent: str) -> list[s
     return out
 
 
-def update_marker_set(model: Model, specs: list[MarkerSpec]) -> Model:
+def update_marker_set(model: Model, specs: list[MarkerSpec], name: str | None = None) -> Model:
     """``Model::updateMarkerSet``: each marker of ``specs`` replaces the model's marker of that
     name (which is removed) and is appended; the model's other markers keep their order."""
     new_names = {s.name for s in specs}
     keep: list[str | MarkerSpec] = [m.name for m in model.markers if m.name not in new_names]
-    return rewrite_markers(model, keep + list(specs))
+    return rewrite_markers(model, keep + list(specs), name)
 
 
 def delete_unused_markers(model: Model, names) -> tuple[Model, list[str]]:

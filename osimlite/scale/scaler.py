@@ -539,18 +539,11 @@ class _Scaler:
         return self.ed.result().encode(self.doc.text_encoding or self.doc.tree.docinfo.encoding or "UTF-8")
 
 
-def _post_scale(scaled_bytes: bytes, before: dict[str, float], path_name) -> tuple[bytes, dict[str, float]]:
-    """Second pass: rescale length properties of path forces by L_after / L_before."""
-    scaled = read_model_bytes(scaled_bytes, path_name)
-    after = path_lengths_at_default(scaled)
-    if not before or not after:
-        return scaled_bytes, {}
-    doc = scaled.document
-    text = scaled_bytes.decode(doc.text_encoding or doc.tree.docinfo.encoding or "UTF-8")
-    root = doc.tree.getroot()
-    ed = SourceEditor(text, root)
+def _rescale_lengths(sc: "_Scaler", before: dict[str, float], after: dict[str, float]) -> dict[str, float]:
+    """Post-scale: add the edits that multiply path forces' length properties by L_after / L_before
+    (on the unscaled document's elements; their text spans are the same)."""
     ratios = {}
-    model_el = child(root, "Model") if root.tag == "OpenSimDocument" else root
+    model_el = child(sc.root, "Model") if sc.root.tag == "OpenSimDocument" else sc.root
     fset = child(model_el, "ForceSet")
     objs = child(fset, "objects") if fset is not None else None
     for fel in children(objs) if objs is not None else []:
@@ -566,21 +559,21 @@ def _post_scale(scaled_bytes: bytes, before: dict[str, float], path_name) -> tup
         for p in props:
             e = child(fel, p)
             if e is not None and (e.text or "").strip():
-                v = float(e.text.strip()) * r
-                if v != float(e.text.strip()):
-                    ed.set_text(e, fmt_number(v))
-    return ed.result().encode(doc.text_encoding or doc.tree.docinfo.encoding or "UTF-8"), ratios
+                v0 = float(e.text.strip())
+                if v0 * r != v0:
+                    sc.ed.set_text(e, fmt_number(v0 * r))
+    return ratios
 
 
 def scale_model(model: Model, scale_set, preserve_mass_distribution: bool = False, mass: float = -1.0,
-                path=None) -> ScaledModel:
+                path=None, name: str | None = None) -> ScaledModel:
     """OpenSim's ``Model::scale``: a new, scaled model (the input is not changed).
 
     ``scale_set``: body name → (sx, sy, sz) factors (bodies not named keep 1), or a list of
     :class:`~osimlite.scale.setup.ManualScale` (``apply`` honoured; later entries win).
     ``preserve_mass_distribution``: masses not scaled by the segment volume; ``mass`` (kg) > 0:
     every mass and inertia then multiplied so that the total is ``mass``. ``path``: the file name
-    the scaled model will be known by (for messages). Raises :class:`~osimlite.ModelError` for
+    the scaled model will be known by (for messages); ``name``: a new ``<Model name>``. Raises :class:`~osimlite.ModelError` for
     factors that are not finite and positive or name no body.
     """
     factors = _factor_map(model, scale_set)
@@ -588,10 +581,13 @@ def scale_model(model: Model, scale_set, preserve_mass_distribution: bool = Fals
     sc = _Scaler(model, factors, preserve_mass_distribution, mass)
     sc.walk()
     sc.inertial()
-    data = sc.result()
-    data, ratios = _post_scale(data, before, path)
-    scaled = read_model_bytes(data, path)
-    scaled.name = model.name
+    if name and name != model.name:
+        sc.ed.set_attribute(child(sc.root, "Model") if sc.root.tag == "OpenSimDocument" else sc.root, "name", name)
+    scaled = read_model_bytes(sc.result(), path)
+    n_edits = len(sc.ed.edits)
+    ratios = _rescale_lengths(sc, before, path_lengths_at_default(scaled)) if before else {}
+    if len(sc.ed.edits) > n_edits:
+        scaled = read_model_bytes(sc.result(), path)
     applied = [(name, factors.get(base, np.ones(3)) if name == base else np.ones(3))
                for name, base in physical_frames(model)]
     return ScaledModel(scaled, applied, ratios, sc.notes)

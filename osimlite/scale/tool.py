@@ -197,9 +197,10 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
     # ------------------------------------------------------------- GenericModelMaker
     work = generic
     if ms_file is not None:
-        work = update_marker_set(work, read_marker_set(ms_file, work))
+        work = update_marker_set(work, read_marker_set(ms_file, work), setup.name)
         result.log.append(f"Loaded marker set from '{ms_file}' ({len(work.markers)} markers in the model)")
-    work = rename_model(work, setup.name)
+    elif not scaler_on:
+        work = rename_model(work, setup.name)
     protect = inputs
     # ------------------------------------------------------------- ModelScaler
     if scaler_on:
@@ -213,7 +214,7 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
                                   f"experimental = {pm.experimental!r}")
             result.log.append(f"\toverall scale factor = {r.factor!r}" if np.isfinite(r.factor) else
                               f"\tnot used: {r.reason}")
-        sc = scale_model(work, factors, ms.preserve_mass_distribution, setup.mass, path=None)
+        sc = scale_model(work, factors, ms.preserve_mass_distribution, setup.mass, path=None, name=setup.name)
         result.scaled, result.factors = sc, sc.factors
         work = sc.model
         if write:
