@@ -140,8 +140,10 @@ def compute_scale_factors(model: Model, ms: ModelScalerSetup, trc: TRCData | Non
                 if not s.apply:
                     continue
                 if s.segment not in known and s.segment not in frames:
-                    raise ModelError(f"{where}: manual <Scale> for segment {s.segment!r}, which the model "
-                                     f"{model.name!r} lacks" + _close(s.segment, bodies))
+                    warnings.warn(f"{where}: manual <Scale> for {s.segment!r}, which is not a body of the model; "
+                                  "ignored, as OpenSim ignores it" + _close(s.segment, bodies), ScaleWarning,
+                                  stacklevel=2)
+                    continue
                 if s.segment in factors:
                     factors[s.segment] = np.array(s.scales, float)
     for n, f in factors.items():

@@ -25,7 +25,10 @@ from .factors import MeasurementResult, ScaleWarning, compute_scale_factors
 from .markerset import read_marker_set, update_marker_set, write_marker_set_file
 from .placer import Placement, place_markers
 from .scaler import ScaledModel, physical_frames, scale_model
+from .checks import check_scale_setup
 from .setup import TOOL, ScaleSetup, read_scale_setup
+
+_RUN_WARNS = frozenset({"measurement-marker", "measurement-nan", "measurement-empty", "unknown-body"})
 
 
 class ScaleError(ModelError):
@@ -156,12 +159,14 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
     ms, mp = setup.model_scaler, setup.marker_placer
     scaler_on = ms.present and ms.apply
     placer_on = mp.present and mp.apply
-    if not scaler_on and not placer_on:
-        raise ScaleError(f"{where}: <{TOOL}> has neither a ModelScaler nor a MarkerPlacer with <apply>true</apply>; "
-                         "nothing to do")
-    if setup.mass == 0 or (setup.mass < 0 and setup.mass != -1) or not math.isfinite(setup.mass):
-        raise ScaleError(f"{where}:{setup.lines.get('mass', '')}: /{TOOL}/mass: expected the subject mass in kg "
-                         f"(> 0, or -1 for none), got {setup.mass:g}")
+    # every problem of the setup and what it names, before any work (the validator's rule table)
+    _, problems = check_scale_setup(path, setup, model)
+    errors = [p for p in problems if p.severity == "error"]
+    if errors:
+        raise ScaleError("; ".join(str(p) for p in errors) + (f" ({len(errors)} errors)" if len(errors) > 1 else ""))
+    for p in problems:
+        if p.code not in _RUN_WARNS:   # the others are warned by the step that meets them
+            warnings.warn(str(p), ScaleWarning, stacklevel=2)
     # ------------------------------------------------------------- inputs
     if model is None:
         if setup.model_file is None:

@@ -298,7 +298,7 @@ def test_time_range_outside_trial_is_an_error(tmp_path):
                                              "<time_range> 50 60 </time_range>\n\t\t\t<!--Name of the motion"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        with pytest.raises(ModelError, match="outside the marker data"):
+        with pytest.raises(ModelError, match="MarkerPlacer/time_range: expected a time range inside the marker data"):
             run_scale_setup(s)
     assert not (s.parent / "out").exists() or not any((s.parent / "out").glob("scaled_placed.osim"))
 
@@ -348,3 +348,28 @@ def test_cli(tmp_path):
     p = subprocess.run([sys.executable, "-m", "osimlite.scale", str(tmp_path / "nope.xml")], capture_output=True,
                        text=True)
     assert p.returncode == 2 and "Traceback" not in p.stderr
+
+
+def test_every_error_of_a_setup_in_one_run(tmp_path):
+    """Three faults, three errors in one message (file:line: element: expected ..., got ...)."""
+    s = _setup(tmp_path, lambda t: t.replace("<mass>      72.60000000 </mass>", "<mass>0</mass>")
+               .replace('<IKCoordinateTask name="mtp_angle_l">', '<IKCoordinateTask name="mtp_angel_l">')
+               .replace("<marker_set_file>gait2392_Scale_MarkerSet.xml</marker_set_file>",
+                        "<marker_set_file>nope.xml</marker_set_file>"))
+    with pytest.raises(ModelError) as exc:
+        run_scale_setup(s)
+    msg = str(exc.value)
+    assert "3 errors" in msg
+    assert "/ScaleTool/mass: expected the subject mass" in msg
+    assert "'mtp_angel_l' names no coordinate of the model (did you mean 'mtp_angle_l'?)" in msg
+    assert "nope.xml" in msg
+    assert not (s.parent / "out").exists()
+
+
+def test_check_scale_setup_on_the_clean_case():
+    from osimlite.scale.checks import check_scale_setup
+    _, probs = check_scale_setup(CASE / "scale_setup.xml")
+    # the only findings of OpenSim's own tutorial setup: its thigh measurement names patella
+    # bodies gait2392 lacks (OpenSim ignores them silently)
+    assert [(p.severity, p.code) for p in probs] == [("warning", "unknown-body")] * 2
+    assert all("patella" in p.message for p in probs)
