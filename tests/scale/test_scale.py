@@ -307,7 +307,7 @@ def test_marker_set_on_unknown_body(tmp_path):
     s = _setup(tmp_path)
     ms = s.parent / "gait2392_Scale_MarkerSet.xml"
     ms.write_text(ms.read_text().replace("<body> torso </body>", "<body> torsoo </body>", 1))
-    with pytest.raises(ReadError, match="torsoo.*did you mean 'torso'"):
+    with pytest.raises(ModelError, match="MarkerSet.xml:5: .*torsoo.*did you mean 'torso'"):
         run_scale_setup(s)
 
 
