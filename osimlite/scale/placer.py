@@ -8,7 +8,11 @@ over the frames from the last at or before t0 to the first at or after t1 with N
 per marker (``MarkerData::averageFrames``, which also warns when a marker moves more than
 ``max_marker_movement`` in any axis). The time range is clipped to the file. Model markers absent
 from the static trial are deleted first. The IK is OpenSim's problem (marker and coordinate tasks,
-constraints exact), solved to its optimum from the default pose.
+constraints exact) from the default pose, solved by default as OpenSim solves it: Simbody's
+Assembler and its L-BFGS stopped at MarkerPlacer's accuracy 1e-4 (:mod:`.opensim_pose`), so the
+pose and the markers placed from it are OpenSim's, not the exact optimum's (up to 0.6° and 9 mm
+apart on gait2392 subject01). Where OpenSim would use another optimizer (L-BFGS-B for clamped
+coordinates, IPOPT for constraints), or with ``exact=True``, the pose is the exact optimum.
 """
 from __future__ import annotations
 
@@ -19,11 +23,12 @@ import numpy as np
 
 from ..errors import ModelError
 from ..formats.trc import TRCData
-from ..ik.problem import CoordinateTask
+from ..ik.problem import CoordinateTask, IKProblem, build_problem
 from ..ik.result import IKResult, solve_ik
 from ..model.model import Model
 from .factors import ScaleWarning, frame_range
 from .markerset import delete_unused_markers
+from .opensim_pose import MARKER_PLACER_ACCURACY, AssemblerPose, assemble_like_opensim, emulation_applies
 from .setup import MarkerPlacerSetup
 
 
@@ -35,7 +40,10 @@ class Placement:
     the static pose (rad / m); ``ik``: the one-frame IK result (its errors are the static pose's
     *before* the markers move, as OpenSim logs them); ``time``: the IK frame's time (s);
     ``moved``: marker → displacement (m) of its location in its frame; ``deleted``: markers
-    removed because the static trial lacks them."""
+    removed because the static trial lacks them. ``method``: ``opensim`` (the pose OpenSim's
+    Assembler reaches, :mod:`.opensim_pose`) or ``exact`` (the optimum); ``emulation``: the
+    emulated solve (None with ``exact``, or where OpenSim uses another optimizer: ``note`` says
+    why); ``exact_objective``: the IK objective at the exact optimum, ``objective`` at ``pose``."""
     model: Model
     pose: np.ndarray
     ik: IKResult
@@ -43,6 +51,12 @@ class Placement:
     moved: dict[str, float] = field(default_factory=dict)
     deleted: list[str] = field(default_factory=list)
     frames: tuple[int, int] = (0, 0)
+    method: str = "exact"
+    objective: float = float("nan")
+    exact_objective: float = float("nan")
+    exact_pose: np.ndarray | None = None
+    emulation: AssemblerPose | None = None
+    note: str = ""
 
     @property
     def total_squared_error(self) -> float:
@@ -64,6 +78,17 @@ class Placement:
         """The static pose's errors, worded as OpenSim's MarkerPlacer logs them."""
         return (f"Frame at (t = {self.time:g}):\t total squared error = {self.total_squared_error!r}, marker error: "
                 f"RMS = {self.rms!r}, max = {self.max_error!r} ({self.worst_marker})")
+
+    def pose_line(self) -> str:
+        """How the static pose was solved, with both IK objectives (osimlite's own log line)."""
+        if self.method == "opensim" and self.emulation is not None:
+            e = self.emulation
+            dq = np.abs(self.pose - self.exact_pose) if self.exact_pose is not None else np.zeros(1)
+            return (f"Static pose: OpenSim's Assembler (L-BFGS, accuracy {MARKER_PLACER_ACCURACY:g}) reproduced, "
+                    f"{e.iterations} iterations ({e.status}): IK objective = {self.objective!r}; exact optimum "
+                    f"objective = {self.exact_objective!r} (max |dq| {float(dq.max()):.3g} rad / m)")
+        why = f" ({self.note})" if self.note else ""
+        return f"Static pose: exact optimum{why}: IK objective = {self.objective!r}"
 
 
 def averaged_rows(trc: TRCData, t0: float, t1: float) -> np.ndarray:
@@ -97,8 +122,13 @@ def averaged_frames(trc: TRCData, t0: float, t1: float, threshold: float = -1.0,
 
 
 def place_markers(model: Model, trc: TRCData, mp: MarkerPlacerSetup, coordinate_data=None,
-                  where: str = "") -> Placement:
-    """MarkerPlacer on ``model`` (not changed) with the static trial ``trc``."""
+                  where: str = "", exact: bool = False) -> Placement:
+    """MarkerPlacer on ``model`` (not changed) with the static trial ``trc``.
+
+    The static pose is the one OpenSim's MarkerPlacer reaches (its Assembler's L-BFGS at accuracy
+    1e-4 from the default pose, :func:`.opensim_pose.assemble_like_opensim`) when OpenSim uses
+    L-BFGS for the model; the exact optimum with ``exact=True`` or for models OpenSim solves with
+    L-BFGS-B or IPOPT (``Placement.note`` says which). Both objectives are in the result."""
     if mp.time_range is None:
         raise ModelError(f"{where}: MarkerPlacer <time_range> is unspecified")
     t0, t1 = mp.time_range
@@ -118,7 +148,22 @@ def place_markers(model: Model, trc: TRCData, mp: MarkerPlacerSetup, coordinate_
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         ik = solve_ik(model, static, weights, ctasks, None, None, coordinate_data, name="static pose")
-    q = np.asarray(ik.coordinates[0], float)
+        q_exact = np.asarray(ik.coordinates[0], float)
+        emulated, note = None, "exact=True"
+        if not exact:
+            warnings.simplefilter("ignore")   # solve_ik has warned about the problem already
+            problem = build_problem(model, static, weights, ctasks, None, coordinate_data)
+            note = emulation_applies(problem, ctasks) or ""
+            if not note:
+                emulated = assemble_like_opensim(problem, 0, MARKER_PLACER_ACCURACY, ctasks)
+                if emulated is None:
+                    note = "no weighted marker observed"
+    exact_objective = float(ik.objective[0]) if len(ik.objective) else float("nan")
+    if emulated is not None:
+        q = emulated.q
+        ik = _result_at(problem, q, ik, emulated.objective)
+    else:
+        q = q_exact
     placed = model.copy()
     kin = placed.kinematics
     moved = {}
@@ -136,4 +181,17 @@ def place_markers(model: Model, trc: TRCData, mp: MarkerPlacerSetup, coordinate_
         loc = X[:3, :3].T @ (p - X[:3, 3])
         moved[m.name] = float(np.linalg.norm(loc - m.location))
         placed.set_marker_location(m.name, loc)
-    return Placement(placed, q, ik, t0, moved, deleted, frames)
+    return Placement(placed, q, ik, t0, moved, deleted, frames, method="opensim" if emulated is not None else "exact",
+                     objective=emulated.objective if emulated is not None else exact_objective,
+                     exact_objective=exact_objective, exact_pose=q_exact, emulation=emulated, note=note)
+
+
+def _result_at(problem: IKProblem, q: np.ndarray, like: IKResult, objective: float) -> IKResult:
+    """The one-frame IKResult of ``problem`` at pose ``q`` (n_coords,): marker errors and
+    positions there (``like``: the exact solve's result, for names and types)."""
+    X = problem.model.kinematics.marker_positions(q[None], problem.marker_index)
+    err = np.sqrt(((X - problem.observed) ** 2).sum(axis=2))
+    err = np.where(np.isfinite(err), err, 0.0)
+    from dataclasses import replace
+    return replace(like, coordinates=q[None].copy(), marker_errors=err, marker_positions=X,
+                   objective=np.full(1, objective), skipped_times=np.zeros(0))

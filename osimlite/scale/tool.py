@@ -144,12 +144,14 @@ def _muscle_states(model: Model):
     return out
 
 
-def run_scale_setup(path, write: bool = True, model: Model | str | None = None) -> ScaleToolResult:
+def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
+                    exact_pose: bool = False) -> ScaleToolResult:
     """Run a ScaleTool setup as OpenSim 4.6 does (``docs/scale.md``); returns what it produced.
 
-    ``model`` overrides GenericModelMaker's ``model_file``. Raises :class:`~osimlite.ReadError`
-    / :class:`~osimlite.ModelError` (naming the file and element) on unusable input, before any
-    output is written.
+    ``model`` overrides GenericModelMaker's ``model_file``. ``exact_pose``: MarkerPlacer's static
+    pose at the exact IK optimum instead of where OpenSim's optimizer stops (the default).
+    Raises :class:`~osimlite.ReadError` / :class:`~osimlite.ModelError` (naming the file and
+    element) on unusable input, before any output is written.
     """
     from ..formats.markers import read_markers
     from ..formats.storage import read_mot
@@ -236,13 +238,14 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
     if placer_on:
         trc = read_markers(p_trc_path)
         cdata = read_mot(c_path) if c_path is not None else None
-        pl = place_markers(work, trc, mp, cdata, where)
+        pl = place_markers(work, trc, mp, cdata, where, exact=exact_pose)
         result.placement = pl
         if pl.deleted:
             result.log.append(f"Deleted {len(pl.deleted)} unused markers from model {work.name}: {', '.join(pl.deleted)}")
         result.log.append(f"Averaged frames from time {pl.time:g} to {min(mp.time_range[1], trc.times[-1]):g} in "
                           f"{p_trc_path} (frames {pl.frames[0] + 1} to {pl.frames[1] + 1})")
         result.log.append(pl.log_line())
+        result.log.append(pl.pose_line())
         work = pl.model
         if write:
             if outs["placed model"] is not None:
