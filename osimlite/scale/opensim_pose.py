@@ -378,30 +378,32 @@ def lbfgs(fun, x0: np.ndarray, eps: float, m: int = HISTORY, xtol: float = SIGNI
 
 def emulation_applies(problem: IKProblem, coordinate_tasks: Sequence[CoordinateTask] = ()) -> str | None:
     """None when OpenSim's Assembler would solve ``problem`` with plain L-BFGS (what
-    :func:`assemble_like_opensim` reproduces), else why not (the optimizer OpenSim uses)."""
+    :func:`assemble_like_opensim` reproduces), else why not: which optimizer OpenSim uses
+    (``Optimizer::constructOptimizerRep``: IPOPT for any constraint equation, L-BFGS-B for
+    bounds). ``coordinate_tasks``: the applied tasks (a locked coordinate with one is a
+    variable removed by ``lockQ``; without one its lock is a constraint)."""
     model = problem.model
     tasked = {t.name for t in coordinate_tasks}
     why = []
-    if problem.couplers or problem.loops is not None or problem.penalty is not None:
-        why.append("enforced constraints (couplers, point/weld constraints)")
-    if any(c.enforced for c in getattr(model, "couplers", ())) or any(
-            c.enforced for c in getattr(model, "constraints", ())):
-        why.append("enforced constraints")
+    n_cons = sum(1 for c in model.couplers if c.enforced) + sum(1 for c in model.constraints if c.enforced)
+    if n_cons or problem.couplers or problem.loops is not None or problem.penalty is not None:
+        why.append(f"{n_cons} enforced constraint(s)")
     if any(u.affects_kinematics and u.element.startswith("/constraintset") for u in model.unsupported):
         why.append("constraints of a type osimlite does not evaluate")
     pinned = [c.name for c in model.coordinates if c.locked and c.name not in tasked]
     if pinned:
-        why.append(f"locked coordinates without a coordinate task ({', '.join(pinned[:5])}): their lock is a "
-                   "constraint")
+        why.append(f"locked coordinates without a coordinate task, whose lock is a constraint: "
+                   f"{', '.join(pinned[:4])}{' …' if len(pinned) > 4 else ''}")
     presc = [c.name for c in model.coordinates if c.prescribed and c.prescribed_function is not None
              and not c.locked]
     if presc:
-        why.append(f"prescribed coordinates ({', '.join(presc[:5])})")
+        why.append(f"prescribed coordinates: {', '.join(presc[:4])}{' …' if len(presc) > 4 else ''}")
     if why:
-        return "OpenSim solves this model with IPOPT (" + "; ".join(dict.fromkeys(why)) + ")"
+        return "OpenSim solves it with IPOPT (" + "; ".join(why) + ")"
     clamped = [model.coordinates[i].name for i in problem.free if model.coordinates[i].clamped]
     if clamped:
-        return f"OpenSim solves this model with L-BFGS-B (clamped coordinates: {', '.join(clamped[:5])})"
+        return (f"OpenSim solves it with L-BFGS-B (clamped coordinates: {', '.join(clamped[:4])}"
+                f"{' …' if len(clamped) > 4 else ''})")
     if problem.free.size == 0:
         return "no free coordinate"
     return None

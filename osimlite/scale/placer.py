@@ -87,8 +87,8 @@ class Placement:
             return (f"Static pose: OpenSim's Assembler (L-BFGS, accuracy {MARKER_PLACER_ACCURACY:g}) reproduced, "
                     f"{e.iterations} iterations ({e.status}): IK objective = {self.objective!r}; exact optimum "
                     f"objective = {self.exact_objective!r} (max |dq| {float(dq.max()):.3g} rad / m)")
-        why = f" ({self.note})" if self.note else ""
-        return f"Static pose: exact optimum{why}: IK objective = {self.objective!r}"
+        why = f"; {self.note}, which osimlite does not reproduce" if self.note and self.note != "exact=True" else ""
+        return f"Static pose: the exact IK optimum{why}: IK objective = {self.objective!r}"
 
 
 def averaged_rows(trc: TRCData, t0: float, t1: float) -> np.ndarray:

@@ -3,9 +3,10 @@ wrote there), OpenSim's own Model::scale on other models, and bad input.
 
 Tolerances: scale factors 1e-9 relative (they agree to ~2e-16); the scaled model before placement
 1e-9 (masses, fibre and tendon lengths relative; inertias, offsets, markers, body poses absolute,
-m); the static pose 0.05° of OpenSim's InverseKinematicsSolver run to accuracy 1e-8 on the same
-problem, markers placed within 0.5 mm of where that pose puts them, and an IK objective no higher
-than OpenSim's own MarkerPlacer result (which stops at its default accuracy 1e-4).
+m); the exact static pose (``exact=True``) 0.05° of OpenSim's InverseKinematicsSolver run to accuracy
+1e-8 on the same problem, markers placed from it within 0.5 mm of where that pose puts them, and an IK
+objective no higher than OpenSim's own MarkerPlacer result (which stops at its default accuracy 1e-4;
+the default pose reproduces that stop: test_opensim_pose.py).
 """
 from __future__ import annotations
 
@@ -169,11 +170,14 @@ def _opensim_static_pose(model_file: Path, trc_dir: Path, res) -> np.ndarray:
 
 @oracle
 def test_static_pose_and_placed_markers_at_opensims_optimum(case):
+    """The exact optimum (``place_markers(..., exact=True)``, kept as ``Placement.exact_pose``)
+    equals OpenSim's solver run to accuracy 1e-8; the default pose, OpenSim's own early stop at
+    1e-4, is tested against OpenSim's MarkerPlacer output in test_opensim_pose.py."""
     d, res = case
     pl = res.placement
     q_os = _opensim_static_pose(REF / "scaled_only.osim", d, res)
-    assert np.max(np.degrees(np.abs(pl.pose - q_os))) <= 0.05
-    # markers placed from OpenSim's exact pose
+    assert np.max(np.degrees(np.abs(pl.exact_pose - q_os))) <= 0.05
+    # markers placed from the exact pose and from OpenSim's exact pose
     scaled = read_model(d / "out" / "scaled_only.osim")
     placed = read_model(d / "out" / "scaled_placed.osim")
     from osimlite.formats.markers import read_markers
@@ -185,14 +189,16 @@ def test_static_pose_and_placed_markers_at_opensims_optimum(case):
     for m in placed.markers:
         if m.fixed:
             continue
-        X = kin.frame_transform(m.parent_frame, q_os)
-        want = X[:3, :3].T @ (avg[trc.marker_names.index(m.name)] - X[:3, 3])
-        worst = max(worst, float(np.max(np.abs(m.location - want))))
+        p = avg[trc.marker_names.index(m.name)]
+        X, Y = kin.frame_transform(m.parent_frame, q_os), kin.frame_transform(m.parent_frame, pl.exact_pose)
+        want, got = X[:3, :3].T @ (p - X[:3, 3]), Y[:3, :3].T @ (p - Y[:3, 3])
+        worst = max(worst, float(np.max(np.abs(got - want))))
     assert worst <= 5e-4
     # and no worse than OpenSim's MarkerPlacer (it stops early, at accuracy 1e-4)
     df = read_mot(REF / "static_pose.mot")
     q_ref = np.array([df[c].iloc[0] for c in df.columns if c.endswith("/value")])
-    assert _objective(scaled, res, pl.pose, avg) <= _objective(scaled, res, q_ref, avg) * (1 + 1e-12)
+    assert _objective(scaled, res, pl.exact_pose, avg) <= _objective(scaled, res, q_ref, avg) * (1 + 1e-12)
+    assert _objective(scaled, res, pl.pose, avg) <= _objective(scaled, res, q_ref, avg) * (1 + 1e-6)
 
 
 def _objective(model, res, q, _avg) -> float:

@@ -1,0 +1,211 @@
+"""MarkerPlacer's static pose as OpenSim computes it (``osimlite/scale/opensim_pose.py``): Simbody's
+Assembler and L-BFGS at accuracy 1e-4 from the default pose, against OpenSim 4.6's own output.
+
+Tolerances: on the shared gait2392 subject01 case (OpenSim's ScaleTool output), the static pose
+within 0.05° (measured 0.0008°) and 0.05 mm (measured 0.002 mm) of OpenSim's ``static_pose.mot``, the
+placed markers within 0.5 mm (measured 0.010 mm) of OpenSim's ``scaled_placed.osim``, the IK objective
+no higher than at OpenSim's pose (+1e-6 relative: the early-stopped iterate is sensitive to round-off
+at that level); on frames of Price S01 (OpenSim's InverseKinematicsSolver at accuracy 1e-4 from the
+default pose, oracle) 1e-6° (measured ≤ 1e-8°).
+"""
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from osimlite.formats.markers import read_markers
+from osimlite.formats.osim import read_model
+from osimlite.formats.storage import read_mot
+from osimlite.formats.trc import TRCData, write_trc
+from osimlite.ik.problem import CoordinateTask, build_problem
+from osimlite.scale.opensim_pose import (_mcsrch, assemble_like_opensim, emulation_applies, lbfgs,
+                                         opensim_static_pose)
+from osimlite.scale.placer import place_markers
+from osimlite.scale.setup import read_scale_setup
+from tests.conftest import SHARED, oracle, requires_shared
+from tests.oracle_util import run_opensim
+
+CASE = SHARED / "opensim-scale" / "gait2392_subject01"
+REF = CASE / "reference" / "opensim-4.6"
+
+
+# ---------------------------------------------------------------- the optimizer itself
+def _quadratic(A, b):
+    def fun(x):
+        return 0.5 * x @ A @ x - b @ x, A @ x - b
+    return fun
+
+
+def test_line_search_returns_a_strong_wolfe_step():
+    A = np.diag([1.0, 10.0, 100.0])
+    fun = _quadratic(A, np.ones(3))
+    x0 = np.zeros(3)
+    f0, g0 = fun(x0)
+    s = -g0
+    x, f, g, stp, nfev = _mcsrch(fun, x0, f0, g0, s, 1.0, 1e-14)
+    assert f <= f0 + 1e-4 * stp * (g0 @ s)            # sufficient decrease (ftol 1e-4)
+    assert abs(g @ s) <= 0.9 * abs(g0 @ s)              # curvature (gtol 0.9)
+    assert np.allclose(x, x0 + stp * s)
+
+
+def test_lbfgs_stops_at_the_scaled_gradient_test():
+    rng = np.random.default_rng(2)
+    M = rng.standard_normal((6, 6))
+    A = M @ M.T + 6 * np.eye(6)
+    b = rng.standard_normal(6)
+    fun = _quadratic(A, b)
+    for eps in (1e-3, 1e-8):
+        x, f, it, status = lbfgs(fun, np.zeros(6), eps)
+        g = A @ x - b
+        assert status == "converged" and it > 0
+        assert np.max(np.abs(g) * np.maximum(1, np.abs(x))) / max(0.1, abs(f)) <= eps
+    # looser accuracy: fewer iterations, and a start that passes is returned unchanged
+    assert lbfgs(fun, np.zeros(6), 1e-3)[2] < lbfgs(fun, np.zeros(6), 1e-8)[2]
+    xs = np.linalg.solve(A, b)
+    x, f, it, status = lbfgs(fun, xs, 1e-8)
+    assert it == 0 and status == "converged at start" and np.array_equal(x, xs)
+
+
+# ---------------------------------------------------------------- OpenSim's MarkerPlacer, gait2392 subject01
+def _pose(mot, model) -> np.ndarray:
+    df = read_mot(mot)
+    col = {c.split("/")[-2]: c for c in df.columns if c.endswith("/value")}
+    return np.array([df[col[c]].iloc[0] for c in model.coordinate_names])
+
+
+@pytest.fixture(scope="module")
+def placed():
+    """MarkerPlacer on OpenSim's own scaled model: osimlite's default (OpenSim's iteration) and exact."""
+    setup = read_scale_setup(CASE / "scale_setup.xml")
+    model = read_model(REF / "scaled_only.osim")
+    trc = read_markers(CASE / "subject01_static.trc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return (model, setup.marker_placer, place_markers(model, trc, setup.marker_placer),
+                place_markers(model, trc, setup.marker_placer, exact=True))
+
+
+@requires_shared
+def test_static_pose_equals_opensims_marker_placer(placed):
+    model, mp, pl, ex = placed
+    q_ref = _pose(REF / "static_pose.mot", model)
+    rot = model.motion_types() == 1
+    assert pl.method == "opensim" and pl.emulation.status == "converged" and pl.emulation.iterations > 50
+    dq = np.abs(pl.pose - q_ref)
+    assert np.degrees(dq[rot]).max() <= 0.05 and dq[~rot].max() <= 5e-5
+    # the exact optimum is what OpenSim does *not* reach: 0.6° away (so the comparison discriminates)
+    assert ex.method == "exact" and np.degrees(np.abs(ex.pose - q_ref)[rot]).max() > 0.3
+    # objectives: OpenSim's early stop is above the optimum; ours is that, not higher than OpenSim's
+    assert ex.objective < pl.objective <= pl.exact_objective * 1.001
+    assert math.isclose(pl.exact_objective, ex.objective, rel_tol=1e-12)
+    # OpenSim's log: total squared error = 0.04307191984214409 (the J of its pose, re-evaluated here)
+    assert abs(pl.total_squared_error / 0.04307191984214409 - 1) <= 2e-4
+    assert "reproduced" in pl.pose_line() and repr(pl.exact_objective) in pl.pose_line()
+    trc = read_markers(CASE / "subject01_static.trc")
+    from osimlite.scale.placer import averaged_rows
+    row = averaged_rows(trc, *mp.time_range)
+    tasks = [CoordinateTask(t.name, t.weight, t.value_type, t.value) for t in mp.coordinate_tasks if t.apply]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pr = build_problem(model, TRCData.from_arrays([0.0], trc.marker_names, row[None], units="m"),
+                           mp.marker_weights(), tasks)
+    from osimlite.scale.opensim_pose import _Goal
+    goal = _Goal(pr, 0)
+    j_opensim, _ = goal(q_ref[goal.free])
+    assert pl.objective <= j_opensim * (1 + 1e-6)
+
+
+@requires_shared
+def test_placed_markers_equal_opensims(placed):
+    _, _, pl, ex = placed
+    theirs = {m.name: m.location for m in read_model(REF / "scaled_placed.osim").markers}
+    ours = max(float(np.max(np.abs(m.location - theirs[m.name]))) for m in pl.model.markers)
+    exact = max(float(np.max(np.abs(m.location - theirs[m.name]))) for m in ex.model.markers)
+    assert ours <= 5e-4      # measured 1.0e-5 m
+    assert exact > 5e-3      # the exact pose places them up to 9 mm away
+
+
+# ---------------------------------------------------------------- where OpenSim uses another optimizer
+@requires_shared
+def test_other_optimizers_are_refused_and_the_placer_falls_back(placed):
+    model, mp, _, _ = placed
+    trc = read_markers(CASE / "subject01_static.trc")
+    obs = trc.positions[0]
+    clamped = model.copy()
+    clamped.coordinates[clamped.coordinate_index("knee_angle_r")].clamped = True
+    locked = model.copy()
+    locked.coordinates[locked.coordinate_index("mtp_angle_l")].locked = True
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert opensim_static_pose(clamped, trc.marker_names, obs, mp.marker_weights()) is None
+        pr = build_problem(clamped, TRCData.from_arrays([0.0], trc.marker_names, obs[None], units="m"))
+        assert "L-BFGS-B" in emulation_applies(pr) and "knee_angle_r" in emulation_applies(pr)
+        pr = build_problem(locked, TRCData.from_arrays([0.0], trc.marker_names, obs[None], units="m"))
+        assert "IPOPT" in emulation_applies(pr) and "mtp_angle_l" in emulation_applies(pr)
+        # with a coordinate task the locked coordinate is a removed variable (lockQ): L-BFGS again
+        assert emulation_applies(pr, [CoordinateTask("mtp_angle_l", 1.0)]) is None
+        pl = place_markers(clamped, trc, mp)
+    assert pl.method == "exact" and "L-BFGS-B" in pl.note and "does not reproduce" in pl.pose_line()
+    assert pl.emulation is None and np.array_equal(pl.pose, pl.exact_pose)
+
+
+def test_command_line_flag():
+    from osimlite.scale.__main__ import build_parser
+    assert build_parser().parse_args(["s.xml", "--exact-pose"]).exact_pose
+    assert not build_parser().parse_args(["s.xml"]).exact_pose
+
+
+# ---------------------------------------------------------------- OpenSim's InverseKinematicsSolver at 1e-4
+@oracle
+@requires_shared
+def test_price_frames_equal_opensims_solver_at_accuracy_1e4(tmp_path):
+    """Frames of Price S01 (manual model, its IK setup's marker weights) solved by OpenSim's
+    InverseKinematicsSolver.assemble at the AssemblySolver's default accuracy from the default pose."""
+    from osimlite.ik.setup import read_ik_setup
+    S = SHARED / "price2019" / "S01"
+    setup = read_ik_setup(S / "ik_setup" / "S01_PSF_T06_IK_Settings.xml")
+    model_file = S / "models" / "S01_RRA_Model_newmass.osim"
+    model = read_model(model_file)
+    trc = read_markers(S / "trc" / "S01_PSF_T06.trc")
+    weights = {t.name: t.weight for t in setup.marker_tasks if t.apply}
+    frames = [103, 300]
+    files = []
+    for fr in frames:
+        one = TRCData.from_arrays([1.0, 1.1], trc.marker_names, np.stack([trc.positions[fr]] * 2), units="m")
+        write_trc(tmp_path / f"f{fr}.trc", one)
+        files.append(str(tmp_path / f"f{fr}.trc"))
+    q_os = run_opensim(f"""
+        out = []
+        for f in {files!r}:
+            model = osim.Model({str(model_file)!r})
+            s = model.initSystem()
+            mw = osim.SetMarkerWeights()
+            for n, w in {list(weights.items())!r}:
+                mw.cloneAndAppend(osim.MarkerWeight(n, w))
+            ik = osim.InverseKinematicsSolver(model, osim.MarkersReference(f, mw),
+                                              osim.SimTKArrayCoordinateReference(), float("inf"))
+            s.setTime(1.0)
+            ik.assemble(s)
+            cs = model.getCoordinateSet()
+            out.append([cs.get(i).getValue(s) for i in range(cs.getSize())])
+        print(json.dumps(out))
+    """)
+    rot = model.motion_types() == 1
+    for f, q in zip(files, q_os):
+        back = read_markers(f)     # the values OpenSim read
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = opensim_static_pose(model, back.marker_names, back.positions[0], weights)
+        dq = np.abs(res.q - np.array(q))
+        assert np.degrees(dq[rot]).max() <= 1e-6 and dq[~rot].max() <= 1e-8, f   # measured <= 1e-8 deg
+        # and the exact optimum is degrees away (mtp angles): the test discriminates
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            pr = build_problem(model, back, weights)
+        from osimlite.ik.result import solve_ik
+        ex = solve_ik(model, TRCData.from_arrays([1.0], back.marker_names, back.positions[:1], units="m"), weights)
+        assert np.degrees(np.abs(ex.coordinates[0] - np.array(q))[rot]).max() > 1.0
+        assert assemble_like_opensim(pr, 0).iterations == res.iterations
