@@ -9,10 +9,10 @@ per marker (``MarkerData::averageFrames``, which also warns when a marker moves 
 ``max_marker_movement`` in any axis). The time range is clipped to the file. Model markers absent
 from the static trial are deleted first. The IK is OpenSim's problem (marker and coordinate tasks,
 constraints exact) from the default pose, solved by default as OpenSim solves it: Simbody's
-Assembler and its L-BFGS stopped at MarkerPlacer's accuracy 1e-4 (:mod:`.opensim_pose`), so the
-pose and the markers placed from it are OpenSim's, not the exact optimum's (up to 0.6° and 9 mm
-apart on gait2392 subject01). Where OpenSim would use another optimizer (L-BFGS-B for clamped
-coordinates, IPOPT for constraints), or with ``exact=True``, the pose is the exact optimum.
+Assembler and its L-BFGS (L-BFGS-B with clamped coordinates) stopped at MarkerPlacer's accuracy
+1e-4 (:mod:`.opensim_pose`), so the pose and the markers placed from it are OpenSim's, not the
+exact optimum's (up to 0.6° and 9 mm apart on gait2392 subject01). Where OpenSim would use IPOPT
+(constraint equations), or with ``exact=True``, the pose is the exact optimum.
 """
 from __future__ import annotations
 
@@ -84,7 +84,7 @@ class Placement:
         if self.method == "opensim" and self.emulation is not None:
             e = self.emulation
             dq = np.abs(self.pose - self.exact_pose) if self.exact_pose is not None else np.zeros(1)
-            return (f"Static pose: OpenSim's Assembler (L-BFGS, accuracy {MARKER_PLACER_ACCURACY:g}) reproduced, "
+            return (f"Static pose: OpenSim's Assembler ({e.optimizer}, accuracy {MARKER_PLACER_ACCURACY:g}) reproduced, "
                     f"{e.iterations} iterations ({e.status}): IK objective = {self.objective!r}; exact optimum "
                     f"objective = {self.exact_objective!r} (max |dq| {float(dq.max()):.3g} rad / m)")
         why = f"; {self.note}, which osimlite does not reproduce" if self.note and self.note != "exact=True" else ""
@@ -125,10 +125,10 @@ def place_markers(model: Model, trc: TRCData, mp: MarkerPlacerSetup, coordinate_
                   where: str = "", exact: bool = False) -> Placement:
     """MarkerPlacer on ``model`` (not changed) with the static trial ``trc``.
 
-    The static pose is the one OpenSim's MarkerPlacer reaches (its Assembler's L-BFGS at accuracy
-    1e-4 from the default pose, :func:`.opensim_pose.assemble_like_opensim`) when OpenSim uses
-    L-BFGS for the model; the exact optimum with ``exact=True`` or for models OpenSim solves with
-    L-BFGS-B or IPOPT (``Placement.note`` says which). Both objectives are in the result."""
+    The static pose is the one OpenSim's MarkerPlacer reaches (its Assembler's L-BFGS or L-BFGS-B
+    at accuracy 1e-4 from the default pose, :func:`.opensim_pose.assemble_like_opensim`); the exact
+    optimum with ``exact=True`` or for models OpenSim solves with IPOPT (``Placement.note`` says
+    why). Both objectives are in the result."""
     if mp.time_range is None:
         raise ModelError(f"{where}: MarkerPlacer <time_range> is unspecified")
     t0, t1 = mp.time_range

@@ -1,12 +1,13 @@
 """MarkerPlacer's static pose as OpenSim computes it (``osimlite/scale/opensim_pose.py``): Simbody's
-Assembler and L-BFGS at accuracy 1e-4 from the default pose, against OpenSim 4.6's own output.
+Assembler and L-BFGS / L-BFGS-B at accuracy 1e-4 from the default pose, against OpenSim 4.6's own output.
 
 Tolerances: on the shared gait2392 subject01 case (OpenSim's ScaleTool output), the static pose
 within 0.05° (measured 0.0008°) and 0.05 mm (measured 0.002 mm) of OpenSim's ``static_pose.mot``, the
 placed markers within 0.5 mm (measured 0.010 mm) of OpenSim's ``scaled_placed.osim``, the IK objective
 no higher than at OpenSim's pose (+1e-6 relative: the early-stopped iterate is sensitive to round-off
 at that level); on frames of Price S01 (OpenSim's InverseKinematicsSolver at accuracy 1e-4 from the
-default pose, oracle) 1e-6° (measured ≤ 1e-8°).
+default pose, oracle) 1e-6° (measured ≤ 1e-8°); the shared case with every coordinate clamped
+(L-BFGS-B; OpenSim's solver at its default accuracy, oracle) 1e-4° (measured 3e-6°).
 """
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ from osimlite.formats.osim import read_model
 from osimlite.formats.storage import read_mot
 from osimlite.formats.trc import TRCData, write_trc
 from osimlite.ik.problem import CoordinateTask, build_problem
-from osimlite.scale.opensim_pose import (_mcsrch, assemble_like_opensim, emulation_applies, lbfgs,
-                                         opensim_static_pose)
+from osimlite.scale.opensim_pose import assemble_like_opensim, emulation_applies, opensim_static_pose
+from osimlite.scale.simbody_optimizers import _mcsrch, lbfgs, lbfgsb
 from osimlite.scale.placer import place_markers
 from osimlite.scale.setup import read_scale_setup
 from tests.conftest import SHARED, oracle, requires_shared
@@ -67,6 +68,20 @@ def test_lbfgs_stops_at_the_scaled_gradient_test():
     xs = np.linalg.solve(A, b)
     x, f, it, status = lbfgs(fun, xs, 1e-8)
     assert it == 0 and status == "converged at start" and np.array_equal(x, xs)
+
+
+def test_lbfgsb_stops_on_a_bound_and_on_the_projected_gradient():
+    A = np.diag([1.0, 4.0, 9.0])
+    b = np.array([2.0, -1.0, 0.5])
+    fun = _quadratic(A, b)                  # optimum (2, -0.25, 0.0556)
+    lo, hi = np.array([-np.inf, 0.0, -1.0]), np.array([1.0, np.inf, 1.0])
+    x, f, it, status = lbfgsb(fun, np.full(3, 0.5), lo, hi, 1e-10)
+    assert status.startswith("converged") and it > 0
+    assert x[0] == 1.0 and x[1] == 0.0      # on the bounds, exactly
+    assert abs(x[2] - 0.5 / 9) < 1e-6
+    # a start outside the box is projected first, and a bounded optimum is found from it
+    x2, *_ = lbfgsb(fun, np.array([5.0, -3.0, 0.0]), lo, hi, 1e-10)
+    assert x2[0] == 1.0 and x2[1] == 0.0
 
 
 # ---------------------------------------------------------------- OpenSim's MarkerPlacer, gait2392 subject01
@@ -128,28 +143,84 @@ def test_placed_markers_equal_opensims(placed):
     assert exact > 5e-3      # the exact pose places them up to 9 mm away
 
 
-# ---------------------------------------------------------------- where OpenSim uses another optimizer
+# ---------------------------------------------------------------- clamped coordinates; where OpenSim uses IPOPT
+def _clamped_copy(src, dst, names=None):
+    """``src`` with every coordinate (or ``names``) clamped to its range, written to ``dst``."""
+    import re
+
+    def repl(mo):
+        blk = mo.group(0)
+        if names is None or re.search(r'<Coordinate name="([^"]+)"', blk).group(1) in names:
+            blk = blk.replace("<clamped>false</clamped>", "<clamped>true</clamped>")
+        return blk
+    dst.write_text(re.sub(r'<Coordinate name="[^"]+">.*?</Coordinate>', repl, src.read_text(), flags=re.S))
+    return dst
+
+
 @requires_shared
-def test_other_optimizers_are_refused_and_the_placer_falls_back(placed):
+def test_clamped_coordinates_take_lbfgsb_and_constraints_are_refused(placed, tmp_path):
     model, mp, _, _ = placed
     trc = read_markers(CASE / "subject01_static.trc")
     obs = trc.positions[0]
-    clamped = model.copy()
-    clamped.coordinates[clamped.coordinate_index("knee_angle_r")].clamped = True
+    clamped = read_model(_clamped_copy(REF / "scaled_only.osim", tmp_path / "c.osim", {"knee_angle_r"}))
     locked = model.copy()
-    locked.coordinates[locked.coordinate_index("mtp_angle_l")].locked = True
+    locked.coordinates[locked.coordinate_index("knee_angle_l")].locked = True
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assert opensim_static_pose(clamped, trc.marker_names, obs, mp.marker_weights()) is None
-        pr = build_problem(clamped, TRCData.from_arrays([0.0], trc.marker_names, obs[None], units="m"))
-        assert "L-BFGS-B" in emulation_applies(pr) and "knee_angle_r" in emulation_applies(pr)
+        res = opensim_static_pose(clamped, trc.marker_names, obs, mp.marker_weights())
+        assert res.optimizer == "L-BFGS-B" and res.status.startswith("converged")
+        assert opensim_static_pose(model, trc.marker_names, obs, mp.marker_weights()).optimizer == "L-BFGS"
         pr = build_problem(locked, TRCData.from_arrays([0.0], trc.marker_names, obs[None], units="m"))
-        assert "IPOPT" in emulation_applies(pr) and "mtp_angle_l" in emulation_applies(pr)
+        assert "IPOPT" in emulation_applies(pr) and "knee_angle_l" in emulation_applies(pr)
+        assert assemble_like_opensim(pr) is None
         # with a coordinate task the locked coordinate is a removed variable (lockQ): L-BFGS again
-        assert emulation_applies(pr, [CoordinateTask("mtp_angle_l", 1.0)]) is None
-        pl = place_markers(clamped, trc, mp)
-    assert pl.method == "exact" and "L-BFGS-B" in pl.note and "does not reproduce" in pl.pose_line()
+        assert emulation_applies(pr, [CoordinateTask("knee_angle_l", 1.0)]) is None
+        pl = place_markers(locked, trc, mp)
+    assert pl.method == "exact" and "IPOPT" in pl.note and "does not reproduce" in pl.pose_line()
     assert pl.emulation is None and np.array_equal(pl.pose, pl.exact_pose)
+
+
+@oracle
+@requires_shared
+def test_clamped_model_equals_opensims_solver(placed, tmp_path):
+    """The shared case with every coordinate clamped (as opensim-core's testScale gait2354 is):
+    OpenSim's InverseKinematicsSolver (L-BFGS-B) at the AssemblySolver's default accuracy."""
+    _, mp, _, _ = placed
+    mf = _clamped_copy(REF / "scaled_only.osim", tmp_path / "clamped.osim")
+    model = read_model(mf)
+    from osimlite.scale.placer import averaged_rows
+    trc = read_markers(CASE / "subject01_static.trc")
+    row = averaged_rows(trc, *mp.time_range)
+    write_trc(tmp_path / "avg.trc", TRCData.from_arrays([1.0, 1.1], trc.marker_names, np.stack([row, row]), units="m"))
+    back = read_markers(tmp_path / "avg.trc")
+    tasks = [CoordinateTask(t.name, t.weight, t.value_type, t.value) for t in mp.coordinate_tasks if t.apply]
+    weights = mp.marker_weights()
+    q_os = np.array(run_opensim(f"""
+        model = osim.Model({str(mf)!r})
+        s = model.initSystem()
+        mw = osim.SetMarkerWeights()
+        for n, w in {list(weights.items())!r}:
+            mw.cloneAndAppend(osim.MarkerWeight(n, w))
+        crefs = osim.SimTKArrayCoordinateReference()
+        for n, w, vt, v in {[(t.name, t.weight, t.value_type, t.value) for t in tasks]!r}:
+            val = model.getCoordinateSet().get(n).getValue(s) if vt == "default_value" else v
+            c = osim.CoordinateReference(n, osim.Constant(val))
+            c.setWeight(w)
+            crefs.push_back(c)
+        ik = osim.InverseKinematicsSolver(model, osim.MarkersReference({str(tmp_path / 'avg.trc')!r}, mw), crefs,
+                                          float("inf"))
+        s.setTime(1.0)
+        ik.assemble(s)
+        cs = model.getCoordinateSet()
+        print(json.dumps([cs.get(i).getValue(s) for i in range(cs.getSize())]))
+    """))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = opensim_static_pose(model, back.marker_names, back.positions[0], weights, tasks)
+    rot = model.motion_types() == 1
+    dq = np.abs(res.q - q_os)
+    assert res.optimizer == "L-BFGS-B"
+    assert np.degrees(dq[rot]).max() <= 1e-4 and dq[~rot].max() <= 1e-6    # measured 3.3e-6 deg, 2e-9 m
 
 
 def test_command_line_flag():
