@@ -37,16 +37,19 @@ a prescribed coordinate.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..ik.problem import CoordinateTask, IKProblem
+from ..formats.trc import TRCData
+from ..ik.problem import CoordinateTask, IKProblem, build_problem
 from .simbody_optimizers import lbfgs, lbfgsb
 
 #: the AssemblySolver's default accuracy, which MarkerPlacer does not change
 MARKER_PLACER_ACCURACY = 1e-4
+
 
 @dataclass
 class AssemblerPose:
@@ -115,8 +118,8 @@ class _Goal:
 def emulation_applies(problem: IKProblem, coordinate_tasks: Sequence[CoordinateTask] = ()) -> str | None:
     """None when OpenSim's Assembler would solve ``problem`` with L-BFGS or L-BFGS-B (what
     :func:`assemble_like_opensim` reproduces), else why not (``Optimizer::constructOptimizerRep``
-    picks IPOPT for any constraint equation). ``coordinate_tasks``: the applied tasks (a locked coordinate with one is a
-    variable removed by ``lockQ``; without one its lock is a constraint)."""
+    picks IPOPT for any constraint equation). ``coordinate_tasks``: the applied tasks (a locked
+    coordinate with one is a variable removed by ``lockQ``; without one its lock is a constraint)."""
     model = problem.model
     tasked = {t.name for t in coordinate_tasks}
     why = []
@@ -184,9 +187,6 @@ def opensim_static_pose(model, marker_names: Sequence[str], observed: np.ndarray
     frame; ``marker_weights``: the applied marker tasks {name: weight} (None or empty: every
     marker, weight 1); ``coordinate_tasks``: the applied coordinate tasks. Returns None when
     OpenSim would solve it with IPOPT (:func:`emulation_applies`)."""
-    from ..formats.trc import TRCData
-    from ..ik.problem import build_problem
-    import warnings
     trc = TRCData.from_arrays([0.0], list(marker_names), np.asarray(observed, float)[None], units="m")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -219,7 +219,7 @@ def _mcsrch(fun, x, f, g, s, stp, xtol):
 
 
 def lbfgs(fun, x0: np.ndarray, eps: float, m: int = HISTORY, xtol: float = SIGNIFICANT_REAL,
-          max_iterations: int = 100000):
+          max_iterations: int = 20000):
     """Simbody's ``LBFGSOptimizer::lbfgs_`` minimising ``fun`` (x -> (f, g)) from x0.
 
     Returns (x, f, iterations, status). ``max_iterations`` is a safety net only (Simbody's L-BFGS
@@ -545,7 +545,7 @@ def _cauchy(x, g, lower, upper, nbd, iwhere, B, theta, sbgnrm):
 
 
 def lbfgsb(fun, x0: np.ndarray, lower: np.ndarray, upper: np.ndarray, pgtol: float, m: int = HISTORY,
-           factr: float = 1e7, max_iterations: int = 100000):
+           factr: float = 1e7, max_iterations: int = 20000):
     """Simbody's ``LBFGSBOptimizer`` minimising ``fun`` (x -> (f, g)) over lower ≤ x ≤ upper
     (±inf: unbounded) from x0, stopping on Simbody's scaled projected gradient ≤ ``pgtol`` or on a
     relative reduction of f ≤ ``factr``·ε. Returns (x, f, iterations, status); a status other
