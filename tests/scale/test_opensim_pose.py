@@ -6,7 +6,7 @@ within 0.05° (measured 0.0008°) and 0.05 mm (measured 0.002 mm) of OpenSim's `
 placed markers within 0.5 mm (measured 0.010 mm) of OpenSim's ``scaled_placed.osim``, the IK objective
 no higher than at OpenSim's pose (+1e-6 relative: the early-stopped iterate is sensitive to round-off
 at that level); on frames of Price S01 (OpenSim's InverseKinematicsSolver at accuracy 1e-4 from the
-default pose, oracle) 1e-6° (measured ≤ 1e-8°); the shared case with every coordinate clamped
+default pose, oracle; L-BFGS, and L-BFGS-B ending on a bound) 1e-6° (measured ≤ 1e-8°); the shared case with every coordinate clamped
 (L-BFGS-B; OpenSim's solver at its default accuracy, oracle) 1e-4° (measured 3e-6°).
 """
 from __future__ import annotations
@@ -234,24 +234,39 @@ def test_command_line_flag():
 @requires_shared
 def test_price_frames_equal_opensims_solver_at_accuracy_1e4(tmp_path):
     """Frames of Price S01 (manual model, its IK setup's marker weights) solved by OpenSim's
-    InverseKinematicsSolver.assemble at the AssemblySolver's default accuracy from the default pose."""
+    InverseKinematicsSolver.assemble at the AssemblySolver's default accuracy from the default pose:
+    L-BFGS on the model as it is, L-BFGS-B with four coordinates clamped to narrow ranges (the
+    frame's pose ends on a bound)."""
+    import re
+    from osimlite.ik.result import solve_ik
     from osimlite.ik.setup import read_ik_setup
     S = SHARED / "price2019" / "S01"
     setup = read_ik_setup(S / "ik_setup" / "S01_PSF_T06_IK_Settings.xml")
-    model_file = S / "models" / "S01_RRA_Model_newmass.osim"
-    model = read_model(model_file)
+    manual = S / "models" / "S01_RRA_Model_newmass.osim"
+    narrow = {"mtp_angle_r": (-0.05, 0.05), "mtp_angle_l": (-0.05, 0.05), "subtalar_angle_r": (-0.1, 0.1),
+              "hip_rotation_l": (-0.05, 0.3)}
+
+    def clamp(mo):
+        blk = mo.group(0)
+        name = re.search(r'<Coordinate name="([^"]+)"', blk).group(1)
+        if name in narrow:
+            blk = blk.replace("<clamped>false</clamped>", "<clamped>true</clamped>")
+            blk = re.sub(r"<range>[^<]*</range>", "<range>%r %r</range>" % narrow[name], blk)
+        return blk
+    clamped = tmp_path / "narrow.osim"
+    clamped.write_text(re.sub(r'<Coordinate name="[^"]+">.*?</Coordinate>', clamp, manual.read_text(), flags=re.S))
     trc = read_markers(S / "trc" / "S01_PSF_T06.trc")
     weights = {t.name: t.weight for t in setup.marker_tasks if t.apply}
-    frames = [103, 300]
-    files = []
-    for fr in frames:
+    cases = []
+    for model_file, fr in ((manual, 103), (manual, 300), (clamped, 400)):
         one = TRCData.from_arrays([1.0, 1.1], trc.marker_names, np.stack([trc.positions[fr]] * 2), units="m")
-        write_trc(tmp_path / f"f{fr}.trc", one)
-        files.append(str(tmp_path / f"f{fr}.trc"))
+        f = tmp_path / f"{model_file.stem}_{fr}.trc"
+        write_trc(f, one)
+        cases.append((str(model_file), str(f)))
     q_os = run_opensim(f"""
         out = []
-        for f in {files!r}:
-            model = osim.Model({str(model_file)!r})
+        for mf, f in {cases!r}:
+            model = osim.Model(mf)
             s = model.initSystem()
             mw = osim.SetMarkerWeights()
             for n, w in {list(weights.items())!r}:
@@ -264,19 +279,20 @@ def test_price_frames_equal_opensims_solver_at_accuracy_1e4(tmp_path):
             out.append([cs.get(i).getValue(s) for i in range(cs.getSize())])
         print(json.dumps(out))
     """)
-    rot = model.motion_types() == 1
-    for f, q in zip(files, q_os):
+    for (mf, f), q in zip(cases, q_os):
+        model = read_model(mf)
+        rot = model.motion_types() == 1
         back = read_markers(f)     # the values OpenSim read
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             res = opensim_static_pose(model, back.marker_names, back.positions[0], weights)
+            ex = solve_ik(model, TRCData.from_arrays([1.0], back.marker_names, back.positions[:1], units="m"), weights)
         dq = np.abs(res.q - np.array(q))
         assert np.degrees(dq[rot]).max() <= 1e-6 and dq[~rot].max() <= 1e-8, f   # measured <= 1e-8 deg
         # and the exact optimum is degrees away (mtp angles): the test discriminates
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            pr = build_problem(model, back, weights)
-        from osimlite.ik.result import solve_ik
-        ex = solve_ik(model, TRCData.from_arrays([1.0], back.marker_names, back.positions[:1], units="m"), weights)
         assert np.degrees(np.abs(ex.coordinates[0] - np.array(q))[rot]).max() > 1.0
-        assert assemble_like_opensim(pr, 0).iterations == res.iterations
+        if mf == str(clamped):
+            lo, hi = np.array([c.range for c in model.coordinates]).T
+            assert res.optimizer == "L-BFGS-B" and np.any((res.q == lo) | (res.q == hi))
+        else:
+            assert res.optimizer == "L-BFGS"
