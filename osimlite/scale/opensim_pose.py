@@ -36,7 +36,6 @@ a prescribed coordinate.
 """
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 from typing import Mapping, Sequence
