@@ -274,6 +274,43 @@ def test_manual_scale_equals_opensim_model_scale(tmp_path, rel, preserve, mass):
     mb = {m.name: m for m in theirs.markers}
     if ours.markers:
         assert max(np.max(np.abs(m.location - mb[m.name].location)) for m in ours.markers) <= 1e-9
+    # wrap objects (translation and size), coupler scale factors, and path forces' lengths
+    a, b = _scaled_props(ours.document.data), _scaled_props(out.read_bytes())
+    assert set(a) == set(b), set(a) ^ set(b)
+    assert len(a) > 0
+    for k in b:
+        assert np.allclose(a[k], b[k], rtol=1e-9, atol=1e-12), (k, a[k], b[k])
+    if rel.endswith("arm26.osim"):
+        assert any(k[0].startswith("Wrap") for k in b) and any(k[2] == "optimal_fiber_length" for k in b)
+    if rel.endswith("leg39_swing/model.osim"):
+        assert any(k[0] == "CoordinateCouplerConstraint" for k in b)
+
+
+def _scaled_props(data: bytes) -> dict:
+    """(element kind, name, property) -> value for what scaling changes besides frames and bodies."""
+    from lxml import etree
+    root = etree.fromstring(data)
+    out = {}
+    wrap_props = {"WrapCylinder": ("translation", "radius", "length"), "WrapSphere": ("translation", "radius"),
+                  "WrapEllipsoid": ("translation", "dimensions"),
+                  "WrapTorus": ("translation", "inner_radius", "outer_radius")}
+    for tag, props in wrap_props.items():
+        for el in root.iter(tag):
+            for p in props:
+                e = el.find(p)
+                if e is not None:
+                    out[(tag, el.get("name"), p)] = np.array(e.text.split(), float)
+    for el in root.iter("CoordinateCouplerConstraint"):
+        e = el.find("scale_factor")
+        out[("CoordinateCouplerConstraint", el.get("name"), "scale_factor")] = \
+            np.array([float(e.text) if e is not None else 1.0])
+    fset = root.find(".//ForceSet/objects")
+    for el in list(fset) if fset is not None else []:
+        for p in ("optimal_fiber_length", "tendon_slack_length", "resting_length", "slack_length"):
+            e = el.find(p)
+            if e is not None:
+                out[(el.tag, el.get("name"), p)] = np.array([float(e.text)])
+    return out
 
 
 # ---------------------------------------------------------------- bad input
