@@ -28,14 +28,14 @@ class ReadError(OsimliteError, ValueError):
         self.path = None if path is None else str(path)
         self.line = line
         self.element = element
-        where = []
+        where = []          # one style everywhere: file:line: element: what was expected, got what
         if self.path is not None:
             where.append(self.path + (f":{line}" if line is not None else ""))
         elif line is not None:
             where.append(f"line {line}")
         if element:
             where.append(element)
-        prefix = ", ".join(where)
+        prefix = ": ".join(where)
         super().__init__(f"{prefix}: {message}" if prefix else message)
 
 

@@ -145,8 +145,9 @@ case("trc_duplicate_marker.trc", sub(TRIAL, "\tKNEE\t", "\tTHIGH\t"), "OSL301", 
 case("trc_units_Meters.trc", sub(TRIAL, "\tmm\t", "\tMeters\t"), "OSL752", "error", 3,
      "Units=Meters (case-sensitive list)", "table reads it, IK fails 'unspecified units'", also=["OSL751"])
 case("trc_units_inches.trc", sub(TRIAL, "\tmm\t", "\tin\t"), "OSL752", "error", 3, "Units=in", "IK fails")
-case("trc_units_mismatch.trc", sub(TRIAL, "\tmm\t", "\tm\t"), "OSL751", "warning", 3,
-     "Units=m but the numbers are mm", "reads it (a 1000x too large subject)")
+case("trc_units_mismatch.trc", sub(TRIAL, "\tmm\t", "\tm\t"), "OSL751", "error", 3,
+     "Units=m but the numbers are mm (a 930 m marker cloud: osimlite's tools refuse it)",
+     "reads it (a 1000x too large subject)")
 case("trc_numframes_mismatch.trc", sub(TRIAL, "60\t60\t8\t", "60\t60\t80\t"), "OSL802", "warning", 3,
      "NumFrames=80, 8 rows", "ignores NumFrames")
 case("trc_nummarkers_mismatch.trc", sub(TRIAL, "\t8\t6\tmm", "\t8\t7\tmm"), "OSL801", "error", 4,

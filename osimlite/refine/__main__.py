@@ -20,8 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", help="refined model to write (overrides <output_model_file>)")
     p.add_argument("--report", help="JSON report to write (overrides <report_file>)")
     p.add_argument("--log", help="search log to write (overrides <log_file>)")
-    p.add_argument("--print-setup", nargs="?", const="-", metavar="FILE",
-                   help="write a commented template setup (to FILE, or stdout) and exit")
+    p.add_argument("--print-setup", nargs="?", const="-", metavar="NEW_FILE",
+                   help="write a commented template setup to NEW_FILE (never over an existing file) or, without "
+                        "NEW_FILE, to stdout, and exit")
     p.add_argument("--demo", action="store_true", help="run the shipped demo and report recovery of the "
                                                        "displaced markers")
     p.add_argument("--demo-dir", help="where the demo's outputs go (default: a temporary folder)")
@@ -69,7 +70,12 @@ def main(argv=None) -> int:
         if args.print_setup == "-":
             sys.stdout.write(TEMPLATE)
         else:
+            from ..errors import WriteError
+            from ..fileio import exists
             try:
+                if exists(args.print_setup):  # never over an existing file (it may be the model: issue 23)
+                    raise WriteError(f"{args.print_setup}: refusing to overwrite an existing file with the template "
+                                     "setup; expected a new file name (or --print-setup alone for stdout)")
                 with atomic_write(args.print_setup) as fh:
                     fh.write(TEMPLATE)
             except (OSError, KeyboardInterrupt) as exc:

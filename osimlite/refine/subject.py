@@ -39,24 +39,61 @@ def find_subject_setups(spec) -> list[Path]:
     p = Path(raw)
     if p.is_dir():
         for d in (p, p / "ik_setup"):
-            found = sorted(f for f in d.glob("*.xml") if _is_ik_setup(f)) if d.is_dir() else []
+            found = _ik_setups(sorted(d.glob("*.xml")) if d.is_dir() else [], f"subject folder {d}")
             if found:
                 return found
         raise RefineError(f"subject folder {p}: no IK setup (.xml with an <InverseKinematicsTool>) in it or in "
                           f"{p / 'ik_setup'}")
-    found = sorted(Path(f) for f in glob.glob(raw) if Path(f).is_file())
-    if not found:
+    files = sorted(Path(f) for f in glob.glob(raw) if Path(f).is_file())
+    if not files:
         raise RefineError(f"subject: the pattern {raw!r} matches no file")
+    found = _ik_setups(files, f"subject pattern {raw!r}")
+    if not found:
+        raise RefineError(f"subject: the pattern {raw!r} matches {len(files)} file(s) but no IK setup (.xml with an "
+                          "<InverseKinematicsTool>)")
     return found
 
 
-def _is_ik_setup(path: Path) -> bool:
+def _ik_setups(files: list[Path], where: str) -> list[Path]:
+    """The IK setups among ``files``; the others are skipped with one RefineWarning naming them
+    and their tool element (a refinement setup saved beside the trials' setups, ...)."""
+    kinds = {f: tool_element(f) for f in files}
+    found = [f for f in files if kinds[f] == "InverseKinematicsTool"]
+    skipped = [f"{f.name} ({'<' + kinds[f] + '>' if kinds[f] else 'not an OpenSim setup'})"
+               for f in files if f not in found]
+    if found and skipped:
+        import warnings
+        from .validation import RefineWarning
+        warnings.warn(f"{where}: skipped {len(skipped)} file(s) that are not IK setups (expected "
+                      f"<InverseKinematicsTool>): {', '.join(skipped)}", RefineWarning, stacklevel=3)
+    return found
+
+
+_COMMENT = re.compile(rb"<!--.*?-->", re.S)
+_TAG = re.compile(rb"<([A-Za-z_][\w.\-]*)")
+
+
+def tool_element(path) -> str | None:
+    """The tool element of an OpenSim setup file: the first element inside ``<OpenSimDocument>``
+    (or the root when there is none), comments, declarations and processing instructions skipped
+    (``InverseKinematicsTool``, ``MarkerRefinementTool``, ``ScaleTool``, ``Model`` …); None when
+    the file cannot be read or holds no element in its first 64 kB."""
     try:
         with open(path, "rb") as fh:
-            head = fh.read(4096)
+            head = fh.read(65536)
     except OSError:
-        return False
-    return b"<InverseKinematicsTool" in head
+        return None
+    head = _COMMENT.sub(b"", head)
+    tags = [m.group(1).decode("ascii", "replace") for m in _TAG.finditer(head)]
+    if not tags:
+        return None
+    if tags[0] == "OpenSimDocument":
+        return tags[1] if len(tags) > 1 else None
+    return tags[0]
+
+
+def _is_ik_setup(path: Path) -> bool:
+    return tool_element(path) == "InverseKinematicsTool"
 
 
 def _natural(s: str):

@@ -13,14 +13,7 @@ from typing import Iterable
 SEVERITIES = ("error", "warning", "info")
 
 
-@dataclass(frozen=True)
-class Rule:
-    """A check with a stable ID."""
-    id: str
-    group: str
-    severity: str
-    title: str
-    hint: str
+from ..formats.checks import FILE_RULES, Rule  # noqa: E402 - the rules the tools apply too: one table
 
 
 @dataclass
@@ -161,8 +154,7 @@ _R = [
     Rule("OSL702", "markers", "warning", "marker attached to ground",
          "Attach the marker to the body it sits on; a ground marker never moves with the model."),
     # units
-    Rule("OSL751", "units", "warning", "TRC Units do not match the magnitude of the data",
-         "Fix the Units value in line 3 of the .trc (mm, cm or m) to match the numbers."),
+    *(r for r in FILE_RULES if r.id == "OSL751"),
     Rule("OSL752", "units", "error", "TRC Units not accepted by OpenSim",
          "Use one of mm, millimeters, cm, centimeters, m, meters (or their upper-case forms)."),
     Rule("OSL753", "units", "warning", "model length_units not meters",
@@ -176,8 +168,7 @@ _R = [
          "Fix the file layout (see docs/formats.md); OpenSim rejects it too."),
     Rule("OSL802", "trial", "warning", "file layout OpenSim handles differently",
          "Rewrite the file in OpenSim's layout (tab-separated, consistent header)."),
-    Rule("OSL803", "trial", "error", "time column not strictly increasing",
-         "Remove duplicated or out-of-order rows."),
+    *(r for r in FILE_RULES if r.id == "OSL803"),
     Rule("OSL804", "trial", "warning", "marker never observed",
          "The marker has no data in the frames used; remove its task or fix the labelling."),
     Rule("OSL805", "trial", "warning", "marker has large gaps",

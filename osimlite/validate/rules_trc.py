@@ -18,13 +18,15 @@ from typing import Any
 import numpy as np
 
 from ..errors import ReadError
+from ..formats.checks import endheader_line as _endheader_line
+from ..formats.checks import extent, time_issues, units_issues
+from ..formats.checks import motion_row_line as _motion_row_line
 from ..formats.trc import HEADER_KEYS, TRC_UNITS, TRCWarning
 from .findings import Reporter
 from .xmldoc import read_bytes, size_ok
 
 GAP_THRESHOLD = 0.10
 """Warn (OSL805) when a marker is missing in more than this fraction of the frames used."""
-_UNIT_FAMILY = {k: ("mm" if v == 0.001 else "cm" if v == 0.01 else "m") for k, v in TRC_UNITS.items()}
 
 
 @dataclass
@@ -217,62 +219,30 @@ def check_c3d(path: Path, file: str, rep: Reporter) -> TrialResult:
 
 
 def _check_time(times: np.ndarray, res: TrialResult, rep: Reporter) -> None:
-    d = np.diff(times)
-    bad = np.flatnonzero(~(d > 0))
-    if bad.size:
-        k = int(bad[0])
-        line = res.data_line + k + 1 if res.data_line is not None and res.kind == "trc" else \
-            _motion_row_line(res.path, k + 1) if res.kind == "motion" else None
-        rep.add("OSL803", f"time goes from {times[k]:.6g} s to {times[k + 1]:.6g} s at row {k + 2} "
-                f"({bad.size} such step(s)); expected strictly increasing times", res.file, line, "Time")
+    """OSL803 through the tools' own check (:func:`osimlite.formats.checks.time_issues`)."""
+    if res.data_line is not None and res.kind == "trc":
+        row_line = lambda r: res.data_line + r  # noqa: E731
+    elif res.kind == "motion":
+        row_line = lambda r: _motion_row_line(res.path, r)  # noqa: E731
+    else:
+        row_line = None
+    _add_issues(time_issues(times, row_line), res, rep)
+
+
+def _add_issues(issues, res: TrialResult, rep: Reporter) -> None:
+    for i in issues:
+        rep.add(i.rule, i.message, res.file, i.line, i.element, severity=i.severity)
 
 
 def check_units_magnitude(res: TrialResult, rep: Reporter) -> None:
-    """OSL751: the declared Units against the size of the numbers in the file."""
+    """OSL751: the declared Units against the size of the numbers in the file (the tools' own
+    check, :func:`osimlite.formats.checks.units_issues`)."""
     trc = res.trc
-    unit = trc.units
-    fam = _UNIT_FAMILY.get(unit)
-    if fam is None or trc.positions.size == 0:
-        return
-    raw = trc.positions / TRC_UNITS[trc.units]
-    finite = np.isfinite(raw[..., 0])
-    if not finite.any():
-        return
-    absmax = float(np.nanmax(np.abs(raw)))
-    dist = np.linalg.norm(raw, axis=2)[finite]
-    typical = float(np.median(dist))
-    extent = _extent(raw)
-    if fam == "m" and (extent > 10 if extent is not None else typical > 10):
-        size = extent if extent is not None else typical
-        rep.add("OSL751", f"Units is {unit!r} but the marker cloud spans {size:.4g} {unit} (typical distance from "
-                f"the origin {typical:.4g}); expected about 0.1-3 m for a subject: the data are probably in mm",
-                res.file, 3, "Units")
-    elif fam == "mm" and absmax < 5:
-        rep.add("OSL751", f"Units is {unit!r} but the largest |value| is {absmax:.4g}; expected hundreds of mm for "
-                "a subject: the data are probably in m", res.file, 3, "Units")
-    elif fam == "cm":
-        if (extent if extent is not None else typical) > 1000:
-            rep.add("OSL751", f"Units is {unit!r} but the marker cloud spans {extent or typical:.4g} cm; the data "
-                    "are probably in mm", res.file, 3, "Units")
-        elif absmax < 5:
-            rep.add("OSL751", f"Units is {unit!r} but the largest |value| is {absmax:.4g}; the data are probably "
-                    "in m", res.file, 3, "Units")
+    if trc.units in TRC_UNITS:
+        _add_issues(units_issues(trc.positions, trc.units, TRC_UNITS[trc.units]), res, rep)
 
 
-def _extent(pos: np.ndarray, frames=None) -> float | None:
-    """Median over frames of the bounding-box diagonal of the present markers (needs >= 2 markers)."""
-    if pos.shape[1] < 2:
-        return None
-    P = pos if frames is None else pos[frames]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        lo, hi = np.nanmin(P, axis=1), np.nanmax(P, axis=1)
-    n = np.sum(np.isfinite(P[..., 0]), axis=1)
-    diag = np.linalg.norm(hi - lo, axis=1)
-    ok = (n >= 2) & np.isfinite(diag)
-    if not ok.any():
-        return None
-    return float(np.median(diag[ok]))
+_extent = extent
 
 
 # ====================================================================== content
@@ -388,42 +358,6 @@ def check_motion(path: Path, file: str, rep: Reporter) -> TrialResult:
         with rep.guard(file, "motion_time"):
             _check_time(df.iloc[:, 0].to_numpy(dtype=float), res, rep)     # a label may repeat "time"
     return res
-
-
-def _motion_row_line(path: Path, row: int) -> int | None:
-    """1-based line of data row ``row`` (0-based) of a motion file with a header (None if not found)."""
-    start = _endheader_line(path)
-    if start is None:
-        return None
-    try:
-        with open(path, "rb") as fh:
-            k, seen_labels, n = 0, False, -1
-            for k, raw in enumerate(fh, 1):
-                if k <= start or not raw.strip():
-                    continue
-                if not seen_labels:
-                    seen_labels = True
-                    continue
-                n += 1
-                if n == row:
-                    return k
-    except OSError:
-        pass
-    return None
-
-
-def _endheader_line(path: Path) -> int | None:
-    """1-based line of ``endheader`` in a motion file (None if not found in the first 10,000 lines)."""
-    try:
-        with open(path, "rb") as fh:
-            for k, raw in enumerate(fh, 1):
-                if raw.strip() == b"endheader":
-                    return k
-                if k >= 10_000:
-                    break
-    except OSError:
-        pass
-    return None
 
 
 # ====================================================================== trial vs model
