@@ -27,6 +27,25 @@ EXIT_UNUSABLE = 2
 EXIT_INTERRUPTED = 130
 
 
+def progress_bar(enabled: bool, desc: str, total: int | None = None, unit: str = "it", delay: float = 2.0,
+                 leave: bool = True):
+    """A tqdm bar on stderr for work that may take a while, or None: only when ``enabled`` (the
+    tools' ``-q`` turns it off) and stderr is a terminal; it appears once the work has run
+    ``delay`` seconds (so quick runs print nothing). See :func:`terminal_shape`."""
+    if not enabled or not getattr(sys.stderr, "isatty", lambda: False)():
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, delay=delay, leave=leave, **terminal_shape())
+
+
+def terminal_shape() -> dict:
+    """tqdm's ``ncols``/``nrows`` for stderr; a terminal that reports 0 x 0 (a bare pty) gets
+    80 x 24: with ``nrows`` 0 tqdm hides every bar."""
+    import shutil
+    size = shutil.get_terminal_size((80, 24))
+    return {"ncols": size.columns or 80, "nrows": size.lines or 24}
+
+
 def error_line(exc: BaseException) -> str:
     """The one line printed for ``exc`` (without the ``error:`` prefix)."""
     if isinstance(exc, KeyboardInterrupt):

@@ -99,3 +99,28 @@ def text(elem, tag: str, default: str | None = None) -> str | None:
     if c is None:
         return default
     return (c.text or "").strip()
+
+
+_COMMENT = re.compile(rb"<!--.*?-->", re.S)
+_PI = re.compile(rb"<[?!][^>]*>")
+_TAG = re.compile(rb"<([A-Za-z_][\w.\-]*)")
+
+
+def tool_element(path) -> str | None:
+    """The tool element of an OpenSim setup file, without parsing it: the first element inside
+    ``<OpenSimDocument>`` (or the root when there is none), comments, declarations and
+    processing instructions skipped (``InverseKinematicsTool``, ``MarkerRefinementTool``,
+    ``ScaleTool``, ``Model`` …). None when the file cannot be read or holds no element in its
+    first 64 kB."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+    except OSError:
+        return None
+    head = _PI.sub(b"", _COMMENT.sub(b"", head))
+    tags = [m.group(1).decode("ascii", "replace") for m in _TAG.finditer(head)]
+    if not tags:
+        return None
+    if tags[0] == "OpenSimDocument":
+        return tags[1] if len(tags) > 1 else None
+    return tags[0]

@@ -24,6 +24,7 @@ LAYERS = {
     "osimlite.refine": 5,
     "osimlite.validate": 6, "osimlite.report": 6,
     "osimlite": 7,          # the public API (osimlite/__init__.py)
+    "osimlite.__main__": 7,  # the `osimlite` command: imports each tool lazily, by name (importlib)
 }
 ALLOWED = {("osimlite.model.model", "osimlite.formats.osim")}   # Model.save → write_model, inside the method
 

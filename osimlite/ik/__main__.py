@@ -19,8 +19,40 @@ def build_parser() -> argparse.ArgumentParser:
                    help="penalise the model's constraints with weight W (a number, Inf, or 'setup' for the "
                         "setup's constraint_weight) instead of enforcing them exactly; by default the "
                         "setup's constraint_weight is ignored, as OpenSim 4.6's InverseKinematicsTool does")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress and no summary")
+    loc = p.add_mutually_exclusive_group()
+    loc.add_argument("--marker-locations", dest="marker_locations", action="store_true", default=None,
+                     help="also write <name>_ik_model_marker_locations.sto (overrides report_marker_locations)")
+    loc.add_argument("--no-marker-locations", dest="marker_locations", action="store_false",
+                     help="do not write the marker locations, whatever report_marker_locations says")
+    p.add_argument("--plot", action="store_true",
+                   help="also write <motion>.png: the coordinates and marker errors over time (needs matplotlib)")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="one line per frame, as OpenSim's IK tool logs it: Frame N (t = ...): total squared error, "
+                        "marker error RMS and max (marker)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     return p
+
+
+def frame_lines(r) -> list[str]:
+    """OpenSim's per-frame IK log lines (InverseKinematicsTool, report_errors): the frame's row in
+    the marker file, its time, the total squared error (m²), the RMS and the largest marker error (m)
+    and the marker that has it."""
+    worst = r.worst_marker
+    return [f"Frame {int(row)} (t = {float(t)}):\t total squared error = {float(tse)}, marker error: RMS = "
+            f"{float(rms)}, max = {float(mx)} ({name})"
+            for row, t, tse, rms, mx, name in zip(r.rows, r.times, r.total_squared_error, r.marker_error_rms,
+                                                  r.marker_error_max, worst)]
+
+
+def _summary(r, args) -> str:
+    lines = frame_lines(r) if args.verbose else []
+    lines.append(r.summary())
+    written = [str(p) for p in getattr(r, "written", [])]
+    if getattr(r, "plot", None) is not None:
+        written.append(str(r.plot))
+    if written:
+        lines.append("wrote " + ", ".join(written))
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
@@ -32,11 +64,28 @@ def main(argv=None) -> int:
         parser.error(str(e))
     from ..cli import run_reporting
     from .tool import run_ik_setup
-    return run_reporting(
-        lambda: run_ik_setup(args.setup, output=args.output, results_dir=args.results_dir, model=args.model,
-                             markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None,
-                             progress=not args.quiet, constraint_weight=weight),
-        quiet=args.quiet, summary=lambda r: r.summary())
+
+    def job():
+        r = run_ik_setup(args.setup, output=args.output, results_dir=args.results_dir, model=args.model,
+                         markers=args.markers, time_range=tuple(args.time_range) if args.time_range else None,
+                         progress=not args.quiet, constraint_weight=weight, marker_locations=args.marker_locations)
+        if args.plot:
+            _plot(r)
+        return r
+    return run_reporting(job, quiet=args.quiet, summary=lambda r: _summary(r, args))
+
+
+def _plot(r) -> None:
+    """``--plot``: the PNG beside the motion written (errors from the marker-error file written)."""
+    from ..errors import OsimliteError
+    from .plot import plot_motion
+    written = [p for p in getattr(r, "written", [])]
+    motions = [p for p in written if p.suffix.lower() == ".mot"]
+    if not motions:
+        raise OsimliteError("--plot: no motion file was written (the setup names no output_motion_file; give "
+                            "--output)")
+    errors = next((p for p in written if p.name.endswith("_ik_marker_errors.sto")), None)
+    r.plot = plot_motion(motions[0], errors=errors, title=f"IK {r.name}".strip())
 
 
 def _weight(text):

@@ -169,9 +169,9 @@ def _solve_alone(problem: IKProblem, options: SolverOptions | None, name: str, t
     """Solve one trial's problem (``t0``: when its work started, for ``seconds``)."""
     solver = BatchSolver(problem, options)
     bar = None
-    if progress and problem.n_frames > 2000 and sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(total=problem.n_frames, desc=f"IK {name}".strip(), unit="frame", file=sys.stderr)
+    if progress:   # on a terminal, shown after 2 s (osimlite/cli.py)
+        from ..cli import progress_bar
+        bar = progress_bar(True, f"IK {name}".strip(), problem.n_frames, "frame")
     try:
         Z = solver.solve(progress=bar.update if bar is not None else None)
     finally:

@@ -44,7 +44,8 @@ def setup_tasks(setup) -> tuple[dict[str, float], list[CoordinateTask]]:
 
 
 def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, time_range=None,
-                 write: bool = True, progress: bool = False, constraint_weight=None) -> IKResult:
+                 write: bool = True, progress: bool = False, constraint_weight=None,
+                 marker_locations: bool | None = None) -> IKResult:
     """Do what ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files.
 
     ``output`` overrides ``output_motion_file``, ``results_dir`` the ``results_directory``;
@@ -58,7 +59,8 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
     the setup's value on; a warning says so when it is finite and the model has constraints);
     ``"setup"`` uses the setup's value and a number that value, as the weight w of the penalty
     w·‖qerr‖²/2 that replaces the constraints (OpenSim's InverseKinematicsSolver with a finite
-    weight; Inf: exact; 0: constraints ignored) — see docs/ik.md.
+    weight; Inf: exact; 0: constraints ignored) — see docs/ik.md. ``marker_locations`` overrides
+    the setup's ``report_marker_locations``; ``result.written`` lists the files written.
     """
     from ..formats.osim import read_model
     from ..formats.storage import read_mot
@@ -124,8 +126,9 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         if motion is not None:
             motion.parent.mkdir(parents=True, exist_ok=True)
         protect = tuple(p for p in (path, model_path, marker_path, coord_path) if p is not None)
-        write_ik_outputs(result, motion, rdir, setup.name, setup.report_errors, setup.report_marker_locations,
-                         protect=protect)
+        result.written = write_ik_outputs(result, motion, rdir, setup.name, setup.report_errors,
+                                          setup.report_marker_locations if marker_locations is None
+                                          else marker_locations, protect=protect)   # the files, for the CLI
     return result
 
 

@@ -257,9 +257,9 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
             log(s)
 
     bar = None
-    if progress and sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(desc=f"refine ({method})", unit="eval", file=sys.stderr)
+    if progress:   # on a terminal, shown after 2 s (osimlite/cli.py)
+        from ..cli import progress_bar
+        bar = progress_bar(True, f"refine ({method})", unit="eval")
     tick = (lambda n: bar.update(n)) if bar is not None else None
     everything = trial_list + val_list + eval_list
     roles = [FITTED] * len(trial_list) + [VALIDATION] * len(val_list) + [EVALUATION] * len(eval_list)

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ..model.model import Model
+from ..xmlsafe import tool_element
 from .problem import RefineError, RefineResult, Trial
 
 _NUMBER = re.compile(r"^(?:t|tr|trial|run|r)?\d+$", re.IGNORECASE)
@@ -67,29 +68,6 @@ def _ik_setups(files: list[Path], where: str) -> list[Path]:
         warnings.warn(f"{where}: skipped {len(skipped)} file(s) that are not IK setups (expected "
                       f"<InverseKinematicsTool>): {', '.join(skipped)}", RefineWarning, stacklevel=3)
     return found
-
-
-_COMMENT = re.compile(rb"<!--.*?-->", re.S)
-_TAG = re.compile(rb"<([A-Za-z_][\w.\-]*)")
-
-
-def tool_element(path) -> str | None:
-    """The tool element of an OpenSim setup file: the first element inside ``<OpenSimDocument>``
-    (or the root when there is none), comments, declarations and processing instructions skipped
-    (``InverseKinematicsTool``, ``MarkerRefinementTool``, ``ScaleTool``, ``Model`` …); None when
-    the file cannot be read or holds no element in its first 64 kB."""
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(65536)
-    except OSError:
-        return None
-    head = _COMMENT.sub(b"", head)
-    tags = [m.group(1).decode("ascii", "replace") for m in _TAG.finditer(head)]
-    if not tags:
-        return None
-    if tags[0] == "OpenSimDocument":
-        return tags[1] if len(tags) > 1 else None
-    return tags[0]
 
 
 def _is_ik_setup(path: Path) -> bool:

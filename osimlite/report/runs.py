@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import tempfile
 import time
 import warnings
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cli import terminal_shape
 from ..parallel import default_jobs, imap_unordered
 from .manifest import Manifest
 
@@ -295,7 +297,8 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
     def start(link) -> None:
         nonlocal bar       # after the workers exist (tqdm may start a monitor thread)
         desc = "IK runs" if scheduler is None else "IK runs (Dask)"
-        bar = tqdm(total=len(todo), desc=desc, unit="run", disable=not progress or not todo, leave=False)
+        bar = tqdm(total=len(todo), desc=desc, unit="run", disable=not progress or not todo or not sys.stderr.isatty(),
+                   leave=False, **terminal_shape())   # a bare pty reports 0 x 0: tqdm would hide the bar
         if link and progress and todo:
             bar.write(f"Dask dashboard: {link}")
 
