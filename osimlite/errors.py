@@ -39,6 +39,22 @@ class ReadError(OsimliteError, ValueError):
         super().__init__(f"{prefix}: {message}" if prefix else message)
 
 
+def combine_errors(errors: "list[ReadError]") -> "ReadError":
+    """One ReadError for every error found in one input, so that a run reports all of them:
+    the first in full (``file:line: element: message``), then ``; and line L: element: message``
+    for each other, and the count."""
+    if len(errors) == 1:
+        return errors[0]
+    first = errors[0]
+    rest = "; ".join(("and " + (f"line {e.line}: " if e.line is not None else "") + (f"{e.element}: " if e.element
+                                                                                     else "") + e.reason)
+                     for e in errors[1:])
+    out = ReadError(f"{first.reason}; {rest} ({len(errors)} errors)", path=first.path, line=first.line,
+                    element=first.element)
+    out.errors = list(errors)
+    return out
+
+
 class WriteError(OsimliteError, OSError):
     """A file could not be written (or writing it would overwrite an input)."""
 

@@ -118,8 +118,8 @@ class IKResult:
         skipped = f" {len(self.skipped_times)} frame(s) skipped (no marker observed)." if len(self.skipped_times) else ""
         return (f"IK{(' ' + self.name) if self.name else ''}: {len(self.times)} frames "
                 f"({self.times[0]:.5g}–{self.times[-1]:.5g} s) in {self.seconds:.3f} s; marker RMS mean "
-                f"{rms.mean():.2f} mm (max {rms.max():.2f} mm), max error {mx.max():.1f} mm; "
-                f"worst markers (mean error): {w}.{skipped}")
+                f"{rms.mean():.2f} mm (peak {rms.max():.2f} mm), max error mean {mx.mean():.1f} mm (peak "
+                f"{mx.max():.1f} mm); worst markers (mean error): {w}.{skipped}")   # names: docs/ik.md
 
 
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "",

@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import ReadError
+from ..errors import ReadError, combine_errors
 from ..fileio import exists
 from ..xmlsafe import child, children, read_xml, text
 
@@ -126,7 +126,10 @@ def find_tool(path, tag: str):
     return tool, version
 
 
-def _float(s: str, what: str, elem, path) -> float:
+def _float(s: str, what: str, elem, path, element: str | None = None, errors: list | None = None) -> float:
+    """``s`` as a number (Inf spellings allowed). On bad text: a ReadError naming ``elem``'s line
+    and ``element`` (default ``/InverseKinematicsTool/<what>``), raised, or appended to ``errors``
+    (then NaN is returned and reading goes on, to report every error of the file at once)."""
     s = s.strip()
     low = s.lower()
     if low in ("inf", "infinity", "+inf"):
@@ -136,18 +139,35 @@ def _float(s: str, what: str, elem, path) -> float:
     try:
         return float(s)
     except ValueError:
-        raise ReadError(f"<{what}> must be a number, got {s!r}", path=path, line=elem.sourceline,
-                        element=f"/InverseKinematicsTool/{what}") from None
+        exc = ReadError(f"expected a number, got {s!r}", path=path, line=elem.sourceline,
+                        element=element or f"/InverseKinematicsTool/{what}")
+        if errors is None:
+            raise exc from None
+        errors.append(exc)
+        return math.nan
 
 
-def _bool(s: str, what: str, elem, path) -> bool:
+def _bool(s: str, what: str, elem, path, element: str | None = None, errors: list | None = None) -> bool:
+    """``s`` as true/false (1/0); errors as in :func:`_float` (True is returned)."""
     low = s.strip().lower()
     if low in ("true", "1"):
         return True
     if low in ("false", "0"):
         return False
-    raise ReadError(f"<{what}> must be true or false, got {s.strip()!r}", path=path, line=elem.sourceline,
-                    element=f"/InverseKinematicsTool/{what}")
+    exc = ReadError(f"expected true or false, got {s.strip()!r}", path=path, line=elem.sourceline,
+                    element=element or f"/InverseKinematicsTool/{what}")
+    if errors is None:
+        raise exc
+    errors.append(exc)
+    return True
+
+
+def _value(el, tag: str, default: str, what, path, where: str, errors: list, parse=None):
+    """The text of ``el``'s ``<tag>`` child (``default`` when absent), parsed by ``parse``
+    (:func:`_float`) with the child's own line and element path in any error."""
+    sub = child(el, tag)
+    raw = (sub.text or "").strip() if sub is not None else ""
+    return (parse or _float)(raw or default, tag, sub if sub is not None else el, path, f"{where}/{tag}", errors)
 
 
 def _tasks(taskset, setup: IKSetup, path) -> None:
@@ -168,23 +188,28 @@ def _tasks(taskset, setup: IKSetup, path) -> None:
                             line=root.sourceline)
         path = sub
     objs = child(taskset, "objects")
+    errors = setup._errors
     for el in children(objs) if objs is not None else []:
         name = (el.get("name") or "").strip()
         where = f"/InverseKinematicsTool/IKTaskSet/{name}"
-        apply_ = _bool(text(el, "apply", "true") or "true", "apply", el, path)
-        weight = _float(text(el, "weight", "0") or "0", "weight", el, path)
+        apply_ = _value(el, "apply", "true", "apply", path, where, errors, _bool)
+        weight = _value(el, "weight", "0", "weight", path, where, errors)
         if el.tag == "IKMarkerTask":
             setup.marker_tasks.append(IKMarkerTask(name, apply_, weight, el.sourceline))
         elif el.tag == "IKCoordinateTask":
             vt = (text(el, "value_type", "default_value") or "default_value").strip().lower()
             if vt not in VALUE_TYPES:
-                raise ReadError(f"IKCoordinateTask value_type must be one of {', '.join(VALUE_TYPES)}, got {vt!r}",
-                                path=path, line=el.sourceline, element=where)
-            value = _float(text(el, "value", "0") or "0", "value", el, path)
+                import difflib
+                close = difflib.get_close_matches(vt, VALUE_TYPES, n=1)
+                vel = child(el, "value_type")
+                errors.append(ReadError(f"expected one of {', '.join(VALUE_TYPES)}, got {vt!r}"
+                                        + (f" (did you mean {close[0]!r}?)" if close else ""), path=path,
+                                        line=(vel if vel is not None else el).sourceline, element=f"{where}/value_type"))
+            value = _value(el, "value", "0", "value", path, where, errors)
             setup.coordinate_tasks.append(IKCoordinateTask(name, apply_, weight, vt, value, el.sourceline))
         else:
-            raise ReadError(f"unknown task type <{el.tag}>; expected IKMarkerTask or IKCoordinateTask",
-                            path=path, line=el.sourceline, element=where)
+            errors.append(ReadError(f"expected IKMarkerTask or IKCoordinateTask, got unknown task type <{el.tag}>",
+                                    path=path, line=el.sourceline, element=where))
 
 
 def read_ik_setup(path) -> IKSetup:
@@ -198,6 +223,8 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
     """An :class:`IKSetup` from an ``<InverseKinematicsTool>`` element (of a file at ``path``,
     against whose folder relative paths resolve)."""
     setup = IKSetup(path=path, name=tool.get("name", "") or "", version=version)
+    errors: list[ReadError] = []
+    setup._errors = errors          # every value error of the file, reported together at the end
     for el in children(tool):
         setup.lines[el.tag] = el.sourceline
         val = (el.text or "").strip()
@@ -216,15 +243,20 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
                 setup.time_range = None
                 continue
             if len(parts) != 2:
-                raise ReadError(f"<time_range> must hold two numbers (start end), got {val!r}", path=path,
-                                line=el.sourceline, element="/InverseKinematicsTool/time_range")
-            setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
+                errors.append(ReadError(f"expected two numbers (start end), got {val!r}", path=path,
+                                        line=el.sourceline, element="/InverseKinematicsTool/time_range"))
+                continue
+            setup.time_range = (_float(parts[0], tag, el, path, errors=errors),
+                                _float(parts[1], tag, el, path, errors=errors))
         elif tag in ("accuracy", "constraint_weight"):
             if val:
-                setattr(setup, tag, _float(val, tag, el, path))
+                setattr(setup, tag, _float(val, tag, el, path, errors=errors))
         elif tag in ("report_errors", "report_marker_locations"):
             if val:
-                setattr(setup, tag, _bool(val, tag, el, path))
+                setattr(setup, tag, _bool(val, tag, el, path, errors=errors))
         elif tag == "IKTaskSet":
             _tasks(el, setup, path)
+    del setup._errors
+    if errors:
+        raise combine_errors(errors)
     return setup

@@ -89,6 +89,12 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         coord_path = setup.resolve_path(setup.coordinate_file, "coordinate_file")
         coord_data = read_mot(coord_path) if coord_path is not None else None
     tr = time_range if time_range is not None else setup.time_range
+    if tr is not None and len(trc.times) and (tr[1] < trc.times[0] or tr[0] > trc.times[-1] or tr[1] < tr[0]):
+        from ..errors import ReadError   # name the file and line (issue 23), before any work
+        raise ReadError(f"expected a time range overlapping the marker data ({trc.times[0]:g}..{trc.times[-1]:g} s "
+                        f"in {marker_path}), got {tr[0]:g}..{tr[1]:g} s", path=path if time_range is None else None,
+                        line=setup.lines.get("time_range") if time_range is None else None,
+                        element="/InverseKinematicsTool/time_range" if time_range is None else "--time-range")
     if tr is None:
         warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
                       f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",

@@ -42,7 +42,8 @@ def add_validation_arguments(p: argparse.ArgumentParser) -> None:
                                    "model_file)")
     p.add_argument("--lock", action="append", metavar="'MARKER AXIS'",
                    help="subject mode without a setup: a marker coordinate that stays fixed, e.g. 'Sternum x' "
-                        "(repeat; comma-separated lists allowed; default: Sternum x, y, z if the model has it)")
+                        "(repeat; comma-separated lists allowed; default: the paper's anchors Sternum, R.ASIS and "
+                        "L.ASIS x, y, z, those the model has)")
     p.add_argument("--strict", action="store_true",
                    help="exit code 1 when any trial got worse with the refined model")
 

@@ -376,13 +376,12 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                                                          f1.orientation - f0_.orientation])
     after, _ = score_trials(work, everything, start=z_before)
     roles = [FITTED if tr.name in added and role == VALIDATION else role for tr, role in zip(everything, roles)]
-    checks = [TrialCheck(b.name, role, b.rms_mm, a.rms_mm, b.max_mm, a.max_mm, str(tr.setup) if tr.setup else None)
-              for b, a, role, tr in zip(before, after, roles, everything)]
+    checks = [TrialCheck(b.name, role, b.rms_mm, a.rms_mm, b.max_mm, a.max_mm, str(tr.setup) if tr.setup else None,
+                         b.peak_mm, a.peak_mm) for b, a, role, tr in zip(before, after, roles, everything)]
     report = ValidationReport(checks, tracker.public_history() if tracker else [], stopped_at)
     for c in checks:
         if c.worse:
-            msg = (f"{c.role} trial {c.trial} got worse with the refined model: RMS {c.rms_before_mm:.2f} -> "
-                   f"{c.rms_after_mm:.2f} mm ({-c.change_percent:+.1f} %)")
+            msg = f"{c.role} trial {c.trial} got worse with the refined model: {c.worse_reason}"
             notes.append(msg)
             warnings.warn(msg, RefineWarning, stacklevel=2)
     if not report.validated:

@@ -60,10 +60,14 @@ class Param:
 
 @dataclass
 class TrialStats:
+    """One trial's IK marker errors (mm): ``rms_mm`` the mean over frames of the per-frame RMS,
+    ``max_mm`` the mean over frames of the per-frame largest error ("mean max error"),
+    ``peak_mm`` the largest error of any frame ("peak error"); per marker: mean error."""
     name: str
     rms_mm: float
     max_mm: float
     per_marker_mm: dict
+    peak_mm: float = float("nan")
 
 
 @dataclass
@@ -97,8 +101,8 @@ class RefineResult:
     def report(self) -> dict:
         """JSON-ready report: displacements in mm (body frames), objectives, stats per trial."""
         def stats(lst):
-            return [{"trial": s.name, "rms_mm": s.rms_mm, "max_mm": s.max_mm, "per_marker_mm": s.per_marker_mm}
-                    for s in lst]
+            return [{"trial": s.name, "rms_mm": s.rms_mm, "max_mm": s.max_mm, "peak_mm": s.peak_mm,
+                     "per_marker_mm": s.per_marker_mm} for s in lst]
         return {
             "method": self.method,
             "objective_initial": self.objective_initial,
@@ -135,7 +139,8 @@ class RefineResult:
             for b, a in zip(self.before, self.after):
                 change = 100.0 * (a.rms_mm - b.rms_mm) / b.rms_mm if b.rms_mm else 0.0
                 lines.append(f"  {b.name}: RMS {b.rms_mm:.2f} -> {a.rms_mm:.2f} mm ({change:+.1f} %), "
-                             f"max {b.max_mm:.1f} -> {a.max_mm:.1f} mm")
+                             f"mean max error {b.max_mm:.1f} -> {a.max_mm:.1f} mm, peak error {b.peak_mm:.1f} -> "
+                             f"{a.peak_mm:.1f} mm")
         for role in ("fitted", "validation", "evaluation"):
             group = [c for c in checks if c.role == role]
             if not group:
@@ -143,7 +148,8 @@ class RefineResult:
             lines.append(f"{role} trials (mean RMS reduction {np.mean([c.change_percent for c in group]):.1f} %):")
             for c in group:
                 lines.append(f"  {c.trial}: RMS {c.rms_before_mm:.2f} -> {c.rms_after_mm:.2f} mm "
-                             f"({-c.change_percent:+.1f} %), max {c.max_before_mm:.1f} -> {c.max_after_mm:.1f} mm"
+                             f"({-c.change_percent:+.1f} %), mean max error {c.max_before_mm:.1f} -> "
+                             f"{c.max_after_mm:.1f} mm, peak error {c.peak_before_mm:.1f} -> {c.peak_after_mm:.1f} mm"
                              + ("  WORSE" if c.worse else ""))
         if self.validation is not None and not self.validation.validated:
             lines.append("not validated: no validation trials (give <validation_trials> or use --subject)")
@@ -164,6 +170,53 @@ def joint_frame_path(model: Model, spec: str) -> tuple[str, str]:
     return joint, which
 
 
+def _with_close(names, known) -> list[str]:
+    """``names`` each followed by its close match among ``known`` (difflib), if any."""
+    import difflib
+    out = []
+    for n in names:
+        close = difflib.get_close_matches(n, list(known), n=1)
+        out.append(f"{n!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    return out
+
+
+def _lock_label(model: Model, entry: str) -> str:
+    name, ax = entry.rsplit(" ", 1)
+    if name not in set(model.marker_names) and "/" not in name:
+        name += "/child"
+    return f"{name} {ax}"
+
+
+def lock_errors(model: Model, locked: Sequence[str]) -> list[tuple[str, str]]:
+    """(entry, message) for every ``locked`` entry that names nothing of ``model`` (with a close
+    match for a misspelt marker or joint): all of them, not only the first."""
+    known = set(model.marker_names)
+    out = []
+    for entry in locked:
+        parts = entry.rsplit(" ", 1)
+        if len(parts) != 2:
+            out.append((entry, f"locked entry {entry!r}: expected '<marker> <x|y|z>' or '<joint>/<side> <tx..rz>', "
+                               f"got {entry!r}"))
+            continue
+        name, ax = parts
+        if name in known:
+            if ax not in AXES:
+                out.append((entry, f"locked entry {entry!r}: expected axis x, y or z, got {ax!r}"))
+        elif "/" in name or name in model.joint_names:
+            try:
+                joint_frame_path(model, name if "/" in name else name + "/child")
+            except ModelError as exc:
+                out.append((entry, f"locked entry {entry!r}: {exc}"))
+                continue
+            if ax not in JOINT_PARAMS:
+                out.append((entry, f"locked entry {entry!r}: expected a joint parameter {', '.join(JOINT_PARAMS)}, "
+                                   f"got {ax!r}"))
+        else:
+            out.append((entry, f"locked entry {entry!r}: expected a marker or a joint of the model, got "
+                               f"{_with_close([name], known | set(model.joint_names))[0]}"))
+    return out
+
+
 def build_params(model: Model, markers: Sequence[str], locked: Sequence[str] = (), joints: Sequence[str] = (),
                  step: float = 0.001, angle_step: float = 0.005) -> list[Param]:
     """Search variables in order: markers (x, y, z each), then joint frames (tx..rz).
@@ -173,27 +226,11 @@ def build_params(model: Model, markers: Sequence[str], locked: Sequence[str] = (
     known = set(model.marker_names)
     bad = [m for m in markers if m not in known]
     if bad:
-        raise RefineError(f"markers not in model {model.name!r}: {', '.join(bad)}")
-    lockset = set()
-    for entry in locked:
-        parts = entry.rsplit(" ", 1)
-        if len(parts) != 2:
-            raise RefineError(f"locked entry {entry!r}: expected '<marker> <x|y|z>' or '<joint>/<side> <tx..rz>'")
-        name, ax = parts
-        if name in known:
-            if ax not in AXES:
-                raise RefineError(f"locked entry {entry!r}: axis must be x, y or z, got {ax!r}")
-        elif "/" in name or name in model.joint_names:
-            try:
-                joint_frame_path(model, name if "/" in name else name + "/child")
-            except ModelError as exc:
-                raise RefineError(f"locked entry {entry!r}: {exc}") from None
-            if ax not in JOINT_PARAMS:
-                raise RefineError(f"locked entry {entry!r}: joint parameter must be one of {', '.join(JOINT_PARAMS)}")
-            name = name if "/" in name else name + "/child"
-        else:
-            raise RefineError(f"locked entry {entry!r}: {name!r} is neither a marker nor a joint of the model")
-        lockset.add(f"{name} {ax}")
+        raise RefineError(f"markers not in model {model.name!r}: {', '.join(_with_close(bad, known))}")
+    problems = lock_errors(model, locked)
+    if problems:
+        raise RefineError("; ".join(msg for _, msg in problems))
+    lockset = {_lock_label(model, e) for e in locked}
     params = []
     for mname in markers:
         for a in range(3):

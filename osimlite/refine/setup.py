@@ -3,10 +3,11 @@
 """
 from __future__ import annotations
 
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import ReadError
+from ..errors import ReadError, combine_errors
 from ..ik.setup import UNASSIGNED, find_tool, parse_ik_tool, read_ik_setup, resolve_input
 from .objective import Penalty
 from ..xmlsafe import child, children, text
@@ -182,6 +183,19 @@ class RefineSetup:
         return p if p.is_absolute() else self.directory / p
 
 
+_COLLECT: ContextVar[list | None] = ContextVar("refine_setup_errors", default=None)
+
+
+def _fail(exc: ReadError, default=None):
+    """Raise ``exc``, or, while :func:`read_refine_setup` collects (every error of one file is
+    reported together), record it and carry on with ``default``."""
+    errors = _COLLECT.get()
+    if errors is None:
+        raise exc
+    errors.append(exc)
+    return default
+
+
 def _num(el, tag, default, path):
     c = child(el, tag)
     if c is None or not (c.text or "").strip():
@@ -189,8 +203,10 @@ def _num(el, tag, default, path):
     try:
         return float(c.text.strip())
     except ValueError:
-        raise ReadError(f"<{tag}> must be a number, got {c.text.strip()!r}", path=path, line=c.sourceline,
-                        element=f"/MarkerRefinementTool/{tag}") from None
+        where = "/MarkerRefinementTool" + (f"/{el.tag}[@name={el.get('name')!r}]"
+                                           if el.tag != "MarkerRefinementTool" and el.get("name") else "")
+        return _fail(ReadError(f"expected a number, got {c.text.strip()!r}", path=path, line=c.sourceline,
+                               element=f"{where}/{tag}"), default)
 
 
 def _ik_setup_path(setup: RefineSetup, raw: str | None, el, path) -> Path:
@@ -233,22 +249,44 @@ def _trial(el, setup: RefineSetup, path) -> TrialSpec:
 
 
 def read_refine_setup(path) -> RefineSetup:
-    """Read a ``<MarkerRefinementTool>`` setup file."""
+    """Read a ``<MarkerRefinementTool>`` setup file. Every value error of the file (and every
+    trial's IK setup that cannot be read) is reported in one ReadError."""
     path = Path(path)
     tool, _ = find_tool(path, "MarkerRefinementTool")
+    errors: list[ReadError] = []
+    token = _COLLECT.set(errors)
+    try:
+        s = _read_refine_tool(tool, path)
+    finally:
+        _COLLECT.reset(token)
+    if errors:
+        raise combine_errors(errors)
+    return s
+
+
+def _trials(el, s, path) -> list:
+    out = []
+    for e in children(el) if el is not None else []:
+        try:
+            out.append(_trial(e, s, path))
+        except ReadError as exc:
+            _fail(exc)
+    return out
+
+
+def _read_refine_tool(tool, path) -> RefineSetup:
     s = RefineSetup(path=path, name=tool.get("name", "") or "")
     for el in children(tool):
         s.lines[el.tag] = el.sourceline
     s.model_file = text(tool, "model_file") or None
-    trials = child(tool, "trials")
-    s.trials = [_trial(el, s, path) for el in children(trials)] if trials is not None else []
-    ev = child(tool, "evaluation_trials")
-    s.evaluation_trials = [_trial(el, s, path) for el in children(ev)] if ev is not None else []
+    s.trials = _trials(child(tool, "trials"), s, path)
+    s.evaluation_trials = _trials(child(tool, "evaluation_trials"), s, path)
     mk = text(tool, "markers")
     s.markers = mk.split() if mk else None
     locks = child(tool, "locked_marker_coordinates")
     if locks is not None:
         s.locked = [" ".join((c.text or "").split()) for c in children(locks, "lock")]
+        s.lines.update({f"lock:{' '.join((c.text or '').split())}": c.sourceline for c in children(locks, "lock")})
         if not s.locked and (locks.text or "").strip():  # also accept "Sternum x; Sternum y"
             s.locked = [" ".join(x.split()) for x in locks.text.split(";") if x.strip()]
     joints = child(tool, "joints")
@@ -259,8 +297,9 @@ def read_refine_setup(path) -> RefineSetup:
     for c in children(cl, "CoordinateLock") if cl is not None else []:
         val = (c.text or "").strip().lower()
         if val not in ("true", "false"):
-            raise ReadError(f"<CoordinateLock name={c.get('name')!r}> must be true or false, got {val!r}", path=path,
-                            line=c.sourceline)
+            _fail(ReadError(f"expected true or false, got {val!r}", path=path, line=c.sourceline,
+                            element=f"/MarkerRefinementTool/coordinate_locks/CoordinateLock[@name={c.get('name')!r}]"))
+            continue
         s.coordinate_locks[c.get("name", "")] = val == "true"
     s.objective = (text(tool, "objective", "toolbox") or "toolbox").strip()
     s.tilt_weight = _num(tool, "tilt_weight", 10.0, path)
@@ -271,7 +310,9 @@ def read_refine_setup(path) -> RefineSetup:
         try:
             fr = [int(x) for x in frames] or None
         except ValueError:
-            raise ReadError(f"<frames> must be integers, got {frames}", path=path, line=p.sourceline) from None
+            _fail(ReadError(f"expected integers, got {frames}", path=path, line=p.sourceline,
+                            element=f"/MarkerRefinementTool/penalties/CoordinatePenalty[@name={p.get('name')!r}]/frames"))
+            fr = None
         s.penalties.append(Penalty(p.get("name", ""), _num(p, "weight", 0.0, path), fr, _num(p, "target", 0.0, path)))
     s.method = (text(tool, "method", "gradient") or "gradient").strip()
     s.step_size = _num(tool, "step_size", 0.001, path)
@@ -319,8 +360,8 @@ def _bool(tool, tag, default, path) -> bool:
         return default
     v = c.text.strip().lower()
     if v not in ("true", "false"):
-        raise ReadError(f"<{tag}> must be true or false, got {c.text.strip()!r}", path=path, line=c.sourceline,
-                        element=f"/MarkerRefinementTool/{tag}")
+        return _fail(ReadError(f"expected true or false, got {c.text.strip()!r}", path=path, line=c.sourceline,
+                               element=f"/MarkerRefinementTool/{tag}"), default)
     return v == "true"
 
 
@@ -358,8 +399,7 @@ def _read_validation_and_subject(tool, s: RefineSetup, path) -> None:
     """``<validation_trials>`` (same forms as ``<trials>``), ``<subject>`` (a folder or glob of
     the subject's IK setups, relative to the setup file), ``<n_fit_trials>``,
     ``<max_marker_move>`` (m) and ``<regularization>`` (λ)."""
-    ev = child(tool, "validation_trials")
-    s.validation_trials = [_trial(el, s, path) for el in children(ev)] if ev is not None else []
+    s.validation_trials = _trials(child(tool, "validation_trials"), s, path)
     raw = text(tool, "subject")
     if raw:
         p = Path(raw.strip())
@@ -367,14 +407,16 @@ def _read_validation_and_subject(tool, s: RefineSetup, path) -> None:
     n = _num(tool, "n_fit_trials", 3, path)
     if n != int(n) or n < 1:
         c = child(tool, "n_fit_trials")
-        raise ReadError(f"<n_fit_trials> must be a whole number ≥ 1, got {c.text.strip()!r}", path=path,
-                        line=c.sourceline, element="/MarkerRefinementTool/n_fit_trials")
+        _fail(ReadError(f"expected a whole number ≥ 1, got {c.text.strip()!r}", path=path,
+                        line=c.sourceline, element="/MarkerRefinementTool/n_fit_trials"))
+        n = 3
     s.n_fit_trials = int(n)
     s.max_marker_move = _num(tool, "max_marker_move", None, path)
     s.regularization = _num(tool, "regularization", None, path)
     es = (text(tool, "early_stopping", "") or "").strip().lower()
     if es not in ("", "true", "false"):
         c = child(tool, "early_stopping")
-        raise ReadError(f"<early_stopping> must be true or false, got {es!r}", path=path, line=c.sourceline,
-                        element="/MarkerRefinementTool/early_stopping")
+        _fail(ReadError(f"expected true or false, got {es!r}", path=path, line=c.sourceline,
+                        element="/MarkerRefinementTool/early_stopping"))
+        es = ""
     s.early_stopping = None if not es else es == "true"

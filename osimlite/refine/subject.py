@@ -19,9 +19,23 @@ import re
 from pathlib import Path
 from typing import Sequence
 
-from ..model.model import Model
+from ..model.model import ROTATIONAL, Model
 from ..xmlsafe import tool_element
 from .problem import RefineError, RefineResult, Trial
+
+PAPER_LOCKS = tuple(f"{m} {a}" for m in ("Sternum", "R.ASIS", "L.ASIS") for a in "xyz")
+"""Subject mode's default anchors, the paper's (Price et al. 2019): Sternum and both ASIS stay
+fixed; each marker only when the model has it."""
+
+ROOT_ANGLE_WARN_DEG = 2.5
+"""Warn when refinement moves a rotational coordinate of the root joint (the one to ground: pelvis
+tilt, list, rotation) by more than this: the mean over every frame of every trial of
+|q_refined - q_manual|, degrees. The anchors (Sternum, both ASIS) exist to hold the pelvis; with
+them S01 moves it <= 1.1 deg, with only Sternum locked pelvis tilt moved 5.5 deg (issue 23)."""
+ANGLE_CHANGE_WARN_DEG = 7.5
+"""The same for every other rotational coordinate. Distal, weakly observed joints move more
+with any anchors (S01 with the paper's: subtalar_l 5.7, mtp_r 4.7, knee_l 4.5 deg); with only
+Sternum locked hip flexion moved 8.4 deg."""
 
 _NUMBER = re.compile(r"^(?:t|tr|trial|run|r)?\d+$", re.IGNORECASE)
 _SPLIT = re.compile(r"[_\-. ]+")
@@ -131,8 +145,12 @@ def refine_subject(setups, model: Model | str | Path | None = None, n_fit: int =
     ``fit_trials``: trial names to fit on instead of the automatic choice.
     ``max_added_trials``: validation trials that got worse may join the fitted ones (the
     worst first, see :func:`refine_markers`) at most this many times. Other keyword
-    arguments go to :func:`refine_markers` (``locked``, ``tilt_weight``, ``method`` …).
-    ``result.settings["subject"]`` records the fitted and validation trials."""
+    arguments go to :func:`refine_markers` (``locked``, ``tilt_weight``, ``method`` …);
+    ``locked`` defaults to :data:`PAPER_LOCKS` (those of the model's markers).
+    ``result.settings["subject"]`` records the fitted and validation trials and
+    ``coordinate_changes_deg``: per rotational coordinate, the mean |change| of its IK angle
+    over every frame of every trial; a RefineWarning names those over
+    :data:`ANGLE_CHANGE_WARN_DEG`."""
     from ..formats.osim import read_model
     from ..ik.setup import read_ik_setup
     from .markers import refine_markers
@@ -162,10 +180,67 @@ def refine_subject(setups, model: Model | str | Path | None = None, n_fit: int =
         fit_idx = choose_fit_trials(names, n_fit)
     fit = [trials[i] for i in fit_idx]
     val = [t for i, t in enumerate(trials) if i not in fit_idx]
+    if kwargs.get("locked") is None:
+        kwargs["locked"] = default_locks(model)
     res = refine_markers(model, fit, validation_trials=val, max_added_trials=max_added_trials, **kwargs)
     added = [c.trial for c in res.validation.trials if c.role == "fitted" and c.trial not in {t.name for t in fit}]
     res.settings["subject"] = {"chosen": [t.name for t in fit], "added": added,
                                "fitted": [t.name for t in fit] + added,
                                "validation": [t.name for t in val if t.name not in added],
-                               "setups": [str(p) for p in paths]}
+                               "setups": [str(p) for p in paths],
+                               "locked": list(kwargs["locked"])}
+    changes = coordinate_changes(model, res.model, trials)
+    res.settings["subject"]["coordinate_changes_deg"] = {k: round(v, 4) for k, v in changes.items()}
+    big = large_angle_changes(model, changes)
+    if big:
+        import warnings
+        from .validation import RefineWarning
+        shown = ", ".join(f"{k} {v:.1f} deg" for k, v in sorted(big.items(), key=lambda kv: -kv[1]))
+        msg = (f"subject: the refined model changes joint angles a lot (mean over the trials' frames; more than "
+               f"{ROOT_ANGLE_WARN_DEG:g} deg for the root joint, {ANGLE_CHANGE_WARN_DEG:g} deg for the others): "
+               f"{shown}; expected the markers, not the joints, to move (lock the anchors: "
+               f"{', '.join(sorted({e.rsplit(' ', 1)[0] for e in PAPER_LOCKS}))})")
+        res.warnings.append(msg)
+        warnings.warn(msg, RefineWarning, stacklevel=2)
     return res
+
+
+def large_angle_changes(model: Model, changes: dict[str, float]) -> dict[str, float]:
+    """The coordinates of ``changes`` (degrees) over :data:`ROOT_ANGLE_WARN_DEG` (root joint) or
+    :data:`ANGLE_CHANGE_WARN_DEG` (others)."""
+    kin = model.kinematics
+    root = {c for j in model.joints if kin.frame_in_base(j.parent_frame)[0] < 0 for c in j.coordinates}
+    return {k: v for k, v in changes.items()
+            if v > (ROOT_ANGLE_WARN_DEG if k in root else ANGLE_CHANGE_WARN_DEG)}
+
+
+def default_locks(model: Model) -> list[str]:
+    """:data:`PAPER_LOCKS` restricted to the markers ``model`` has."""
+    have = set(model.marker_names)
+    return [e for e in PAPER_LOCKS if e.rsplit(" ", 1)[0] in have]
+
+
+def coordinate_changes(before: Model, after: Model, trials: Sequence[Trial]) -> dict[str, float]:
+    """Per rotational coordinate, the mean over every frame of every trial of |q_after - q_before|
+    in degrees, from IK of each model (one batched solve per model, :func:`solve_ik_many`)."""
+    import warnings
+
+    import numpy as np
+
+    from ..ik import IKTrial, IKWarning, solve_ik_many
+    ik_trials = [IKTrial(t.markers, t.marker_weights, t.coordinate_tasks, t.time_range, name=t.name) for t in trials]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IKWarning)
+        rb = solve_ik_many(before, ik_trials)
+        ra = solve_ik_many(after, ik_trials)
+    names = rb[0].coordinate_names
+    rot = [i for i, c in enumerate(before.coordinates) if c.motion_type == ROTATIONAL]
+    diffs = []
+    for b, a in zip(rb, ra):
+        common, ib, ia = np.intersect1d(b.times, a.times, return_indices=True)
+        if common.size:
+            diffs.append(np.abs(a.coordinates[ia][:, rot] - b.coordinates[ib][:, rot]))
+    if not diffs:
+        return {}
+    mean = np.degrees(np.concatenate(diffs).mean(axis=0))
+    return {names[i]: float(m) for i, m in zip(rot, mean)}

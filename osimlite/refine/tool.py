@@ -45,6 +45,7 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     joints = list(sides.values())
     locked = [_side_lock(e, sides) for e in s.locked] + [f"{sides[f'{j.joint}/{j.frame}']} {p}" for j in s.joints
                                                          for p in j.locked]
+    _check_locks(model, s, path, dict(zip(locked, s.locked)))
     lines = []
     meth = method or s.method
     kw = dict(markers=s.markers, locked=locked, objective=s.objective,
@@ -69,6 +70,19 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     write_refine_outputs(res, out_model, rep_out, log_out, lines, protect=tuple(x for x in (model_path, path) if x is not None),
                          extra=dict(setup=str(path), model_file=str(model_path), joint_moves=joint_moves(res)))
     return res
+
+
+def _check_locks(model, s, path, original: dict) -> None:
+    """Every locked entry that names nothing of the model, as one ReadError naming the setup's
+    ``<lock>`` lines (with close matches), before any work."""
+    from ..errors import ReadError, combine_errors
+    from .problem import lock_errors
+    bad = lock_errors(model, list(original))
+    if bad:
+        raise combine_errors([ReadError(msg, path=path, line=s.lines.get(f"lock:{original.get(e, e)}",
+                                                                         s.lines.get("locked_marker_coordinates")),
+                                        element="/MarkerRefinementTool/locked_marker_coordinates/lock")
+                              for e, msg in bad])
 
 
 # ---------------------------------------------------------------- validation and subject mode
@@ -103,7 +117,8 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
     """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file: the model is
     the IK setups' ``model_file`` (or ``model``); outputs default to ``<model>_refined.osim``,
     ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory.
-    ``locked`` None: Sternum x, y, z if the model has that marker (else none, with a warning);
+    ``locked`` None: the paper's anchors, Sternum, R.ASIS and L.ASIS x, y, z (those the model has;
+    none, with a warning, if it has none of them);
     the tilt penalty is dropped for a model without ``pelvis_tilt``."""
     from ..formats.osim import read_model
     from .subject import find_subject_setups, refine_subject
@@ -122,12 +137,14 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
         raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
     lines = []
     model_obj = read_model(model_path)
-    if locked is None:  # refine_markers' default anchor, if the model has it
-        locked = [f"Sternum {a}" for a in "xyz"] if "Sternum" in model_obj.marker_names else []
+    if locked is None:  # the paper's anchors (Sternum, both ASIS), those the model has
+        from .subject import PAPER_LOCKS, default_locks
+        locked = default_locks(model_obj)
         if not locked:
             import warnings
-            warnings.warn(f"{model_path}: no marker is locked (the model has no Sternum marker; give --lock): "
-                          "without anchors the marker placement is not unique", RefineWarning, stacklevel=2)
+            names = sorted({e.rsplit(" ", 1)[0] for e in PAPER_LOCKS})
+            warnings.warn(f"{model_path}: no marker is locked (the model has none of {', '.join(names)}; give "
+                          "--lock): without anchors the marker placement is not unique", RefineWarning, stacklevel=2)
     if tilt_weight and "pelvis_tilt" not in model_obj.coordinate_names:
         tilt_weight = 0.0
     res = refine_subject(paths, model=model_obj, n_fit=n_fit, method=method, tilt_weight=tilt_weight,

@@ -26,16 +26,28 @@ class RefineWarning(UserWarning):
     """A refinement finished but made something worse (a validation or fitted trial)."""
 
 
+PEAK_WORSE_MM = 5.0
+"""A trial is also *worse* when its peak marker error grows by more than this (mm) ..."""
+PEAK_WORSE_FRACTION = 0.20
+"""... and by more than this fraction of the manual model's peak (both must hold: one marker
+in one frame moving by a few mm is noise; 19 -> 33 mm is not)."""
+
+
 @dataclass
 class TrialCheck:
-    """One trial's mean IK marker RMS and mean max error (mm) before and after refinement."""
+    """One trial's IK marker errors (mm) before and after refinement, named as in every tool:
+    *RMS* the mean over frames of the per-frame marker RMS; *mean max error* the mean over
+    frames of the per-frame largest marker error; *peak error* the largest marker error of any
+    frame."""
     trial: str
     role: str                      # "fitted", "validation" or "evaluation"
     rms_before_mm: float
     rms_after_mm: float
-    max_before_mm: float
+    max_before_mm: float           # mean max error
     max_after_mm: float
     setup: str | None = None
+    peak_before_mm: float = float("nan")
+    peak_after_mm: float = float("nan")
 
     @property
     def change_percent(self) -> float:
@@ -43,14 +55,33 @@ class TrialCheck:
         return 100.0 * (self.rms_before_mm - self.rms_after_mm) / self.rms_before_mm if self.rms_before_mm else 0.0
 
     @property
+    def peak_worse(self) -> bool:
+        """The peak error grew by more than PEAK_WORSE_MM and PEAK_WORSE_FRACTION of its value."""
+        d = self.peak_after_mm - self.peak_before_mm
+        return bool(d > PEAK_WORSE_MM and d > PEAK_WORSE_FRACTION * self.peak_before_mm)
+
+    @property
     def worse(self) -> bool:
-        return self.rms_after_mm > self.rms_before_mm
+        """RMS higher than with the manual model, or the peak error much higher (:attr:`peak_worse`)."""
+        return self.rms_after_mm > self.rms_before_mm or self.peak_worse
+
+    @property
+    def worse_reason(self) -> str:
+        """What made the trial worse ("" if it is not)."""
+        parts = []
+        if self.rms_after_mm > self.rms_before_mm:
+            parts.append(f"RMS {self.rms_before_mm:.2f} -> {self.rms_after_mm:.2f} mm ({-self.change_percent:+.1f} %)")
+        if self.peak_worse:
+            parts.append(f"peak error {self.peak_before_mm:.1f} -> {self.peak_after_mm:.1f} mm (more than "
+                         f"{PEAK_WORSE_MM:g} mm and {100 * PEAK_WORSE_FRACTION:g} % higher)")
+        return "; ".join(parts)
 
     def as_dict(self) -> dict:
         return {"trial": self.trial, "role": self.role, "setup": self.setup,
                 "rms_before_mm": self.rms_before_mm, "rms_after_mm": self.rms_after_mm,
                 "max_before_mm": self.max_before_mm, "max_after_mm": self.max_after_mm,
-                "rms_reduction_percent": self.change_percent, "worse": self.worse}
+                "peak_before_mm": self.peak_before_mm, "peak_after_mm": self.peak_after_mm,
+                "rms_reduction_percent": self.change_percent, "worse": self.worse, "worse_reason": self.worse_reason}
 
 
 def _stats(problem, solver, Z):
@@ -58,7 +89,8 @@ def _stats(problem, solver, Z):
     from .problem import TrialStats
     res = _result(problem, solver, Z, 0.0)
     per = {n: float(res.marker_errors[:, i].mean() * 1000) for i, n in enumerate(res.marker_names)}
-    return TrialStats("", float(res.marker_error_rms.mean() * 1000), float(res.marker_error_max.mean() * 1000), per)
+    return TrialStats("", float(res.marker_error_rms.mean() * 1000), float(res.marker_error_max.mean() * 1000), per,
+                      float(res.marker_error_max.max() * 1000) if res.marker_error_max.size else float("nan"))
 
 
 def score_trials(model: Model, trials: Sequence, start: Sequence | None = None):

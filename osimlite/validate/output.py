@@ -22,8 +22,8 @@ def _where(f: Finding) -> str:
 def render_text(report: Report, strict: bool = False) -> str:
     out = []
     for f in report.findings:
-        el = f" [{f.element}]" if f.element else ""
-        out.append(f"{_where(f)}: {f.rule} {f.severity}: {f.message}{el}")
+        el = f" {f.element}:" if f.element else ""      # one style: file:line: element: message
+        out.append(f"{_where(f)}:{el} {f.rule} {f.severity}: {f.message}")
         if f.hint:
             out.append(f"    hint: {f.hint}")
     e, w, i = report.count("error"), report.count("warning"), report.count("info")

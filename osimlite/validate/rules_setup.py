@@ -85,7 +85,7 @@ def _tasks(taskset, res: SetupResult, rep: Reporter, file: str) -> None:
             txt = (props["apply"].text or "").strip()
             b = boolean(txt) if txt else True
             if b is None:
-                rep.add("OSL901", f"task {name!r}: <apply> must be true or false, got {txt!r}", file,
+                rep.add("OSL901", f"task {name!r}: expected true or false, got {txt!r}", file,
                         props["apply"].sourceline, where + "/apply")
                 b = True
             apply_ = b
@@ -94,7 +94,7 @@ def _tasks(taskset, res: SetupResult, rep: Reporter, file: str) -> None:
             txt = (props["weight"].text or "").strip()
             w = _num(txt) if txt else 0.0
             if w is None or math.isnan(w):
-                rep.add("OSL901", f"task {name!r}: <weight> must be a number, got {txt!r}", file,
+                rep.add("OSL901", f"task {name!r}: expected a number, got {txt!r}", file,
                         props["weight"].sourceline, where + "/weight")
                 w = 1.0
             weight = w
@@ -103,13 +103,16 @@ def _tasks(taskset, res: SetupResult, rep: Reporter, file: str) -> None:
             vt_el = props.get("value_type")
             vt = ((vt_el.text or "").strip().lower() if vt_el is not None else "") or "default_value"
             if vt not in VALUE_TYPES:
-                rep.add("OSL901", f"task {name!r}: value_type {vt!r} is not one of {', '.join(VALUE_TYPES)} "
-                        "(OpenSim aborts)", file, vt_el.sourceline, where + "/value_type")
+                import difflib
+                close = difflib.get_close_matches(vt, VALUE_TYPES, n=1)
+                rep.add("OSL901", f"task {name!r}: expected one of {', '.join(VALUE_TYPES)}, got {vt!r}"
+                        + (f" (did you mean {close[0]!r}?)" if close else "") + " (OpenSim aborts)", file,
+                        vt_el.sourceline, where + "/value_type")
             t.value_type = vt
             if "value" in props:
                 txt = (props["value"].text or "").strip()
                 if txt and _num(txt) is None:
-                    rep.add("OSL901", f"task {name!r}: <value> must be a number (rad or m), got {txt!r}", file,
+                    rep.add("OSL901", f"task {name!r}: expected a number (rad or m), got {txt!r}", file,
                             props["value"].sourceline, where + "/value")
             res.coordinate_tasks.append(t)
         else:
@@ -184,7 +187,7 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
             if not txt:
                 continue  # <time_range/>: OpenSim's default range, as when the element is missing
             if v is None or len(v) != 2 or any(math.isnan(x) for x in v):
-                rep.add("OSL901", f"<time_range> must hold two numbers (start end), got {txt!r}", file,
+                rep.add("OSL901", f"expected two numbers (start end), got {txt!r}", file,
                         el.sourceline, where)
                 res.time_range_valid = False
             elif v[0] > v[1]:
@@ -196,15 +199,15 @@ def check_setup(doc: XmlDoc, rep: Reporter) -> SetupResult:
         elif tag == "accuracy" and txt:
             v = _num(txt)
             if v is None or not v > 0 or not math.isfinite(v):
-                rep.add("OSL901", f"<accuracy> must be a positive number, got {txt!r}", file, el.sourceline, where)
+                rep.add("OSL901", f"expected a positive number, got {txt!r}", file, el.sourceline, where)
         elif tag == "constraint_weight" and txt:
             v = _num(txt)
             if v is None or math.isnan(v) or v < 0:
-                rep.add("OSL901", f"<constraint_weight> must be a non-negative number or Inf, got {txt!r}", file,
+                rep.add("OSL901", f"expected a non-negative number or Inf, got {txt!r}", file,
                         el.sourceline, where)
         elif tag in ("report_errors", "report_marker_locations") and txt:
             if boolean(txt) is None:
-                rep.add("OSL901", f"<{tag}> must be true or false, got {txt!r}", file, el.sourceline, where)
+                rep.add("OSL901", f"expected true or false, got {txt!r}", file, el.sourceline, where)
         elif tag == "IKTaskSet":
             with rep.guard(file, "ik_tasks"):
                 ts, tfile = el, file

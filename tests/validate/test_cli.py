@@ -50,7 +50,7 @@ def test_exit_codes(files, capsys):
 
 def test_text_output_names_file_line_element(files, capsys):
     code, out, _ = run(["bad.osim", "--no-config"], capsys)
-    assert re.search(r"^bad\.osim:\d+: OSL601 error: .*expected a positive mass \[/bodyset/femur/mass\]$", out, re.M)
+    assert re.search(r"^bad\.osim:\d+: /bodyset/femur/mass: OSL601 error: .*expected a positive mass", out, re.M)
     assert "hint:" in out and "1 error(s)" in out
 
 
