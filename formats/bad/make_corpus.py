@@ -294,7 +294,7 @@ model_case("osim_unknown_function.osim",
 model_case("osim_duplicate_body.osim", sub(M, '<Body name="tibia">', '<Body name="femur">'), "OSL301", "error",
            '<Body name="femur">', "two bodies femur", "error", nth=1, also=["OSL201", "OSL302"])
 model_case("osim_duplicate_coordinate.osim", sub(M, "knee_angle", "hip_flexion", count=-1),
-           "OSL301", "warning", '<Coordinate name="hip_flexion">', "coordinate hip_flexion in two joints (hip, knee)",
+           "OSL301", "error", '<Coordinate name="hip_flexion">', "coordinate hip_flexion in two joints (hip, knee)",
            "loads it, IK runs: an IK task named hip_flexion drives /jointset/hip/hip_flexion, the .mot has two "
            "hip_flexion columns (measured)", nth=1)
 _TIBIA = M[M.index('\t\t\t\t<Body name="tibia">'):M.index("</Body>", M.index('<Body name="tibia">')) + len("</Body>\n")]

@@ -118,7 +118,7 @@ _R = [
     Rule("OSL307", "structure", "error", "wrong number of coordinates for the joint type",
          "List exactly as many coordinates as the joint type has degrees of freedom."),
     # functions
-    Rule("OSL401", "functions", "warning", "TransformAxis names a coordinate but has no function",
+    Rule("OSL401", "functions", "error", "TransformAxis names a coordinate but has no function",
          "Add a <function> (e.g. LinearFunction 1 0); without one OpenSim uses Constant(0) and the coordinate "
          "silently does nothing."),
     Rule("OSL402", "functions", "error", "function x values not strictly increasing",
@@ -146,8 +146,9 @@ _R = [
          "Give the body a positive mass (a massless leaf body makes the mass matrix singular)."),
     Rule("OSL602", "inertia", "warning", "inertia not positive definite",
          "Principal moments must be >= 0 (about the mass centre, kg m^2); check signs of the products."),
-    Rule("OSL603", "inertia", "warning", "inertia violates the triangle inequality",
-         "Each principal moment must be <= the sum of the other two; this inertia is physically impossible."),
+    Rule("OSL603", "inertia", "info", "inertia violates the triangle inequality",
+         "Each principal moment must be <= the sum of the other two; this inertia is physically impossible (it matters "
+         "for dynamics only: kinematics and IK never use it, and OpenSim's own gait2392 toes carry it)."),
     # markers
     Rule("OSL701", "markers", "warning", "marker implausibly far from its body",
          "Check the marker's body (socket_parent_frame/body) and that its location is in metres."),

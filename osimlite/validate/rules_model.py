@@ -92,11 +92,12 @@ def check_duplicates(mx: ModelXml, rep: Reporter) -> None:
         first = seen.get(c.name)
         if first is not None and first.path != c.path:
             # OpenSim 4.6 loads it (both coordinates are in its CoordinateSet), but a name in an IK
-            # task, a coupler constraint or a .mot column header means the first: a warning
+            # task, a coupler constraint or a .mot column header means the first: the model silently does
+            # the wrong thing, an error (issue 23)
             rep.add("OSL301", f"duplicate coordinate name {c.name!r}: also defined at line {first.el.sourceline} "
-                    f"({first.path}); OpenSim 4.6 and osimlite load both, but an IK task, a coupler constraint or a "
-                    f"motion column named {c.name!r} means {first.path}, and the IK .mot has two {c.name!r} columns",
-                    f, c.el.sourceline, c.path, severity="warning",
+                    f"({first.path}); expected unique names: OpenSim 4.6 and osimlite load both, but an IK task, a "
+                    f"coupler constraint or a motion column named {c.name!r} means {first.path}, and the IK .mot has "
+                    f"two {c.name!r} columns", f, c.el.sourceline, c.path, severity="error",
                     hint="Rename one of the coordinates so that every name addresses one coordinate.")
         seen.setdefault(c.name, c)
 
@@ -308,8 +309,17 @@ def check_graph(mx: ModelXml, rep: Reporter) -> None:
                 "weld constraint), but it is not evaluable by osimlite, which needs a tree (each body the child of one "
                 "joint)", f, j.comp.el.sourceline, j.comp.path)
     hidden = _names_in_unresolved_joints(mx)
+    cascade = _cut_off_by_dangling_joints(mx, tree, reached)
+    for joint_path, bodies in cascade.items():     # one cause, reported once (OSL201), not per body
+        names = [b.rsplit("/", 1)[-1] for b in bodies]
+        for fd in rep.findings:
+            if fd.rule == "OSL201" and fd.file == f and (fd.element or "").startswith(joint_path):
+                fd.message += (f"; so {len(names)} bod{'y is' if len(names) == 1 else 'ies are'} not connected to "
+                               f"ground ({', '.join(names)}; not reported again as OSL302)")
+                break
+    cut = {b for bodies in cascade.values() for b in bodies}
     for b in mx.bodies:
-        if b.path in reached:
+        if b.path in reached or b.path in cut:
             continue
         if b.path not in used:
             if b.name in hidden:
@@ -319,6 +329,33 @@ def check_graph(mx: ModelXml, rep: Reporter) -> None:
         else:
             rep.add("OSL302", f"body {b.name!r} is connected by joints only to bodies that do not reach ground; "
                     "expected a chain of joints from ground", f, b.el.sourceline, b.path)
+
+
+def _cut_off_by_dangling_joints(mx: ModelXml, tree, reached) -> dict[str, list[str]]:
+    """joint path -> the unreached bodies connected (through accepted joints) to the resolved
+    end of that joint, whose other end does not resolve: the bodies it should have connected."""
+    adj: dict[str, set[str]] = {}
+    for _, a, b in tree:
+        adj.setdefault(a, set()).add(b)
+        adj.setdefault(b, set()).add(a)
+    out: dict[str, list[str]] = {}
+    taken: set[str] = set()
+    for j in mx.joints:
+        ends = [mx.frame_base(j.parent), mx.frame_base(j.child)]
+        known = [e for e in ends if e is not None]
+        if len(known) != 1 or known[0] in reached or known[0] in taken:
+            continue
+        comp, stack = [], [known[0]]
+        while stack:
+            n = stack.pop()
+            if n in taken or n in reached or n == "/ground":
+                continue
+            taken.add(n)
+            comp.append(n)
+            stack.extend(adj.get(n, ()))
+        if comp:
+            out[j.comp.path] = comp
+    return out
 
 
 def _names_in_unresolved_joints(mx: ModelXml) -> set[str]:
@@ -570,8 +607,10 @@ def check_inertia(mx: ModelXml, rep: Reporter) -> None:
             if mass:
                 what = "zero (a point mass)" if ev.max() == 0 else \
                     f"singular (principal moments {np.round(ev, 9).tolist()})"
+                # a point mass (zero inertia) is a valid idealisation (OpenSim's double pendulum): info
                 rep.add("OSL602", f"body {b.name!r}: inertia is {what} with mass {mass:g} kg; expected a positive "
-                        "definite inertia for a rigid body (kinematics are unaffected)", f, ln, w, severity="warning")
+                        "definite inertia for a rigid body (kinematics are unaffected)", f, ln, w,
+                        severity="info" if ev.max() == 0 else "warning")
             continue
         if ev[0] + ev[1] < ev[2] * (1 - 1e-6):
             rep.add("OSL603", f"body {b.name!r}: principal moments {np.round(ev, 9).tolist()} violate the triangle "

@@ -142,6 +142,8 @@ def _warning_rule(text: str, kind: str) -> tuple[str, str]:
         return "OSL802", "error"
     if "Frame#" in text:
         return "OSL802", "info"                  # neither OpenSim nor osimlite uses Frame#
+    if "'nColums' (sic)" in text:
+        return "OSL802", "info"                  # OpenSim 3.x wrote this key itself; both read it
     return "OSL802", "warning"                   # NumFrames/nRows disagree, blank line inside the data, ...
 
 

@@ -15,7 +15,7 @@ from osimlite.validate.__main__ import main
 FIX = Path(__file__).resolve().parents[2] / "fixtures" / "validate"
 MODEL = (FIX / "minimal.osim").read_text()
 BAD_MASS = MODEL.replace("<mass>7</mass>", "<mass>-7</mass>")          # OSL601 error
-WARN_ONLY = MODEL.replace("<inertia>0.1 0.02 0.1 0 0 0</inertia>", "<inertia>0.01 0.02 0.1 0 0 0</inertia>")  # OSL603
+WARN_ONLY = MODEL.replace("<length_units>meters</length_units>", "<length_units>millimeters</length_units>")  # OSL753
 
 
 @pytest.fixture
@@ -66,7 +66,7 @@ def test_json_schema(files, capsys):
         assert f["line"] is None or isinstance(f["line"], int)
         assert f["element"] is None or isinstance(f["element"], str)
         assert isinstance(f["message"], str) and f["message"]
-    assert {"OSL601", "OSL603"} <= {f["rule"] for f in data}
+    assert {"OSL601", "OSL753"} <= {f["rule"] for f in data}
 
 
 def test_junit_is_valid_xml(files, capsys, tmp_path):

@@ -18,12 +18,20 @@ from tests.oracle_util import run_opensim
 
 MODELS = sorted((FIXTURES / "models").glob("*.osim"))
 
+# Loadable by OpenSim, but silently wrong, so an error by design (issue 23): every look-up of the
+# name (an IK task, a coupler, a .mot column) reaches only the first of two coordinates called so.
+EXPECTED_ERRORS = {"duplicate_coordinate_names.osim": {"OSL301"},
+                   # translation3 names pelvis_tx with no function: OpenSim's Constant(0), pelvis_tx drives nothing
+                   "legacy_20302.osim": {"OSL401"}}
+
 
 @pytest.mark.parametrize("path", MODELS, ids=lambda p: p.name)
 def test_fixture_model_has_no_validator_error(path):
     osimlite.read_model(path)                       # osimlite evaluates it
     findings = validate_paths([str(path)])
-    errors = [f"{f.line}: {f.rule} {f.message}" for f in findings if f.severity == "error"]
+    expected = EXPECTED_ERRORS.get(path.name, set())
+    assert {f.rule for f in findings if f.severity == "error"} == expected
+    errors = [f"{f.line}: {f.rule} {f.message}" for f in findings if f.severity == "error" and f.rule not in expected]
     assert not errors, "\n".join(errors)
 
 

@@ -473,9 +473,15 @@ def test_zero_mass_on_moving_body_is_warning(body, severity, tmp_path):
     assert hits and hits[0].severity == severity and hits[0].element == f"/bodyset/{body}/mass"
 
 
-def test_zero_inertia_with_mass_is_warning(tmp_path):
+def test_zero_inertia_with_mass_is_info_and_singular_a_warning(tmp_path):
+    """A point mass (zero inertia, OpenSim's double pendulum) is a valid idealisation: info; a
+    singular non-zero inertia (leg39's toes) stays a warning."""
     hits = _matching(model(sub(MODEL, "<inertia>0.1 0.02 0.1 0 0 0</inertia>", "<inertia>0 0 0 0 0 0</inertia>"))
                      .run(tmp_path), "OSL602")
+    assert hits and hits[0].severity == "info"
+    (tmp_path / "b").mkdir()
+    hits = _matching(model(sub(MODEL, "<inertia>0.1 0.02 0.1 0 0 0</inertia>", "<inertia>0 0 0.1 0 0 0</inertia>"))
+                     .run(tmp_path / "b"), "OSL602")
     assert hits and hits[0].severity == "warning"
 
 
