@@ -28,15 +28,31 @@ class ReadError(OsimliteError, ValueError):
         self.path = None if path is None else str(path)
         self.line = line
         self.element = element
-        where = []
+        where = []          # one style everywhere: file:line: element: what was expected, got what
         if self.path is not None:
             where.append(self.path + (f":{line}" if line is not None else ""))
         elif line is not None:
             where.append(f"line {line}")
         if element:
             where.append(element)
-        prefix = ", ".join(where)
+        prefix = ": ".join(where)
         super().__init__(f"{prefix}: {message}" if prefix else message)
+
+
+def combine_errors(errors: "list[ReadError]") -> "ReadError":
+    """One ReadError for every error found in one input, so that a run reports all of them:
+    the first in full (``file:line: element: message``), then ``; and line L: element: message``
+    for each other, and the count."""
+    if len(errors) == 1:
+        return errors[0]
+    first = errors[0]
+    rest = "; ".join(("and " + (f"line {e.line}: " if e.line is not None else "") + (f"{e.element}: " if e.element
+                                                                                     else "") + e.reason)
+                     for e in errors[1:])
+    out = ReadError(f"{first.reason}; {rest} ({len(errors)} errors)", path=first.path, line=first.line,
+                    element=first.element)
+    out.errors = list(errors)
+    return out
 
 
 class WriteError(OsimliteError, OSError):

@@ -118,8 +118,8 @@ class IKResult:
         skipped = f" {len(self.skipped_times)} frame(s) skipped (no marker observed)." if len(self.skipped_times) else ""
         return (f"IK{(' ' + self.name) if self.name else ''}: {len(self.times)} frames "
                 f"({self.times[0]:.5g}–{self.times[-1]:.5g} s) in {self.seconds:.3f} s; marker RMS mean "
-                f"{rms.mean():.2f} mm (max {rms.max():.2f} mm), max error {mx.max():.1f} mm; "
-                f"worst markers (mean error): {w}.{skipped}")
+                f"{rms.mean():.2f} mm (peak {rms.max():.2f} mm), max error mean {mx.mean():.1f} mm (peak "
+                f"{mx.max():.1f} mm); worst markers (mean error): {w}.{skipped}")   # names: docs/ik.md
 
 
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "",
@@ -169,9 +169,9 @@ def _solve_alone(problem: IKProblem, options: SolverOptions | None, name: str, t
     """Solve one trial's problem (``t0``: when its work started, for ``seconds``)."""
     solver = BatchSolver(problem, options)
     bar = None
-    if progress and problem.n_frames > 2000 and sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(total=problem.n_frames, desc=f"IK {name}".strip(), unit="frame", file=sys.stderr)
+    if progress:   # on a terminal, shown after 2 s (osimlite/cli.py)
+        from ..cli import progress_bar
+        bar = progress_bar(True, f"IK {name}".strip(), problem.n_frames, "frame")
     try:
         Z = solver.solve(progress=bar.update if bar is not None else None)
     finally:

@@ -44,7 +44,8 @@ def setup_tasks(setup) -> tuple[dict[str, float], list[CoordinateTask]]:
 
 
 def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, time_range=None,
-                 write: bool = True, progress: bool = False, constraint_weight=None) -> IKResult:
+                 write: bool = True, progress: bool = False, constraint_weight=None,
+                 marker_locations: bool | None = None) -> IKResult:
     """Do what ``python -m osimlite.ik SETUP`` does: read the setup, solve, write OpenSim's files.
 
     ``output`` overrides ``output_motion_file``, ``results_dir`` the ``results_directory``;
@@ -58,7 +59,8 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
     the setup's value on; a warning says so when it is finite and the model has constraints);
     ``"setup"`` uses the setup's value and a number that value, as the weight w of the penalty
     w·‖qerr‖²/2 that replaces the constraints (OpenSim's InverseKinematicsSolver with a finite
-    weight; Inf: exact; 0: constraints ignored) — see docs/ik.md.
+    weight; Inf: exact; 0: constraints ignored) — see docs/ik.md. ``marker_locations`` overrides
+    the setup's ``report_marker_locations``; ``result.written`` lists the files written.
     """
     from ..formats.osim import read_model
     from ..formats.storage import read_mot
@@ -87,6 +89,12 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         coord_path = setup.resolve_path(setup.coordinate_file, "coordinate_file")
         coord_data = read_mot(coord_path) if coord_path is not None else None
     tr = time_range if time_range is not None else setup.time_range
+    if tr is not None and len(trc.times) and (tr[1] < trc.times[0] or tr[0] > trc.times[-1] or tr[1] < tr[0]):
+        from ..errors import ReadError   # name the file and line (issue 23), before any work
+        raise ReadError(f"expected a time range overlapping the marker data ({trc.times[0]:g}..{trc.times[-1]:g} s "
+                        f"in {marker_path}), got {tr[0]:g}..{tr[1]:g} s", path=path if time_range is None else None,
+                        line=setup.lines.get("time_range") if time_range is None else None,
+                        element="/InverseKinematicsTool/time_range" if time_range is None else "--time-range")
     if tr is None:
         warnings.warn(f"{path}: no <time_range>: solving the whole marker file "
                       f"({trc.times[0]:g}–{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s",
@@ -124,8 +132,9 @@ def run_ik_setup(path, output=None, results_dir=None, model=None, markers=None, 
         if motion is not None:
             motion.parent.mkdir(parents=True, exist_ok=True)
         protect = tuple(p for p in (path, model_path, marker_path, coord_path) if p is not None)
-        write_ik_outputs(result, motion, rdir, setup.name, setup.report_errors, setup.report_marker_locations,
-                         protect=protect)
+        result.written = write_ik_outputs(result, motion, rdir, setup.name, setup.report_errors,
+                                          setup.report_marker_locations if marker_locations is None
+                                          else marker_locations, protect=protect)   # the files, for the CLI
     return result
 
 
