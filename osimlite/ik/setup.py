@@ -109,13 +109,24 @@ def resolve_input(raw: str | None, setup_path, what: str, tool: str, line: int |
                     line=line, element=f"/{tool}/{what}")
 
 
+# Tool element names OpenSim 4.6 still reads under another name: ``Object::renameType`` in
+# RegisterTypes_osimTools.cpp ("IKTool" -> "InverseKinematicsTool", OpenSim 2.x's spelling).
+TOOL_ALIASES = {"InverseKinematicsTool": ("IKTool",)}
+
+
 def find_tool(path, tag: str):
-    """Read an OpenSim tool document; returns (its ``<tag>`` element, the document version)."""
+    """Read an OpenSim tool document; returns (its ``<tag>`` element, the document version).
+
+    As OpenSim 4.6: the tool may be the document's root (version 10500, pre-1.6) or inside
+    ``<OpenSimDocument Version=...>``, and may be spelled by an old name OpenSim still maps
+    (:data:`TOOL_ALIASES`, e.g. OpenSim 2.x's ``<IKTool>``)."""
     _, tree = read_xml(path)
     root = tree.getroot()
-    tool = root if root.tag == tag else child(root, tag)
+    names = (tag, *TOOL_ALIASES.get(tag, ()))
+    tool = root if root.tag in names else next((c for n in names if (c := child(root, n)) is not None), None)
     if tool is None:
-        raise ReadError(f"expected <{tag}> inside <{root.tag}>: this is not a {tag} setup", path=path,
+        also = f" (or {', '.join(f'<{n}>' for n in names[1:])})" if len(names) > 1 else ""
+        raise ReadError(f"expected <{tag}>{also} inside <{root.tag}>: this is not a {tag} setup", path=path,
                         line=root.sourceline)
     version = None
     if root.tag == "OpenSimDocument":
@@ -123,6 +134,8 @@ def find_tool(path, tag: str):
             version = int(root.get("Version", "0"))
         except ValueError:
             version = None
+    elif root is tool:
+        version = 10500   # no <OpenSimDocument>: OpenSim reads the file as version 10500 (XMLDocument)
     return tool, version
 
 
@@ -194,11 +207,50 @@ def read_ik_setup(path) -> IKSetup:
     return parse_ik_tool(tool, path, version)
 
 
+@dataclass
+class _Prop:
+    """A property OpenSim's conversion of an old setup adds (no element of the file)."""
+    tag: str
+    text: str
+    sourceline: int | None
+
+
+def _properties(tool, path, version: int | None) -> list:
+    """The tool's property elements as OpenSim 4.6 reads them, in order.
+
+    OpenSim 2.x setups (``<IKTool>`` of version ≤ 20201, or a root ``<IKTool>`` with no
+    ``<OpenSimDocument>``) held the trial in ``<IKTrialSet><objects><IKTrial>``; OpenSim's
+    ``InverseKinematicsTool::updateFromXMLNode`` moves the first IKTrial's children after the
+    tool's own, drops ``<optimizer_algorithm>`` and appends ``<constraint_weight>20.0`` and
+    ``<accuracy>`` 1e-4 (1e-5 for a root ``<IKTool>``); the first element of a name is the one
+    read, so the tool's own properties win. (OpenSim also writes the converted setup next to the
+    old one as ``*_v23.xml``; osimlite writes nothing.)"""
+    kids = children(tool)
+    old = tool.tag == "IKTool" and version is not None and version <= 20201
+    if not old:
+        return kids
+    trialset = child(tool, "IKTrialSet")
+    objs = child(trialset, "objects") if trialset is not None else None
+    trial = child(objs, "IKTrial") if objs is not None else None
+    if trial is None:
+        raise ReadError(f"an OpenSim 2.x <IKTool> (version {version}) must hold <IKTrialSet><objects><IKTrial>; "
+                        "got none (OpenSim 4.6: \"Old IKTool setup file doesn't have required IKTrialSet element\")",
+                        path=path, line=tool.sourceline, element="/IKTool/IKTrialSet")
+    line = trialset.sourceline
+    accuracy = "1e-5" if tool.getparent() is None else "1e-4"
+    return ([k for k in kids if k.tag not in ("IKTrialSet", "optimizer_algorithm")] + children(trial)
+            + [_Prop("constraint_weight", "20.0", line), _Prop("accuracy", accuracy, line)])
+
+
 def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
     """An :class:`IKSetup` from an ``<InverseKinematicsTool>`` element (of a file at ``path``,
     against whose folder relative paths resolve)."""
     setup = IKSetup(path=path, name=tool.get("name", "") or "", version=version)
-    for el in children(tool):
+    seen = set()
+    for el in _properties(tool, path, version):
+        if el.tag in seen:
+            continue   # OpenSim reads the first element of a property's name (measured: <accuracy> twice)
+        seen.add(el.tag)
         setup.lines[el.tag] = el.sourceline
         val = (el.text or "").strip()
         tag = el.tag
