@@ -680,6 +680,9 @@ class _Reader:
         for jel in joint_els:
             collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
+        if self.version < 30512:   # a <FrameSet>'s frames become the model's components (Model.cpp)
+            fs = child(model_el, "FrameSet")
+            collect(child(fs, "objects") if fs is not None else None, "")
         seen_paths = {b.path: b.line for b in bodies}
         for p, bel in extra_bodies:
             if p in seen_paths:

@@ -16,6 +16,7 @@ from tests.oracle_util import run_opensim
 
 V2 = FIXTURES / "models" / "legacy_20302.osim"
 V30501 = FIXTURES / "models" / "legacy_30501.osim"
+V30510 = FIXTURES / "models" / "legacy_30510_frameset.osim"   # a <FrameSet> (versions < 30512)
 
 
 def test_2x_names_functions_and_frames():
@@ -41,6 +42,12 @@ def test_30501_connectors_become_offset_frames():
     assert [mk.parent_frame for mk in m.markers] == ["/bodyset/rod1", "/bodyset/rod2", "/bodyset/rod3"]
 
 
+def test_frameset_frames_become_model_components():
+    m = osimlite.read_model(V30510)
+    assert [j.parent_frame for j in m.joints] == ["/ground_base", "/rod1_tip"]
+    assert m.frames["/rod1_tip"].parent == "/bodyset/rod1"
+
+
 def test_versions_opensim_refuses_are_refused():
     data = V2.read_bytes().replace(b'Version="20302"', b'Version="10900"')
     with pytest.raises(ReadError, match="10901 and later"):
@@ -56,7 +63,7 @@ print(json.dumps([[js.get(i).getName(), js.get(i).getParentFrame().getAbsolutePa
 
 
 @oracle
-@pytest.mark.parametrize("path", [V2, V30501], ids=lambda p: p.name)
+@pytest.mark.parametrize("path", [V2, V30501, V30510], ids=lambda p: p.name)
 def test_joint_names_and_frames_match_opensim(path, tmp_path):
     out = run_opensim(ORACLE_NAMES.format(path=str(path)), cwd=tmp_path)
     m = osimlite.read_model(path)
