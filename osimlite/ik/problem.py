@@ -387,6 +387,13 @@ def _constraint_errors(kin, items: list, Q: np.ndarray, jac: bool, simbody_weld:
     return c, ((np.concatenate(jrows, axis=1) if jrows else np.zeros((T, 0, nc))) if jac else None)
 
 
+CLOSED = 1e-10
+"""m (rad for a weld's orientation): largest constraint error of a closed loop. Newton's method
+reaches ~1e-13 at once from a nearby guess; near a singular configuration (a loop almost
+stretched) it converges slowly, and a residual stuck between 1e-13 and this is converged (four
+orders below OpenSim's own assembly tolerance, accuracy/10)."""
+
+
 class _Loops:
     """PointConstraints and WeldConstraints enforced exactly, as OpenSim's assembler does with
     constraint_weight = Inf: a set of ``dep`` coordinates (as many as the constraints have
@@ -403,33 +410,48 @@ class _Loops:
         self.items = items          # (kind, (b1, R1, p1), (b2, R2, p2)) in base bodies
         self.dep = dep
         self.guess = np.tile(model.default_coordinates()[dep], (n_frames, 1))
+        self.open: np.ndarray | None = None   # rows of the last expand that did not close (or None)
+        self.gap: np.ndarray | None = None    # and their largest constraint error (m / rad)
 
     def residual(self, Q: np.ndarray, jac: bool):
         """c (T, m) and, with ``jac``, ∂c/∂q (T, m, nc)."""
         return _constraint_errors(self.kin, self.items, Q, jac, simbody_weld=False)
 
     def expand(self, pr: IKProblem, Q: np.ndarray, derivative: bool, frames):
+        """Solve the dependent coordinates of Q (T, nc) from c(q) = 0 by Newton's method (the
+        free ones as given). A row whose constraints do not close (max |c| > ``CLOSED``
+        after the iterations: the free coordinates ask for a configuration the loop cannot
+        reach) is left in ``self.open`` (None when every row closed) with its error in
+        ``self.gap``; the solver treats such a point as infeasible (J = +inf), so a trial step
+        there is rejected instead of ending the run."""
         T = Q.shape[0]
         idx = np.arange(pr.n_frames) if frames is None else np.asarray(frames)
         cols = np.concatenate([pr.free, self.dep])
         nz = len(pr.free)
         Q[:, self.dep] = self.guess[idx] if len(idx) == T else self.guess[0]
+        current = False
         for _ in range(60):
             Q, Dc = pr._couple(Q, True, cols)
             c, J = self.residual(Q, True)
+            current = True
             if np.abs(c).max() <= 1e-13:
                 break
             A = J @ Dc[:, :, nz:]                                   # (T, m, ndep)
             step = -(np.linalg.pinv(A) @ c[:, :, None])[:, :, 0]
             Q[:, self.dep] += step
+            current = False
             if np.abs(step).max() <= 1e-15:
                 break
-        else:
-            raise IKError(f"constraints cannot be satisfied (residual {np.abs(c).max():.3g} after 60 Newton "
-                          "steps); the markers pull the model away from any closed configuration")
+        if not current:
+            Q, _ = pr._couple(Q, False, cols)
+            c, _ = self.residual(Q, False)
+        gap = np.abs(c).max(axis=1) if c.shape[1] else np.zeros(T)
+        bad = gap > CLOSED
+        self.open, self.gap = (bad, gap) if bad.any() else (None, None)
         Q, Dc = pr._couple(Q, derivative, cols)
-        if len(idx) == T:
-            self.guess[idx] = Q[:, self.dep]
+        if len(idx) == T:   # the next evaluation of these frames starts from here (closed rows only)
+            keep = idx if self.open is None else idx[~self.open]
+            self.guess[keep] = Q[:, self.dep] if self.open is None else Q[~self.open][:, self.dep]
         if not derivative:
             return Q, None
         _, J = self.residual(Q, True)

@@ -123,14 +123,16 @@ class IKResult:
 
 
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "",
-            positions=None) -> IKResult:
+            positions=None, accuracy: float | None = None) -> IKResult:
     """The IKResult of ``problem`` solved at free coordinates ``Z`` (T, nz; NaN rows: skipped).
     ``positions(Zs, frames, Q)``: the (n, m, 3) positions of the problem's markers at those
-    frames, if the caller has them (else from the solver's last check, or forward kinematics)."""
+    frames, if the caller has them (else from the solver's last check, or forward kinematics).
+    ``accuracy``: the setup's, for the closure check of Point/Weld loops (:func:`_check_closure`)."""
     ok = np.all(np.isfinite(Z), axis=1) if Z.shape[1] else solver._w.sum(axis=1) > 0
     Zs = Z[ok]
     frames = np.flatnonzero(ok)
     Q, _ = problem.expand(Zs, frames=frames)
+    notes = _check_closure(problem, frames, accuracy, name)
     X = (solver.marker_positions_at if positions is None else positions)(Zs, frames, Q)
     obs = problem.observed[ok]
     err = np.sqrt(((X - obs) ** 2).sum(axis=2))
@@ -139,7 +141,40 @@ def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: flo
     return IKResult(times=problem.times[ok], coordinates=Q, coordinate_names=problem.model.coordinate_names,
                     motion_types=problem.model.motion_types(), marker_names=list(problem.marker_names),
                     marker_errors=err, marker_positions=X, objective=obj, rows=problem.rows[ok],
-                    skipped_times=problem.times[~ok], seconds=seconds, name=name, warnings=list(problem.warnings))
+                    skipped_times=problem.times[~ok], seconds=seconds, name=name,
+                    warnings=list(problem.warnings) + notes)
+
+
+def _check_closure(problem: IKProblem, frames: np.ndarray, accuracy: float | None, name: str) -> list[str]:
+    """After the final expansion of ``frames``: frames whose Point/Weld loops did not close.
+
+    OpenSim's assembler (Simbody ``Assembler::track``) accepts a frame whose largest constraint
+    error is at most its tolerance, accuracy/10, and otherwise throws ("Unable to achieve required
+    assembly error tolerance"), which ends the InverseKinematicsTool's run with nothing written.
+    osimlite does the same: an :class:`IKError` naming the first such frame (and how many there
+    are) when an error exceeds accuracy/10; errors above :data:`problem.CLOSED` (1e-10) but within
+    OpenSim's tolerance give a warning (returned, and issued) naming the frames."""
+    loops = problem.loops
+    if loops is None or loops.open is None or not len(frames):
+        return []
+    from .problem import CLOSED, IKError
+    tol = (1e-5 if accuracy is None else accuracy) / 10
+    gap = loops.gap
+    bad = np.flatnonzero(gap > tol)
+    trial = f" of trial {name}" if name else ""
+    if bad.size:
+        i = bad[0]
+        raise IKError(f"the constraints cannot be satisfied at marker-file row {int(problem.rows[frames[i]])}{trial} "
+                      f"(t = {problem.times[frames[i]]:.6g} s): largest constraint error {gap[i]:.3g} > OpenSim's "
+                      f"assembly tolerance accuracy/10 = {tol:.3g} ({bad.size} frame(s) in all); OpenSim 4.6 stops "
+                      "the run there too (Simbody: 'Unable to achieve required assembly error tolerance') — the "
+                      "markers pull the model away from any closed configuration")
+    near = np.flatnonzero(gap > CLOSED)
+    msg = (f"the constraints close only to {gap[near].max():.3g} (m / rad) at {near.size} frame(s){trial} "
+           f"(t = {', '.join(f'{problem.times[frames[i]]:.5g}' for i in near[:5])}{', …' if near.size > 5 else ''}): "
+           f"within OpenSim's assembly tolerance accuracy/10 = {tol:.3g}, so accepted as OpenSim accepts them")
+    warnings.warn(msg, IKWarning, stacklevel=4)
+    return [msg]
 
 
 def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None = None,
@@ -161,11 +196,11 @@ def solve_ik(model: Model, markers, marker_weights: Mapping[str, float] | None =
     t0 = time.perf_counter()
     problem = build_problem(model, markers, marker_weights, coordinate_tasks, time_range, coordinate_data,
                             constraint_weight=constraint_weight)
-    return _solve_alone(problem, options, name, t0, progress)
+    return _solve_alone(problem, options, name, t0, progress, accuracy)
 
 
 def _solve_alone(problem: IKProblem, options: SolverOptions | None, name: str, t0: float,
-                 progress: bool = False) -> IKResult:
+                 progress: bool = False, accuracy: float | None = None) -> IKResult:
     """Solve one trial's problem (``t0``: when its work started, for ``seconds``)."""
     solver = BatchSolver(problem, options)
     bar = None
@@ -177,7 +212,7 @@ def _solve_alone(problem: IKProblem, options: SolverOptions | None, name: str, t
     finally:
         if bar is not None:
             bar.close()
-    return _warn_skipped(_result(problem, solver, Z, time.perf_counter() - t0, name))
+    return _warn_skipped(_result(problem, solver, Z, time.perf_counter() - t0, name, accuracy=accuracy))
 
 
 def _warn_skipped(res: IKResult, stacklevel: int = 4) -> IKResult:

@@ -103,6 +103,7 @@ class BatchSolver:
                 H[:, pos, pos] += tw
         if pr.penalty is not None:  # finite constraint weight: w·‖qerr‖²/2 (Gauss-Newton Hessian)
             cost = pr.penalty.add(Q, frames, cost, g, H if hessian else None)
+        cost = self._infeasible(cost)
         if select:
             gz, Hz, Cz = g, H, C
         elif D is None:
@@ -138,11 +139,23 @@ class BatchSolver:
         pr = self.problem
         if Q is None:
             Q, _ = pr.expand(Z, frames=frames)
+            opened = None if pr.loops is None else pr.loops.open
+        else:
+            opened = None
         if X is None:
             self.cost_evaluations += len(frames)
             X = self.kin.marker_positions(Q, pr.marker_index)
             self._remember(Z, frames, X)
-        return self._pair_cost(X, Q, frames)
+        J = self._pair_cost(X, Q, frames)
+        return J if opened is None else np.where(opened, np.inf, J)
+
+    def _infeasible(self, cost: np.ndarray) -> np.ndarray:
+        """``cost`` with +inf at the rows of the last expansion whose loop did not close (a point
+        with no closed configuration: a trial step there is rejected)."""
+        loops = self.problem.loops
+        if loops is None or loops.open is None:
+            return cost
+        return np.where(loops.open, np.inf, cost)
 
     @property
     def _obs0(self) -> np.ndarray:
@@ -332,7 +345,7 @@ class BatchSolver:
                     C[accf] = Cn
                     near[accf[switch]] = True
             ok[final] = cn[final] < cost[active[final]]
-            same = cn == cost[active]
+            same = (cn == cost[active]) & np.isfinite(cn)
             rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
             acc = active[ok]
             Z[acc], cost[acc] = Zn[ok], cn[ok]
@@ -589,8 +602,7 @@ class BatchSolver:
         scale = np.median(d, axis=0) * 20 + 0.02 if len(d) else 0.02
         for _ in range(passes):
             Jown, Jn = self._objective_pairs(Z, f_all, n_all)
-            tol = 1e-9 * (1 + np.abs(Jown))
-            flag = Jn < Jown - tol
+            flag = _lower(Jn, Jown)
             jump = (np.abs(Z[f_all] - Z[n_all]) > scale).any(axis=1)
             flag |= jump & (np.arange(len(f_all)) < len(fwd))
             if not flag.any():
@@ -604,7 +616,7 @@ class BatchSolver:
             first = np.r_[True, fr[1:] != fr[:-1]]
             fr, zs, Jz = fr[first], zs[first], Jz[first]
             cur = self.objective(Z[fr], fr)
-            better = Jz < cur - 1e-9 * (1 + np.abs(cur))
+            better = _lower(Jz, cur)
             if not better.any():
                 break
             Z[fr[better]] = zs[better]
@@ -620,7 +632,7 @@ class BatchSolver:
             out = []
             for f in (frames, sources):
                 Qf = pr.expand(Z[f], frames=frames)[0]
-                out.append(self._pair_cost(self._positions(Qf), Qf, frames))
+                out.append(self._infeasible(self._pair_cost(self._positions(Qf), Qf, frames)))
             return out[0], out[1]
         poses = np.unique(np.concatenate([frames, sources]))
         Q, _ = pr.expand(Z[poses], frames=poses)
@@ -628,9 +640,13 @@ class BatchSolver:
         # kept for the result (marker_positions_at): the last check is at the final solution
         self._poses = (poses, Z[poses].copy(), X, self.kin, self.kin.marker_offset[pr.marker_index].copy())
         # each frame's own J once (frames appear in several pairs), J at the neighbours' poses per pair
+        opened = None if pr.loops is None else pr.loops.open
         own = self._pair_cost(X, Q, poses)
         at = np.searchsorted(poses, sources)
-        return own[np.searchsorted(poses, frames)], self._pair_cost(X[at], Q[at], frames)
+        Jn = self._pair_cost(X[at], Q[at], frames)
+        if opened is not None:
+            own, Jn = np.where(opened, np.inf, own), np.where(opened[at], np.inf, Jn)
+        return own[np.searchsorted(poses, frames)], Jn
 
     def _pair_cost(self, X: np.ndarray, Q: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """J of ``frames`` with the markers at ``X`` and the coordinates at ``Q`` (chunked)."""
@@ -751,6 +767,12 @@ class BatchSolver:
             return self.solve()
         self.refresh()
         return self.solve(self.Z)
+
+
+def _lower(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a < b by more than 1e-9·(1 + |b|), or a finite where b is +inf (an infeasible point)."""
+    with np.errstate(invalid="ignore"):
+        return (a < b - 1e-9 * (1 + np.abs(b))) | (np.isfinite(a) & ~np.isfinite(b))
 
 
 def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
