@@ -274,10 +274,16 @@ def read_trc(path: str | os.PathLike) -> TRCData:
         raise err(f"the header is complete but there are no data rows; expected rows of 2+3*{n_markers} = "
                   f"{n_fields} tab-separated fields after line 5 (OpenSim 4.6 hangs on such a file)",
                   max(1, min(start + 1, len(lines))))
-    tokens: list[str] = []
+    fast = _tab_rows(data_lines, n_fields)
     space_rows = extra_tabs = 0
     first_space = None
-    for k, ln in enumerate(data_lines):
+    if fast is not None:
+        block, extra_tabs = fast
+        table, bad_cells, tokens = _parse_block(block, len(data_lines), n_fields)
+    else:
+        table = None
+        tokens: list[str] = []
+    for k, ln in enumerate(data_lines if table is None else ()):
         if "\t" in ln:
             row = ln.split("\t")
             if len(row) > n_fields and not any(t.strip() for t in row[n_fields:]):
@@ -304,7 +310,8 @@ def read_trc(path: str | os.PathLike) -> TRCData:
         warnings.warn(f"{path}:3: NumFrames is {declared!r} but the file has {n_rows} data rows; "
                       f"read {n_rows} (OpenSim ignores NumFrames)", TRCWarning, stacklevel=2)
 
-    table, bad_cells = _parse_tokens(tokens, n_rows, n_fields)
+    if table is None:
+        table, bad_cells = _parse_tokens(tokens, n_rows, n_fields)
     bad_cells = [i for i in bad_cells if i % n_fields >= 2]     # Frame# and Time are checked below
     if bad_cells:
         _warn_cells(path, bad_cells, tokens, table, names, n_fields, start)
@@ -327,6 +334,145 @@ def read_trc(path: str | os.PathLike) -> TRCData:
     return TRCData(times=np.ascontiguousarray(times), marker_names=names, positions=pos,
                    frame_numbers=frames.astype(np.int64), rate=rate, units=units,
                    metadata=metadata, path=path)
+
+
+def _tab_rows(data_lines: list[str], n_fields: int) -> tuple[bytes, int] | None:
+    """The data rows as one ASCII block of ``n_fields`` fields per row, every field ended by a tab
+    (fields past ``n_fields`` dropped when they are empty, as the row-by-row reader does), and the
+    number of rows that ended in more than one extra tab; None when a row is not tab-separated,
+    has the wrong number of fields or is not ASCII (the row-by-row reader then reports it)."""
+    want = n_fields - 1
+    rows = []
+    extra = 0
+    for ln in data_lines:
+        c = ln.count("\t")
+        if c == want:
+            rows.append(ln)
+            continue
+        if c < want:
+            return None
+        core = ln.rstrip("\t")
+        k = core.count("\t")
+        if k > want or (c > n_fields and core != ln[:len(core)]):
+            return None
+        if c > n_fields:
+            extra += 1
+        rows.append(core + "\t" * (want - k))
+    text = "\t".join(rows) + "\t"
+    if not text.isascii():
+        return None
+    return text.encode("ascii"), extra
+
+
+_POW10 = 10.0 ** np.arange(23)
+_POW10_INT = 10 ** np.arange(19, dtype=np.int64)
+# the high bytes of a 64-bit word that hold the last k bytes of a field (little-endian)
+_KEEP = np.array([0] + [((1 << 64) - 1) ^ ((1 << (8 * (8 - k))) - 1) for k in range(1, 9)], dtype=np.uint64)
+_NAN_WORDS = [np.uint64(int.from_bytes(b"\0" * 5 + t, "little")) for t in (b"NaN", b"nan")]
+_SWAR = [(np.uint64(0x0F0F0F0F0F0F0F0F), np.uint64(2561), np.uint64(8)),
+         (np.uint64(0x00FF00FF00FF00FF), np.uint64(6553601), np.uint64(16)),
+         (np.uint64(0x0000FFFF0000FFFF), np.uint64(42949672960001), np.uint64(32))]
+
+
+class _Tokens:
+    """The fields of a tab-ended block as strings, made on demand (for messages)."""
+
+    def __init__(self, block: bytes, starts: np.ndarray, ends: np.ndarray):
+        self.block, self.starts, self.ends = block, starts, ends
+
+    def __getitem__(self, i: int) -> str:
+        return self.block[int(self.starts[i]):int(self.ends[i])].decode("ascii")
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+
+def _eight_digits(x: np.ndarray) -> np.ndarray:
+    """The 8-digit numbers spelled by the bytes of little-endian words whose bytes are ASCII
+    digits or 0 (leading zeros): the usual three multiply-and-shift steps (SWAR), uint64."""
+    for mask, mul, shift in _SWAR:
+        x = ((x & mask) * mul) >> shift
+    return x
+
+
+def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, list[int], _Tokens]:
+    """Fields of a tab-ended ASCII block -> (n_rows, n_fields) floats, the malformed fields (as
+    :func:`_parse_tokens`) and the fields as strings on demand.
+
+    Plain decimals of up to 16 bytes (``[+-]digits[.digits]``, mantissa M < 2⁵³) are converted in
+    NumPy, every field at once: the field's last 8 or 16 bytes are loaded as 64-bit words (one
+    gather per word), bytes before the field masked off, the point and the sign replaced by '0',
+    and the digits combined by multiply-and-shift steps within each word. With the point read as
+    a digit 0, A = H·10^(f+1) + L (f digits after the point, L < 10^f), so M = (A − L)/10 + L,
+    and the value M / 10^f is one correctly rounded division of two exactly representable
+    doubles: exactly Python's ``float(token)``. Empty fields, ``NaN`` and ``nan`` are NaN; any
+    other field (exponents, other spellings, spaces, longer numbers) goes through ``float`` one
+    by one, as the row-by-row reader does."""
+    import sys
+    b = np.frombuffer(block, dtype=np.uint8)
+    ends = np.flatnonzero(b == 9)
+    n = len(ends)
+    starts = np.empty(n, dtype=np.int64)
+    starts[:1] = 0
+    starts[1:] = ends[:-1] + 1
+    lens = ends - starts
+    # one 64-bit word per field when nearly every field fits in 8 bytes (the others one by one)
+    K = 1 if np.count_nonzero(lens > 8) <= n // 64 else 2
+    fast = (lens > 0) & (lens <= 8 * K)
+    flat = np.full(n, np.nan)
+    if sys.byteorder == "little" and fast.any():
+        pad = 8 * K
+        bx = np.concatenate([np.zeros(pad, dtype=np.uint8), b])
+        words = np.ndarray((len(bx) - 7,), dtype=np.uint64, buffer=bx, strides=(1,))   # a word at every byte
+        U = np.empty((n, K), dtype=np.uint64)
+        for k in range(K):          # word k holds bytes [end - 8(K - k), end - 8(K - k - 1)) of the field
+            inside = np.clip(lens - 8 * (K - 1 - k), 0, 8)
+            U[:, k] = words[ends + pad - 8 * (K - k)] & _KEEP[inside]
+        G = U.view(np.uint8).reshape(n, 8 * K)
+        col = np.clip(8 * K - lens, 0, 8 * K - 1)         # the field's first byte
+        lead = G[np.arange(n), col]
+        neg = lead == 45
+        signed = neg | (lead == 43)
+        isnan = (lens == 3) & ((U[:, -1] == _NAN_WORDS[0]) | (U[:, -1] == _NAN_WORDS[1]))
+        G[np.flatnonzero(signed), col[signed]] = 48      # the sign as a leading '0'
+        d = G - np.uint8(48)
+        isd = d < 10
+        isdot = G == 46
+        odd = (G != 0) & ~isd & ~isdot
+        isd[np.flatnonzero(signed), col[signed]] = False  # not a digit of the number
+        w_d, w_dot, w_odd = (a.view(np.uint64).reshape(n, K) for a in (isd, isdot, odd))
+        if K == 1:
+            w_d, w_dot, w_odd = w_d[:, 0], w_dot[:, 0], w_odd[:, 0]
+            ok = fast & (w_odd == 0) & (w_d != 0) & ((w_dot & (w_dot - np.uint64(1))) == 0)
+            has_dot = w_dot != 0
+            # the point's byte i from its word 2^(8i): f = 7 - i digits after it
+            f = np.where(has_dot, 7 - (np.frexp(w_dot.astype(np.float64))[1] - 1) // 8, 0)
+        else:
+            ok = fast & (w_odd == 0).all(axis=1) & (w_d != 0).any(axis=1) \
+                & ((w_dot & (w_dot - np.uint64(1))) == 0).all(axis=1) & ((w_dot[:, 0] == 0) | (w_dot[:, 1] == 0))
+            has_dot = (w_dot != 0).any(axis=1)
+            f = np.where(has_dot, 8 * K - 1 - np.argmax(isdot, axis=1), 0)
+        U ^= w_dot.reshape(n, K) * np.uint64(0x1E)                              # '.' -> '0'
+        A = _eight_digits(U[:, 0]).astype(np.int64)
+        if K == 2:
+            A = A * 100_000_000 + _eight_digits(U[:, 1]).astype(np.int64)
+        L = A % _POW10_INT[f]
+        M = np.where(has_dot, (A - L) // 10 + L, A)
+        ok &= M < 2 ** 53
+        val = M.astype(np.float64) / _POW10[f]
+        np.negative(val, out=val, where=neg)
+        flat = np.where(ok, val, np.nan)
+        fast = ok | isnan
+    bad: list[int] = []
+    for i in np.flatnonzero(~fast & (lens > 0)).tolist():
+        tok = block[starts[i]:ends[i]].decode("ascii")
+        v = _to_float(tok)
+        flat[i] = v
+        if math.isnan(v) and tok.strip() not in _MISSING_TOKENS:
+            bad.append(i)
+    with np.errstate(invalid="ignore"):
+        bad += np.flatnonzero(~(np.abs(flat) < OUT_OF_RANGE) & ~np.isnan(flat)).tolist()
+    return flat.reshape(n_rows, n_fields), sorted(bad), _Tokens(block, starts, ends)
 
 
 def _to_float(tok: str) -> float:

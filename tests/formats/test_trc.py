@@ -435,3 +435,29 @@ print(json.dumps({{"ok": True}}))
 """
     run_opensim(script, cwd=tmp_path)
     assert_same_bytes(tmp_path / "x.trc", ours)
+
+
+# ---------------------------------------------------------------- the vectorised number parser
+_PLAIN = st.from_regex(r"[+-]?[0-9]{0,9}(\.[0-9]{0,8})?", fullmatch=True)
+_ODD = st.sampled_from(["", "NaN", "nan", "-nan", "1e5", "1.5E-3", "abc", "+", "-", ".", "5.", ".5", "-.5", "-0",
+                        "1.2.3", "1-2", " 3.5", "3.5 ", "007.25", "1_0", "inf", "-inf", "12345678901234567890",
+                        "9007199254740993", "900719925474099.3", "0.1000000000000000055", "+-1", "1+", "1..2"])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.one_of(_PLAIN, _PLAIN, _PLAIN, _ODD), min_size=4, max_size=400), st.integers(1, 4))
+def test_block_parser_equals_float_of_every_field(tokens, n_fields):
+    """The vectorised parser of the data block gives exactly float(token) (NaN where the
+    row-by-row reader gives NaN) and flags the same malformed cells, on short (one 64-bit word
+    per field) and long fields alike."""
+    from osimlite.formats.trc import _parse_block, _parse_tokens
+    tokens = tokens[:len(tokens) // n_fields * n_fields]
+    if not tokens:
+        return
+    n_rows = len(tokens) // n_fields
+    got, bad, toks = _parse_block(("\t".join(tokens) + "\t").encode(), n_rows, n_fields)
+    want, bad_want = _parse_tokens(tokens, n_rows, n_fields)
+    same = ((got == want) | (np.isnan(got) & np.isnan(want))) & (np.signbit(got) == np.signbit(want))
+    assert same.all(), [(tokens[i], got.flat[i], want.flat[i]) for i in np.flatnonzero(~same.ravel())[:3]]
+    assert bad == bad_want
+    assert [toks[i] for i in range(len(tokens))] == tokens
