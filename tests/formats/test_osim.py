@@ -108,6 +108,9 @@ def frame_lines(model, path: str, data: bytes) -> tuple[int, int]:
         x, rest = f"/OpenSimDocument/Model/JointSet/objects/*[@name='{parts[1]}']/frames", parts[2:]
         x += f"/PhysicalOffsetFrame[@name='{rest[0]}']"
         rest = rest[1:]
+    elif model.version < 30512 and len(parts) == 1 and root.xpath(
+            f"/OpenSimDocument/Model/FrameSet/objects/PhysicalOffsetFrame[@name='{parts[0]}']"):
+        x, rest = f"/OpenSimDocument/Model/FrameSet/objects/PhysicalOffsetFrame[@name='{parts[0]}']", []
     else:
         x, rest = "/OpenSimDocument/Model", parts
     for i, name in enumerate(rest):  # frames may sit inside a StationDefinedFrame's components, a joint's frames
