@@ -3,7 +3,8 @@ one exit-code convention for all of them (``docs/architecture.md``, "Exit status
 
 * **0** — done (``validate``: no error-level finding);
 * **1** — the job ran and its result is a failure (``validate``: error-level findings; ``report``:
-  some IK runs failed; ``refine --demo``: markers not recovered);
+  some IK runs failed; ``refine --demo``: markers not recovered; a numerical failure on valid
+  input, :class:`~osimlite.errors.NumericalError`);
 * **2** — unusable input or usage: a file that is missing, a directory, unreadable, corrupt or
   inconsistent, an output that would overwrite an input, bad arguments (argparse's own code);
 * **130** — interrupted (Ctrl-C); outputs are written atomically, so none is left half-written.
@@ -41,7 +42,11 @@ def error_line(exc: BaseException) -> str:
 
 
 def exit_code(exc: BaseException) -> int:
-    return EXIT_INTERRUPTED if isinstance(exc, KeyboardInterrupt) else EXIT_UNUSABLE
+    if isinstance(exc, KeyboardInterrupt):
+        return EXIT_INTERRUPTED
+    if isinstance(exc, OsimliteError) and getattr(exc, "exit_status", None) == EXIT_FAILED:
+        return EXIT_FAILED   # e.g. NumericalError: the job ran on valid input and failed numerically
+    return EXIT_UNUSABLE
 
 
 def report_error(exc: BaseException, prog: str | None = None) -> int:

@@ -45,3 +45,12 @@ class WriteError(OsimliteError, OSError):
 
 class ModelError(OsimliteError, ValueError):
     """An operation on a model named something the model does not have, or is inconsistent."""
+
+
+class NumericalError(OsimliteError, ArithmeticError):
+    """A computation on valid input failed numerically (a search diverged to NaN/inf, an IK
+    produced non-finite coordinates). Not an input error: the command line exits with 1
+    (the job ran and failed), not 2, and the message says it was a numerical failure."""
+
+    #: the command-line exit status (``osimlite.cli``: 1 = the job ran and its result is a failure)
+    exit_status = 1

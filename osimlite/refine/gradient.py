@@ -13,19 +13,34 @@ one-trial fit from chasing that trial's soft-tissue artefact (see ``docs/refine.
 """
 from __future__ import annotations
 
+import warnings
 from typing import Callable
 
 import numpy as np
-from .problem import Refinement
+
+from ..errors import NumericalError
+from .problem import NumericalWarning, Refinement
 
 PRIOR_SCALE_MM = 10.0
+#: The numerical guards (docs/refine.md, "Numerical guards"): a search vector further than
+#: SEARCH_CAP_FACTOR·R from the origin (tanh = 1 to double precision long before) or, without a
+#: bound, than SEARCH_CAP_MM, is rejected as a step; so is any step whose displacement, IK
+#: solution, objective or gradient is not finite. After MAX_REJECTED_STEPS rejected steps in a
+#: row the search stops at its best finite point.
+SEARCH_CAP_FACTOR = 50.0
+SEARCH_CAP_MM = 1.0e6
+MAX_REJECTED_STEPS = 8
+
+
+class _Diverged(Exception):
+    """Raised inside the L-BFGS-B callback chain to stop at the best finite point."""
 
 
 def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str], None], progress=None,
                     max_iterations: int = 150, rtol: float = 5e-3, window: int = 10,
                     regularization: float = 0.0, max_displacement: float | None = None,
                     monitor: Callable[[int, float], bool] | None = None, origin: np.ndarray | None = None,
-                    f_origin: float | None = None, iteration0: int = 0) -> list:
+                    f_origin: float | None = None, iteration0: int = 0, notes: list | None = None) -> list:
     """L-BFGS on the objective with exact gradients (one adjoint per frame, implicit
     differentiation through IK). ``max_move``: bound (m) on each marker's Euclidean
     displacement (None = unbounded); ``max_displacement``: an optional box bound (m) per axis
@@ -41,7 +56,14 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
     Stops when the best objective improved by less than ``rtol`` (relative, 0.5 %) over the last
     ``window`` iterations, or after ``max_iterations``: the objective of these problems has
     long shallow valleys (markers sliding against compensating poses) where further
-    iterations change the markers by fractions of a millimetre."""
+    iterations change the markers by fractions of a millimetre.
+
+    Numerical guards: a step whose search vector is out of range (module constants) or whose
+    displacement, IK solution, objective or gradient is not finite is rejected — L-BFGS-B sees
+    a large finite objective there and shrinks its step — with a :class:`NumericalWarning`
+    saying why (also appended to ``notes``); after ``MAX_REJECTED_STEPS`` rejections in a row
+    the search stops at its best finite point. A non-finite objective at the start raises
+    :class:`NumericalError`."""
     from scipy.optimize import minimize
     inuse = set()
     for t in ref.terms:
@@ -127,15 +149,65 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
         dm[marker_cols] = d[marker_cols]
         return c * float(dm @ dm), 2.0 * c * dm
 
+    guard = {"rejected": 0, "total": 0, "gx": None, "reasons": []}
+
+    def out_of_range(x) -> str | None:
+        if not np.isfinite(x).all():
+            return "the step is not finite"
+        if radius is not None and groups_idx:
+            rho = max(float(np.linalg.norm(x[g])) for g in groups_idx)
+            if rho > SEARCH_CAP_FACTOR * radius:
+                return (f"the search vector ran {rho:.3g} mm out, past {SEARCH_CAP_FACTOR:g}× the "
+                        f"{radius:g} mm bound (a marker pushed against its bound)")
+        if np.abs(x).max(initial=0.0) > SEARCH_CAP_MM:
+            return f"the step is {np.abs(x).max():.3g} mm long"
+        return None
+
+    def reject(why: str):
+        """A step L-BFGS-B must not take: a large finite objective (it shrinks the step) with
+        the gradient of the best point; stop after MAX_REJECTED_STEPS in a row."""
+        guard["rejected"] += 1
+        guard["total"] += 1
+        if why not in guard["reasons"]:
+            guard["reasons"].append(why)
+            msg = (f"refine (gradient): step rejected: {why}; the search shrinks its step and keeps the best "
+                   f"finite point")
+            log(msg)
+            warnings.warn(msg, NumericalWarning, stacklevel=3)
+            if notes is not None:
+                notes.append(msg)
+        if best["f"] == np.inf:
+            raise NumericalError(f"refine (gradient): the objective at the start is not finite ({why}): "
+                                 "a numerical failure, not an input error")
+        if guard["rejected"] >= MAX_REJECTED_STEPS:
+            raise _Diverged(why)
+        fb = best["f"]
+        gx = guard["gx"] if guard["gx"] is not None else np.zeros_like(x)
+        return fb + 10.0 * abs(fb) + 1.0, gx.copy()
+
     def fg(x):  # x in mm (and mrad): L-BFGS's first step has unit length in these units
-        d, fac = squash(x)
+        why = out_of_range(x)
+        if why is not None:
+            return reject(why)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            d, fac = squash(x)
+        if not np.isfinite(d).all():
+            return reject("the displacement is not finite")
         u = u0 + d / 1000.0
-        solve_at(u)
-        f, g = 0.0, np.zeros(len(u))
-        for t in ref.terms:
-            ft, gt = t.gradient(mparams)
-            f += ft
-            g[marker_cols] += gt
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                solve_at(u)
+                if not all(np.isfinite(t.Z).all() for t in ref.terms):
+                    return reject("the IK solution at the step is not finite")
+                f, g = 0.0, np.zeros(len(u))
+                for t in ref.terms:
+                    ft, gt = t.gradient(mparams)
+                    f += ft
+                    g[marker_cols] += gt
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+            return reject(f"the IK or its gradient failed at the step ({exc})")
+        if not (np.isfinite(f) and np.isfinite(g).all()):
+            return reject("the objective or its gradient is not finite at the step")
         if f_start[0] is None:
             f_start[0] = f
         if joint_cols:  # joint-frame parameters: central differences of F with warm re-solves
@@ -157,13 +229,21 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
         pf, pg = prior(d)
         f_total = f + pf
         gd = gd + pg
+        with np.errstate(over="ignore", invalid="ignore"):
+            gx = unsquash_grad(x, gd, fac)
+        if not (np.isfinite(f_total) and np.isfinite(gx).all()):
+            return reject("the gradient in the search variables overflows (a squashed marker far past its bound)")
+        guard["rejected"] = 0
         history.append(f_total)
         if f_total < best["f"]:
             best.update(f=f_total, u=u.copy(), Z=[t.Z.copy() for t in ref.terms], x=x.copy())
+            guard["gx"] = gx.copy()
+        elif guard["gx"] is None:
+            guard["gx"] = gx.copy()
         log(f" Eval: {ref.evaluations} Obj: {f_total:.10g} (prior {pf:.6g}) |grad|: {np.abs(g).max():.3g}")
         if progress is not None:
             progress(1)
-        return f_total, unsquash_grad(x, gd, fac)
+        return f_total, gx
 
     bests = []
 
@@ -182,9 +262,27 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
             rho = float(np.linalg.norm(x_start[g]))
             if rho > 0:
                 x_start[g] *= radius * np.arctanh(min(rho / radius, 1 - 1e-9)) / rho
-    res = minimize(fg, x_start, jac=True, method="L-BFGS-B", bounds=bounds, callback=stop_when_flat,
-                   options=dict(maxiter=max_iterations, ftol=1e-12, gtol=1e-10, maxcor=30))
-    log(f"L-BFGS-B: {res.message} after {res.nit} iterations")
+    try:
+        res = minimize(fg, x_start, jac=True, method="L-BFGS-B", bounds=bounds, callback=stop_when_flat,
+                       options=dict(maxiter=max_iterations, ftol=1e-12, gtol=1e-10, maxcor=30))
+        log(f"L-BFGS-B: {res.message} after {res.nit} iterations")
+        if guard["rejected"]:   # it gave up on a line search that met only rejected steps
+            msg = (f"refine (gradient): stopped at the best finite point (objective {best['f']:.10g}): the "
+                   f"last {guard['rejected']} step(s) were rejected ({guard['reasons'][-1]}) and L-BFGS-B "
+                   f"ended ({res.message})")
+            log(msg)
+            warnings.warn(msg, NumericalWarning, stacklevel=2)
+            if notes is not None:
+                notes.append(msg)
+    except _Diverged as exc:
+        msg = (f"refine (gradient): stopped at the best finite point after {guard['rejected']} rejected "
+               f"steps in a row ({exc}); keeping it (objective {best['f']:.10g})")
+        log(msg)
+        warnings.warn(msg, NumericalWarning, stacklevel=2)
+        if notes is not None:
+            notes.append(msg)
+    if guard["total"]:
+        log(f"numerical guard: {guard['total']} step(s) rejected")
     set_u(best["u"])
     for t, z in zip(ref.terms, best["Z"]):
         t.Z = z

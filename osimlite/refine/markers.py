@@ -25,13 +25,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..errors import NumericalError
 from ..ik.problem import IKWarning
 from ..ik.result import solve_ik
 from ..model.model import Model
 from .objective import Penalty
 from .gradient import gradient_search
 from .pattern import pattern_search
-from .problem import (RefineError, RefineResult, Refinement, Trial, TrialStats, build_params,
+from .problem import (NumericalWarning, RefineError, RefineResult, Refinement, Trial, TrialStats, build_params,
                       joint_frame_path)
 from .validation import (EVALUATION, FITTED, VALIDATION, RefineWarning, TrialCheck, ValidationReport,
                          ValidationTracker, score_trials)
@@ -81,8 +82,9 @@ def _trial_key(tr: Trial):
 
 
 def check_trials(model: Model, roles: dict[str, list[Trial]]) -> None:
-    """Refuse a trial listed twice (in one or two roles) and a trial whose applied marker
-    tasks or marker data do not match the model; errors name the IK setup file."""
+    """Refuse a trial listed twice (in one or two roles); errors name the IK setup file. Marker
+    tasks for markers the model lacks are ignored with an :class:`IKWarning`, exactly as
+    ``python -m osimlite.ik`` (and OpenSim's IK) ignore them."""
     seen: dict = {}
     for role, lst in roles.items():
         for tr in lst:
@@ -92,10 +94,18 @@ def check_trials(model: Model, roles: dict[str, list[Trial]]) -> None:
                 raise RefineError(f"{where}: trial {tr.name!r} is listed twice (as {seen[key][0]} trial "
                                   f"{seen[key][1]} and as {role} trial); list each trial once")
             seen[key] = (role, where)
-            missing = sorted(n for n, w in tr.marker_weights.items() if w > 0 and n not in model.marker_names)
-            if missing:
-                raise RefineError(f"{where}: {role} trial {tr.name!r} has IK marker tasks for markers the model "
-                                  f"{model.name!r} lacks: {', '.join(missing)}")
+            missing = [n for n, w in tr.marker_weights.items() if w > 0 and n not in model.marker_names]
+            if missing:  # as osimlite.ik and OpenSim's IK: tasks for markers not in the model are ignored
+                warnings.warn(f"{where}: {role} trial {tr.name!r}: marker tasks name markers not in the model "
+                              f"(ignored): {', '.join(missing)}", IKWarning, stacklevel=3)
+
+
+def _numerical_note(notes: list, emit, msg: str) -> None:
+    """A numerical guard acted: a NumericalWarning, a log line and a report note."""
+    msg = f"refine: {msg}"
+    notes.append(msg)
+    emit(msg)
+    warnings.warn(msg, NumericalWarning, stacklevel=3)
 
 
 def _load_data(trials: Sequence[Trial]) -> None:
@@ -232,6 +242,10 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         markers = [n for n in work.marker_names if n in applied] if applied else list(work.marker_names)
     markers = list(markers)
     params = build_params(work, markers, locked, joints, step, angle_step)
+    unsearched = sorted({e.rsplit(" ", 1)[0] for e in locked
+                         if e.rsplit(" ", 1)[0] in work.marker_names and e.rsplit(" ", 1)[0] not in markers})
+    if unsearched:
+        notes.append(f"locks on markers that are not searched have no effect: {', '.join(unsearched)}")
     inert = [m for m in markers if applied and m not in applied]
     if inert:
         notes.append(f"markers without an applied IK task cannot move (no effect on IK): {', '.join(inert)}")
@@ -278,6 +292,11 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
             t.H0inv = None
         ref.evaluations += 1
         f0 = ref.value()
+        if not np.isfinite(f0):
+            bad = [t.name for t in ref.terms if not np.isfinite(t.evaluate().total)]
+            raise NumericalError(f"refine: the objective with the input model is not finite on trial(s) "
+                                 f"{', '.join(bad)} (its IK did not converge to finite coordinates): a numerical "
+                                 "failure, not an input error")
         comp0 = ref.components()
         u_start = ref.values()
         monitor = None
@@ -325,7 +344,7 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                 while True:
                     history += gradient_search(ref, max_move or None, emit, tick, regularization=lam,
                                                max_displacement=max_displacement, monitor=monitor, origin=u_start,
-                                               f_origin=f_origin,
+                                               f_origin=f_origin, notes=notes,
                                                iteration0=tracker.history[-1]["iteration"] if tracker else 0)
                     if tracker is None or len(added) >= max_added_trials or not tracker.history[-1]["n_worse"]:
                         break
@@ -354,15 +373,28 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                 lam_chosen = next((lam for it0, lam in reversed(stage_starts) if kept > it0), path[0])
                 if len(path) > 1:
                     emit(f"regularization chosen by validation: λ = {lam_chosen:.3g}")
-            f_final = ref.solve()  # polish the IK at the best point and report it
+            z_kept = [t.Z.copy() for t in ref.terms]
+            with np.errstate(over="ignore", invalid="ignore"):
+                f_final = ref.solve()  # polish the IK at the best point and report it
+            if not np.isfinite(f_final):  # the full IK diverged: keep the search's own solution
+                for t, z in zip(ref.terms, z_kept):
+                    t.Z = z
+                f_final = ref.value()
+                _numerical_note(notes, emit, "the final IK polish gave a non-finite objective; kept the "
+                                "search's IK solution")
             history.append(f_final)
-            if f_final > f0:  # never return something worse than the start
+            if not np.isfinite(f_final) or f_final > f0:  # never return something worse than the start
                 ref.set_values(u_start)
                 f_final = ref.solve()
     finally:
         if bar is not None:
             bar.close()
     comp1 = ref.components()
+    bad = [m for m in work.marker_names if not np.isfinite(work.marker(m).location).all()]
+    if bad or not np.isfinite(f_final):
+        raise NumericalError(f"refine: the search ended with non-finite "
+                             f"{'marker locations (' + ', '.join(bad) + ')' if bad else 'objective'}: a numerical "
+                             "failure, not an input error; no model was written")
     disp = {}
     for mname in markers:
         d = work.marker(mname).location - model.marker(mname).location

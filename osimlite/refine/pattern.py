@@ -63,8 +63,12 @@ def pattern_search(ref: Refinement, threshold_steps: float, log: Callable[[str],
             for t, zb in zip(ref.terms, Zbest):
                 t.quick_solve(zb)
                 t.Z = t.solver.Z
-            comps = ref.components()
-            f = comps["objective"] + extra()
+            with np.errstate(over="ignore", invalid="ignore"):
+                comps = ref.components()
+                f = comps["objective"] + extra()
+            if not np.isfinite(f):  # a diverged IK: the step is rejected (treated as worse)
+                log(f" {p.label}: the IK at this step gave a non-finite objective; treated as worse")
+                f = np.inf
         line(p, int(round((value - origin[p.label]) / p.step)), f, comps if p.name not in inert else None)
         if progress is not None:
             progress(1)

@@ -24,6 +24,11 @@ class RefineError(OsimliteError, ValueError):
     """The refinement cannot be set up (unknown markers or locks, bad time range, ...)."""
 
 
+class NumericalWarning(UserWarning):
+    """A numerical guard acted: a search step was rejected (non-finite or out of range) or the
+    search stopped at its best finite point; the message says why."""
+
+
 @dataclass
 class Trial:
     """A trial for the refinement: marker data, weights and time range (from an IK setup)."""

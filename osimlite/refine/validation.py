@@ -120,8 +120,17 @@ class ValidationTracker:
         """Re-solve at the model's current markers; returns and stores the entry."""
         if self.history:  # the first entry is the start: nothing to re-solve
             for s in self.solvers:
-                s.Z = s.warm_resolve(s.Z, "gauss-newton")
+                with np.errstate(over="ignore", invalid="ignore"):
+                    Z = s.warm_resolve(s.Z, "gauss-newton")
+                if np.isfinite(Z).all():   # a diverged re-solve keeps the last finite solution (the
+                    s.Z = Z                # trial is then scored there, as worse, below)
+                else:
+                    s.Z_failed = True
         rms = self._rms()
+        for k, s in enumerate(self.solvers):  # a non-finite score counts as worse than the start
+            if getattr(s, "Z_failed", False) or not np.isfinite(rms[k]):
+                rms[k] = np.inf
+                s.Z_failed = False
         entry = {"iteration": int(iteration), "objective": float(objective),
                  "rms_mm": [float(v) for v in rms], "mean_rms_mm": float(rms.mean()) if rms.size else 0.0,
                  "n_worse": int((rms > self.initial + TRACK_TOLERANCE_MM).sum())}
@@ -149,7 +158,15 @@ class ValidationTracker:
         return min(ok, key=lambda h: h["mean_rms_mm"]) if ok else None
 
     def public_history(self) -> list[dict]:
-        return [{k: v for k, v in h.items() if not k.startswith("_")} for h in self.history]
+        """The history without the search vectors; a non-finite tracked RMS (a diverged
+        re-solve, counted as worse) is null in the report."""
+        def clean(v):
+            if isinstance(v, float) and not np.isfinite(v):
+                return None
+            if isinstance(v, list):
+                return [clean(x) for x in v]
+            return v
+        return [{k: clean(v) for k, v in h.items() if not k.startswith("_")} for h in self.history]
 
 
 @dataclass

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 import osimlite
+from osimlite.ik.problem import IKWarning
 from osimlite.refine import RefineError, Trial, evaluate_trials, refine_markers, refine_subject
 from osimlite.refine.__main__ import main as refine_main
 from osimlite.refine.subject import choose_fit_trials, condition_of, find_subject_setups
@@ -285,12 +286,14 @@ def test_subject_cli_and_bad_input(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     with pytest.raises(RefineError, match="empty"):
         find_subject_setups(tmp_path / "empty")
-    # a validation trial with a marker the model lacks: the error names its setup file
+    # a validation trial with a task for a marker the model lacks: ignored with a warning naming
+    # its setup file, as osimlite.ik and OpenSim's IK ignore it (issue 22)
     bad = subj / "walk_T4_IK_Setup.xml"
     bad.write_text(bad.read_text().replace('<IKMarkerTask name="R.Heel">', '<IKMarkerTask name="Ghost.Marker">'))
     model = osimlite.read_model(subj / "demo_manual.osim")
-    with pytest.raises(RefineError, match=r"walk_T4_IK_Setup.xml.*Ghost.Marker"):
-        refine_markers(model, subj / "walk_T1_IK_Setup.xml", validation_trials=[bad], markers=["R.Heel"], locked=())
+    with pytest.warns(IKWarning, match=r"walk_T4_IK_Setup.xml.*not in the model \(ignored\): Ghost.Marker"):
+        refine_markers(model, subj / "walk_T1_IK_Setup.xml", validation_trials=[bad], markers=["R.Heel"], locked=(),
+                       tilt_weight=0)
     with pytest.raises(RefineError, match="listed twice"):
         refine_subject([subj / "walk_T1_IK_Setup.xml", subj / "walk_T1_IK_Setup.xml", subj / "walk_T2_IK_Setup.xml"],
                        model=model, n_fit=1)
