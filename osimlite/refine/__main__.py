@@ -44,6 +44,11 @@ def add_validation_arguments(p: argparse.ArgumentParser) -> None:
                         "(repeat; comma-separated lists allowed; default: Sternum x, y, z if the model has it)")
     p.add_argument("--strict", action="store_true",
                    help="exit code 1 when any trial got worse with the refined model")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a study: refine every subject matched by --subject (a glob of folders) as one task on "
+                        "this Dask scheduler (tcp://host:8786 or a scheduler .json file); outputs in --out-dir")
+    p.add_argument("--out-dir", metavar="DIR", default=".",
+                   help="a study: where each subject's model, report and log and the study summary go (.)")
 
 
 def _locks(raw):
@@ -85,6 +90,10 @@ def main(argv=None) -> int:
         return 2
     if len(args.setup) > 1:
         return _run_stages(args)
+    if args.subject and not args.setup:
+        from .study import is_study
+        if args.scheduler or is_study(args.subject):
+            return _run_study(args)
     box = {}
     if args.setup:
         def job():
@@ -98,6 +107,35 @@ def main(argv=None) -> int:
                                                      locked=_locks(args.lock), quiet=args.quiet))
     rc = run_reporting(job, quiet=args.quiet, summary=lambda r: r.summary())
     return rc or _strict_exit(box["res"], args.strict)
+
+
+def _run_study(args) -> int:
+    """--subject matching several subject folders (or --scheduler): one task per subject."""
+    from ..cli import run_reporting
+    from .study import StudyOptions, refine_study
+    if args.output or args.report or args.log or args.model:
+        print("error: a study writes one model, report and log per subject into --out-dir; --output/--report/"
+              "--log/--model name a single subject's", file=sys.stderr)
+        return 2
+    opts = StudyOptions(n_fit=args.n_fit, method=args.method or "gradient", locked=_locks(args.lock))
+    box = {}
+
+    def done(row):
+        if not args.quiet:
+            print(f"refine study: {row.subject} {row.status}" + (f" ({row.error})" if row.error else
+                  f": all-trial RMS reduction {row.all_reduction_percent:.1f} %, {row.seconds:.1f} s"),
+                  file=sys.stderr)
+    rc = run_reporting(lambda: box.setdefault("res", refine_study(args.subject, args.out_dir, opts,
+                                                                  scheduler=args.scheduler, on_done=done)),
+                       quiet=args.quiet, summary=lambda r: r.summary())
+    if rc:
+        return rc
+    res = box["res"]
+    if res.failed:
+        print(f"error: {len(res.failed)} subject(s) failed: {', '.join(res.failed)} (see {res.summary_file})",
+              file=sys.stderr)
+        return 1
+    return _strict_exit(res, args.strict)
 
 
 def _run_stages(args) -> int:

@@ -98,15 +98,13 @@ def _run_subject_mode(subject, model, s, path, kw):
                           evaluation_trials=_setup_trials(s.evaluation_trials, path), **kw)
 
 
-def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: int = 3,
-                method: str = "gradient", locked=None, tilt_weight: float = 10.0, quiet: bool = True):
-    """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file: the model is
-    the IK setups' ``model_file`` (or ``model``); outputs default to ``<model>_refined.osim``,
-    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory.
-    ``locked`` None: Sternum x, y, z if the model has that marker (else none, with a warning);
-    the tilt penalty is dropped for a model without ``pelvis_tilt``."""
+def subject_inputs(subject, model=None, locked=None, tilt_weight: float = 10.0):
+    """What ``--subject`` without a setup file refines: (IK setup paths, model path, model,
+    locks, tilt weight). The model is the IK setups' ``model_file`` (or ``model``); ``locked``
+    None: Sternum x, y, z if the model has that marker (else none, with a warning); the tilt
+    penalty is dropped for a model without ``pelvis_tilt``."""
     from ..formats.osim import read_model
-    from .subject import find_subject_setups, refine_subject
+    from .subject import find_subject_setups
     from ..ik.setup import read_ik_setup
     from .validation import RefineWarning
     paths = find_subject_setups(subject)
@@ -116,11 +114,6 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
         if model is None:
             raise OsimliteError(f"{paths[0]}: the IK setup names no model_file; give --model")
     model_path = Path(model)
-    stem = model_path.stem
-    out_model = Path(output) if output else Path(f"{stem}_refined.osim")
-    if out_model.exists() and out_model.resolve() == model_path.resolve():
-        raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
-    lines = []
     model_obj = read_model(model_path)
     if locked is None:  # refine_markers' default anchor, if the model has it
         locked = [f"Sternum {a}" for a in "xyz"] if "Sternum" in model_obj.marker_names else []
@@ -130,6 +123,25 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
                           "without anchors the marker placement is not unique", RefineWarning, stacklevel=2)
     if tilt_weight and "pelvis_tilt" not in model_obj.coordinate_names:
         tilt_weight = 0.0
+    return paths, model_path, model_obj, list(locked), tilt_weight
+
+
+def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: int = 3,
+                method: str = "gradient", locked=None, tilt_weight: float = 10.0, quiet: bool = True):
+    """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file (inputs as
+    :func:`subject_inputs`); outputs default to ``<model>_refined.osim``,
+    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory."""
+    from .subject import refine_subject
+    model_path = Path(model) if model is not None else None
+    if model_path is not None and output and Path(output).exists() and \
+            Path(output).resolve() == model_path.resolve():
+        raise WriteError(f"{output}: refusing to overwrite the input model; choose another --output")
+    paths, model_path, model_obj, locked, tilt_weight = subject_inputs(subject, model, locked, tilt_weight)
+    stem = model_path.stem
+    out_model = Path(output) if output else Path(f"{stem}_refined.osim")
+    if out_model.exists() and out_model.resolve() == model_path.resolve():
+        raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
+    lines = []
     res = refine_subject(paths, model=model_obj, n_fit=n_fit, method=method, tilt_weight=tilt_weight,
                          locked=list(locked), log=lines.append, progress=not quiet)
     rep = Path(report) if report else Path(f"{stem}_refine_report.json")
