@@ -40,7 +40,8 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
                     max_iterations: int = 150, rtol: float = 5e-3, window: int = 10,
                     regularization: float = 0.0, max_displacement: float | None = None,
                     monitor: Callable[[int, float], bool] | None = None, origin: np.ndarray | None = None,
-                    f_origin: float | None = None, iteration0: int = 0, notes: list | None = None) -> list:
+                    f_origin: float | None = None, iteration0: int = 0, notes: list | None = None,
+                    info: dict | None = None) -> list:
     """L-BFGS on the objective with exact gradients (one adjoint per frame, implicit
     differentiation through IK). ``max_move``: bound (m) on each marker's Euclidean
     displacement (None = unbounded); ``max_displacement``: an optional box bound (m) per axis
@@ -63,7 +64,11 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
     a large finite objective there and shrinks its step — with a :class:`NumericalWarning`
     saying why (also appended to ``notes``); after ``MAX_REJECTED_STEPS`` rejections in a row
     the search stops at its best finite point. A non-finite objective at the start raises
-    :class:`NumericalError`."""
+    :class:`NumericalError`.
+
+    ``info`` (a dict, filled in): ``iterations`` and ``stop`` — why the search ended:
+    ``"validation"`` (``monitor`` said so), ``"flat"`` (the objective criterion above),
+    ``"numerical"`` (the guards) or ``"L-BFGS-B: <message>"``."""
     from scipy.optimize import minimize
     inuse = set()
     for t in ref.terms:
@@ -247,14 +252,21 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
 
     bests = []
 
+    info = {} if info is None else info
+    info.update(iterations=0, stop=None)
+
     def stop_when_flat(intermediate_result=None):
         bests.append(best["f"])
+        info["iterations"] = len(bests)
         if monitor is not None:
             set_u(best["u"])
             if monitor(iteration0 + len(bests), best["f"]):
                 log(f"stopped by validation after {len(bests)} iterations")
+                info["stop"] = "validation"
                 raise StopIteration
         if len(bests) > window and bests[-window - 1] - bests[-1] <= rtol * abs(bests[-1]):
+            info["stop"] = "flat"
+            log(f"stopped: the objective improved by less than {100 * rtol:g} % over {window} iterations")
             raise StopIteration
 
     if radius is not None:  # the search vector whose squashed image is the current displacement
@@ -266,6 +278,8 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
         res = minimize(fg, x_start, jac=True, method="L-BFGS-B", bounds=bounds, callback=stop_when_flat,
                        options=dict(maxiter=max_iterations, ftol=1e-12, gtol=1e-10, maxcor=30))
         log(f"L-BFGS-B: {res.message} after {res.nit} iterations")
+        if info["stop"] is None:
+            info["stop"] = f"L-BFGS-B: {res.message}"
         if guard["rejected"]:   # it gave up on a line search that met only rejected steps
             msg = (f"refine (gradient): stopped at the best finite point (objective {best['f']:.10g}): the "
                    f"last {guard['rejected']} step(s) were rejected ({guard['reasons'][-1]}) and L-BFGS-B "
@@ -274,7 +288,10 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
             warnings.warn(msg, NumericalWarning, stacklevel=2)
             if notes is not None:
                 notes.append(msg)
+        if guard["rejected"]:
+            info["stop"] = "numerical"
     except _Diverged as exc:
+        info["stop"] = "numerical"
         msg = (f"refine (gradient): stopped at the best finite point after {guard['rejected']} rejected "
                f"steps in a row ({exc}); keeping it (objective {best['f']:.10g})")
         log(msg)

@@ -300,6 +300,9 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         comp0 = ref.components()
         u_start = ref.values()
         monitor = None
+        run_start = [0]      # the tracked iteration the current search run started from
+        runs: list[dict] = []   # one entry per search run: λ, iterations, why it stopped (the report's path)
+        path_stop = None
         if tracker is not None:
             tracker.record(0, f0, u_start)
             emit(f"validation: start mean RMS {tracker.history[-1]['mean_rms_mm']:.4f} mm over {len(val_list)} trials")
@@ -310,10 +313,13 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                      f"{h['n_worse']} trial(s) worse")
                 if not early_stopping:
                     return False
-                best = tracker.best()  # stop when the best admissible iterate is 5 iterations old
+                # stop when the best admissible iterate is 5 iterations old — counted from the start
+                # of the current search run at the earliest: a λ-path stage or the run after a trial
+                # joined the fit gets its own 5 iterations (L-BFGS restarts without curvature memory)
+                best = tracker.best()
                 since = tracker.history[getattr(tracker, "round_start", 0)]["iteration"]
                 ref_it = since if best is None else best["iteration"]
-                return iteration - ref_it >= EARLY_STOPPING_PATIENCE
+                return iteration - max(ref_it, run_start[0]) >= EARLY_STOPPING_PATIENCE
         if method == "pattern":
             prior = _prior_function(ref, u_start, regularization, f0) if regularization else None
             passes, history = pattern_search(ref, threshold / step, emit, tick, max_move=max_move or None,
@@ -336,16 +342,32 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                 best_in = tracker.best() if tracker is not None else None
                 if stage:
                     if best_in is None:
+                        path_stop = f"no admissible iterate to continue the path from at λ = {lam:.3g}"
+                        emit(f"regularization path: {path_stop}; stopping")
                         break
                     ref.set_values(best_in["_u"])
                     ref.solve()
                     emit(f"regularization path: λ = {lam:.3g} from iteration {best_in['iteration']} "
                          f"(validation mean RMS {best_in['mean_rms_mm']:.4f} mm)")
                 while True:
+                    run_start[0] = tracker.history[-1]["iteration"] if tracker else 0
+                    info: dict = {}
+                    ev0 = ref.evaluations
                     history += gradient_search(ref, max_move or None, emit, tick, regularization=lam,
                                                max_displacement=max_displacement, monitor=monitor, origin=u_start,
-                                               f_origin=f_origin, notes=notes,
-                                               iteration0=tracker.history[-1]["iteration"] if tracker else 0)
+                                               f_origin=f_origin, notes=notes, info=info,
+                                               iteration0=run_start[0])
+                    run = {"stage": stage, "lambda": lam, "fitted_trials": len(ref.terms),
+                           "first_iteration": run_start[0] + 1, "iterations": info.get("iterations", 0),
+                           "evaluations": ref.evaluations - ev0, "stop": info.get("stop")}
+                    if tracker is not None:
+                        b = tracker.best()
+                        run.update(best_iteration=None if b is None else b["iteration"],
+                                   best_mean_rms_mm=None if b is None else b["mean_rms_mm"],
+                                   last_mean_rms_mm=tracker.history[-1]["mean_rms_mm"],
+                                   last_n_worse=tracker.history[-1]["n_worse"])
+                    runs.append(run)
+                    emit(f"search run: λ = {lam:.3g}, {run['iterations']} iterations, stopped: {run['stop']}")
                     if tracker is None or len(added) >= max_added_trials or not tracker.history[-1]["n_worse"]:
                         break
                     f_origin += _move_worst_to_fit(ref, tracker, val_list, trial_list, z_before, u_start, added,
@@ -357,9 +379,12 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                     continue                                       # validation set, nothing to compare
                 if (best_out is None or best_out["mean_rms_mm"] >
                         best_in["mean_rms_mm"] * (1.0 - REGULARIZATION_PATH_RTOL)):
-                    emit(f"regularization path: λ = {lam:.3g} did not improve the validation RMS by "
-                         f"{100 * REGULARIZATION_PATH_RTOL:g} %; stopping")
+                    path_stop = (f"λ = {lam:.3g} did not improve the validation RMS by "
+                                 f"{100 * REGULARIZATION_PATH_RTOL:g} %")
+                    emit(f"regularization path: {path_stop}; stopping")
                     break
+            else:
+                path_stop = "the path ended" if len(path) > 1 else None
             if tracker is not None and early_stopping:
                 best = tracker.best()
                 last = tracker.history[-1]
@@ -427,4 +452,5 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                                                      "regularization_chosen": lam_chosen,
                                                      "max_displacement_m": max_displacement,
                                                      "early_stopping": bool(early_stopping),
+                                                     "search_runs": runs, "regularization_path_stop": path_stop,
                                                      "validation_stride": validation_stride})
