@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import ReadError
+from ..errors import ReadError, combine_errors
 from ..ik.setup import UNASSIGNED, IKCoordinateTask, IKMarkerTask, IKSetup, _tasks, find_tool, resolve_input
 from ..xmlsafe import child, children, read_xml
 
@@ -289,7 +289,10 @@ def _marker_placer(el, setup: ScaleSetup, path) -> None:
             mp.apply = _boolean(e, tag, path, where)
         elif tag == "IKTaskSet":
             scratch = IKSetup(path=path)
+            scratch._errors = []            # the IK setup reader collects every value error of the set
             _tasks(e, scratch, path)
+            if scratch._errors:
+                raise combine_errors(scratch._errors)
             mp.marker_tasks, mp.coordinate_tasks = scratch.marker_tasks, scratch.coordinate_tasks
         elif tag in ("marker_file", "coordinate_file", "output_motion_file", "output_model_file",
                      "output_marker_file"):
