@@ -583,14 +583,28 @@ def scale_model(model: Model, scale_set, preserve_mass_distribution: bool = Fals
     sc.inertial()
     if name and name != model.name:
         sc.ed.set_attribute(child(sc.root, "Model") if sc.root.tag == "OpenSimDocument" else sc.root, "name", name)
-    scaled = read_model_bytes(sc.result(), path)
+    scaled = _in_memory_offsets(model, read_model_bytes(sc.result(), path), factors)
     n_edits = len(sc.ed.edits)
     ratios = _rescale_lengths(sc, before, path_lengths_at_default(scaled)) if before else {}
     if len(sc.ed.edits) > n_edits:
-        scaled = read_model_bytes(sc.result(), path)
+        scaled = _in_memory_offsets(model, read_model_bytes(sc.result(), path), factors)
     applied = [(name, factors.get(base, np.ones(3)) if name == base else np.ones(3))
                for name, base in physical_frames(model)]
     return ScaledModel(scaled, applied, ratios, sc.notes)
+
+
+def _in_memory_offsets(model: Model, scaled: Model, factors: Mapping[str, np.ndarray]) -> Model:
+    """The scaled model's offset-frame translations as OpenSim holds them in memory: the loaded
+    value × the factors of its parent's base body. (A 3.x document's joint offsets are rounded to 6
+    significant digits whenever it is read, by OpenSim and osimlite alike, so the re-read scaled
+    text alone would hold them rounded once more; for 4.x documents this changes nothing.)"""
+    base = frame_bases(model)
+    for p, fr in model.frames.items():
+        new = scaled.frames.get(p)
+        if new is not None and fr.rotation is None:
+            new.translation = fr.translation * factors.get(base[fr.parent], np.ones(3))
+    scaled._kin = None
+    return scaled
 
 
 def _factor_map(model: Model, scale_set) -> dict[str, np.ndarray]:

@@ -244,8 +244,9 @@ MODELS = [
 @pytest.mark.parametrize("rel,preserve,mass", MODELS, ids=[m[0].split("/")[-1] for m in MODELS])
 def test_manual_scale_equals_opensim_model_scale(tmp_path, rel, preserve, mass):
     """Non-uniform per-body factors on models of other families: the scaled bodies, frames and
-    joints equal OpenSim's ``Model::scale`` to 1e-9 (3.x files, written back as 3.x: 1e-6 m, since OpenSim and osimlite round their joint
-    offsets to 6 digits when it reads the file back)."""
+    joints equal OpenSim's ``Model::scale`` to 1e-9, the returned model as OpenSim holds it in memory (a
+    3.x file written back as 3.x is rounded to 6 digits in its joint offsets whenever it is read, by
+    OpenSim and osimlite alike: 1e-6 m from the file)."""
     src = SHARED / rel
     model = read_model(src)
     rng = np.random.default_rng(7)
@@ -270,7 +271,7 @@ def test_manual_scale_equals_opensim_model_scale(tmp_path, rel, preserve, mass):
         warnings.simplefilter("ignore")
         ours = scale_model(model, factors, preserve, mass).model
         theirs = read_model(out)
-    _compare_models(ours, theirs, 1e-9 if model.version >= 30505 else 1e-6)
+    _compare_models(ours, theirs, 1e-9)
     mb = {m.name: m for m in theirs.markers}
     if ours.markers:
         assert max(np.max(np.abs(m.location - mb[m.name].location)) for m in ours.markers) <= 1e-9
