@@ -157,6 +157,9 @@ class Session:
             elif doc.kind == "ik_setup":
                 from .rules_setup import check_setup
                 self.setups[k] = check_setup(doc, self.rep)
+            elif doc.kind == "tool" and doc.top.tag == "ScaleTool":
+                from .rules_scale import check_scale
+                check_scale(doc, self.rep)
             else:
                 self._not_kind(doc, "an OpenSim model or IK setup", explicit)
 

@@ -223,6 +223,35 @@ _R = [
          "write the motion, and the result is lost."),
 ]
 
+# ScaleTool setups: the Scale tool's own checks (osimlite/scale/checks.py), one rule per check
+_R += [
+    Rule("OSL951", "setup", "error", "ScaleTool input missing or unreadable",
+         "Point model_file, marker_set_file, marker_file and coordinate_file at existing files (relative "
+         "paths are resolved against the setup's folder)."),
+    Rule("OSL952", "setup", "error", "ScaleTool has nothing to do",
+         "Set <apply>true</apply> in the ModelScaler and/or the MarkerPlacer."),
+    Rule("OSL953", "setup", "error", "subject mass is not a mass",
+         "Give the subject's mass in kg, or -1 to keep the model's masses."),
+    Rule("OSL954", "setup", "warning", "measurement names a marker missing from the model or the trial",
+         "OpenSim skips such a measurement (its bodies keep factor 1): fix the marker name."),
+    Rule("OSL955", "setup", "warning", "measurement markers missing (NaN) over the time range",
+         "OpenSim skips the measurement: choose a time range where both markers are seen."),
+    Rule("OSL956", "setup", "warning", "measurement without marker pairs",
+         "Add a MarkerPair or remove the measurement."),
+    Rule("OSL957", "setup", "warning", "scale names no body of the model",
+         "Use a body name of the model in <BodyScale name> / <Scale><segment>; OpenSim ignores others."),
+    Rule("OSL958", "setup", "error", "ScaleTool time_range outside the static trial",
+         "Give a time range (s) inside the static trial's times."),
+    Rule("OSL959", "setup", "error", "IK coordinate task names no coordinate",
+         "Use a coordinate name of the model (OpenSim stops with an exception)."),
+    Rule("OSL960", "setup", "warning", "IK marker task names a marker missing from the model or the trial",
+         "The task is ignored; fix the name or remove the task."),
+    Rule("OSL961", "setup", "error", "ScaleTool output would overwrite an input",
+         "Name the outputs differently from the inputs."),
+]
+SCALE_RULES = {"unreadable": "OSL951", "nothing-to-do": "OSL952", "mass": "OSL953", "measurement-marker": "OSL954",
+               "measurement-nan": "OSL955", "measurement-empty": "OSL956", "unknown-body": "OSL957",
+               "time-range": "OSL958", "task-coordinate": "OSL959", "task-marker": "OSL960", "overwrite": "OSL961"}
 RULES: dict[str, Rule] = {r.id: r for r in _R}
 
 
