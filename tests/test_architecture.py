@@ -21,8 +21,8 @@ LAYERS = {
     "osimlite.model": 2,
     "osimlite.formats": 3,
     "osimlite.ik": 4, "osimlite.demo": 4, "osimlite.convert": 4, "osimlite.analyze": 4,
-    "osimlite.refine": 5, "osimlite.scale": 5,
-    "osimlite.validate": 6, "osimlite.report": 6,
+    "osimlite.scale": 5,
+    "osimlite.refine": 6, "osimlite.validate": 6, "osimlite.report": 6,
     "osimlite": 7,          # the public API (osimlite/__init__.py)
     "osimlite.__main__": 7,  # the `osimlite` command: imports each tool lazily, by name (importlib)
 }

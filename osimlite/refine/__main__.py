@@ -38,6 +38,11 @@ def add_validation_arguments(p: argparse.ArgumentParser) -> None:
                    help="subject mode: all of a subject's IK setups (a folder or a glob); fits on --n-fit trials "
                         "spanning the conditions and validates on the rest (with a setup file: its settings)")
     p.add_argument("--n-fit", type=int, default=3, metavar="N", help="subject mode: trials to fit on (3)")
+    p.add_argument("--scale", metavar="SCALE_SETUP",
+                   help="subject mode: first run this ScaleTool setup (scale the generic model, place the markers on "
+                        "the static trial; its outputs as the setup names them), then refine the placed model on the "
+                        "--subject trials; one report (example: --subject subject01/ --scale subject01_Setup_Scale.xml "
+                        "--n-fit 1)")
     p.add_argument("--model", help="subject mode without a setup: the model to refine (default: the IK setups' "
                                    "model_file)")
     p.add_argument("--lock", action="append", metavar="'MARKER AXIS'",
@@ -107,6 +112,15 @@ def main(argv=None) -> int:
             return box.setdefault("res", run_refine_setup(args.setup[0], args.method, args.threshold, args.output,
                                                           args.report, args.log, quiet=args.quiet,
                                                           subject=args.subject))
+    elif args.scale:
+        from .scaled import run_scaled_subject, scaled_summary
+
+        def job():
+            return box.setdefault("res", run_scaled_subject(args.scale, args.subject, args.output, args.report,
+                                                            args.log, n_fit=args.n_fit, method=args.method or "gradient",
+                                                            locked=_locks(args.lock), quiet=args.quiet))
+        rc = run_reporting(job, quiet=args.quiet, summary=scaled_summary)
+        return rc or _strict_exit(box["res"], args.strict)
     else:
         def job():
             return box.setdefault("res", run_subject(args.subject, args.model, args.output, args.report, args.log,
