@@ -411,3 +411,40 @@ def test_check_scale_setup_on_the_clean_case():
     # bodies gait2392 lacks (OpenSim ignores them silently)
     assert [(p.severity, p.code) for p in probs] == [("warning", "unknown-body")] * 2
     assert all("patella" in p.message for p in probs)
+
+
+def test_placement_only_setup(tmp_path):
+    """ModelScaler off: only MarkerPlacer's outputs, the generic model's masses and geometry kept,
+    markers on the static trial; a fixed marker stays; max_marker_movement warns as OpenSim does."""
+    def edit(t):
+        t = t.replace("<!--Whether or not to use the model scaler during scale-->\n\t\t\t<apply> true </apply>",
+                      "<!--Whether or not to use the model scaler during scale-->\n\t\t\t<apply> false </apply>")
+        return t.replace("<max_marker_movement>      -1.00000000 </max_marker_movement>",
+                         "<max_marker_movement> 0.001 </max_marker_movement>")
+    s = _setup(tmp_path, edit)
+    ms = s.parent / "gait2392_Scale_MarkerSet.xml"
+    t = ms.read_text()
+    i = t.index('<Marker name="R.ASIS">')
+    j = t.index("<fixed> false </fixed>", i)
+    ms.write_text(t[:j] + "<fixed> true </fixed>" + t[j + len("<fixed> false </fixed>"):])
+    with pytest.warns(UserWarning, match=r"movement of marker .*\(max_marker_movement = 0.001\)"):
+        res = run_scale_setup(s)
+    out = s.parent / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["placed_markers.xml", "scaled_placed.osim", "static_pose.mot"]
+    gen = read_model(CASE / "gait2392_thelen2003muscle.osim")
+    placed = read_model(out / "scaled_placed.osim")
+    assert [b.mass for b in placed.bodies] == [b.mass for b in gen.bodies]
+    assert placed.name == "subject01"
+    from osimlite.scale.markerset import read_marker_set
+    spec = {m.name: m for m in read_marker_set(ms, gen)}
+    asis = placed.marker("R.ASIS")
+    assert asis.fixed and np.array_equal(asis.location, spec["R.ASIS"].location)   # as in the marker set
+    assert "R.ASIS" not in res.placement.moved and len(res.placement.moved) == 38
+    # every moved marker sits on its averaged static position at the static pose
+    from osimlite.formats.markers import read_markers
+    from osimlite.scale.placer import averaged_frames
+    trc = read_markers(s.parent / "subject01_static.trc")
+    avg, _ = averaged_frames(trc, 1.0, 2.0)
+    P = placed.marker_positions(res.placement.pose)
+    for n in res.placement.moved:
+        assert np.allclose(P[placed.marker_index(n)], avg[trc.marker_names.index(n)], atol=1e-12)
