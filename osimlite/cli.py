@@ -3,7 +3,8 @@ one exit-code convention for all of them (``docs/architecture.md``, "Exit status
 
 * **0** — done (``validate``: no error-level finding);
 * **1** — the job ran and its result is a failure (``validate``: error-level findings; ``report``:
-  some IK runs failed; ``refine --demo``: markers not recovered);
+  some IK runs failed; ``refine --demo``: markers not recovered; a numerical failure on valid
+  input, :class:`~osimlite.errors.NumericalError`);
 * **2** — unusable input or usage: a file that is missing, a directory, unreadable, corrupt or
   inconsistent, an output that would overwrite an input, bad arguments (argparse's own code);
 * **130** — interrupted (Ctrl-C); outputs are written atomically, so none is left half-written.
@@ -27,6 +28,25 @@ EXIT_UNUSABLE = 2
 EXIT_INTERRUPTED = 130
 
 
+def progress_bar(enabled: bool, desc: str, total: int | None = None, unit: str = "it", delay: float = 2.0,
+                 leave: bool = True):
+    """A tqdm bar on stderr for work that may take a while, or None: only when ``enabled`` (the
+    tools' ``-q`` turns it off) and stderr is a terminal; it appears once the work has run
+    ``delay`` seconds (so quick runs print nothing). See :func:`terminal_shape`."""
+    if not enabled or not getattr(sys.stderr, "isatty", lambda: False)():
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, delay=delay, leave=leave, **terminal_shape())
+
+
+def terminal_shape() -> dict:
+    """tqdm's ``ncols``/``nrows`` for stderr; a terminal that reports 0 x 0 (a bare pty) gets
+    80 x 24: with ``nrows`` 0 tqdm hides every bar."""
+    import shutil
+    size = shutil.get_terminal_size((80, 24))
+    return {"ncols": size.columns or 80, "nrows": size.lines or 24}
+
+
 def error_line(exc: BaseException) -> str:
     """The one line printed for ``exc`` (without the ``error:`` prefix)."""
     if isinstance(exc, KeyboardInterrupt):
@@ -41,7 +61,11 @@ def error_line(exc: BaseException) -> str:
 
 
 def exit_code(exc: BaseException) -> int:
-    return EXIT_INTERRUPTED if isinstance(exc, KeyboardInterrupt) else EXIT_UNUSABLE
+    if isinstance(exc, KeyboardInterrupt):
+        return EXIT_INTERRUPTED
+    if isinstance(exc, OsimliteError) and getattr(exc, "exit_status", None) == EXIT_FAILED:
+        return EXIT_FAILED   # e.g. NumericalError: the job ran on valid input and failed numerically
+    return EXIT_UNUSABLE
 
 
 def report_error(exc: BaseException, prog: str | None = None) -> int:

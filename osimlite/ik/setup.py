@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import ReadError
+from ..errors import ReadError, combine_errors
 from ..fileio import exists
 from ..xmlsafe import child, children, read_xml, text
 
@@ -109,13 +109,24 @@ def resolve_input(raw: str | None, setup_path, what: str, tool: str, line: int |
                     line=line, element=f"/{tool}/{what}")
 
 
+# Tool element names OpenSim 4.6 still reads under another name: ``Object::renameType`` in
+# RegisterTypes_osimTools.cpp ("IKTool" -> "InverseKinematicsTool", OpenSim 2.x's spelling).
+TOOL_ALIASES = {"InverseKinematicsTool": ("IKTool",)}
+
+
 def find_tool(path, tag: str):
-    """Read an OpenSim tool document; returns (its ``<tag>`` element, the document version)."""
+    """Read an OpenSim tool document; returns (its ``<tag>`` element, the document version).
+
+    As OpenSim 4.6: the tool may be the document's root (version 10500, pre-1.6) or inside
+    ``<OpenSimDocument Version=...>``, and may be spelled by an old name OpenSim still maps
+    (:data:`TOOL_ALIASES`, e.g. OpenSim 2.x's ``<IKTool>``)."""
     _, tree = read_xml(path)
     root = tree.getroot()
-    tool = root if root.tag == tag else child(root, tag)
+    names = (tag, *TOOL_ALIASES.get(tag, ()))
+    tool = root if root.tag in names else next((c for n in names if (c := child(root, n)) is not None), None)
     if tool is None:
-        raise ReadError(f"expected <{tag}> inside <{root.tag}>: this is not a {tag} setup", path=path,
+        also = f" (or {', '.join(f'<{n}>' for n in names[1:])})" if len(names) > 1 else ""
+        raise ReadError(f"expected <{tag}>{also} inside <{root.tag}>: this is not a {tag} setup", path=path,
                         line=root.sourceline)
     version = None
     if root.tag == "OpenSimDocument":
@@ -123,10 +134,15 @@ def find_tool(path, tag: str):
             version = int(root.get("Version", "0"))
         except ValueError:
             version = None
+    elif root is tool:
+        version = 10500   # no <OpenSimDocument>: OpenSim reads the file as version 10500 (XMLDocument)
     return tool, version
 
 
-def _float(s: str, what: str, elem, path) -> float:
+def _float(s: str, what: str, elem, path, element: str | None = None, errors: list | None = None) -> float:
+    """``s`` as a number (Inf spellings allowed). On bad text: a ReadError naming ``elem``'s line
+    and ``element`` (default ``/InverseKinematicsTool/<what>``), raised, or appended to ``errors``
+    (then NaN is returned and reading goes on, to report every error of the file at once)."""
     s = s.strip()
     low = s.lower()
     if low in ("inf", "infinity", "+inf"):
@@ -136,18 +152,35 @@ def _float(s: str, what: str, elem, path) -> float:
     try:
         return float(s)
     except ValueError:
-        raise ReadError(f"<{what}> must be a number, got {s!r}", path=path, line=elem.sourceline,
-                        element=f"/InverseKinematicsTool/{what}") from None
+        exc = ReadError(f"expected a number, got {s!r}", path=path, line=elem.sourceline,
+                        element=element or f"/InverseKinematicsTool/{what}")
+        if errors is None:
+            raise exc from None
+        errors.append(exc)
+        return math.nan
 
 
-def _bool(s: str, what: str, elem, path) -> bool:
+def _bool(s: str, what: str, elem, path, element: str | None = None, errors: list | None = None) -> bool:
+    """``s`` as true/false (1/0); errors as in :func:`_float` (True is returned)."""
     low = s.strip().lower()
     if low in ("true", "1"):
         return True
     if low in ("false", "0"):
         return False
-    raise ReadError(f"<{what}> must be true or false, got {s.strip()!r}", path=path, line=elem.sourceline,
-                    element=f"/InverseKinematicsTool/{what}")
+    exc = ReadError(f"expected true or false, got {s.strip()!r}", path=path, line=elem.sourceline,
+                    element=element or f"/InverseKinematicsTool/{what}")
+    if errors is None:
+        raise exc
+    errors.append(exc)
+    return True
+
+
+def _value(el, tag: str, default: str, what, path, where: str, errors: list, parse=None):
+    """The text of ``el``'s ``<tag>`` child (``default`` when absent), parsed by ``parse``
+    (:func:`_float`) with the child's own line and element path in any error."""
+    sub = child(el, tag)
+    raw = (sub.text or "").strip() if sub is not None else ""
+    return (parse or _float)(raw or default, tag, sub if sub is not None else el, path, f"{where}/{tag}", errors)
 
 
 def _tasks(taskset, setup: IKSetup, path) -> None:
@@ -168,23 +201,28 @@ def _tasks(taskset, setup: IKSetup, path) -> None:
                             line=root.sourceline)
         path = sub
     objs = child(taskset, "objects")
+    errors = setup._errors
     for el in children(objs) if objs is not None else []:
         name = (el.get("name") or "").strip()
         where = f"/InverseKinematicsTool/IKTaskSet/{name}"
-        apply_ = _bool(text(el, "apply", "true") or "true", "apply", el, path)
-        weight = _float(text(el, "weight", "0") or "0", "weight", el, path)
+        apply_ = _value(el, "apply", "true", "apply", path, where, errors, _bool)
+        weight = _value(el, "weight", "0", "weight", path, where, errors)
         if el.tag == "IKMarkerTask":
             setup.marker_tasks.append(IKMarkerTask(name, apply_, weight, el.sourceline))
         elif el.tag == "IKCoordinateTask":
             vt = (text(el, "value_type", "default_value") or "default_value").strip().lower()
             if vt not in VALUE_TYPES:
-                raise ReadError(f"IKCoordinateTask value_type must be one of {', '.join(VALUE_TYPES)}, got {vt!r}",
-                                path=path, line=el.sourceline, element=where)
-            value = _float(text(el, "value", "0") or "0", "value", el, path)
+                import difflib
+                close = difflib.get_close_matches(vt, VALUE_TYPES, n=1)
+                vel = child(el, "value_type")
+                errors.append(ReadError(f"expected one of {', '.join(VALUE_TYPES)}, got {vt!r}"
+                                        + (f" (did you mean {close[0]!r}?)" if close else ""), path=path,
+                                        line=(vel if vel is not None else el).sourceline, element=f"{where}/value_type"))
+            value = _value(el, "value", "0", "value", path, where, errors)
             setup.coordinate_tasks.append(IKCoordinateTask(name, apply_, weight, vt, value, el.sourceline))
         else:
-            raise ReadError(f"unknown task type <{el.tag}>; expected IKMarkerTask or IKCoordinateTask",
-                            path=path, line=el.sourceline, element=where)
+            errors.append(ReadError(f"expected IKMarkerTask or IKCoordinateTask, got unknown task type <{el.tag}>",
+                                    path=path, line=el.sourceline, element=where))
 
 
 def read_ik_setup(path) -> IKSetup:
@@ -194,11 +232,52 @@ def read_ik_setup(path) -> IKSetup:
     return parse_ik_tool(tool, path, version)
 
 
+@dataclass
+class _Prop:
+    """A property OpenSim's conversion of an old setup adds (no element of the file)."""
+    tag: str
+    text: str
+    sourceline: int | None
+
+
+def _properties(tool, path, version: int | None) -> list:
+    """The tool's property elements as OpenSim 4.6 reads them, in order.
+
+    OpenSim 2.x setups (``<IKTool>`` of version ≤ 20201, or a root ``<IKTool>`` with no
+    ``<OpenSimDocument>``) held the trial in ``<IKTrialSet><objects><IKTrial>``; OpenSim's
+    ``InverseKinematicsTool::updateFromXMLNode`` moves the first IKTrial's children after the
+    tool's own, drops ``<optimizer_algorithm>`` and appends ``<constraint_weight>20.0`` and
+    ``<accuracy>`` 1e-4 (1e-5 for a root ``<IKTool>``); the first element of a name is the one
+    read, so the tool's own properties win. (OpenSim also writes the converted setup next to the
+    old one as ``*_v23.xml``; osimlite writes nothing.)"""
+    kids = children(tool)
+    old = tool.tag == "IKTool" and version is not None and version <= 20201
+    if not old:
+        return kids
+    trialset = child(tool, "IKTrialSet")
+    objs = child(trialset, "objects") if trialset is not None else None
+    trial = child(objs, "IKTrial") if objs is not None else None
+    if trial is None:
+        raise ReadError(f"an OpenSim 2.x <IKTool> (version {version}) must hold <IKTrialSet><objects><IKTrial>; "
+                        "got none (OpenSim 4.6: \"Old IKTool setup file doesn't have required IKTrialSet element\")",
+                        path=path, line=tool.sourceline, element="/IKTool/IKTrialSet")
+    line = trialset.sourceline
+    accuracy = "1e-5" if tool.getparent() is None else "1e-4"
+    return ([k for k in kids if k.tag not in ("IKTrialSet", "optimizer_algorithm")] + children(trial)
+            + [_Prop("constraint_weight", "20.0", line), _Prop("accuracy", accuracy, line)])
+
+
 def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
     """An :class:`IKSetup` from an ``<InverseKinematicsTool>`` element (of a file at ``path``,
     against whose folder relative paths resolve)."""
     setup = IKSetup(path=path, name=tool.get("name", "") or "", version=version)
-    for el in children(tool):
+    errors: list[ReadError] = []
+    setup._errors = errors          # every value error of the file, reported together at the end
+    seen = set()
+    for el in _properties(tool, path, version):
+        if el.tag in seen:
+            continue   # OpenSim reads the first element of a property's name (measured: <accuracy> twice)
+        seen.add(el.tag)
         setup.lines[el.tag] = el.sourceline
         val = (el.text or "").strip()
         tag = el.tag
@@ -216,15 +295,20 @@ def parse_ik_tool(tool, path, version: int | None = None) -> IKSetup:
                 setup.time_range = None
                 continue
             if len(parts) != 2:
-                raise ReadError(f"<time_range> must hold two numbers (start end), got {val!r}", path=path,
-                                line=el.sourceline, element="/InverseKinematicsTool/time_range")
-            setup.time_range = (_float(parts[0], tag, el, path), _float(parts[1], tag, el, path))
+                errors.append(ReadError(f"expected two numbers (start end), got {val!r}", path=path,
+                                        line=el.sourceline, element="/InverseKinematicsTool/time_range"))
+                continue
+            setup.time_range = (_float(parts[0], tag, el, path, errors=errors),
+                                _float(parts[1], tag, el, path, errors=errors))
         elif tag in ("accuracy", "constraint_weight"):
             if val:
-                setattr(setup, tag, _float(val, tag, el, path))
+                setattr(setup, tag, _float(val, tag, el, path, errors=errors))
         elif tag in ("report_errors", "report_marker_locations"):
             if val:
-                setattr(setup, tag, _bool(val, tag, el, path))
+                setattr(setup, tag, _bool(val, tag, el, path, errors=errors))
         elif tag == "IKTaskSet":
             _tasks(el, setup, path)
+    del setup._errors
+    if errors:
+        raise combine_errors(errors)
     return setup

@@ -250,8 +250,9 @@ MODELS = [
 @pytest.mark.parametrize("rel,preserve,mass", MODELS, ids=[m[0].split("/")[-1] for m in MODELS])
 def test_manual_scale_equals_opensim_model_scale(tmp_path, rel, preserve, mass):
     """Non-uniform per-body factors on models of other families: the scaled bodies, frames and
-    joints equal OpenSim's ``Model::scale`` to 1e-9 (3.x files, written back as 3.x: 1e-6 m, since OpenSim and osimlite round their joint
-    offsets to 6 digits when it reads the file back)."""
+    joints equal OpenSim's ``Model::scale`` to 1e-9, the returned model as OpenSim holds it in memory (a
+    3.x file written back as 3.x is rounded to 6 digits in its joint offsets whenever it is read, by
+    OpenSim and osimlite alike: 1e-6 m from the file)."""
     src = SHARED / rel
     model = read_model(src)
     rng = np.random.default_rng(7)
@@ -276,10 +277,47 @@ def test_manual_scale_equals_opensim_model_scale(tmp_path, rel, preserve, mass):
         warnings.simplefilter("ignore")
         ours = scale_model(model, factors, preserve, mass).model
         theirs = read_model(out)
-    _compare_models(ours, theirs, 1e-9 if model.version >= 30505 else 1e-6)
+    _compare_models(ours, theirs, 1e-9)
     mb = {m.name: m for m in theirs.markers}
     if ours.markers:
         assert max(np.max(np.abs(m.location - mb[m.name].location)) for m in ours.markers) <= 1e-9
+    # wrap objects (translation and size), coupler scale factors, and path forces' lengths
+    a, b = _scaled_props(ours.document.data), _scaled_props(out.read_bytes())
+    assert set(a) == set(b), set(a) ^ set(b)
+    assert len(a) > 0
+    for k in b:
+        assert np.allclose(a[k], b[k], rtol=1e-9, atol=1e-12), (k, a[k], b[k])
+    if rel.endswith("arm26.osim"):
+        assert any(k[0].startswith("Wrap") for k in b) and any(k[2] == "optimal_fiber_length" for k in b)
+    if rel.endswith("leg39_swing/model.osim"):
+        assert any(k[0] == "CoordinateCouplerConstraint" for k in b)
+
+
+def _scaled_props(data: bytes) -> dict:
+    """(element kind, name, property) -> value for what scaling changes besides frames and bodies."""
+    from lxml import etree
+    root = etree.fromstring(data)
+    out = {}
+    wrap_props = {"WrapCylinder": ("translation", "radius", "length"), "WrapSphere": ("translation", "radius"),
+                  "WrapEllipsoid": ("translation", "dimensions"),
+                  "WrapTorus": ("translation", "inner_radius", "outer_radius")}
+    for tag, props in wrap_props.items():
+        for el in root.iter(tag):
+            for p in props:
+                e = el.find(p)
+                if e is not None:
+                    out[(tag, el.get("name"), p)] = np.array(e.text.split(), float)
+    for el in root.iter("CoordinateCouplerConstraint"):
+        e = el.find("scale_factor")
+        out[("CoordinateCouplerConstraint", el.get("name"), "scale_factor")] = \
+            np.array([float(e.text) if e is not None else 1.0])
+    fset = root.find(".//ForceSet/objects")
+    for el in list(fset) if fset is not None else []:
+        for p in ("optimal_fiber_length", "tendon_slack_length", "resting_length", "slack_length"):
+            e = el.find(p)
+            if e is not None:
+                out[(el.tag, el.get("name"), p)] = np.array([float(e.text)])
+    return out
 
 
 # ---------------------------------------------------------------- bad input
@@ -379,3 +417,40 @@ def test_check_scale_setup_on_the_clean_case():
     # bodies gait2392 lacks (OpenSim ignores them silently)
     assert [(p.severity, p.code) for p in probs] == [("warning", "unknown-body")] * 2
     assert all("patella" in p.message for p in probs)
+
+
+def test_placement_only_setup(tmp_path):
+    """ModelScaler off: only MarkerPlacer's outputs, the generic model's masses and geometry kept,
+    markers on the static trial; a fixed marker stays; max_marker_movement warns as OpenSim does."""
+    def edit(t):
+        t = t.replace("<!--Whether or not to use the model scaler during scale-->\n\t\t\t<apply> true </apply>",
+                      "<!--Whether or not to use the model scaler during scale-->\n\t\t\t<apply> false </apply>")
+        return t.replace("<max_marker_movement>      -1.00000000 </max_marker_movement>",
+                         "<max_marker_movement> 0.001 </max_marker_movement>")
+    s = _setup(tmp_path, edit)
+    ms = s.parent / "gait2392_Scale_MarkerSet.xml"
+    t = ms.read_text()
+    i = t.index('<Marker name="R.ASIS">')
+    j = t.index("<fixed> false </fixed>", i)
+    ms.write_text(t[:j] + "<fixed> true </fixed>" + t[j + len("<fixed> false </fixed>"):])
+    with pytest.warns(UserWarning, match=r"movement of marker .*\(max_marker_movement = 0.001\)"):
+        res = run_scale_setup(s)
+    out = s.parent / "out"
+    assert sorted(p.name for p in out.iterdir()) == ["placed_markers.xml", "scaled_placed.osim", "static_pose.mot"]
+    gen = read_model(CASE / "gait2392_thelen2003muscle.osim")
+    placed = read_model(out / "scaled_placed.osim")
+    assert [b.mass for b in placed.bodies] == [b.mass for b in gen.bodies]
+    assert placed.name == "subject01"
+    from osimlite.scale.markerset import read_marker_set
+    spec = {m.name: m for m in read_marker_set(ms, gen)}
+    asis = placed.marker("R.ASIS")
+    assert asis.fixed and np.array_equal(asis.location, spec["R.ASIS"].location)   # as in the marker set
+    assert "R.ASIS" not in res.placement.moved and len(res.placement.moved) == 38
+    # every moved marker sits on its averaged static position at the static pose
+    from osimlite.formats.markers import read_markers
+    from osimlite.scale.placer import averaged_frames
+    trc = read_markers(s.parent / "subject01_static.trc")
+    avg, _ = averaged_frames(trc, 1.0, 2.0)
+    P = placed.marker_positions(res.placement.pose)
+    for n in res.placement.moved:
+        assert np.allclose(P[placed.marker_index(n)], avg[trc.marker_names.index(n)], atol=1e-12)
