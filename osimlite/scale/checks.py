@@ -58,9 +58,13 @@ def _close(name: str, names) -> str:
     return f" (did you mean {c[0]!r}?)" if c else ""
 
 
-def check_scale_setup(path, setup: ScaleSetup | None = None, model=None) -> tuple[ScaleSetup | None, list[ScaleProblem]]:
+def check_scale_setup(path, setup: ScaleSetup | None = None, model=None,
+                      loaded: dict | None = None) -> tuple[ScaleSetup | None, list[ScaleProblem]]:
     """Every problem of the ScaleTool setup at ``path`` (reading what it names); ``model`` (a path or
-    a :class:`~osimlite.Model`) replaces the setup's ``model_file``."""
+    a :class:`~osimlite.Model`) replaces the setup's ``model_file``. ``loaded``: a dict filled with
+    what was read, for the tool to reuse — ``generic`` (the model as read), ``model`` (with the marker
+    set file's markers), ``ModelScaler/marker_file`` and ``MarkerPlacer/marker_file`` (TRCData)."""
+    loaded = {} if loaded is None else loaded
     from ..fileio import exists
     from ..formats.markers import read_markers
     from ..formats.osim import read_model
@@ -118,15 +122,17 @@ def check_scale_setup(path, setup: ScaleSetup | None = None, model=None) -> tupl
             model = read_model(model_path)
         except OsimliteError as exc:
             error_of(exc)
+    loaded["generic"] = model
     if model is not None and setup.marker_set_file:
         ms_path = resolve(setup.marker_set_file, "marker_set_file")
         if ms_path is not None:
             try:
-                model = update_marker_set(model, read_marker_set(ms_path, model))
+                model = update_marker_set(model, read_marker_set(ms_path, model), setup.name)
             except OsimliteError as exc:
                 error_of(exc)
+    loaded["model"] = model
     uses_meas = scaler_on and "measurements" in ms.scaling_order and any(m.apply for m in ms.measurements)
-    trcs = {}
+    trcs = loaded
     for key, raw, on in (("ModelScaler/marker_file", ms.marker_file, uses_meas),
                          ("MarkerPlacer/marker_file", mp.marker_file, placer_on)):
         if not on:
@@ -134,7 +140,8 @@ def check_scale_setup(path, setup: ScaleSetup | None = None, model=None) -> tupl
         p = resolve(raw, key)
         if p is not None:
             try:
-                trcs[key] = read_markers(p)
+                same = [v for k, v in trcs.items() if k.endswith("marker_file") and getattr(v, "path", None) == p]
+                trcs[key] = same[0] if same else read_markers(p)   # one read when both steps name one file
             except OsimliteError as exc:
                 error_of(exc)
     if placer_on and any(t.apply and t.value_type == "from_file" for t in mp.coordinate_tasks):

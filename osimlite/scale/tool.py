@@ -162,7 +162,8 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
     scaler_on = ms.present and ms.apply
     placer_on = mp.present and mp.apply
     # every problem of the setup and what it names, before any work (the validator's rule table)
-    _, problems = check_scale_setup(path, setup, model)
+    loaded: dict = {}
+    _, problems = check_scale_setup(path, setup, model, loaded)
     errors = [p for p in problems if p.severity == "error"]
     if errors:
         raise ScaleError("; ".join(str(p) for p in errors) + (f" ({len(errors)} errors)" if len(errors) > 1 else ""))
@@ -175,12 +176,12 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
             raise ReadError("the setup names no GenericModelMaker <model_file>", path=path,
                             element=f"/{TOOL}/GenericModelMaker/model_file")
         model_path = setup.input(setup.model_file, "model_file")
-        generic = read_model(model_path)
+        generic = loaded.get("generic") or read_model(model_path)
     elif isinstance(model, Model):
         generic, model_path = model, model.path
     else:
         model_path = Path(model)
-        generic = read_model(model_path)
+        generic = loaded.get("generic") or read_model(model_path)
     ms_file = setup.input(setup.marker_set_file, "marker_set_file") if setup.marker_set_file else None
     s_trc_path = setup.input(ms.marker_file, "ModelScaler/marker_file") if scaler_on and ms.marker_file and \
         "measurements" in ms.scaling_order and any(m.apply for m in ms.measurements) else None
@@ -204,14 +205,14 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
     # ------------------------------------------------------------- GenericModelMaker
     work = generic
     if ms_file is not None:
-        work = update_marker_set(work, read_marker_set(ms_file, work), setup.name)
+        work = loaded.get("model") or update_marker_set(work, read_marker_set(ms_file, work), setup.name)
         result.log.append(f"Loaded marker set from '{ms_file}' ({len(work.markers)} markers in the model)")
     elif not scaler_on:
         work = rename_model(work, setup.name)
     protect = inputs
     # ------------------------------------------------------------- ModelScaler
     if scaler_on:
-        trc = read_markers(s_trc_path) if s_trc_path is not None else None
+        trc = (loaded.get("ModelScaler/marker_file") or read_markers(s_trc_path)) if s_trc_path is not None else None
         factors, meas = compute_scale_factors(work, ms, trc, where)
         result.measurements = meas
         for r in meas:
@@ -236,7 +237,7 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
         warnings.warn(f"{where}: ModelScaler <apply> is false: the model is not scaled", ScaleWarning, stacklevel=2)
     # ------------------------------------------------------------- MarkerPlacer
     if placer_on:
-        trc = read_markers(p_trc_path)
+        trc = loaded.get("MarkerPlacer/marker_file") or read_markers(p_trc_path)
         cdata = read_mot(c_path) if c_path is not None else None
         pl = place_markers(work, trc, mp, cdata, where, exact=exact_pose)
         result.placement = pl
