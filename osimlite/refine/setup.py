@@ -154,6 +154,7 @@ class RefineSetup:
     validation_trials: list = field(default_factory=list)   # see _read_validation_and_subject
     subject: str | None = None
     n_fit_trials: int = 3
+    scale_setup_file: str | None = None   # a ScaleTool setup run first: its placed model is refined
     max_marker_move: float | None = None
     regularization: float | None = None
     early_stopping: bool | None = None
@@ -404,6 +405,15 @@ def _read_validation_and_subject(tool, s: RefineSetup, path) -> None:
     if raw:
         p = Path(raw.strip())
         s.subject = str(p if p.is_absolute() else s.directory / p)
+    raw = text(tool, "scale_setup_file")
+    if raw and raw.strip() not in ("", "Unassigned"):
+        p = Path(raw.strip())
+        p = p if p.is_absolute() else s.directory / p
+        if not p.is_file():
+            c = child(tool, "scale_setup_file")
+            _fail(ReadError(f"expected an existing ScaleTool setup file, got {raw.strip()!r} (not found: {p})",
+                            path=path, line=c.sourceline, element="/MarkerRefinementTool/scale_setup_file"))
+        s.scale_setup_file = str(p)
     n = _num(tool, "n_fit_trials", 3, path)
     if n != int(n) or n < 1:
         c = child(tool, "n_fit_trials")

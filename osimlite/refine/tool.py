@@ -26,7 +26,13 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     s = read_refine_setup(path)
     if s.stages:
         return run_refine_stages(s.stages, method, threshold_mm, quiet=quiet)
-    model, model_path = _stage_input(s, path, previous)
+    sres = None
+    if s.scale_setup_file:   # scale and place first (docs/refine.md, "Scale, place, refine")
+        from ..scale.tool import run_scale_setup
+        sres = run_scale_setup(s.scale_setup_file)
+        model, model_path = sres.model, None
+    else:
+        model, model_path = _stage_input(s, path, previous)
     out_model = Path(output) if output else s.output(s.output_model_file)
     if out_model is not None and out_model.exists() and model_path is not None and \
             out_model.resolve() == Path(model_path).resolve():
@@ -67,6 +73,10 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     if not s.save_coordinate_locks:  # the saved model keeps its own lock states
         for name, locked in own_locks.items():
             res.model.coordinate(name).locked = locked
+    if sres is not None:
+        from .scaled import scale_report, scale_summary
+        res.settings["scale"] = scale_report(sres)
+        lines[:0] = scale_summary(res.settings["scale"])
     write_refine_outputs(res, out_model, rep_out, log_out, lines, protect=tuple(x for x in (model_path, path) if x is not None),
                          extra=dict(setup=str(path), model_file=str(model_path), joint_moves=joint_moves(res)))
     return res

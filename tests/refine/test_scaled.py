@@ -41,3 +41,27 @@ def test_scale_then_refine(tmp_path):
     assert "fitted trials" in text
     log = (tmp_path / "subject01_simbody_refine.log").read_text()
     assert log.startswith("scale (") and "static pose (t = 1 s)" in log
+
+
+def test_scale_setup_file_in_a_refinement_setup(tmp_path):
+    d = tmp_path / "subject01"
+    shutil.copytree(SHARED / "opensim-models" / "gait2392_simbody", d, ignore=shutil.ignore_patterns("reference"))
+    (d / "refine.xml").write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n<OpenSimDocument Version="40000">\n'
+        '\t<MarkerRefinementTool name="subject01">\n'
+        "\t\t<scale_setup_file>subject01_Setup_Scale.xml</scale_setup_file>\n"
+        "\t\t<subject>.</subject>\n\t\t<n_fit_trials>1</n_fit_trials>\n"
+        "\t\t<output_model_file>subject01_refined.osim</output_model_file>\n"
+        "\t\t<report_file>subject01_refine_report.json</report_file>\n"
+        "\t</MarkerRefinementTool>\n</OpenSimDocument>\n")
+    p = subprocess.run([sys.executable, "-m", "osimlite.refine", str(d / "refine.xml"), "-q"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads((d / "subject01_refine_report.json").read_text())
+    assert rep["settings"]["scale"]["static_pose"]["worst_marker"] == "Top.Head"
+    assert (d / "reference" / "opensim-4.6" / "subject01_simbody.osim").exists()
+    # a missing scale setup is a clear error naming the line
+    (d / "refine.xml").write_text((d / "refine.xml").read_text().replace("subject01_Setup_Scale.xml", "nope.xml"))
+    p = subprocess.run([sys.executable, "-m", "osimlite.refine", str(d / "refine.xml"), "-q"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "refine.xml:4" in p.stderr and "nope.xml" in p.stderr and "Traceback" not in p.stderr
