@@ -2,9 +2,12 @@
 IK of the refinement trial measured in the same run (issue 9, item 4):
 
 * the default gradient refinement of the refinement trial with the paper's settings (tilt
-  weight 10, Sternum and both ASIS locked) — target ≤ 10× one OpenSim IK run of that trial;
+  weight 10, Sternum and both ASIS locked) — target ≤ 3× one OpenSim IK run of that trial
+  (issue 22; issue 9's was 10×);
 * the subject mode (3 fitted trials spanning the conditions, the other 12 validated, the
-  report's before/after IK of all 15 included) — target ≤ 30×.
+  report's before/after IK of all 15 included) — target ≤ 10× (issue 22; issue 9's was 30×).
+
+Each line also splits the time into the before/after scoring IK and the search.
 
     python benchmarks/bench_refine.py [--pattern]
 
@@ -49,6 +52,14 @@ def opensim_ik_seconds(setup_path: Path) -> float | None:
             os.chdir(cwd)
 
 
+def _split(res) -> str:
+    t = res.settings.get("timing", {})
+    if not t:
+        return ""
+    return (f"scoring IK before {t['scoring_before_s']:.1f} s + search {t['search_s']:.1f} s + scoring after "
+            f"{t['scoring_after_s']:.1f} s")
+
+
 def bench_subject(base: Path) -> None:
     man = json.loads((base / "manifest.json").read_text())["refinement"]
     setup = base / man["ik_setup"]
@@ -59,17 +70,21 @@ def bench_subject(base: Path) -> None:
     res = refine_markers(model, setup, **kw)
     b, a = res.before[0], res.after[0]
     move = max(np.linalg.norm(d) for d in res.displacements.values()) * 1000
-    ratio = f", {res.seconds / t_os:.1f}x OpenSim's IK of the trial (target <= 10x)" if t_os else ""
+    ratio = f", {res.seconds / t_os:.1f}x OpenSim's IK of the trial (target <= 3x)" if t_os else ""
     print(f"{base.name}: OpenSim 4.6 IK of {man['trial']}: " + (f"{t_os:.2f} s" if t_os else "not installed"))
     print(f"{base.name}: default gradient on {man['trial']}: {res.seconds:.1f} s, {res.evaluations} evaluations, "
-          f"RMS {b.rms_mm:.2f} -> {a.rms_mm:.2f} mm, largest move {move:.0f} mm{ratio}")
+          f"RMS {b.rms_mm:.2f} -> {a.rms_mm:.2f} mm, largest move {move:.0f} mm{ratio}; {_split(res)}")
     sub = refine_subject(base / "ik_setup", model=model, locked=man["locked_marker_coordinates"],
                          tilt_weight=man["pelvis_tilt_weight"])
     red = np.mean([c.change_percent for c in sub.validation.trials])
-    ratio = f", {sub.seconds / t_os:.1f}x OpenSim's IK of one trial (target <= 30x)" if t_os else ""
+    ratio = f", {sub.seconds / t_os:.1f}x OpenSim's IK of one trial (target <= 10x)" if t_os else ""
     print(f"{base.name}: subject mode (fitted {', '.join(sub.settings['subject']['fitted'])}; "
           f"{len(sub.settings['subject']['validation'])} validated): {sub.seconds:.1f} s, mean RMS reduction "
-          f"{red:.1f} % over {len(sub.validation.trials)} trials, {len(sub.worse_trials)} worse{ratio}")
+          f"{red:.1f} % over {len(sub.validation.trials)} trials, {len(sub.worse_trials)} worse, {sub.evaluations} "
+          f"evaluations{ratio}; {_split(sub)}")
+    runs = sub.settings.get("search_runs", [])
+    print(f"{base.name}: subject mode search runs: " + "; ".join(
+        f"λ {r['lambda']:.3g}: {r['iterations']} it, stop {r['stop']}" for r in runs))
 
 
 def bench_pattern() -> None:

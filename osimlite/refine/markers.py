@@ -277,7 +277,9 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     tick = (lambda n: bar.update(n)) if bar is not None else None
     everything = trial_list + val_list + eval_list
     roles = [FITTED] * len(trial_list) + [VALIDATION] * len(val_list) + [EVALUATION] * len(eval_list)
+    t_scored = time.perf_counter()
     before, z_before = score_trials(model, everything)
+    timing = {"scoring_before_s": time.perf_counter() - t_scored}
     tracker = (ValidationTracker(work, val_list, validation_stride, z_before[len(trial_list):len(trial_list) +
                                                                             len(val_list)])
                if val_list else None)
@@ -431,7 +433,10 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         f1, f0_ = work.frames[path], model.frames[path]
         joint_changes[f"{jn}/{which}"] = np.concatenate([f1.translation - f0_.translation,
                                                          f1.orientation - f0_.orientation])
+    t_scored = time.perf_counter()
     after, _ = score_trials(work, everything, start=z_before)
+    timing["scoring_after_s"] = time.perf_counter() - t_scored
+    timing["search_s"] = t_scored - t_start - timing["scoring_before_s"]
     roles = [FITTED if tr.name in added and role == VALIDATION else role for tr, role in zip(everything, roles)]
     checks = [TrialCheck(b.name, role, b.rms_mm, a.rms_mm, b.max_mm, a.max_mm, str(tr.setup) if tr.setup else None)
               for b, a, role, tr in zip(before, after, roles, everything)]
@@ -453,4 +458,5 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                                                      "max_displacement_m": max_displacement,
                                                      "early_stopping": bool(early_stopping),
                                                      "search_runs": runs, "regularization_path_stop": path_stop,
+                                                     "timing": timing,
                                                      "validation_stride": validation_stride})
