@@ -132,10 +132,6 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
     :func:`subject_inputs`); outputs default to ``<model>_refined.osim``,
     ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory."""
     from .subject import refine_subject
-    model_path = Path(model) if model is not None else None
-    if model_path is not None and output and Path(output).exists() and \
-            Path(output).resolve() == model_path.resolve():
-        raise WriteError(f"{output}: refusing to overwrite the input model; choose another --output")
     paths, model_path, model_obj, locked, tilt_weight = subject_inputs(subject, model, locked, tilt_weight)
     stem = model_path.stem
     out_model = Path(output) if output else Path(f"{stem}_refined.osim")
