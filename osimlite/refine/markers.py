@@ -166,6 +166,37 @@ def _move_worst_to_fit(ref: Refinement, tracker: ValidationTracker, val_list, tr
     return f_origin
 
 
+def choose_regularization_by_halves(model: Model, trials: Sequence[Trial], fold_args: dict) -> tuple[float, dict]:
+    """λ of the displacement prior chosen from the fitted trials themselves (no validation
+    trials needed; ``regularization="auto"``): 2-fold cross-validation over each trial's two
+    halves in time — fit the first halves with the second ones as validation trials (the λ path
+    of "λ chosen by validation"), then the other way round — and take the geometric mean of the
+    two folds' λ. Returns (λ, evidence for the report)."""
+    from .problem import Trial as _T
+    _load_data(trials)
+    first, second = [], []
+    for tr in trials:
+        times = tr.markers.times
+        t0, t1 = tr.time_range if tr.time_range is not None else (float(times[0]), float(times[-1]))
+        mid = 0.5 * (t0 + t1)
+        first.append(_T(f"{tr.name}_first_half", tr.markers, tr.marker_weights, tr.coordinate_tasks, (t0, mid),
+                        tr.setup))
+        second.append(_T(f"{tr.name}_second_half", tr.markers, tr.marker_weights, tr.coordinate_tasks,
+                         (mid + 1e-9, t1), tr.setup))
+    folds = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for fit, val in ((first, second), (second, first)):
+            r = refine_markers(model, fit, validation_trials=val, regularization=GRADIENT_REGULARIZATION,
+                               early_stopping=True, **fold_args)
+            folds.append({"fitted": [t.name for t in fit], "regularization_chosen": r.settings["regularization_chosen"],
+                          "validation_rms_mm": [c.rms_after_mm for c in r.validation.by_role(VALIDATION)],
+                          "evaluations": r.evaluations, "seconds": r.seconds})
+    lam = float(np.sqrt(np.prod([f["regularization_chosen"] for f in folds])))
+    return lam, {"method": "2-fold cross-validation over the trials' halves in time", "folds": folds,
+                 "regularization": lam}
+
+
 def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                    locked: Sequence[str] = ("Sternum x", "Sternum y", "Sternum z"),
                    objective: str = "toolbox", tilt_weight: float = 10.0, method: str = "gradient",
@@ -213,6 +244,18 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     validation or evaluation) whose RMS got worse — each also raises a :class:`RefineWarning`.
     """
     t_start = time.perf_counter()
+    if isinstance(regularization, str):
+        if regularization != "auto":
+            raise RefineError(f"regularization must be a number ≥ 0 or 'auto', got {regularization!r}")
+        fold_args = dict(markers=markers, locked=locked, objective=objective, tilt_weight=tilt_weight, method=method,
+                         step=step, angle_step=angle_step, joints=joints, tilt_coordinate=tilt_coordinate,
+                         max_move=max_move, max_displacement=max_displacement, validation_stride=validation_stride,
+                         trim=trim, penalties=[p for p in (penalties or []) if p.frames is None])
+        regularization, auto_evidence = choose_regularization_by_halves(model, _as_trials(trials), fold_args)
+        if log is not None:
+            log(f"regularization chosen from the trials' halves: λ = {regularization:.3g} ({auto_evidence})")
+    else:
+        auto_evidence = None
     if method not in ("gradient", "pattern"):
         raise RefineError(f"method must be 'gradient' or 'pattern', got {method!r}")
     if objective not in ("toolbox", "least_squares"):
@@ -458,5 +501,5 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                                                      "max_displacement_m": max_displacement,
                                                      "early_stopping": bool(early_stopping),
                                                      "search_runs": runs, "regularization_path_stop": path_stop,
-                                                     "timing": timing,
+                                                     "timing": timing, "regularization_auto": auto_evidence,
                                                      "validation_stride": validation_stride})

@@ -73,3 +73,31 @@ def test_a_lambda_stage_gets_its_own_patience(monkeypatch):
     assert rep["settings"]["search_runs"] == runs and rep["settings"]["regularization_path_stop"]
     assert [h["iteration"] for h in rep["validation"]["history"]][:3] == [0, 1, 2]
     assert any(ln.startswith("search run: λ = 0.002") for ln in res.log)
+
+
+def test_one_trial_prior_chosen_from_the_trial_itself():
+    """regularization="auto" (issue 22, item 1): with no validation trials, λ is chosen by 2-fold
+    cross-validation over the trial's halves in time. The demo's displaced markers are well
+    determined (synthetic data, no soft-tissue artefact): the halves choose a weak prior, and
+    the markers end much nearer their true places than with the fixed λ = 0.02."""
+    import json
+    truth = json.loads((demo.DEMO_DIR / "truth.json").read_text())
+    markers = list(truth["displaced_by"])
+    model = osimlite.read_model(demo.DEMO_DIR / "demo_manual.osim")
+
+    def worst_error(res):
+        return max(np.linalg.norm(res.model.marker(n).location - np.array(truth["true_locations"][n]))
+                   for n in markers)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fixed = refine_markers(model, SETUP, markers=markers, locked=(), tilt_weight=0)
+        auto = refine_markers(model, SETUP, markers=markers, locked=(), tilt_weight=0, regularization="auto")
+    ev = auto.settings["regularization_auto"]
+    assert len(ev["folds"]) == 2 and all(f["regularization_chosen"] < 0.02 for f in ev["folds"])
+    assert auto.settings["regularization"] == ev["regularization"] < 0.02
+    assert worst_error(auto) < 0.5 * worst_error(fixed) and worst_error(auto) < 0.001
+    assert auto.after[0].rms_mm < fixed.after[0].rms_mm
+    import pytest
+    from osimlite.refine import RefineError
+    with pytest.raises(RefineError, match="auto"):
+        refine_markers(model, SETUP, markers=markers, locked=(), regularization="automatic")
