@@ -25,13 +25,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..errors import NumericalError
 from ..ik.problem import IKWarning
 from ..ik.result import solve_ik
 from ..model.model import Model
 from .objective import Penalty
 from .gradient import gradient_search
 from .pattern import pattern_search
-from .problem import (RefineError, RefineResult, Refinement, Trial, TrialStats, build_params,
+from .problem import (NumericalWarning, RefineError, RefineResult, Refinement, Trial, TrialStats, build_params,
                       joint_frame_path)
 from .validation import (EVALUATION, FITTED, VALIDATION, RefineWarning, TrialCheck, ValidationReport,
                          ValidationTracker, score_trials)
@@ -81,8 +82,9 @@ def _trial_key(tr: Trial):
 
 
 def check_trials(model: Model, roles: dict[str, list[Trial]]) -> None:
-    """Refuse a trial listed twice (in one or two roles) and a trial whose applied marker
-    tasks or marker data do not match the model; errors name the IK setup file."""
+    """Refuse a trial listed twice (in one or two roles); errors name the IK setup file. Marker
+    tasks for markers the model lacks are ignored with an :class:`IKWarning`, exactly as
+    ``python -m osimlite.ik`` (and OpenSim's IK) ignore them."""
     seen: dict = {}
     for role, lst in roles.items():
         for tr in lst:
@@ -92,10 +94,18 @@ def check_trials(model: Model, roles: dict[str, list[Trial]]) -> None:
                 raise RefineError(f"{where}: trial {tr.name!r} is listed twice (as {seen[key][0]} trial "
                                   f"{seen[key][1]} and as {role} trial); list each trial once")
             seen[key] = (role, where)
-            missing = sorted(n for n, w in tr.marker_weights.items() if w > 0 and n not in model.marker_names)
-            if missing:
-                raise RefineError(f"{where}: {role} trial {tr.name!r} has IK marker tasks for markers the model "
-                                  f"{model.name!r} lacks: {', '.join(missing)}")
+            missing = [n for n, w in tr.marker_weights.items() if w > 0 and n not in model.marker_names]
+            if missing:  # as osimlite.ik and OpenSim's IK: tasks for markers not in the model are ignored
+                warnings.warn(f"{where}: {role} trial {tr.name!r}: marker tasks name markers not in the model "
+                              f"(ignored): {', '.join(missing)}", IKWarning, stacklevel=3)
+
+
+def _numerical_note(notes: list, emit, msg: str) -> None:
+    """A numerical guard acted: a NumericalWarning, a log line and a report note."""
+    msg = f"refine: {msg}"
+    notes.append(msg)
+    emit(msg)
+    warnings.warn(msg, NumericalWarning, stacklevel=3)
 
 
 def _load_data(trials: Sequence[Trial]) -> None:
@@ -156,6 +166,37 @@ def _move_worst_to_fit(ref: Refinement, tracker: ValidationTracker, val_list, tr
     return f_origin
 
 
+def choose_regularization_by_halves(model: Model, trials: Sequence[Trial], fold_args: dict) -> tuple[float, dict]:
+    """λ of the displacement prior chosen from the fitted trials themselves (no validation
+    trials needed; ``regularization="auto"``): 2-fold cross-validation over each trial's two
+    halves in time — fit the first halves with the second ones as validation trials (the λ path
+    of "λ chosen by validation"), then the other way round — and take the geometric mean of the
+    two folds' λ. Returns (λ, evidence for the report)."""
+    from .problem import Trial as _T
+    _load_data(trials)
+    first, second = [], []
+    for tr in trials:
+        times = tr.markers.times
+        t0, t1 = tr.time_range if tr.time_range is not None else (float(times[0]), float(times[-1]))
+        mid = 0.5 * (t0 + t1)
+        first.append(_T(f"{tr.name}_first_half", tr.markers, tr.marker_weights, tr.coordinate_tasks, (t0, mid),
+                        tr.setup))
+        second.append(_T(f"{tr.name}_second_half", tr.markers, tr.marker_weights, tr.coordinate_tasks,
+                         (mid + 1e-9, t1), tr.setup))
+    folds = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for fit, val in ((first, second), (second, first)):
+            r = refine_markers(model, fit, validation_trials=val, regularization=GRADIENT_REGULARIZATION,
+                               early_stopping=True, **fold_args)
+            folds.append({"fitted": [t.name for t in fit], "regularization_chosen": r.settings["regularization_chosen"],
+                          "validation_rms_mm": [c.rms_after_mm for c in r.validation.by_role(VALIDATION)],
+                          "evaluations": r.evaluations, "seconds": r.seconds})
+    lam = float(np.sqrt(np.prod([f["regularization_chosen"] for f in folds])))
+    return lam, {"method": "2-fold cross-validation over the trials' halves in time", "folds": folds,
+                 "regularization": lam}
+
+
 def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                    locked: Sequence[str] = ("Sternum x", "Sternum y", "Sternum z"),
                    objective: str = "toolbox", tilt_weight: float = 10.0, method: str = "gradient",
@@ -203,6 +244,18 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     validation or evaluation) whose RMS got worse — each also raises a :class:`RefineWarning`.
     """
     t_start = time.perf_counter()
+    if isinstance(regularization, str):
+        if regularization != "auto":
+            raise RefineError(f"regularization must be a number ≥ 0 or 'auto', got {regularization!r}")
+        fold_args = dict(markers=markers, locked=locked, objective=objective, tilt_weight=tilt_weight, method=method,
+                         step=step, angle_step=angle_step, joints=joints, tilt_coordinate=tilt_coordinate,
+                         max_move=max_move, max_displacement=max_displacement, validation_stride=validation_stride,
+                         trim=trim, penalties=[p for p in (penalties or []) if p.frames is None])
+        regularization, auto_evidence = choose_regularization_by_halves(model, _as_trials(trials), fold_args)
+        if log is not None:
+            log(f"regularization chosen from the trials' halves: λ = {regularization:.3g} ({auto_evidence})")
+    else:
+        auto_evidence = None
     if method not in ("gradient", "pattern"):
         raise RefineError(f"method must be 'gradient' or 'pattern', got {method!r}")
     if objective not in ("toolbox", "least_squares"):
@@ -232,6 +285,10 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         markers = [n for n in work.marker_names if n in applied] if applied else list(work.marker_names)
     markers = list(markers)
     params = build_params(work, markers, locked, joints, step, angle_step)
+    unsearched = sorted({e.rsplit(" ", 1)[0] for e in locked
+                         if e.rsplit(" ", 1)[0] in work.marker_names and e.rsplit(" ", 1)[0] not in markers})
+    if unsearched:
+        notes.append(f"locks on markers that are not searched have no effect: {', '.join(unsearched)}")
     inert = [m for m in markers if applied and m not in applied]
     if inert:
         notes.append(f"markers without an applied IK task cannot move (no effect on IK): {', '.join(inert)}")
@@ -257,13 +314,15 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
             log(s)
 
     bar = None
-    if progress and sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(desc=f"refine ({method})", unit="eval", file=sys.stderr)
+    if progress:   # on a terminal, shown after 2 s (osimlite/cli.py)
+        from ..cli import progress_bar
+        bar = progress_bar(True, f"refine ({method})", unit="eval")
     tick = (lambda n: bar.update(n)) if bar is not None else None
     everything = trial_list + val_list + eval_list
     roles = [FITTED] * len(trial_list) + [VALIDATION] * len(val_list) + [EVALUATION] * len(eval_list)
+    t_scored = time.perf_counter()
     before, z_before = score_trials(model, everything)
+    timing = {"scoring_before_s": time.perf_counter() - t_scored}
     tracker = (ValidationTracker(work, val_list, validation_stride, z_before[len(trial_list):len(trial_list) +
                                                                             len(val_list)])
                if val_list else None)
@@ -278,9 +337,17 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
             t.H0inv = None
         ref.evaluations += 1
         f0 = ref.value()
+        if not np.isfinite(f0):
+            bad = [t.name for t in ref.terms if not np.isfinite(t.evaluate().total)]
+            raise NumericalError(f"refine: the objective with the input model is not finite on trial(s) "
+                                 f"{', '.join(bad)} (its IK did not converge to finite coordinates): a numerical "
+                                 "failure, not an input error")
         comp0 = ref.components()
         u_start = ref.values()
         monitor = None
+        run_start = [0]      # the tracked iteration the current search run started from
+        runs: list[dict] = []   # one entry per search run: λ, iterations, why it stopped (the report's path)
+        path_stop = None
         if tracker is not None:
             tracker.record(0, f0, u_start)
             emit(f"validation: start mean RMS {tracker.history[-1]['mean_rms_mm']:.4f} mm over {len(val_list)} trials")
@@ -291,10 +358,13 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                      f"{h['n_worse']} trial(s) worse")
                 if not early_stopping:
                     return False
-                best = tracker.best()  # stop when the best admissible iterate is 5 iterations old
+                # stop when the best admissible iterate is 5 iterations old — counted from the start
+                # of the current search run at the earliest: a λ-path stage or the run after a trial
+                # joined the fit gets its own 5 iterations (L-BFGS restarts without curvature memory)
+                best = tracker.best()
                 since = tracker.history[getattr(tracker, "round_start", 0)]["iteration"]
                 ref_it = since if best is None else best["iteration"]
-                return iteration - ref_it >= EARLY_STOPPING_PATIENCE
+                return iteration - max(ref_it, run_start[0]) >= EARLY_STOPPING_PATIENCE
         if method == "pattern":
             prior = _prior_function(ref, u_start, regularization, f0) if regularization else None
             passes, history = pattern_search(ref, threshold / step, emit, tick, max_move=max_move or None,
@@ -317,16 +387,32 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                 best_in = tracker.best() if tracker is not None else None
                 if stage:
                     if best_in is None:
+                        path_stop = f"no admissible iterate to continue the path from at λ = {lam:.3g}"
+                        emit(f"regularization path: {path_stop}; stopping")
                         break
                     ref.set_values(best_in["_u"])
                     ref.solve()
                     emit(f"regularization path: λ = {lam:.3g} from iteration {best_in['iteration']} "
                          f"(validation mean RMS {best_in['mean_rms_mm']:.4f} mm)")
                 while True:
+                    run_start[0] = tracker.history[-1]["iteration"] if tracker else 0
+                    info: dict = {}
+                    ev0 = ref.evaluations
                     history += gradient_search(ref, max_move or None, emit, tick, regularization=lam,
                                                max_displacement=max_displacement, monitor=monitor, origin=u_start,
-                                               f_origin=f_origin,
-                                               iteration0=tracker.history[-1]["iteration"] if tracker else 0)
+                                               f_origin=f_origin, notes=notes, info=info,
+                                               iteration0=run_start[0])
+                    run = {"stage": stage, "lambda": lam, "fitted_trials": len(ref.terms),
+                           "first_iteration": run_start[0] + 1, "iterations": info.get("iterations", 0),
+                           "evaluations": ref.evaluations - ev0, "stop": info.get("stop")}
+                    if tracker is not None:
+                        b = tracker.best()
+                        run.update(best_iteration=None if b is None else b["iteration"],
+                                   best_mean_rms_mm=None if b is None else b["mean_rms_mm"],
+                                   last_mean_rms_mm=tracker.history[-1]["mean_rms_mm"],
+                                   last_n_worse=tracker.history[-1]["n_worse"])
+                    runs.append(run)
+                    emit(f"search run: λ = {lam:.3g}, {run['iterations']} iterations, stopped: {run['stop']}")
                     if tracker is None or len(added) >= max_added_trials or not tracker.history[-1]["n_worse"]:
                         break
                     f_origin += _move_worst_to_fit(ref, tracker, val_list, trial_list, z_before, u_start, added,
@@ -338,9 +424,12 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                     continue                                       # validation set, nothing to compare
                 if (best_out is None or best_out["mean_rms_mm"] >
                         best_in["mean_rms_mm"] * (1.0 - REGULARIZATION_PATH_RTOL)):
-                    emit(f"regularization path: λ = {lam:.3g} did not improve the validation RMS by "
-                         f"{100 * REGULARIZATION_PATH_RTOL:g} %; stopping")
+                    path_stop = (f"λ = {lam:.3g} did not improve the validation RMS by "
+                                 f"{100 * REGULARIZATION_PATH_RTOL:g} %")
+                    emit(f"regularization path: {path_stop}; stopping")
                     break
+            else:
+                path_stop = "the path ended" if len(path) > 1 else None
             if tracker is not None and early_stopping:
                 best = tracker.best()
                 last = tracker.history[-1]
@@ -354,15 +443,28 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                 lam_chosen = next((lam for it0, lam in reversed(stage_starts) if kept > it0), path[0])
                 if len(path) > 1:
                     emit(f"regularization chosen by validation: λ = {lam_chosen:.3g}")
-            f_final = ref.solve()  # polish the IK at the best point and report it
+            z_kept = [t.Z.copy() for t in ref.terms]
+            with np.errstate(over="ignore", invalid="ignore"):
+                f_final = ref.solve()  # polish the IK at the best point and report it
+            if not np.isfinite(f_final):  # the full IK diverged: keep the search's own solution
+                for t, z in zip(ref.terms, z_kept):
+                    t.Z = z
+                f_final = ref.value()
+                _numerical_note(notes, emit, "the final IK polish gave a non-finite objective; kept the "
+                                "search's IK solution")
             history.append(f_final)
-            if f_final > f0:  # never return something worse than the start
+            if not np.isfinite(f_final) or f_final > f0:  # never return something worse than the start
                 ref.set_values(u_start)
                 f_final = ref.solve()
     finally:
         if bar is not None:
             bar.close()
     comp1 = ref.components()
+    bad = [m for m in work.marker_names if not np.isfinite(work.marker(m).location).all()]
+    if bad or not np.isfinite(f_final):
+        raise NumericalError(f"refine: the search ended with non-finite "
+                             f"{'marker locations (' + ', '.join(bad) + ')' if bad else 'objective'}: a numerical "
+                             "failure, not an input error; no model was written")
     disp = {}
     for mname in markers:
         d = work.marker(mname).location - model.marker(mname).location
@@ -374,15 +476,17 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         f1, f0_ = work.frames[path], model.frames[path]
         joint_changes[f"{jn}/{which}"] = np.concatenate([f1.translation - f0_.translation,
                                                          f1.orientation - f0_.orientation])
+    t_scored = time.perf_counter()
     after, _ = score_trials(work, everything, start=z_before)
+    timing["scoring_after_s"] = time.perf_counter() - t_scored
+    timing["search_s"] = t_scored - t_start - timing["scoring_before_s"]
     roles = [FITTED if tr.name in added and role == VALIDATION else role for tr, role in zip(everything, roles)]
-    checks = [TrialCheck(b.name, role, b.rms_mm, a.rms_mm, b.max_mm, a.max_mm, str(tr.setup) if tr.setup else None)
-              for b, a, role, tr in zip(before, after, roles, everything)]
+    checks = [TrialCheck(b.name, role, b.rms_mm, a.rms_mm, b.max_mm, a.max_mm, str(tr.setup) if tr.setup else None,
+                         b.peak_mm, a.peak_mm) for b, a, role, tr in zip(before, after, roles, everything)]
     report = ValidationReport(checks, tracker.public_history() if tracker else [], stopped_at)
     for c in checks:
         if c.worse:
-            msg = (f"{c.role} trial {c.trial} got worse with the refined model: RMS {c.rms_before_mm:.2f} -> "
-                   f"{c.rms_after_mm:.2f} mm ({-c.change_percent:+.1f} %)")
+            msg = f"{c.role} trial {c.trial} got worse with the refined model: {c.worse_reason}"
             notes.append(msg)
             warnings.warn(msg, RefineWarning, stacklevel=2)
     if not report.validated:
@@ -395,4 +499,6 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                                                      "regularization_chosen": lam_chosen,
                                                      "max_displacement_m": max_displacement,
                                                      "early_stopping": bool(early_stopping),
+                                                     "search_runs": runs, "regularization_path_stop": path_stop,
+                                                     "timing": timing, "regularization_auto": auto_evidence,
                                                      "validation_stride": validation_stride})

@@ -13,14 +13,7 @@ from typing import Iterable
 SEVERITIES = ("error", "warning", "info")
 
 
-@dataclass(frozen=True)
-class Rule:
-    """A check with a stable ID."""
-    id: str
-    group: str
-    severity: str
-    title: str
-    hint: str
+from ..formats.checks import FILE_RULES, Rule  # noqa: E402 - the rules the tools apply too: one table
 
 
 @dataclass
@@ -125,7 +118,7 @@ _R = [
     Rule("OSL307", "structure", "error", "wrong number of coordinates for the joint type",
          "List exactly as many coordinates as the joint type has degrees of freedom."),
     # functions
-    Rule("OSL401", "functions", "warning", "TransformAxis names a coordinate but has no function",
+    Rule("OSL401", "functions", "error", "TransformAxis names a coordinate but has no function",
          "Add a <function> (e.g. LinearFunction 1 0); without one OpenSim uses Constant(0) and the coordinate "
          "silently does nothing."),
     Rule("OSL402", "functions", "error", "function x values not strictly increasing",
@@ -153,16 +146,16 @@ _R = [
          "Give the body a positive mass (a massless leaf body makes the mass matrix singular)."),
     Rule("OSL602", "inertia", "warning", "inertia not positive definite",
          "Principal moments must be >= 0 (about the mass centre, kg m^2); check signs of the products."),
-    Rule("OSL603", "inertia", "warning", "inertia violates the triangle inequality",
-         "Each principal moment must be <= the sum of the other two; this inertia is physically impossible."),
+    Rule("OSL603", "inertia", "info", "inertia violates the triangle inequality",
+         "Each principal moment must be <= the sum of the other two; this inertia is physically impossible (it matters "
+         "for dynamics only: kinematics and IK never use it, and OpenSim's own gait2392 toes carry it)."),
     # markers
     Rule("OSL701", "markers", "warning", "marker implausibly far from its body",
          "Check the marker's body (socket_parent_frame/body) and that its location is in metres."),
     Rule("OSL702", "markers", "warning", "marker attached to ground",
          "Attach the marker to the body it sits on; a ground marker never moves with the model."),
     # units
-    Rule("OSL751", "units", "warning", "TRC Units do not match the magnitude of the data",
-         "Fix the Units value in line 3 of the .trc (mm, cm or m) to match the numbers."),
+    *(r for r in FILE_RULES if r.id == "OSL751"),
     Rule("OSL752", "units", "error", "TRC Units not accepted by OpenSim",
          "Use one of mm, millimeters, cm, centimeters, m, meters (or their upper-case forms)."),
     Rule("OSL753", "units", "warning", "model length_units not meters",
@@ -176,8 +169,7 @@ _R = [
          "Fix the file layout (see docs/formats.md); OpenSim rejects it too."),
     Rule("OSL802", "trial", "warning", "file layout OpenSim handles differently",
          "Rewrite the file in OpenSim's layout (tab-separated, consistent header)."),
-    Rule("OSL803", "trial", "error", "time column not strictly increasing",
-         "Remove duplicated or out-of-order rows."),
+    *(r for r in FILE_RULES if r.id == "OSL803"),
     Rule("OSL804", "trial", "warning", "marker never observed",
          "The marker has no data in the frames used; remove its task or fix the labelling."),
     Rule("OSL805", "trial", "warning", "marker has large gaps",
@@ -231,6 +223,35 @@ _R = [
          "write the motion, and the result is lost."),
 ]
 
+# ScaleTool setups: the Scale tool's own checks (osimlite/scale/checks.py), one rule per check
+_R += [
+    Rule("OSL951", "setup", "error", "ScaleTool input missing or unreadable",
+         "Point model_file, marker_set_file, marker_file and coordinate_file at existing files (relative "
+         "paths are resolved against the setup's folder)."),
+    Rule("OSL952", "setup", "error", "ScaleTool has nothing to do",
+         "Set <apply>true</apply> in the ModelScaler and/or the MarkerPlacer."),
+    Rule("OSL953", "setup", "error", "subject mass is not a mass",
+         "Give the subject's mass in kg, or -1 to keep the model's masses."),
+    Rule("OSL954", "setup", "warning", "measurement names a marker missing from the model or the trial",
+         "OpenSim skips such a measurement (its bodies keep factor 1): fix the marker name."),
+    Rule("OSL955", "setup", "warning", "measurement markers missing (NaN) over the time range",
+         "OpenSim skips the measurement: choose a time range where both markers are seen."),
+    Rule("OSL956", "setup", "warning", "measurement without marker pairs",
+         "Add a MarkerPair or remove the measurement."),
+    Rule("OSL957", "setup", "warning", "scale names no body of the model",
+         "Use a body name of the model in <BodyScale name> / <Scale><segment>; OpenSim ignores others."),
+    Rule("OSL958", "setup", "error", "ScaleTool time_range outside the static trial",
+         "Give a time range (s) inside the static trial's times."),
+    Rule("OSL959", "setup", "error", "IK coordinate task names no coordinate",
+         "Use a coordinate name of the model (OpenSim stops with an exception)."),
+    Rule("OSL960", "setup", "warning", "IK marker task names a marker missing from the model or the trial",
+         "The task is ignored; fix the name or remove the task."),
+    Rule("OSL961", "setup", "error", "ScaleTool output would overwrite an input",
+         "Name the outputs differently from the inputs."),
+]
+SCALE_RULES = {"unreadable": "OSL951", "nothing-to-do": "OSL952", "mass": "OSL953", "measurement-marker": "OSL954",
+               "measurement-nan": "OSL955", "measurement-empty": "OSL956", "unknown-body": "OSL957",
+               "time-range": "OSL958", "task-coordinate": "OSL959", "task-marker": "OSL960", "overwrite": "OSL961"}
 RULES: dict[str, Rule] = {r.id: r for r in _R}
 
 
