@@ -74,7 +74,7 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
         for name, locked in own_locks.items():
             res.model.coordinate(name).locked = locked
     if sres is not None:
-        from .scaled import scale_report, scale_summary
+        from .scale_report import scale_report, scale_summary
         res.settings["scale"] = scale_report(sres)
         lines[:0] = scale_summary(res.settings["scale"])
     write_refine_outputs(res, out_model, rep_out, log_out, lines, protect=tuple(x for x in (model_path, path) if x is not None),
