@@ -998,11 +998,14 @@ class _TextMap:
         self._ends = ends
         if len(starts) != len(elements):
             raise WriteError("cannot map the model's elements onto its source text (unexpected markup)")
-        for e, (off, name) in zip(elements, starts):
-            local = e.tag.split("}")[-1]
-            if local != name and local != name.replace("::", "__").split(":")[-1]:
-                raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
-            self.offsets[id(e)] = off
+        names = [n for _, n in starts]
+        tags = [e.tag for e in elements]
+        if names != tags:   # the fast check; namespaced or odd names are compared one by one
+            for e, name in zip(elements, names):
+                local = e.tag.split("}")[-1]
+                if local != name and local != name.replace("::", "__").split(":")[-1]:
+                    raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
+        self.offsets = dict(zip(map(id, elements), (off for off, _ in starts)))
         # Keys are ids of lxml proxy objects: keep the proxies alive, so that lxml hands out the
         # same objects for these nodes later (a freed proxy's id can be reused by another one).
         self._alive = elements
