@@ -5,17 +5,37 @@ Units are SI throughout: metres, radians, seconds. Positions are expressed in gr
 unless a name says otherwise.
 """
 from .errors import ModelError, OsimliteError, ReadError, WriteError
-from .formats.c3d import read_c3d
-from .formats.markers import read_markers
-from .formats.osim import read_model, write_model
-from .formats.storage import read_mot, read_sto, write_mot, write_sto
-from .formats.trc import TRCData, read_trc, write_trc
-from .ik import (CoordinateTask, IKError, IKResult, IKSetup, IKTrial, IKWarning, read_ik_setup, run_ik_setup, solve_ik,
-                 solve_ik_many)
-from .model import Body, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame
-from .refine import (Penalty, RefineError, RefineResult, RefineWarning, Trial, evaluate_trials, refine_markers,
-                     refine_subject)
 from .version import __version__  # noqa: F401
+
+# The public API, imported on first use (PEP 562): ``import osimlite.ik.__main__`` (every
+# ``python -m osimlite.ik`` run) then loads what the IK needs and not the refinement, the
+# report or ezc3d. ``from osimlite import X`` and ``osimlite.X`` work as plain imports would.
+_LAZY = {
+    "read_c3d": "formats.c3d", "read_markers": "formats.markers", "read_model": "formats.osim",
+    "write_model": "formats.osim", "read_mot": "formats.storage", "read_sto": "formats.storage",
+    "write_mot": "formats.storage", "write_sto": "formats.storage", "TRCData": "formats.trc",
+    "read_trc": "formats.trc", "write_trc": "formats.trc",
+    **dict.fromkeys(("CoordinateTask", "IKError", "IKResult", "IKSetup", "IKTrial", "IKWarning", "read_ik_setup",
+                     "run_ik_setup", "solve_ik", "solve_ik_many"), "ik"),
+    **dict.fromkeys(("Body", "Coordinate", "CoordinateCoupler", "Joint", "Marker", "Model", "OffsetFrame"), "model"),
+    **dict.fromkeys(("Penalty", "RefineError", "RefineResult", "RefineWarning", "Trial", "evaluate_trials",
+                     "refine_markers", "refine_subject"), "refine"),
+}
+
+
+def __getattr__(name: str):
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'osimlite' has no attribute {name!r}")
+    import importlib
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "Body", "Coordinate", "CoordinateCoupler", "CoordinateTask", "IKError", "IKResult", "IKSetup", "IKTrial",

@@ -4,7 +4,8 @@
   ``scipy.interpolate.CubicSpline`` (``bc_type="natural"``), computed in NumPy: equal to SciPy's
   to 1e-12 (relative to the values' scale) for any increasing knots.
 * A whole IK run (read, solve, write its files) imports none of ``scipy.interpolate``,
-  ``scipy.optimize`` and ``pandas``: importing them costs 0.2–0.6 s each on the 2-core CI machine,
+  ``scipy.optimize``, ``pandas``, ezc3d and the refinement, report and validator packages
+  (``osimlite/__init__.py`` imports its public names on first use): importing them costs 0.2–0.6 s each on the 2-core CI machine,
   more than the solve of a 267-frame trial (``benchmarks/bench_cli.py``).
 """
 from __future__ import annotations
@@ -39,7 +40,8 @@ def test_an_ik_run_does_not_import_heavy_modules(demo_dir):
     code = ("import sys\n"
             "from osimlite.ik.__main__ import main\n"
             "rc = main(['demo_walk_IK_Setup.xml', '--output', 'out.mot', '--results-dir', 'res', '-q'])\n"
-            "heavy = [m for m in ('scipy.interpolate', 'scipy.optimize', 'pandas') if m in sys.modules]\n"
+            "heavy = [m for m in ('scipy.interpolate', 'scipy.optimize', 'pandas', 'ezc3d', 'osimlite.refine',\n"
+            "                     'osimlite.formats.c3d', 'osimlite.report', 'osimlite.validate') if m in sys.modules]\n"
             "print(rc, heavy)\n")
     out = subprocess.run([sys.executable, "-c", code], check=False, cwd=demo_dir, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
