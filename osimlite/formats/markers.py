@@ -7,7 +7,6 @@ import os
 from pathlib import Path
 
 from ..errors import ReadError
-from .c3d import parse_rotation, read_c3d, rotate_markers
 from .storage import read_mot
 from .trc import TRCData, markers_from_table, read_trc
 
@@ -29,6 +28,8 @@ def read_markers(path: str | os.PathLike, *, rotate: str | None = None) -> TRCDa
     suffix = Path(path).suffix.lower()
     if rotate is not None and not str(rotate).strip():
         rotate = None
+    if rotate is not None or suffix == ".c3d":   # (not imported by a plain .trc run)
+        from .c3d import parse_rotation, read_c3d, rotate_markers
     if rotate is not None:
         try:
             parse_rotation(rotate)
