@@ -382,7 +382,7 @@ class _Reader:
                 for a in range(3):
                     for b in range(a + 1, 3):
                         ia, ib = trip[a], trip[b]
-                        if np.linalg.norm(np.cross(axes[ia].axis, axes[ib].axis)) < 1e-5:
+                        if _cross_norm(axes[ia].axis, axes[ib].axis) < 1e-5:
                             raise self.err(f"CustomJoint {name!r} has collinear axes {_AXIS_NAMES[ia]} and "
                                            f"{_AXIS_NAMES[ib]} (OpenSim refuses to load it)", jel, where)
             for cn in order:  # coordinates listed but used by no axis come last
@@ -901,6 +901,13 @@ class _Reader:
             return matches[0]
         raise self.err(f"socket path {ref!r} does not name a body or frame of the model "
                        f"(tried {', '.join(dict.fromkeys(candidates))})", elem, where)
+
+
+def _cross_norm(a, b) -> float:
+    """|a × b| of two 3-vectors, in plain floats (np.cross costs ~20 µs a call)."""
+    a0, a1, a2 = (float(x) for x in a)
+    b0, b1, b2 = (float(x) for x in b)
+    return math.sqrt((a1 * b2 - a2 * b1) ** 2 + (a2 * b0 - a0 * b2) ** 2 + (a0 * b1 - a1 * b0) ** 2)
 
 
 def normpath(p: str) -> str:

@@ -358,7 +358,7 @@ def write_mot(path: str | os.PathLike, df, in_degrees: bool = True,
     head = (f"{name}\nversion=1\nnRows={values.shape[0]}\nnColumns={len(labels)}\n"
             f"inDegrees={'yes' if in_degrees else 'no'}\n{desc}endheader\n" + "\t".join(labels) + "\n")
     fmt = "\t".join(["%16.8f"] * len(labels)) + "\n"
-    body = "".join(fmt % tuple(r) for r in values.tolist())
+    body = (fmt * values.shape[0]) % tuple(values.ravel().tolist())   # one formatting pass, row by row
     source = None if isinstance(df, tuple) else df.attrs.get("path")
     with atomic_write(path, protect=(*protect, source)) as fh:
         fh.write(head + body)
