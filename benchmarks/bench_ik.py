@@ -1,7 +1,9 @@
 """IK speed, osimlite vs OpenSim 4.6, in one run:
 
 * S01_PSF_T06 (its setup, 267 frames): OpenSim's InverseKinematicsTool vs osimlite's cold
-  ``solve_ik`` (model and marker file already read; median of 5 each);
+  ``solve_ik`` (model and marker file already read; median of 5 each); then the whole tool run
+  (``run_ik_setup``: read, solve, write) against ``InverseKinematicsTool.run()``, alternately, and
+  the times of reading the .osim and the .trc and of writing the four outputs;
 * all 15 S01 trials: OpenSim one after the other vs osimlite sequentially (``solve_ik`` per
   trial) and batched (``solve_ik_many``, one solve for the 15);
 * each case of ``../shared/data/opensim-pipelines`` (median of 3 for OpenSim, 5 for osimlite);
@@ -102,6 +104,57 @@ class Case:
         return float((result.objective - J_os).max())
 
 
+def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
+    """What ``run_ik_setup`` costs against OpenSim's ``InverseKinematicsTool.run()``, both reading
+    the same setup, model and marker file and writing their outputs, run alternately in this
+    process (median of ``repeat`` each); and the parts: reading the .osim and the marker file,
+    the solve, writing the four outputs."""
+    from osimlite.formats.markers import read_markers
+    from osimlite.formats.osim import read_model
+    from osimlite.ik.tool import run_ik_setup, write_ik_outputs
+    st = case.setup
+    mpath, tpath = st.resolve_path(st.model_file, "model_file"), st.resolve_path(st.marker_file, "marker_file")
+    res_dir = out_dir / "tool_run"
+    res_dir.mkdir(exist_ok=True)
+
+    def ours():
+        run_ik_setup(case.setup_path, output=res_dir / "ik.mot", results_dir=res_dir)
+    ours()
+    t_osim = median_time(lambda: read_model(mpath), 9)
+    trc = read_markers(tpath)
+    t_trc = median_time(lambda: read_markers(tpath), 9)
+    res = case.solve()
+    t_write = median_time(lambda: write_ik_outputs(res, res_dir / "w.mot", res_dir, "w", True, True), 9)
+    n_markers = len(trc.marker_names)
+    print(f"  read .osim ({len(case.model.bodies)} bodies, {len(case.model.coordinates)} coordinates): "
+          f"{t_osim * 1e3:.1f} ms; read .trc ({len(trc.times)} frames x {n_markers} markers): {t_trc * 1e3:.1f} ms "
+          f"({t_trc * 1e3 * 300 / len(trc.times):.1f} ms per 300 frames); write the 4 outputs: {t_write * 1e3:.1f} ms "
+          "(median of 9)")
+    if not HAVE_OPENSIM:
+        print(f"  run_ik_setup {median_time(ours, repeat) * 1e3:.1f} ms (median of {repeat})")
+        return
+    import opensim as osim
+    cwd = os.getcwd()
+
+    def theirs():
+        os.chdir(case.setup_path.parent)
+        try:
+            tool = osim.InverseKinematicsTool(str(case.setup_path))
+            tool.setResultsDir(str(res_dir))
+            tool.setOutputMotionFileName(str(res_dir / "os.mot"))
+            tool.run()
+        finally:
+            os.chdir(cwd)
+    theirs()
+    t_us, t_os = [], []
+    for _ in range(repeat):   # alternately, so that both see the same load
+        t_us.append(median_time(ours, 1))
+        t_os.append(median_time(theirs, 1))
+    a, b = statistics.median(t_us), statistics.median(t_os)
+    print(f"  run_ik_setup (read, solve, write) {a * 1e3:7.1f} ms vs OpenSim InverseKinematicsTool.run() "
+          f"{b * 1e3:7.1f} ms (alternating, median of {repeat}): ratio {b / a:.1f}x (goal >= 20x)")
+
+
 def warm_resolve(case: Case) -> None:
     """The refinement's pattern: from the solved trial, move one marker 1 mm, re-solve."""
     pr = case.problem()
@@ -144,6 +197,7 @@ def main(quick: bool = False) -> None:
         print(f"  ratio OpenSim/osimlite  {t_os / t_ours:8.1f}x")
         print(f"  objective check: max_frame J(osimlite) - J(OpenSim) = {t06.excess_over(mot, res):.2e} "
               f"(must be <= 1e-9)")
+    tool_run(t06, tmp)
     warm_resolve(t06)
     if quick:
         return

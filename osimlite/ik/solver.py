@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model.kinematics import GROUND as GROUND_BODY
+from .threads import single_blas_thread
 
 if TYPE_CHECKING:  # the problem is built in osimlite.ik, which imports this module
     from .problem import IKProblem
@@ -418,6 +419,12 @@ class BatchSolver:
         return Z, conv, it
 
     def solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
+        """Solve every frame (see :meth:`_solve`), with OpenBLAS on one thread
+        (:func:`osimlite.ik.threads.single_blas_thread`)."""
+        with single_blas_thread():
+            return self._solve(Z0, progress)
+
+    def _solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
         """Solve every frame. Without ``Z0``, per run of solvable frames (each segment, split
         at frames with no observed marker): the run's first frame from several starts (the
         default pose, as OpenSim, and bounds-respecting perturbations of it; the best is kept),
@@ -685,6 +692,11 @@ class BatchSolver:
         return np.concatenate([self.kin.marker_positions(Q[c], idx) for c in _chunks(len(Q))])
 
     def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
+        """:meth:`_warm_resolve` with OpenBLAS on one thread."""
+        with single_blas_thread():
+            return self._warm_resolve(Z_base, hessian)
+
+    def _warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
         (e.g. a marker moved a millimetre): chord-Newton iterations z ← z − H₀⁻¹∇J(z) with the
         exact Hessian H₀ of an earlier nearby solution (kept between calls while it converges
