@@ -40,6 +40,18 @@ class IKResult:
     seconds: float = 0.0
     name: str = ""
     warnings: list[str] = field(default_factory=list)
+    # runs of frames the solver found in a wrong basin (a probe started afresh at a later frame
+    # reached a lower J) and solved again: see :func:`_basin_reports`; written by the tool as
+    # ``<name>_ik_basins.json`` when not empty
+    basins: list[dict] = field(default_factory=list)
+
+    @property
+    def basin_flags(self) -> np.ndarray:
+        """(T,) bool: frames of a run that was found in a wrong basin (and re-solved)."""
+        flags = np.zeros(len(self.times), dtype=bool)
+        for b in self.basins:
+            flags[(self.times >= b["t_first"]) & (self.times <= b["t_last"])] = True
+        return flags
 
     @property
     def total_squared_error(self) -> np.ndarray:
@@ -122,8 +134,41 @@ class IKResult:
                 f"worst markers (mean error): {w}.{skipped}")
 
 
+def _basin_reports(problem: IKProblem, solver: BatchSolver, offset: int = 0, stop: int | None = None,
+                   name: str = "") -> tuple[list[dict], list[str]]:
+    """The solver's wrong-basin finds (``solver.basins``) for this problem's frames
+    ``offset:stop`` of the solved (maybe stacked) problem, as JSON-ready dicts — times, the
+    frames re-solved, J before and after at a probe frame and the coordinates that moved by
+    more than 5° (5 mm) there, in degrees (metres) — and one warning line each."""
+    out, msgs = [], []
+    stop = problem.n_frames + offset if stop is None else stop
+    names = problem.model.coordinate_names
+    rot = problem.model.motion_types() == ROTATIONAL
+    for b in solver.basins:
+        a, z = b["run"]
+        if a < offset or a >= stop:
+            continue
+        coords = []
+        for zi in np.flatnonzero(np.abs(b["z_after"] - b["z_before"]) > np.deg2rad(5.0)):
+            c = int(problem.free[zi])
+            f = np.degrees if rot[c] else float
+            coords.append({"coordinate": names[c], "before": float(f(b["z_before"][zi])),
+                           "after": float(f(b["z_after"][zi])), "unit": "deg" if rot[c] else "m"})
+        t = problem.times
+        rep = {"t_first": float(t[a - offset]), "t_last": float(t[z - offset]),
+               "frames_resolved": [int(problem.rows[f - offset]) for f in b["frames"]],
+               "probe_time": float(t[b["probe"] - offset]), "J_before": b["J_before"], "J_after": b["J_after"],
+               "coordinates": coords}
+        out.append(rep)
+        moved = ", ".join(f"{c['coordinate']} {c['before']:.4g} -> {c['after']:.4g} {c['unit']}" for c in coords[:6])
+        msgs.append(f"frames {rep['t_first']:.5g}–{rep['t_last']:.5g} s{f' of trial {name}' if name else ''} were in a "
+                    f"wrong basin: a fresh start at t = {rep['probe_time']:.5g} s reached J = {b['J_after']:.4g} "
+                    f"instead of {b['J_before']:.4g}; re-solved from it ({moved or 'no coordinate moved > 5°'})")
+    return out, msgs
+
+
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "",
-            positions=None, accuracy: float | None = None) -> IKResult:
+            positions=None, accuracy: float | None = None, basins=None) -> IKResult:
     """The IKResult of ``problem`` solved at free coordinates ``Z`` (T, nz; NaN rows: skipped).
     ``positions(Zs, frames, Q)``: the (n, m, 3) positions of the problem's markers at those
     frames, if the caller has them (else from the solver's last check, or forward kinematics).
@@ -133,6 +178,9 @@ def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: flo
     frames = np.flatnonzero(ok)
     Q, _ = problem.expand(Zs, frames=frames)
     notes = _check_closure(problem, frames, accuracy, name)
+    found, msgs = basins if basins is not None else _basin_reports(problem, solver, name=name)
+    for msg in msgs:
+        warnings.warn(msg, IKWarning, stacklevel=4)
     X = (solver.marker_positions_at if positions is None else positions)(Zs, frames, Q)
     obs = problem.observed[ok]
     err = np.sqrt(((X - obs) ** 2).sum(axis=2))
@@ -142,7 +190,7 @@ def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: flo
                     motion_types=problem.model.motion_types(), marker_names=list(problem.marker_names),
                     marker_errors=err, marker_positions=X, objective=obj, rows=problem.rows[ok],
                     skipped_times=problem.times[~ok], seconds=seconds, name=name,
-                    warnings=list(problem.warnings) + notes)
+                    warnings=list(problem.warnings) + notes + msgs, basins=found)
 
 
 def _check_closure(problem: IKProblem, frames: np.ndarray, accuracy: float | None, name: str) -> list[str]:
@@ -311,6 +359,6 @@ def solve_ik_many(model: Model, trials: Sequence[IKTrial | Mapping], options: So
 
         def positions(Zs, frames, Q, a=a, cols=cols):  # the stacked solve's, this trial's markers
             return solver.marker_positions_at(Zs, frames + a, Q)[:, cols]
-        out.append(_warn_skipped(_result(p, BatchSolver(p, options), Z[a:b], seconds, t.name, positions),
-                                 stacklevel=3))
+        out.append(_warn_skipped(_result(p, BatchSolver(p, options), Z[a:b], seconds, t.name, positions,
+                                         basins=_basin_reports(p, solver, a, b, t.name)), stacklevel=3))
     return out

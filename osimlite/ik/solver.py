@@ -39,10 +39,14 @@ class SolverOptions:
     max_step: float = 0.5      # largest change of any coordinate in one step (rad / m)
     newton: bool = True        # add the markers' residual curvature to the Gauss-Newton Hessian ...
     newton_radius: float = 5e-2  # ... once the last accepted step was below this (rad / m)
-    starts: int = 3            # perturbed starts besides the default pose for a run's first frame
+    starts: int = 7            # perturbed starts besides the default pose for a run's first frame
     perturbation: float = 0.6  # rad, size of those perturbations of the rotational coordinates
     start_iterations: int = 12  # iterations every start gets before the best one is finished
     stride: int = 8            # coarse frames: every stride-th frame, solved before the others
+    recombine: bool = True     # first frames: also the starts recombined subtree by subtree (_recombine)
+    probe: bool = True         # each run's last coarse frame also solved from the starts (_settle_probes)
+    probe_starts: int = 7      # perturbed starts of a probe besides the default pose
+    basin_tol: float = 1e-3    # a probe this much lower (relative J) marks a wrong basin
 
 
 class BatchSolver:
@@ -68,6 +72,9 @@ class BatchSolver:
                     if task_weights is None else np.asarray(task_weights, float))
         self.segments = [(0, T)] if segments is None else list(segments)
         self.restarts = 0          # frames whose solution came from a start other than the default
+        # runs found in a wrong basin by a probe and re-solved: {"run": (first, last frame), "frames": re-solved
+        # frames whose J fell, "probe": a frame, "J_before"/"J_after" and "z_before"/"z_after" there}
+        self.basins: list[dict] = []
 
     # ---------------------------------------------------------------- objective
     def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True, curvature: bool = False):
@@ -476,16 +483,31 @@ class BatchSolver:
                 continue
             coarse = np.concatenate(coarse_l)
             seeds = np.concatenate(seeds)
-            if pend is None:
+            # the probes (item 3 of issue 24): each run's last coarse frame also solved afresh from
+            # the start poses, in the same call, as if the run started there
+            probe = self._probe_rows(coarse_l) if b0 == 0 and self.options.probe else None
+            Zpr, fpr = (probe[1], probe[2]) if probe is not None else (np.zeros((0, Z.shape[1])), np.zeros(0, int))
+            npr, opt = len(fpr), self.options
+            if pend is None and npr == 0:
                 Z[coarse] = self._lm(Z[seeds], coarse)
+            elif pend is None:   # the probes stop with the coarse frames (a lower J there is proof enough)
+                out = self._lm(np.vstack([Z[seeds], Zpr]), np.concatenate([coarse, fpr]),
+                               stop_when=np.arange(coarse.size + npr) < coarse.size)
+                Z[coarse] = out[:coarse.size]
+                self._settle_probes(Z, probe, out[coarse.size:], runs, coarse_l, seeds, coarse)
             else:
                 Zp, fp, lp, sp = self._pending_rows(pend)
-                nc, opt = coarse.size, self.options
-                init = (np.concatenate([np.full(nc, opt.lambda0), sp[0]]), np.concatenate([np.zeros(nc, bool), sp[1]]),
-                        np.concatenate([np.full(nc, np.inf), sp[2]]))
-                out = self._lm(np.vstack([Z[seeds], Zp]), np.concatenate([coarse, fp]),
-                               limits=np.concatenate([np.full(nc, opt.max_iterations), lp]), state=init)
+                nc = coarse.size
+                init = (np.concatenate([np.full(nc + npr, opt.lambda0), sp[0]]),
+                        np.concatenate([np.zeros(nc + npr, bool), sp[1]]),
+                        np.concatenate([np.full(nc + npr, np.inf), sp[2]]))
+                rows_ = np.arange(nc + npr + len(fp))
+                out = self._lm(np.vstack([Z[seeds], Zpr, Zp]), np.concatenate([coarse, fpr, fp]),
+                               limits=np.concatenate([np.full(nc + npr, opt.max_iterations), lp]), state=init,
+                               stop_when=(rows_ < nc) | (rows_ >= nc + npr))
                 Z[coarse] = out[:nc]
+                z_probe = out[nc:nc + npr]
+                nc += npr
                 best = self._pick_start(pend, out[nc:], self.unconverged[self.unconverged >= nc] - nc)
                 moved = np.flatnonzero(np.any(best != Z[firsts], axis=1))
                 Z[firsts] = best
@@ -493,6 +515,8 @@ class BatchSolver:
                 if moved.size:  # another start won: its runs' coarse frames again, from it
                     redo = np.isin(seeds, firsts[moved])
                     Z[coarse[redo]] = self._lm(Z[seeds[redo]], coarse[redo])
+                if npr:
+                    self._settle_probes(Z, probe, z_probe, runs, coarse_l, seeds, coarse)
             fine = np.concatenate(fine_l)
             if fine.size:
                 Z[fine] = self._lm(np.concatenate([_interpolate(k, Z[k], f) for k, f in zip(knots_l, fine_l) if f.size]),
@@ -506,6 +530,51 @@ class BatchSolver:
         Z = self._check_neighbours(Z, runs)
         self.Z = Z
         return Z
+
+    def _probe_rows(self, coarse_l: list):
+        """(probe frames, their start rows Z, the rows' frames): the last coarse frame of every
+        run with at least two frames, from each of :meth:`start_poses` (``probe_starts``)."""
+        frames = np.array([c[-1] for c in coarse_l if c.size >= 1], dtype=int)
+        if frames.size == 0:
+            return None
+        starts = self.start_poses(self.options.probe_starts)
+        k = len(starts)
+        return frames, np.tile(starts, (len(frames), 1)), np.repeat(frames, k)
+
+    def _settle_probes(self, Z: np.ndarray, probe, z_probe: np.ndarray, runs: list, coarse_l: list,
+                       seeds: np.ndarray, coarse: np.ndarray) -> None:
+        """Compare each probe (its best start, possibly not converged: its J is an upper bound) with the
+        run's own solution of that frame. A probe lower by more than ``basin_tol`` (relative)
+        means the run inherited a wrong basin from its first frame: the run's coarse frames (and
+        its first frame) are solved again from the probe's pose, every frame keeping the lower J,
+        and the frames whose J fell by more than ``basin_tol`` are recorded in ``self.basins``."""
+        frames, _, rows = probe
+        k = len(rows) // len(frames)
+        J = self.objective(z_probe, rows).reshape(len(frames), k)
+        Zs = z_probe.reshape(len(frames), k, -1)
+        zbest = Zs[np.arange(len(frames)), J.argmin(axis=1)]
+        Jp = J.min(axis=1)
+        Jown = self.objective(Z[frames], frames)
+        tol = self.options.basin_tol
+        wrong = np.flatnonzero(Jp < Jown * (1 - tol) - 1e-12)
+        if wrong.size == 0:
+            return
+        for i in wrong:
+            f = int(frames[i])
+            run = next(r for r in runs if f in r)
+            idx = np.unique(np.concatenate([[run[0], f], coarse[seeds == run[0]]]))   # its first and coarse frames
+            before = Z[idx].copy()
+            Jb = self.objective(before, idx)
+            cand = self._lm(np.repeat(zbest[i][None], len(idx), axis=0), idx)
+            Jc = self.objective(cand, idx)
+            take = _lower(Jc, Jb)
+            Z[idx[take]] = cand[take]
+            fell = take & (Jc < Jb * (1 - tol))
+            if fell.any():
+                at = int(np.flatnonzero(idx == f)[0]) if fell[idx == f].any() else int(np.flatnonzero(fell)[0])
+                self.basins.append({"run": (int(run[0]), int(run[-1])), "frames": idx[fell].tolist(),
+                                    "probe": int(idx[at]), "J_before": float(Jb[at]), "J_after": float(Jc[at]),
+                                    "z_before": before[at].copy(), "z_after": cand[at].copy()})
 
     def start_poses(self, n_perturbed: int | None = None) -> np.ndarray:
         """(1 + n, nz) starts for a first frame: the default pose (OpenSim's start) and ``n``
@@ -591,6 +660,74 @@ class BatchSolver:
         unfinished = open_.reshape(len(frames), k)[np.arange(len(frames)), best]
         if unfinished.any():
             out[unfinished] = self._lm(out[unfinished], frames[unfinished])
+        if self.options.recombine:
+            out = self._recombine(frames, Zs, out)
+        return out
+
+    def _subtrees(self):
+        """Per joint with free coordinates, parents before children: (its free coordinates as
+        indices into Z, the markers in use on the bodies they move, the coordinate tasks on
+        coordinates moving only those bodies). Cached."""
+        if getattr(self, "_subtree_cache", None) is not None:
+            return self._subtree_cache
+        pr = self.problem
+        kin = self.kin
+        moved = kin.body_coord_mask                       # (bodies, coordinates)
+        by_joint: dict[str, list[int]] = {}
+        for zi, c in enumerate(pr.free):
+            by_joint.setdefault(pr.model.coordinates[int(c)].joint, []).append(zi)
+        mbody = kin.marker_body[pr.marker_index]
+        groups = []
+        for zs in by_joint.values():
+            bodies = moved[:, pr.free[zs]].any(axis=1)    # bodies the joint moves: its subtree
+            on = np.array([b >= 0 and b < len(bodies) and bodies[b] for b in mbody], dtype=bool)
+            tasks = np.array([bool(np.all(~moved[:, int(c)] | bodies)) and moved[:, int(c)].any()
+                              for c in pr.task_coords], dtype=bool)
+            groups.append((int(bodies.sum()), np.array(zs), on, tasks))
+        groups.sort(key=lambda g: -g[0])                  # a joint moves more bodies than its children
+        self._subtree_cache = [g[1:] for g in groups]
+        return self._subtree_cache
+
+    def _recombine(self, frames: np.ndarray, Zs: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Recombine the first frames' starts by subtree: the objective is nearly a sum over the
+        branches of the tree (an arm's markers do not depend on the other arm's coordinates), so
+        the start that fits one branch best need not fit another. Per frame, each joint's
+        coordinates are taken, parents first, from the start whose solution fits that joint's
+        subtree (its markers and coordinate tasks) best; where that differs from the chosen
+        start, the recombined pose is solved too and kept if its J is lower (by more than
+        1e-9·(1 + J)). ``Zs`` (frames, starts, nz): the starts' solutions; ``out`` the chosen."""
+        nf, k, nz = Zs.shape
+        if k < 2 or nz == 0:
+            return out
+        pr = self.problem
+        rows = np.repeat(frames, k)
+        flat = Zs.reshape(nf * k, nz)
+        Q, _ = pr.expand(flat, frames=rows)
+        X = self._positions(Q)
+        w = self._w[rows]
+        e2 = 0.5 * w * np.where(w > 0, ((X - self._obs0[rows]) ** 2).sum(axis=2), 0.0)    # (rows, m)
+        if pr.task_coords.size:
+            d = Q[:, pr.task_coords] - pr.task_targets[rows]
+            t2 = 0.5 * self._tw[rows] * d * d
+        comp = out.copy()
+        for zs, on, tasks in self._subtrees():
+            Jsub = e2[:, on].sum(axis=1)
+            if pr.task_coords.size and tasks.any():
+                Jsub = Jsub + t2[:, tasks].sum(axis=1)
+            pick = Jsub.reshape(nf, k).argmin(axis=1)
+            comp[:, zs] = Zs[np.arange(nf), pick][:, zs]
+        # only a different basin is worth a solve (starts converged to one optimum differ by ~xtol)
+        differ = np.flatnonzero(np.abs(comp - out).max(axis=1) > 1e3 * self.options.xtol)
+        if differ.size == 0:
+            return out
+        zc = self._lm(comp[differ], frames[differ])
+        Jc = self.objective(zc, frames[differ])
+        Jo = self.objective(out[differ], frames[differ])
+        better = _lower(Jc, Jo)
+        if better.any():
+            out = out.copy()
+            out[differ[better]] = zc[better]
+            self.restarts += int(better.sum())
         return out
 
     def _check_neighbours(self, Z: np.ndarray, runs: list, passes: int = 50) -> np.ndarray:

@@ -62,7 +62,7 @@ def test_default_start_falls_into_the_flipped_basin_and_the_globalised_start_doe
         pr = build_problem(model, trc)
     frames = np.arange(pr.n_frames)
     J_true = BatchSolver(pr).objective(Q_true, frames)        # ≈ the optimum (noise level)
-    local = BatchSolver(pr, SolverOptions(starts=0))          # the default pose only
+    local = BatchSolver(pr, SolverOptions(starts=0, recombine=False, probe=False))   # the default pose only
     Z_local = local.solve()
     J_local = local.objective(Z_local, frames)
     # the bad basin is real: from the default pose, frame 1 ends with the elbow hyperextended

@@ -173,10 +173,14 @@ def test_penalty_ik_matches_opensim_solver(case, opensim_runs, name):
         if name == "clamped":
             continue
         rot = model.motion_types() == ROTATIONAL
+        # frames where osimlite found a lower basin than OpenSim's (the probe of a later frame:
+        # measured at w = 1, the last frames ~13 % lower) are not compared coordinate by coordinate
+        same = excess >= -1e-7 * (1 + J_os)
+        assert same[:5].all(), "the first frames must be OpenSim's optimum"
         for i, cname in enumerate(model.coordinate_names):
             if w == 0 and cname.startswith("tr_"):
                 continue
-            d = np.abs(Q[:, i] - Q_os[:, i]).max()
+            d = np.abs(Q[same, i] - Q_os[same, i]).max()
             lim = np.deg2rad(0.05) if rot[i] else 5e-5
             assert d <= lim, f"w={w}: {cname} differs by {np.degrees(d) if rot[i] else d:.3g}"
         sh_y = Q_os[:, model.coordinate_names.index("sh_y")]
@@ -217,14 +221,19 @@ def test_setup_weight_is_applied_on_request(case):
 
 
 def test_penalty_tends_to_the_exact_constraints(case):
-    """As w grows the penalised optimum goes to the exactly constrained one (error ~ 1/w)."""
+    """As w grows the penalised optimum goes to the exactly constrained one (error ~ 1/w). Without
+    the probes of later frames: at w = 1e6 a probe (perturbed starts) finds a lower basin for the
+    last frames (J 0.00265 -> 0.00239), which the exact solver, started from the default pose only
+    on a closed chain, does not reach — the limit is compared within one basin."""
+    from osimlite.ik.solver import SolverOptions
     model = osimlite.read_model(case / "limit.osim")
+    opt = SolverOptions(probe=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        exact = osimlite.solve_ik(model, case / "loops.trc")
+        exact = osimlite.solve_ik(model, case / "loops.trc", options=opt)
         maxerr, dist = [], []
         for w in (1e2, 1e4, 1e6):
-            res = osimlite.solve_ik(model, case / "loops.trc", constraint_weight=w)
+            res = osimlite.solve_ik(model, case / "loops.trc", constraint_weight=w, options=opt)
             pr = build_problem(model, case / "loops.trc", constraint_weight=w)
             r, _ = pr.penalty.residual(res.coordinates, np.arange(pr.n_frames), False)
             maxerr.append(np.abs(r).max())
