@@ -182,12 +182,7 @@ def compute_run(spec: RunSpec, trc_path: Path) -> dict:
             res = run_ik_setup(spec.setup, model=str(spec.model_path), markers=spec.markers, write=False)
             seconds = time.perf_counter() - t0
             trc = read_markers(trc_path)
-        idx = {n: i for i, n in enumerate(trc.marker_names)}
-        if all(n in idx for n in res.marker_names):
-            obs = trc.positions[res.rows][:, [idx[n] for n in res.marker_names]]
-            observed = np.all(np.isfinite(obs), axis=2)
-        else:
-            observed = res.marker_errors > 0
+        observed = _observed(res, trc)
         msgs = list(dict.fromkeys([*res.warnings, *(str(w.message) for w in caught)]))
         return dict(times=res.times, coordinates=res.coordinates, coordinate_names=list(res.coordinate_names),
                     motion_types=np.asarray(res.motion_types, dtype=int), marker_names=list(res.marker_names),
@@ -195,6 +190,79 @@ def compute_run(spec: RunSpec, trc_path: Path) -> dict:
                     code=code_version())
     except Exception as exc:  # reported per run; the report goes on
         return {"error": f"{type(exc).__name__}: {exc}"}
+
+
+def _observed(res, trc) -> np.ndarray:
+    idx = {n: i for i, n in enumerate(trc.marker_names)}
+    if all(n in idx for n in res.marker_names):
+        obs = trc.positions[res.rows][:, [idx[n] for n in res.marker_names]]
+        return np.all(np.isfinite(obs), axis=2)
+    return res.marker_errors > 0
+
+
+def compute_group(items: list[tuple[RunSpec, Path]]) -> list[dict]:
+    """Solve several runs of one model in one batched solve (:func:`osimlite.ik.solve_ik_many`;
+    in a worker process): the model is read once, each run's setup, markers and tasks as
+    ``run_ik_setup`` reads them (OpenSim's tool: exact constraints whatever the setup's
+    constraint_weight; no <time_range>: the whole file, with run_ik_setup's warning). Returns one
+    dict per item as :func:`compute_run` does (``seconds``: the batch's time split evenly); if
+    anything fails, every run is computed alone so that the error is that run's."""
+    if len(items) == 1:
+        return [compute_run(*items[0])]
+    from ..formats.markers import read_markers
+    from ..formats.osim import read_model
+    from ..formats.storage import read_mot
+    from ..ik.result import IKTrial, solve_ik_many
+    from ..ik.setup import read_ik_setup
+    from ..ik.tool import setup_tasks
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            t0 = time.perf_counter()
+            model = read_model(items[0][0].model_path)
+            trials, trcs, notes = [], [], []
+            for spec, trc_path in items:
+                setup = read_ik_setup(spec.setup)
+                trc = read_markers(trc_path, rotate=setup.marker_rotation)
+                weights, tasks = setup_tasks(setup)
+                coord = None
+                if any(t.value_type == "from_file" for t in tasks):
+                    coord = read_mot(setup.resolve_path(setup.coordinate_file, "coordinate_file"))
+                note = []
+                if setup.time_range is None:
+                    note.append(f"{spec.setup}: no <time_range>: solving the whole marker file ({trc.times[0]:g}–"
+                                f"{trc.times[-1]:g} s); OpenSim 4.6 would stop at the frame nearest 2 s")
+                trials.append(IKTrial(trc, weights, tasks, setup.time_range, coord, name=setup.name))
+                trcs.append(trc)
+                notes.append((note, (str(spec.setup), str(trc_path))))
+            results = solve_ik_many(model, trials)
+            seconds = (time.perf_counter() - t0) / len(items)
+        common = [str(w.message) for w in caught]
+        named = {m for m in common for _, files in notes if any(f in m for f in files)}
+        out = []
+        for res, trc, (note, files) in zip(results, trcs, notes):
+            # a warning naming a run's files is that run's; one naming none, everyone's
+            mine = [m for m in common if any(f in m for f in files) or m not in named]
+            msgs = list(dict.fromkeys([*note, *res.warnings, *mine]))
+            out.append(dict(times=res.times, coordinates=res.coordinates, coordinate_names=list(res.coordinate_names),
+                            motion_types=np.asarray(res.motion_types, dtype=int), marker_names=list(res.marker_names),
+                            marker_errors=res.marker_errors, observed=_observed(res, trc), seconds=seconds,
+                            warnings=msgs, code=code_version()))
+        return out
+    except Exception:  # some run is bad: each alone, so that the error is reported for that run
+        return [compute_run(*it) for it in items]
+
+
+GROUP = 8   # runs of one model solved in one batch (fixed: the batches, hence the bits, never depend
+            # on the number of workers or on what the cache holds)
+
+
+def _groups(specs: list[RunSpec]) -> list[list[int]]:
+    """Indices of ``specs`` by model file, in pieces of at most :data:`GROUP` runs, in order."""
+    by_model: dict[str, list[int]] = {}
+    for i, spec in enumerate(specs):
+        by_model.setdefault(str(spec.model_path), []).append(i)
+    return [idx[k:k + GROUP] for idx in by_model.values() for k in range(0, len(idx), GROUP)]
 
 
 def _worker_init() -> None:
@@ -274,6 +342,7 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
     results: dict[tuple[str, str, str], RunResult] = {}
     todo: list[tuple[RunSpec, str, _Inputs]] = []
     cached, computed, failed = [], [], []
+    valid: list[tuple[RunSpec, str, _Inputs]] = []
     for spec in specs:
         try:
             inputs = _setup_inputs(spec)
@@ -282,13 +351,20 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
             results[spec.id] = _to_result(spec, "", {"error": f"{type(exc).__name__}: {exc}"}, False)
             failed.append(spec.id)
             continue
-        hit = cache_load(cache_dir, key)
-        if hit is not None:
-            results[spec.id] = _to_result(spec, key, hit, True)
-            cached.append(spec.id)
-        else:
-            todo.append((spec, key, inputs))
-    todo.sort(key=lambda x: -x[2].duration)      # longest first balances the pool
+        valid.append((spec, key, inputs))
+    # batches of one model's runs (solve_ik_many); a batch with any run missing from the cache is
+    # solved whole (its cached runs come out bit for bit as cached, and are taken from the cache)
+    batches = []
+    for g in _groups([v[0] for v in valid]):
+        hits = [cache_load(cache_dir, valid[i][1]) for i in g]
+        for i, hit in zip(g, hits):
+            if hit is not None:
+                results[valid[i][0].id] = _to_result(valid[i][0], valid[i][1], hit, True)
+                cached.append(valid[i][0].id)
+        if any(h is None for h in hits):
+            batches.append([(valid[i], h is None) for i, h in zip(g, hits)])
+    batches.sort(key=lambda b: -sum(v[2].duration for v, _ in b))      # longest first balances the pool
+    todo = [v for b in batches for v, need in b if need]
     bar = None
     here = code_version()
 
@@ -311,16 +387,17 @@ def run_all(specs: list[RunSpec], cache_dir: Path | None = None, jobs: int | Non
             bar.update(1)
 
     try:
-        items = [(spec, inputs.trc) for spec, _, inputs in todo]
-        names = [f"ik-{spec.subject}-{spec.trial}-{spec.model}" for spec, _, _ in todo]
+        # one task per batch: a model's runs in one batched solve (solve_ik_many)
+        items = [([(v[0], v[2].trc) for v, _ in b],) for b in batches]   # one argument per task
+        names = [f"ik-{b[0][0][0].subject}-{b[0][0][0].model}-{len(b)}runs-{k}" for k, b in enumerate(batches)]
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")     # in-process runs: compute_run records its own
-            for i, d, exc in imap_unordered(compute_run, items, scheduler=scheduler, jobs=jobs,
-                                            initializer=_worker_init, names=names, on_start=start):
-                spec, key, _ = todo[i]
-                if exc is not None:       # a worker died (compute_run itself never raises)
-                    d = {"error": f"{type(exc).__name__}: {exc}"}
-                done(spec, key, d)
+            warnings.simplefilter("ignore")     # in-process runs: compute_group records its own
+            for bi, ds, exc in imap_unordered(compute_group, items, scheduler=scheduler, jobs=jobs,
+                                              initializer=_worker_init, names=names, on_start=start):
+                for j, ((spec, key, _), need) in enumerate(batches[bi]):
+                    if need:
+                        d = ds[j] if exc is None else {"error": f"{type(exc).__name__}: {exc}"}   # a worker died
+                        done(spec, key, d)
     finally:
         if bar is not None:
             bar.close()

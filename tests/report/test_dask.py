@@ -85,8 +85,8 @@ def test_dask_cli_and_client_object(study, cluster, tmp_path, shared_env):
     with distributed.Client(cluster, set_as_default=False) as client:
         rep = build_report(man, None, use_cache=False, scheduler=client)
     assert rep.ok and rep.n_computed == 4
-    for rid, r in rep.runs.results.items():
-        np.testing.assert_array_equal(r.coordinates, local.runs.results[rid].coordinates)
+    for rid, r in rep.runs.results.items():   # other batches (2 trials, not 8): equal to round-off
+        np.testing.assert_allclose(r.coordinates, local.runs.results[rid].coordinates, rtol=0, atol=1e-7)
 
 
 def _square(x):

@@ -143,12 +143,14 @@ def test_small_report_numbers_equal_run_ik_setup(small, shared):
         for label, model in (("manual", MANUAL), ("refined_1mm", REFINED)):
             ref = run_ik_setup(s01 / "ik_setup" / f"{trial}_IK_Settings.xml", model=str(s01 / model), write=False)
             row = tr.loc[(trial, label)]
+            # the report solves a model's runs in one batch (solve_ik_many): equal to the solver's
+            # tolerance (1e-7 rad / m; measured: round-off, 1e-16), not bit for bit
             assert row.frames == len(ref.times)
-            assert row.mean_rms_mm == ref.marker_error_rms.mean() * 1000.0
-            assert row.max_error_mm == ref.marker_error_max.max() * 1000.0
+            assert row.mean_rms_mm == pytest.approx(ref.marker_error_rms.mean() * 1000.0, rel=1e-9)
+            assert row.max_error_mm == pytest.approx(ref.marker_error_max.max() * 1000.0, rel=1e-9)
             run = rep.runs.get("S01", trial, label)
-            np.testing.assert_array_equal(run.coordinates, ref.coordinates)
-            np.testing.assert_array_equal(run.marker_errors, ref.marker_errors)
+            np.testing.assert_allclose(run.coordinates, ref.coordinates, rtol=0, atol=1e-7)
+            np.testing.assert_allclose(run.marker_errors, ref.marker_errors, rtol=0, atol=1e-7)
             mk = rep.tables.markers
             got = mk[(mk.level == "S01") & (mk.model == label) & (mk.marker == "R.ASIS")]
             assert got.n_trials.iloc[0] == len(TRIALS)
