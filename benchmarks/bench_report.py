@@ -5,6 +5,9 @@
 Runs ``build_report`` on ``fixtures/report/price2019_S01_S02.toml`` into a fresh temporary
 folder (so the IK cache is empty), then once more warm (everything from the cache), and
 prints one line per run. The wall time includes IK, tables, figures and writing the page.
+With OpenSim installed, also the IK time per run (the IK phase over the computed runs; a
+model's runs are solved in batches of 8 by ``solve_ik_many``) against one OpenSim
+InverseKinematicsTool run of S01_PSF_T06.
 """
 from __future__ import annotations
 
@@ -18,6 +21,35 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 MANIFEST = REPO / "fixtures" / "report" / "price2019_S01_S02.toml"
 GOAL = 30.0
+
+
+def opensim_per_run() -> float | None:
+    """Wall time of OpenSim's InverseKinematicsTool on S01_PSF_T06 (its manual model), median of 3."""
+    try:
+        import opensim as osim
+    except ImportError:
+        return None
+    import statistics
+    osim.Logger.setLevelString("Off")
+    shared = Path(os.environ.get("OSIMLITE_SHARED_DATA", REPO.parent / "shared" / "data"))
+    setup = shared / "price2019" / "S01" / "ik_setup" / "S01_PSF_T06_IK_Settings.xml"
+    if not setup.exists():
+        return None
+    cwd = os.getcwd()
+    times = []
+    with tempfile.TemporaryDirectory() as out:
+        os.chdir(setup.parent)
+        try:
+            for _ in range(3):
+                t = time.perf_counter()
+                tool = osim.InverseKinematicsTool(str(setup))
+                tool.setResultsDir(out)
+                tool.setOutputMotionFileName(str(Path(out) / "os.mot"))
+                tool.run()
+                times.append(time.perf_counter() - t)
+        finally:
+            os.chdir(cwd)
+    return statistics.median(times)
 
 
 def main() -> int:
@@ -46,6 +78,12 @@ def main() -> int:
               f"{os.cpu_count()} CPUs] (goal <= {GOAL:.0f} s: {'met' if cold <= GOAL else 'MISSED'})")
         print(f"report S01+S02 warm: {warm_rep.n_cached} runs from the cache, {warm_rep.n_computed} computed, "
               f"in {warm:.1f} s")
+        per_run = rep.runs.seconds / max(1, rep.n_computed)
+        t_os = opensim_per_run()
+        if t_os is not None:
+            print(f"IK per run: osimlite {per_run * 1e3:.0f} ms (IK phase / computed runs, batched per model) vs OpenSim "
+                  f"InverseKinematicsTool.run() {t_os * 1e3:.0f} ms on S01_PSF_T06 (median of 3): {t_os / per_run:.1f}x "
+                  "(goal >= 20x)")
         if rep.runs.failed:
             print(f"{len(rep.runs.failed)} run(s) failed", file=sys.stderr)
             return 1
