@@ -29,7 +29,8 @@ from .manifest import Manifest
 
 CACHE_FORMAT = 1
 # the package sources that decide an IK result (model and file readers, kinematics, solver)
-IK_SOURCES = ("ik/problem.py", "ik/result.py", "ik/solver.py", "ik/starts.py", "ik/setup.py", "ik/tool.py", "model/model.py",
+IK_SOURCES = ("ik/problem.py", "ik/result.py", "ik/solver.py", "ik/starts.py", "ik/setup.py", "ik/tool.py",
+              "model/model.py",
               "model/kinematics.py", "model/functions.py", "xmlsafe.py", "formats/osim.py", "formats/trc.py",
               "formats/storage.py", "formats/markers.py", "formats/c3d.py")
 
