@@ -430,11 +430,18 @@ class _Loops:
         nz = len(pr.free)
         Q[:, self.dep] = self.guess[idx] if len(idx) == T else self.guess[0]
         current = False
-        for _ in range(60):
+        hist = []
+        for it in range(60):
             Q, Dc = pr._couple(Q, True, cols)
             c, J = self.residual(Q, True)
             current = True
-            if np.abs(c).max() <= 1e-13:
+            r = np.abs(c).max(axis=1) if c.shape[1] else np.zeros(T)
+            if r.max() <= 1e-13:
+                break
+            hist.append(r)
+            # rows still open that stopped converging (not halved in three steps) will not close:
+            # stop once every open row is such a row
+            if it >= 6 and np.all((r <= CLOSED) | (r > 0.5 * hist[-4])):
                 break
             A = J @ Dc[:, :, nz:]                                   # (T, m, ndep)
             step = -(np.linalg.pinv(A) @ c[:, :, None])[:, :, 0]

@@ -355,7 +355,8 @@ class BatchSolver(StartsMixin):
                     near[accf[switch]] = True
             ok[final] = cn[final] < cost[active[final]]
             same = (cn == cost[active]) & np.isfinite(cn)
-            rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
+            with np.errstate(invalid="ignore"):   # inf - inf at points a loop cannot close: NaN, not done
+                rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
             acc = active[ok]
             Z[acc], cost[acc] = Zn[ok], cn[ok]
             rej = active[~ok]
