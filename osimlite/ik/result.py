@@ -44,6 +44,9 @@ class IKResult:
     # reached a lower J) and solved again: see :func:`_basin_reports`; written by the tool as
     # ``<name>_ik_basins.json`` when not empty
     basins: list[dict] = field(default_factory=list)
+    # clamped coordinates resting on a bound that the markers pull them beyond by enough to lower
+    # J by more than 1 % on some frame (see :func:`_bound_pulls`); also in ``<name>_ik_basins.json``
+    bound_pulls: list[dict] = field(default_factory=list)
 
     @property
     def basin_flags(self) -> np.ndarray:
@@ -167,6 +170,46 @@ def _basin_reports(problem: IKProblem, solver: BatchSolver, offset: int = 0, sto
     return out, msgs
 
 
+BOUND_PULL = 0.01   # a bound-held coordinate whose release would lower J by more than this (relative)
+
+
+def _bound_pulls(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, frames: np.ndarray,
+                 name: str = "") -> tuple[list[dict], list[str]]:
+    """Clamped coordinates held on a bound at the solution while the markers pull them beyond it
+    (the gradient points out of the range) by enough that freeing the coordinate alone would
+    lower J by more than :data:`BOUND_PULL` (Newton's estimate g²/2H along it): a possible wrong
+    basin (an elbow held straight while the humerus turned to compensate, issue 24) or a range
+    too narrow for the subject. One normal-equation evaluation of the frames with a coordinate
+    on a bound; nothing when none is."""
+    lo, hi = problem.lower, problem.upper
+    if not len(frames) or not (np.isfinite(lo) | np.isfinite(hi)).any():
+        return [], []
+    at_lo, at_hi = np.abs(Z - lo) <= 1e-9, np.abs(Z - hi) <= 1e-9
+    rows = np.flatnonzero((at_lo | at_hi).any(axis=1))
+    if rows.size == 0:
+        return [], []
+    J, g, H = solver.normal_equations(Z[rows], frames[rows])
+    d = np.maximum(np.diagonal(H, axis1=1, axis2=2), 1e-300)
+    out = (at_lo[rows] & (g > 0)) | (at_hi[rows] & (g < 0))
+    frac = np.where(out, g * g / (2 * d), 0.0) / np.maximum(J, 1e-300)[:, None]
+    names, rot = problem.model.coordinate_names, problem.model.motion_types() == ROTATIONAL
+    reps, msgs = [], []
+    for zi in np.flatnonzero((frac > BOUND_PULL).any(axis=0)):
+        hit = rows[frac[:, zi] > BOUND_PULL]
+        c = int(problem.free[zi])
+        t = problem.times[frames[hit]]
+        bound = float(Z[hit[0], zi])
+        unit, shown = ("deg", float(np.degrees(bound))) if rot[c] else ("m", bound)
+        rep = {"coordinate": names[c], "bound": shown, "unit": unit, "t_first": float(t[0]), "t_last": float(t[-1]),
+               "frames": int(hit.size), "max_fraction": float(frac[:, zi].max())}
+        reps.append(rep)
+        msgs.append(f"{names[c]}{f' (trial {name})' if name else ''} rests on its bound {shown:.4g} {unit} at "
+                    f"{hit.size} frame(s) (t = {t[0]:.5g}–{t[-1]:.5g} s) while the markers pull it beyond: freeing it "
+                    f"would lower J by up to {100 * rep['max_fraction']:.3g} %; a possible wrong basin, or a range "
+                    "too narrow for the subject")
+    return reps, msgs
+
+
 def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: float, name: str = "",
             positions=None, accuracy: float | None = None, basins=None) -> IKResult:
     """The IKResult of ``problem`` solved at free coordinates ``Z`` (T, nz; NaN rows: skipped).
@@ -179,6 +222,8 @@ def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: flo
     Q, _ = problem.expand(Zs, frames=frames)
     notes = _check_closure(problem, frames, accuracy, name)
     found, msgs = basins if basins is not None else _basin_reports(problem, solver, name=name)
+    pulls, pull_msgs = _bound_pulls(problem, solver, Zs, frames, name)
+    msgs = msgs + pull_msgs
     for msg in msgs:
         warnings.warn(msg, IKWarning, stacklevel=4)
     X = (solver.marker_positions_at if positions is None else positions)(Zs, frames, Q)
@@ -190,7 +235,7 @@ def _result(problem: IKProblem, solver: BatchSolver, Z: np.ndarray, seconds: flo
                     motion_types=problem.model.motion_types(), marker_names=list(problem.marker_names),
                     marker_errors=err, marker_positions=X, objective=obj, rows=problem.rows[ok],
                     skipped_times=problem.times[~ok], seconds=seconds, name=name,
-                    warnings=list(problem.warnings) + notes + msgs, basins=found)
+                    warnings=list(problem.warnings) + notes + msgs, basins=found, bound_pulls=pulls)
 
 
 def _check_closure(problem: IKProblem, frames: np.ndarray, accuracy: float | None, name: str) -> list[str]:

@@ -33,12 +33,13 @@ def write_ik_outputs(result: IKResult, motion: Path | None, results_dir: Path | 
             p = results_dir / f"{name}_ik_model_marker_locations.sto"
             write_sto(p, result.locations_table(), "Model Marker Locations from IK", protect=protect)
             written.append(p)
-        if result.basins:   # osimlite only: runs of frames found in a wrong basin and re-solved
+        if result.basins or result.bound_pulls:   # osimlite only: possible and repaired wrong basins
             import json
             from ..fileio import atomic_write
             p = results_dir / f"{name}_ik_basins.json"
             with atomic_write(p, protect=protect) as fh:
-                json.dump({"trial": name, "wrong_basins": result.basins}, fh, indent=1)
+                json.dump({"trial": name, "wrong_basins": result.basins, "bound_pulls": result.bound_pulls}, fh,
+                          indent=1)
                 fh.write("\n")
             written.append(p)
     return written

@@ -129,3 +129,25 @@ def test_item_3_reports_and_repairs_the_wrong_basin_when_item_1_is_off(tmp_path)
         good = osimlite.solve_ik(model, trc, name="t")
     assert not good.basins and not good.basin_flags.any()
     assert np.abs(good.objective - res.objective).max() <= 1e-9 * (1 + good.objective.max())
+
+
+def test_a_coordinate_held_on_its_bound_against_the_markers_is_reported(tmp_path):
+    """The left elbow clamped to 0..150° while the data hold it 23° hyperextended: the solution
+    rests on the bound and the markers pull beyond it — reported (warning, IKResult.bound_pulls,
+    the JSON file); the free right elbow is not."""
+    text = FIXTURE.read_text()
+    i = text.index("<Coordinate name=\"elbow_flexion_l\">")
+    j = text.index("</Coordinate>", i)
+    part = text[i:j].replace("<range>-2.618 2.618</range>\n<clamped>false</clamped>",
+                             "<range>0 2.618</range>\n<clamped>true</clamped>")
+    (tmp_path / "m.osim").write_text(text[:i] + part + text[j:])
+    model = osimlite.read_model(tmp_path / "m.osim")
+    Q = np.tile(model.default_coordinates(), (20, 1))
+    Q[:, model.coordinate_names.index("elbow_flexion_l")] = -0.4
+    Q[:, model.coordinate_names.index("elbow_flexion_r")] = 1.0
+    with pytest.warns(IKWarning, match=r"elbow_flexion_l rests on its bound 0 deg at 20 frame\(s\)"):
+        res = osimlite.solve_ik(model, _markers(model, Q))
+    assert [p["coordinate"] for p in res.bound_pulls] == ["elbow_flexion_l"]
+    assert res.bound_pulls[0]["max_fraction"] > 0.05      # measured 7 %
+    write_ik_outputs(res, None, tmp_path, "m")
+    assert json.loads((tmp_path / "m_ik_basins.json").read_text())["bound_pulls"][0]["frames"] == 20
