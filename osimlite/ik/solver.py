@@ -17,6 +17,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..model.kinematics import GROUND as GROUND_BODY
+from .starts import StartsMixin, _lower  # noqa: F401  (_lower: used by the mixin and tests)
+from .threads import single_blas_thread
 
 if TYPE_CHECKING:  # the problem is built in osimlite.ik, which imports this module
     from .problem import IKProblem
@@ -38,13 +40,17 @@ class SolverOptions:
     max_step: float = 0.5      # largest change of any coordinate in one step (rad / m)
     newton: bool = True        # add the markers' residual curvature to the Gauss-Newton Hessian ...
     newton_radius: float = 5e-2  # ... once the last accepted step was below this (rad / m)
-    starts: int = 3            # perturbed starts besides the default pose for a run's first frame
+    starts: int = 7            # perturbed starts besides the default pose for a run's first frame
     perturbation: float = 0.6  # rad, size of those perturbations of the rotational coordinates
     start_iterations: int = 12  # iterations every start gets before the best one is finished
     stride: int = 8            # coarse frames: every stride-th frame, solved before the others
+    recombine: bool = True     # first frames: also the starts recombined subtree by subtree (_recombine)
+    probe: bool = True         # each run's last coarse frame also solved from the starts (_settle_probes)
+    probe_starts: int = 7      # perturbed starts of a probe besides the default pose
+    basin_tol: float = 1e-3    # a probe this much lower (relative J) marks a wrong basin
 
 
-class BatchSolver:
+class BatchSolver(StartsMixin):
     """Solves an :class:`IKProblem` for all frames at once and keeps the solution for warm
     re-solves (e.g. after a marker moved on the model)."""
 
@@ -67,6 +73,9 @@ class BatchSolver:
                     if task_weights is None else np.asarray(task_weights, float))
         self.segments = [(0, T)] if segments is None else list(segments)
         self.restarts = 0          # frames whose solution came from a start other than the default
+        # runs found in a wrong basin by a probe and re-solved: {"run": (first, last frame), "frames": re-solved
+        # frames whose J fell, "probe": a frame, "J_before"/"J_after" and "z_before"/"z_after" there}
+        self.basins: list[dict] = []
 
     # ---------------------------------------------------------------- objective
     def normal_equations(self, Z: np.ndarray, frames: np.ndarray, hessian: bool = True, curvature: bool = False):
@@ -346,7 +355,8 @@ class BatchSolver:
                     near[accf[switch]] = True
             ok[final] = cn[final] < cost[active[final]]
             same = (cn == cost[active]) & np.isfinite(cn)
-            rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
+            with np.errstate(invalid="ignore"):   # inf - inf at points a loop cannot close: NaN, not done
+                rel = (cost[active] - cn) / np.maximum(cost[active], 1e-300)
             acc = active[ok]
             Z[acc], cost[acc] = Zn[ok], cn[ok]
             rej = active[~ok]
@@ -418,6 +428,12 @@ class BatchSolver:
         return Z, conv, it
 
     def solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
+        """Solve every frame (see :meth:`_solve`), with OpenBLAS on one thread
+        (:func:`osimlite.ik.threads.single_blas_thread`)."""
+        with single_blas_thread():
+            return self._solve(Z0, progress)
+
+    def _solve(self, Z0: np.ndarray | None = None, progress=None) -> np.ndarray:
         """Solve every frame. Without ``Z0``, per run of solvable frames (each segment, split
         at frames with no observed marker): the run's first frame from several starts (the
         default pose, as OpenSim, and bounds-respecting perturbations of it; the best is kept),
@@ -469,16 +485,31 @@ class BatchSolver:
                 continue
             coarse = np.concatenate(coarse_l)
             seeds = np.concatenate(seeds)
-            if pend is None:
+            # the probes (item 3 of issue 24): each run's last coarse frame also solved afresh from
+            # the start poses, in the same call, as if the run started there
+            probe = self._probe_rows(coarse_l) if b0 == 0 and self.options.probe else None
+            Zpr, fpr = (probe[1], probe[2]) if probe is not None else (np.zeros((0, Z.shape[1])), np.zeros(0, int))
+            npr, opt = len(fpr), self.options
+            if pend is None and npr == 0:
                 Z[coarse] = self._lm(Z[seeds], coarse)
+            elif pend is None:   # the probes stop with the coarse frames (a lower J there is proof enough)
+                out = self._lm(np.vstack([Z[seeds], Zpr]), np.concatenate([coarse, fpr]),
+                               stop_when=np.arange(coarse.size + npr) < coarse.size)
+                Z[coarse] = out[:coarse.size]
+                self._settle_probes(Z, probe, out[coarse.size:], runs, coarse_l, seeds, coarse)
             else:
                 Zp, fp, lp, sp = self._pending_rows(pend)
-                nc, opt = coarse.size, self.options
-                init = (np.concatenate([np.full(nc, opt.lambda0), sp[0]]), np.concatenate([np.zeros(nc, bool), sp[1]]),
-                        np.concatenate([np.full(nc, np.inf), sp[2]]))
-                out = self._lm(np.vstack([Z[seeds], Zp]), np.concatenate([coarse, fp]),
-                               limits=np.concatenate([np.full(nc, opt.max_iterations), lp]), state=init)
+                nc = coarse.size
+                init = (np.concatenate([np.full(nc + npr, opt.lambda0), sp[0]]),
+                        np.concatenate([np.zeros(nc + npr, bool), sp[1]]),
+                        np.concatenate([np.full(nc + npr, np.inf), sp[2]]))
+                rows_ = np.arange(nc + npr + len(fp))
+                out = self._lm(np.vstack([Z[seeds], Zpr, Zp]), np.concatenate([coarse, fpr, fp]),
+                               limits=np.concatenate([np.full(nc + npr, opt.max_iterations), lp]), state=init,
+                               stop_when=(rows_ < nc) | (rows_ >= nc + npr))
                 Z[coarse] = out[:nc]
+                z_probe = out[nc:nc + npr]
+                nc += npr
                 best = self._pick_start(pend, out[nc:], self.unconverged[self.unconverged >= nc] - nc)
                 moved = np.flatnonzero(np.any(best != Z[firsts], axis=1))
                 Z[firsts] = best
@@ -486,6 +517,8 @@ class BatchSolver:
                 if moved.size:  # another start won: its runs' coarse frames again, from it
                     redo = np.isin(seeds, firsts[moved])
                     Z[coarse[redo]] = self._lm(Z[seeds[redo]], coarse[redo])
+                if npr:
+                    self._settle_probes(Z, probe, z_probe, runs, coarse_l, seeds, coarse)
             fine = np.concatenate(fine_l)
             if fine.size:
                 Z[fine] = self._lm(np.concatenate([_interpolate(k, Z[k], f) for k, f in zip(knots_l, fine_l) if f.size]),
@@ -498,129 +531,6 @@ class BatchSolver:
             Z[firsts] = self._pick_start(pend, out, self.unconverged)
         Z = self._check_neighbours(Z, runs)
         self.Z = Z
-        return Z
-
-    def start_poses(self, n_perturbed: int | None = None) -> np.ndarray:
-        """(1 + n, nz) starts for a first frame: the default pose (OpenSim's start) and ``n``
-        perturbations of it that respect the bounds. Rotational coordinates move by
-        ±``perturbation`` rad in sign patterns of a Hadamard matrix (every pair of coordinates
-        sees all four sign combinations across the starts); clamped ones stay inside their
-        range and move off a bound their default sits on; translations are left to the data."""
-        pr = self.problem
-        n = self.options.starts if n_perturbed is None else n_perturbed
-        if pr.loops is not None:  # a closed chain: a perturbed pose may have no closed configuration
-            n = 0
-        q0, _ = pr.expand(pr.model.default_coordinates()[pr.free][None, :], frames=np.zeros(1, dtype=int))
-        z0 = q0[0, pr.free]
-        if n <= 0:
-            return z0[None, :]
-        from ..model.model import ROTATIONAL
-        rot = pr.model.motion_types()[pr.free] == ROTATIONAL
-        k = 1
-        while k < max(n + 1, len(z0) + 1):
-            k *= 2
-        Hd = np.ones((1, 1))
-        while Hd.shape[0] < k:
-            Hd = np.block([[Hd, Hd], [Hd, -Hd]])
-        signs = Hd[1:n + 1, 1:len(z0) + 1]                                   # (n, nz) of ±1
-        Zs = z0 + signs * self.options.perturbation * rot
-        lo, hi = pr.lower, pr.upper
-        finite = np.isfinite(lo) & np.isfinite(hi)
-        span = np.where(finite, hi - lo, 0.0)
-        inner_lo = np.where(finite, lo + 0.1 * span, lo)
-        inner_hi = np.where(finite, hi - 0.1 * span, hi)
-        Zs = np.clip(Zs, inner_lo, inner_hi)
-        return np.vstack([np.clip(z0, lo, hi)[None, :], Zs])
-
-    def _global_start(self, frames: np.ndarray, defer: bool = False):
-        """Solve ``frames`` (each the first of a run) from every start of :meth:`start_poses`
-        in one batched solve and keep, per frame, the lowest objective (the default start unless
-        another is lower by more than 1e-9·(1 + J)). Returns (Z of ``frames``, None).
-
-        ``defer``: stop as soon as every frame's default start has converged and return
-        (the default starts' solutions, the pending starts): the other starts' remaining
-        iterations can then ride along with the next stage's rows (:meth:`_pending_rows`),
-        and :meth:`_pick_start` chooses as the undeferred call would have."""
-        starts = self.start_poses()
-        k = len(starts)
-        if k == 1:
-            return self._lm(np.repeat(starts, len(frames), axis=0), frames), None
-        rows = np.repeat(frames, k)
-        # every start gets a few iterations more than the default start needed, then the best
-        # start of each frame (by J) is finished if it had not converged yet
-        n_it = self.options.start_iterations
-        is_default = np.arange(len(rows)) % k == 0
-        Zs = self._lm(np.tile(starts, (len(frames), 1)), rows, max_iterations=n_it,
-                      stop_when=is_default if defer else None)
-        pend = {"frames": frames, "rows": rows, "k": k, "Z": Zs, "open": self.unconverged,
-                "left": n_it - self.lm_iterations, "state": tuple(a[self.unconverged] for a in self.lm_state)}
-        if not defer or pend["left"] <= 0 or pend["open"].size == 0:
-            return self._pick_start(pend), None
-        return Zs[is_default], pend
-
-    def _pending_rows(self, pend):
-        """(Z, frames, limits, state) of the starts still iterating in ``pend``."""
-        o = pend["open"]
-        return pend["Z"][o], pend["rows"][o], np.full(o.size, pend["left"]), pend["state"]
-
-    def _pick_start(self, pend, Z_open=None, still_open=None) -> np.ndarray:
-        """The best start of each frame of ``pend`` (after the open starts were continued to
-        ``Z_open``, of which ``still_open`` (indices into them) are still unconverged)."""
-        frames, rows, k = pend["frames"], pend["rows"], pend["k"]
-        Zs = pend["Z"].copy()
-        open_ = np.zeros(len(rows), dtype=bool)
-        if Z_open is None:
-            open_[pend["open"]] = True
-        else:
-            Zs[pend["open"]] = Z_open
-            open_[pend["open"][still_open]] = True
-        J = self.objective(Zs, rows).reshape(len(frames), k)
-        Zs = Zs.reshape(len(frames), k, -1)
-        best = J.argmin(axis=1)
-        keep_default = J[np.arange(len(frames)), best] >= J[:, 0] - 1e-9 * (1 + np.abs(J[:, 0]))
-        best[keep_default] = 0
-        self.restarts += int((best > 0).sum())
-        out = Zs[np.arange(len(frames)), best]
-        unfinished = open_.reshape(len(frames), k)[np.arange(len(frames)), best]
-        if unfinished.any():
-            out[unfinished] = self._lm(out[unfinished], frames[unfinished])
-        return out
-
-    def _check_neighbours(self, Z: np.ndarray, runs: list, passes: int = 50) -> np.ndarray:
-        """Per frame, the objective must not be above what its neighbours' solutions give:
-        a frame whose J at the previous (or next) frame's solution is lower than at its own,
-        or whose solution jumps away from its predecessor's, is re-solved from that neighbour
-        and keeps the better result. Repeated (all flagged frames batched) until no frame
-        changes, so a better basin spreads along the run."""
-        pairs = [(r[1:], r[:-1]) for r in runs if len(r) > 1] + [(r[:-1], r[1:]) for r in runs if len(r) > 1]
-        if not pairs:
-            return Z
-        f_all = np.concatenate([p[0] for p in pairs])
-        n_all = np.concatenate([p[1] for p in pairs])
-        fwd = np.concatenate([p[0] for p in pairs[:len(pairs) // 2]])
-        d = np.abs(np.diff(Z[np.concatenate(runs)], axis=0))
-        scale = np.median(d, axis=0) * 20 + 0.02 if len(d) else 0.02
-        for _ in range(passes):
-            Jown, Jn = self._objective_pairs(Z, f_all, n_all)
-            flag = _lower(Jn, Jown)
-            jump = (np.abs(Z[f_all] - Z[n_all]) > scale).any(axis=1)
-            flag |= jump & (np.arange(len(f_all)) < len(fwd))
-            if not flag.any():
-                break
-            fr, nb = f_all[flag], n_all[flag]
-            zs = self._lm(Z[nb], fr, warm=True)
-            Jz = self.objective(zs, fr)
-            # one candidate per frame: the lowest
-            order = np.lexsort((Jz, fr))
-            fr, zs, Jz = fr[order], zs[order], Jz[order]
-            first = np.r_[True, fr[1:] != fr[:-1]]
-            fr, zs, Jz = fr[first], zs[first], Jz[first]
-            cur = self.objective(Z[fr], fr)
-            better = _lower(Jz, cur)
-            if not better.any():
-                break
-            Z[fr[better]] = zs[better]
-            self.restarts += int(better.sum())
         return Z
 
     def _objective_pairs(self, Z: np.ndarray, frames: np.ndarray, sources: np.ndarray):
@@ -685,6 +595,11 @@ class BatchSolver:
         return np.concatenate([self.kin.marker_positions(Q[c], idx) for c in _chunks(len(Q))])
 
     def warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
+        """:meth:`_warm_resolve` with OpenBLAS on one thread."""
+        with single_blas_thread():
+            return self._warm_resolve(Z_base, hessian)
+
+    def _warm_resolve(self, Z_base: np.ndarray | None = None, hessian: str = "exact") -> np.ndarray:
         """Cheap re-solve from ``Z_base`` (default: the last solution) after a small model change
         (e.g. a marker moved a millimetre): chord-Newton iterations z ← z − H₀⁻¹∇J(z) with the
         exact Hessian H₀ of an earlier nearby solution (kept between calls while it converges
@@ -767,12 +682,6 @@ class BatchSolver:
             return self.solve()
         self.refresh()
         return self.solve(self.Z)
-
-
-def _lower(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a < b by more than 1e-9·(1 + |b|), or a finite where b is +inf (an infeasible point)."""
-    with np.errstate(invalid="ignore"):
-        return (a < b - 1e-9 * (1 + np.abs(b))) | (np.isfinite(a) & ~np.isfinite(b))
 
 
 def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
