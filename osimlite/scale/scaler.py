@@ -225,18 +225,49 @@ def default_pose(model: Model) -> np.ndarray:
 
 
 def path_lengths_at_default(model: Model) -> dict[str, float]:
-    """Force name → its path length (m) at the default pose (empty if the model has no paths)."""
-    names = list(getattr(model, "path_names", []) or [])
-    if not names:
+    """Force name → its path length (m) at the default pose (empty if the model has no paths).
+
+    Paths osimlite cannot evaluate (see :func:`evaluable_path_lengths`) are left out with a
+    warning naming them: their forces' lengths are then not rescaled, the others' are."""
+    if not list(getattr(model, "path_names", []) or []):
         return {}
-    try:
-        L = np.asarray(model.path_lengths(default_pose(model)), float).reshape(-1)
-    except ModelError as exc:
+    lengths, skipped = evaluable_path_lengths(model, default_pose(model))
+    if skipped:
         import warnings
-        warnings.warn(f"model {model.name!r}: path lengths cannot be evaluated, so muscle and ligament lengths are "
-                      f"not rescaled by their path-length change as OpenSim does: {exc}", UserWarning, stacklevel=3)
-        return {}
-    return dict(zip(names, L.tolist()))
+        first = next(iter(skipped.values()))
+        warnings.warn(f"model {model.name!r}: {len(skipped)} path(s) cannot be evaluated, so their forces' fibre, "
+                      f"tendon and resting lengths are not rescaled by the path-length change as OpenSim does "
+                      f"({', '.join(list(skipped)[:5])}{', ...' if len(skipped) > 5 else ''}): {first}",
+                      UserWarning, stacklevel=3)
+    return lengths
+
+
+def evaluable_path_lengths(model: Model, q) -> tuple[dict[str, float], dict[str, str]]:
+    """(force name → path length (m) at ``q``, for every path osimlite can evaluate;
+    force name → why not, for the others). One path osimlite cannot evaluate (e.g. wrapping
+    over wrap objects) does not stop the others from being evaluated."""
+    names = list(model.path_names)
+    try:
+        L = np.asarray(model.path_lengths(q), float).reshape(-1)
+        return dict(zip(names, L.tolist())), {}
+    except ModelError:
+        pass
+    ps = model._path_evaluator()
+    good, bad = [], {}
+    for j, gp in enumerate(ps.paths):
+        try:
+            ps.check({j})
+            good.append(j)
+        except ModelError as exc:
+            bad[gp.name] = str(exc)
+    if not good:
+        return {}, bad
+    # PathSet.lengths checks every path first; evaluate the good ones without that check
+    Q2 = np.asarray(q, float).reshape(1, -1)
+    R, p = ps.kin.evaluate(Q2)
+    X, A, _ = ps._points(Q2, R, p, derivs=False)
+    L = ps._segments(X, A)[4].sum(axis=-1)[0]
+    return {ps.paths[j].name: float(L[j]) for j in good}, bad
 
 
 # ====================================================================== the walk
