@@ -145,8 +145,9 @@ case("trc_duplicate_marker.trc", sub(TRIAL, "\tKNEE\t", "\tTHIGH\t"), "OSL301", 
 case("trc_units_Meters.trc", sub(TRIAL, "\tmm\t", "\tMeters\t"), "OSL752", "error", 3,
      "Units=Meters (case-sensitive list)", "table reads it, IK fails 'unspecified units'", also=["OSL751"])
 case("trc_units_inches.trc", sub(TRIAL, "\tmm\t", "\tin\t"), "OSL752", "error", 3, "Units=in", "IK fails")
-case("trc_units_mismatch.trc", sub(TRIAL, "\tmm\t", "\tm\t"), "OSL751", "warning", 3,
-     "Units=m but the numbers are mm", "reads it (a 1000x too large subject)")
+case("trc_units_mismatch.trc", sub(TRIAL, "\tmm\t", "\tm\t"), "OSL751", "error", 3,
+     "Units=m but the numbers are mm (a 930 m marker cloud: osimlite's tools refuse it)",
+     "reads it (a 1000x too large subject)")
 case("trc_numframes_mismatch.trc", sub(TRIAL, "60\t60\t8\t", "60\t60\t80\t"), "OSL802", "warning", 3,
      "NumFrames=80, 8 rows", "ignores NumFrames")
 case("trc_nummarkers_mismatch.trc", sub(TRIAL, "\t8\t6\tmm", "\t8\t7\tmm"), "OSL801", "error", 4,
@@ -293,7 +294,7 @@ model_case("osim_unknown_function.osim",
 model_case("osim_duplicate_body.osim", sub(M, '<Body name="tibia">', '<Body name="femur">'), "OSL301", "error",
            '<Body name="femur">', "two bodies femur", "error", nth=1, also=["OSL201", "OSL302"])
 model_case("osim_duplicate_coordinate.osim", sub(M, "knee_angle", "hip_flexion", count=-1),
-           "OSL301", "warning", '<Coordinate name="hip_flexion">', "coordinate hip_flexion in two joints (hip, knee)",
+           "OSL301", "error", '<Coordinate name="hip_flexion">', "coordinate hip_flexion in two joints (hip, knee)",
            "loads it, IK runs: an IK task named hip_flexion drives /jointset/hip/hip_flexion, the .mot has two "
            "hip_flexion columns (measured)", nth=1)
 _TIBIA = M[M.index('\t\t\t\t<Body name="tibia">'):M.index("</Body>", M.index('<Body name="tibia">')) + len("</Body>\n")]

@@ -20,8 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", help="refined model to write (overrides <output_model_file>)")
     p.add_argument("--report", help="JSON report to write (overrides <report_file>)")
     p.add_argument("--log", help="search log to write (overrides <log_file>)")
-    p.add_argument("--print-setup", nargs="?", const="-", metavar="FILE",
-                   help="write a commented template setup (to FILE, or stdout) and exit")
+    p.add_argument("--print-setup", nargs="?", const="-", metavar="NEW_FILE",
+                   help="write a commented template setup to NEW_FILE (never over an existing file) or, without "
+                        "NEW_FILE, to stdout, and exit")
     p.add_argument("--demo", action="store_true", help="run the shipped demo and report recovery of the "
                                                        "displaced markers")
     p.add_argument("--demo-dir", help="where the demo's outputs go (default: a temporary folder)")
@@ -41,9 +42,15 @@ def add_validation_arguments(p: argparse.ArgumentParser) -> None:
                                    "model_file)")
     p.add_argument("--lock", action="append", metavar="'MARKER AXIS'",
                    help="subject mode without a setup: a marker coordinate that stays fixed, e.g. 'Sternum x' "
-                        "(repeat; comma-separated lists allowed; default: Sternum x, y, z if the model has it)")
+                        "(repeat; comma-separated lists allowed; default: the paper's anchors Sternum, R.ASIS and "
+                        "L.ASIS x, y, z, those the model has)")
     p.add_argument("--strict", action="store_true",
                    help="exit code 1 when any trial got worse with the refined model")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a study: refine every subject matched by --subject (a glob of folders) as one task on "
+                        "this Dask scheduler (tcp://host:8786 or a scheduler .json file); outputs in --out-dir")
+    p.add_argument("--out-dir", metavar="DIR", default=".",
+                   help="a study: where each subject's model, report and log and the study summary go (.)")
 
 
 def _locks(raw):
@@ -69,7 +76,12 @@ def main(argv=None) -> int:
         if args.print_setup == "-":
             sys.stdout.write(TEMPLATE)
         else:
+            from ..errors import WriteError
+            from ..fileio import exists
             try:
+                if exists(args.print_setup):  # never over an existing file (it may be the model: issue 23)
+                    raise WriteError(f"{args.print_setup}: refusing to overwrite an existing file with the template "
+                                     "setup; expected a new file name (or --print-setup alone for stdout)")
                 with atomic_write(args.print_setup) as fh:
                     fh.write(TEMPLATE)
             except (OSError, KeyboardInterrupt) as exc:
@@ -85,6 +97,10 @@ def main(argv=None) -> int:
         return 2
     if len(args.setup) > 1:
         return _run_stages(args)
+    if args.subject and not args.setup:
+        from .study import is_study
+        if args.scheduler or is_study(args.subject):
+            return _run_study(args)
     box = {}
     if args.setup:
         def job():
@@ -98,6 +114,35 @@ def main(argv=None) -> int:
                                                      locked=_locks(args.lock), quiet=args.quiet))
     rc = run_reporting(job, quiet=args.quiet, summary=lambda r: r.summary())
     return rc or _strict_exit(box["res"], args.strict)
+
+
+def _run_study(args) -> int:
+    """--subject matching several subject folders (or --scheduler): one task per subject."""
+    from ..cli import run_reporting
+    from .study import StudyOptions, refine_study
+    if args.output or args.report or args.log or args.model:
+        print("error: a study writes one model, report and log per subject into --out-dir; --output/--report/"
+              "--log/--model name a single subject's", file=sys.stderr)
+        return 2
+    opts = StudyOptions(n_fit=args.n_fit, method=args.method or "gradient", locked=_locks(args.lock))
+    box = {}
+
+    def done(row):
+        if not args.quiet:
+            print(f"refine study: {row.subject} {row.status}" + (f" ({row.error})" if row.error else
+                  f": all-trial RMS reduction {row.all_reduction_percent:.1f} %, {row.seconds:.1f} s"),
+                  file=sys.stderr)
+    rc = run_reporting(lambda: box.setdefault("res", refine_study(args.subject, args.out_dir, opts,
+                                                                  scheduler=args.scheduler, on_done=done)),
+                       quiet=args.quiet, summary=lambda r: r.summary())
+    if rc:
+        return rc
+    res = box["res"]
+    if res.failed:
+        print(f"error: {len(res.failed)} subject(s) failed: {', '.join(res.failed)} (see {res.summary_file})",
+              file=sys.stderr)
+        return 1
+    return _strict_exit(res, args.strict)
 
 
 def _run_stages(args) -> int:

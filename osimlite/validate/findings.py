@@ -13,14 +13,7 @@ from typing import Iterable
 SEVERITIES = ("error", "warning", "info")
 
 
-@dataclass(frozen=True)
-class Rule:
-    """A check with a stable ID."""
-    id: str
-    group: str
-    severity: str
-    title: str
-    hint: str
+from ..formats.checks import FILE_RULES, Rule  # noqa: E402 - the rules the tools apply too: one table
 
 
 @dataclass
@@ -125,7 +118,7 @@ _R = [
     Rule("OSL307", "structure", "error", "wrong number of coordinates for the joint type",
          "List exactly as many coordinates as the joint type has degrees of freedom."),
     # functions
-    Rule("OSL401", "functions", "warning", "TransformAxis names a coordinate but has no function",
+    Rule("OSL401", "functions", "error", "TransformAxis names a coordinate but has no function",
          "Add a <function> (e.g. LinearFunction 1 0); without one OpenSim uses Constant(0) and the coordinate "
          "silently does nothing."),
     Rule("OSL402", "functions", "error", "function x values not strictly increasing",
@@ -153,16 +146,16 @@ _R = [
          "Give the body a positive mass (a massless leaf body makes the mass matrix singular)."),
     Rule("OSL602", "inertia", "warning", "inertia not positive definite",
          "Principal moments must be >= 0 (about the mass centre, kg m^2); check signs of the products."),
-    Rule("OSL603", "inertia", "warning", "inertia violates the triangle inequality",
-         "Each principal moment must be <= the sum of the other two; this inertia is physically impossible."),
+    Rule("OSL603", "inertia", "info", "inertia violates the triangle inequality",
+         "Each principal moment must be <= the sum of the other two; this inertia is physically impossible (it matters "
+         "for dynamics only: kinematics and IK never use it, and OpenSim's own gait2392 toes carry it)."),
     # markers
     Rule("OSL701", "markers", "warning", "marker implausibly far from its body",
          "Check the marker's body (socket_parent_frame/body) and that its location is in metres."),
     Rule("OSL702", "markers", "warning", "marker attached to ground",
          "Attach the marker to the body it sits on; a ground marker never moves with the model."),
     # units
-    Rule("OSL751", "units", "warning", "TRC Units do not match the magnitude of the data",
-         "Fix the Units value in line 3 of the .trc (mm, cm or m) to match the numbers."),
+    *(r for r in FILE_RULES if r.id == "OSL751"),
     Rule("OSL752", "units", "error", "TRC Units not accepted by OpenSim",
          "Use one of mm, millimeters, cm, centimeters, m, meters (or their upper-case forms)."),
     Rule("OSL753", "units", "warning", "model length_units not meters",
@@ -176,8 +169,7 @@ _R = [
          "Fix the file layout (see docs/formats.md); OpenSim rejects it too."),
     Rule("OSL802", "trial", "warning", "file layout OpenSim handles differently",
          "Rewrite the file in OpenSim's layout (tab-separated, consistent header)."),
-    Rule("OSL803", "trial", "error", "time column not strictly increasing",
-         "Remove duplicated or out-of-order rows."),
+    *(r for r in FILE_RULES if r.id == "OSL803"),
     Rule("OSL804", "trial", "warning", "marker never observed",
          "The marker has no data in the frames used; remove its task or fix the labelling."),
     Rule("OSL805", "trial", "warning", "marker has large gaps",

@@ -274,6 +274,43 @@ def test_manual_scale_equals_opensim_model_scale(tmp_path, rel, preserve, mass):
     mb = {m.name: m for m in theirs.markers}
     if ours.markers:
         assert max(np.max(np.abs(m.location - mb[m.name].location)) for m in ours.markers) <= 1e-9
+    # wrap objects (translation and size), coupler scale factors, and path forces' lengths
+    a, b = _scaled_props(ours.document.data), _scaled_props(out.read_bytes())
+    assert set(a) == set(b), set(a) ^ set(b)
+    assert len(a) > 0
+    for k in b:
+        assert np.allclose(a[k], b[k], rtol=1e-9, atol=1e-12), (k, a[k], b[k])
+    if rel.endswith("arm26.osim"):
+        assert any(k[0].startswith("Wrap") for k in b) and any(k[2] == "optimal_fiber_length" for k in b)
+    if rel.endswith("leg39_swing/model.osim"):
+        assert any(k[0] == "CoordinateCouplerConstraint" for k in b)
+
+
+def _scaled_props(data: bytes) -> dict:
+    """(element kind, name, property) -> value for what scaling changes besides frames and bodies."""
+    from lxml import etree
+    root = etree.fromstring(data)
+    out = {}
+    wrap_props = {"WrapCylinder": ("translation", "radius", "length"), "WrapSphere": ("translation", "radius"),
+                  "WrapEllipsoid": ("translation", "dimensions"),
+                  "WrapTorus": ("translation", "inner_radius", "outer_radius")}
+    for tag, props in wrap_props.items():
+        for el in root.iter(tag):
+            for p in props:
+                e = el.find(p)
+                if e is not None:
+                    out[(tag, el.get("name"), p)] = np.array(e.text.split(), float)
+    for el in root.iter("CoordinateCouplerConstraint"):
+        e = el.find("scale_factor")
+        out[("CoordinateCouplerConstraint", el.get("name"), "scale_factor")] = \
+            np.array([float(e.text) if e is not None else 1.0])
+    fset = root.find(".//ForceSet/objects")
+    for el in list(fset) if fset is not None else []:
+        for p in ("optimal_fiber_length", "tendon_slack_length", "resting_length", "slack_length"):
+            e = el.find(p)
+            if e is not None:
+                out[(el.tag, el.get("name"), p)] = np.array([float(e.text)])
+    return out
 
 
 # ---------------------------------------------------------------- bad input
@@ -298,7 +335,7 @@ def test_time_range_outside_trial_is_an_error(tmp_path):
                                              "<time_range> 50 60 </time_range>\n\t\t\t<!--Name of the motion"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        with pytest.raises(ModelError, match="outside the marker data"):
+        with pytest.raises(ModelError, match="MarkerPlacer/time_range: expected a time range inside the marker data"):
             run_scale_setup(s)
     assert not (s.parent / "out").exists() or not any((s.parent / "out").glob("scaled_placed.osim"))
 
@@ -307,7 +344,7 @@ def test_marker_set_on_unknown_body(tmp_path):
     s = _setup(tmp_path)
     ms = s.parent / "gait2392_Scale_MarkerSet.xml"
     ms.write_text(ms.read_text().replace("<body> torso </body>", "<body> torsoo </body>", 1))
-    with pytest.raises(ReadError, match="torsoo.*did you mean 'torso'"):
+    with pytest.raises(ModelError, match="MarkerSet.xml:5: .*torsoo.*did you mean 'torso'"):
         run_scale_setup(s)
 
 
@@ -348,3 +385,28 @@ def test_cli(tmp_path):
     p = subprocess.run([sys.executable, "-m", "osimlite.scale", str(tmp_path / "nope.xml")], capture_output=True,
                        text=True)
     assert p.returncode == 2 and "Traceback" not in p.stderr
+
+
+def test_every_error_of_a_setup_in_one_run(tmp_path):
+    """Three faults, three errors in one message (file:line: element: expected ..., got ...)."""
+    s = _setup(tmp_path, lambda t: t.replace("<mass>      72.60000000 </mass>", "<mass>0</mass>")
+               .replace('<IKCoordinateTask name="mtp_angle_l">', '<IKCoordinateTask name="mtp_angel_l">')
+               .replace("<marker_set_file>gait2392_Scale_MarkerSet.xml</marker_set_file>",
+                        "<marker_set_file>nope.xml</marker_set_file>"))
+    with pytest.raises(ModelError) as exc:
+        run_scale_setup(s)
+    msg = str(exc.value)
+    assert "3 errors" in msg
+    assert "/ScaleTool/mass: expected the subject mass" in msg
+    assert "'mtp_angel_l' names no coordinate of the model (did you mean 'mtp_angle_l'?)" in msg
+    assert "nope.xml" in msg
+    assert not (s.parent / "out").exists()
+
+
+def test_check_scale_setup_on_the_clean_case():
+    from osimlite.scale.checks import check_scale_setup
+    _, probs = check_scale_setup(CASE / "scale_setup.xml")
+    # the only findings of OpenSim's own tutorial setup: its thigh measurement names patella
+    # bodies gait2392 lacks (OpenSim ignores them silently)
+    assert [(p.severity, p.code) for p in probs] == [("warning", "unknown-body")] * 2
+    assert all("patella" in p.message for p in probs)
