@@ -57,9 +57,10 @@ import osimlite
 from osimlite.errors import OsimliteError
 from osimlite.model.model import TRANSLATIONAL
 from osimlite.xmlsafe import parse_xml_bytes
-from osimlite.scale.scaler import evaluable_path_lengths, frame_bases
+from osimlite.scale.scaler import _as_opensim_holds, evaluable_path_lengths, frame_bases
 
-QUANTITIES = ("mass", "com", "inertia", "frames", "markers", "fk", "paths", "lengths", "os_fk", "os_paths")
+QUANTITIES = ("mass", "com", "inertia", "frames", "markers", "fk", "paths", "lengths", "os_fk", "os_paths", "held_fk", "held_paths",
+              "pose_lengths")
 LENGTH_TAGS = ("optimal_fiber_length", "tendon_slack_length", "resting_length", "slack_length")
 COMBOS = ((False, False), (True, True), (False, True), (True, False))   # (preserve, subject mass)
 
@@ -72,6 +73,8 @@ job = json.load(open(job))
 osim.Logger.setLevelString("error")
 m = osim.Model(src)
 s = m.initSystem()
+cs = m.getCoordinateSet()
+q_before = {cs.get(i).getName(): cs.get(i).getValue(s) for i in range(cs.getSize())}
 ss = osim.ScaleSet()
 for n, f in job["factors"]:
     sc = osim.Scale(); sc.setSegmentName(n); sc.setScaleFactors(osim.Vec3(*f)); sc.setApply(True)
@@ -129,6 +132,7 @@ def measure(m, Q=None, names=None):
 
 
 res = measure(m)
+res["q_before"] = q_before
 try:   # OpenSim on osimlite's scaled file, at the same poses
     res["ours"] = measure(osim.Model(ours), res["Q"], res["names"])
 except Exception as exc:
@@ -174,7 +178,7 @@ def run_oracle(path: Path, job: dict, out: Path, ours: Path, timeout: float) -> 
     with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as fh:
         json.dump(job, fh)
     try:
-        proc = subprocess.run([sys.executable, "-c", ORACLE, str(path), fh.name, str(out), str(ours)], cwd=path.parent,
+        proc = subprocess.run([sys.executable, "-c", ORACLE, str(path.resolve()), fh.name, str(out.resolve()), str(ours.resolve())], cwd=path.parent,
                               capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return None, "timeout"
@@ -215,6 +219,75 @@ def _worst(row: Row, key: str, value: float, where: str) -> None:
         row.where[key] = where
 
 
+def kinematics(row: Row, ours, ref: dict, fk: str, paths: str) -> set[str]:
+    """Body transforms and markers in ground at OpenSim's poses (quantity ``fk``) and path lengths
+    at its default pose (``paths``) of an osimlite model against OpenSim's scaled model in memory.
+    Returns the names of the paths osimlite cannot evaluate."""
+    # FK against OpenSim's scaled model in memory
+    names = ours.coordinate_names
+    if sorted(ref["names"]) != sorted(names):
+        _worst(row, fk, float("inf"), "coordinates differ")
+        return set()
+    order = list(range(len(names))) if ref["names"] == names else [ours.coordinate_index(n) for n in ref["names"]]
+    Q = np.zeros((len(ref["Q"]), len(names)))
+    Q[:, order] = np.array(ref["Q"]).reshape(len(ref["Q"]), -1)
+    X = ours.body_transforms(Q)
+    bn = ours.body_names
+    B, Rr = np.array(ref["B"]), np.array(ref["R"])
+    for k, b in enumerate(ref["bodies"]):
+        if b not in bn:
+            _worst(row, fk, float("inf"), f"body {b} missing in osimlite's")
+            continue
+        i = bn.index(b)
+        e = max(float(np.max(np.abs(X[:, i, :3, 3] - B[:, k]))), float(np.max(np.abs(X[:, i, :3, :3] - Rr[:, k]))))
+        _worst(row, fk, e, f"body {b}")
+    if ref["markers"]:
+        if ref["markers"] == ours.marker_names:
+            P = ours.marker_positions(Q)
+            e = np.abs(P - np.array(ref["P"])).max(axis=(0, 2))
+            _worst(row, fk, float(e.max()), f"marker {ref['markers'][int(e.argmax())]}")
+        else:
+            _worst(row, fk, float("inf"), "marker names/order differ")
+    # path lengths at OpenSim's default pose, and the length properties of those paths' forces
+    skip: set[str] = set()
+    if ours.path_names:
+        lengths, bad = evaluable_path_lengths(ours, Q[0])
+        skip = set(bad)
+        if paths == "paths":
+            row.skipped_paths = len(bad)
+        for n, l in lengths.items():
+            if n in ref["paths"]:
+                row.compared_paths += paths == "paths"
+                _worst(row, paths, abs(l - ref["paths"][n]), n)
+    return skip
+
+
+def pose_check(row: Row, model, held, ref: dict, src: Path, theirs_file: Path) -> None:
+    """OpenSim's default pose is assembled (``Model::assemble``: the non-dependent coordinates'
+    defaults as goals, to ``assembly_accuracy``), osimlite's is exact (``default_pose``); with
+    coupler constraints whose dependent defaults do not satisfy them, OpenSim's pose moves the
+    independent coordinates by up to ~1e-5 rad. ``pose_q``: that difference (rad or m);
+    ``pose_lengths``: OpenSim's scaled length properties against the original values × osimlite's
+    path-length ratio taken at OpenSim's own poses before and after scaling (relative)."""
+    from osimlite.scale.scaler import default_pose
+    names = model.coordinate_names
+    qb = np.array([ref["q_before"].get(n, np.nan) for n in names])
+    row.worst["pose_q"] = float(np.nanmax(np.abs(qb - default_pose(model)))) if names else 0.0
+    row.where["pose_q"] = "default pose"
+    if not row.worst["pose_q"] > 1e-12 or not model.path_names:
+        return
+    idx = [ref["names"].index(n) for n in names]
+    qa = np.array(ref["Q"][0])[idx]
+    before, _ = evaluable_path_lengths(model, qb)
+    after, _ = evaluable_path_lengths(held, qa)
+    orig, theirs = length_properties(src), length_properties(theirs_file)
+    for key, v in theirs.items():
+        n = key[0]
+        if n in before and n in after and key in orig and before[n] > 0:
+            w = orig[key] * (after[n] / before[n])
+            _worst(row, "pose_lengths", abs(w - v) / max(abs(v), 1e-300), f"{n}.{key[1]}")
+
+
 def compare(row: Row, ours, theirs, ref: dict, ours_file: Path, theirs_file: Path) -> None:
     """Fill ``row.worst``/``row.where`` with the largest differences per quantity."""
     tb = {b.name: b for b in theirs.bodies}
@@ -238,41 +311,7 @@ def compare(row: Row, ours, theirs, ref: dict, ours_file: Path, theirs_file: Pat
             _worst(row, "markers", float("inf"), f"marker {m.name} missing in OpenSim's")
             continue
         _worst(row, "markers", float(np.max(np.abs(m.location - q.location))), m.name)
-    # FK against OpenSim's scaled model in memory
-    names = ours.coordinate_names
-    if sorted(ref["names"]) != sorted(names):
-        _worst(row, "fk", float("inf"), "coordinates differ")
-        return
-    order = list(range(len(names))) if ref["names"] == names else [ours.coordinate_index(n) for n in ref["names"]]
-    Q = np.zeros((len(ref["Q"]), len(names)))
-    Q[:, order] = np.array(ref["Q"]).reshape(len(ref["Q"]), -1)
-    X = ours.body_transforms(Q)
-    bn = ours.body_names
-    B, Rr = np.array(ref["B"]), np.array(ref["R"])
-    for k, b in enumerate(ref["bodies"]):
-        if b not in bn:
-            _worst(row, "fk", float("inf"), f"body {b} missing in osimlite's")
-            continue
-        i = bn.index(b)
-        e = max(float(np.max(np.abs(X[:, i, :3, 3] - B[:, k]))), float(np.max(np.abs(X[:, i, :3, :3] - Rr[:, k]))))
-        _worst(row, "fk", e, f"body {b}")
-    if ref["markers"]:
-        if ref["markers"] == ours.marker_names:
-            P = ours.marker_positions(Q)
-            e = np.abs(P - np.array(ref["P"])).max(axis=(0, 2))
-            _worst(row, "fk", float(e.max()), f"marker {ref['markers'][int(e.argmax())]}")
-        else:
-            _worst(row, "fk", float("inf"), "marker names/order differ")
-    # path lengths at OpenSim's default pose, and the length properties of those paths' forces
-    skip: set[str] = set()
-    if ours.path_names:
-        lengths, bad = evaluable_path_lengths(ours, Q[0])
-        skip = set(bad)
-        row.skipped_paths = len(bad)
-        for n, l in lengths.items():
-            if n in ref["paths"]:
-                row.compared_paths += 1
-                _worst(row, "paths", abs(l - ref["paths"][n]), n)
+    skip = kinematics(row, ours, ref, "fk", "paths")
     a, b = length_properties(ours_file), length_properties(theirs_file)
     for key, v in b.items():
         if key[0] in skip:
@@ -361,15 +400,23 @@ def sweep_one(path: Path, root: Path, i: int, args) -> Row:
                     warnings.simplefilter("ignore")
                     theirs = osimlite.read_model(theirs_file)
                     compare(row, ours, theirs, ref, ours_file, theirs_file)
+                    held = _as_opensim_holds(model, ours, factors)
+                    if row.version < 30505:   # the scaled model as OpenSim holds it: no 6-digit re-reading
+                        kinematics(row, held, ref, "held_fk", "held_paths")
+                    pose_check(row, model, held, ref, path, theirs_file)
                 if "ours" in ref:
                     compare_opensim_on_ours(row, ref)
                 tol = args.tol if row.version >= 30505 else args.legacy_tol
-                bad = [k for k in QUANTITIES if k in row.worst and not row.worst[k] <= tol]
+                bad = [k for k in QUANTITIES if k in row.worst and not row.worst[k] <= (
+                    args.tol if k.startswith("held_") or k in ("lengths", "pose_lengths") else tol)]
+                if bad == ["lengths"] and row.worst.get("pose_q", 0) > args.tol and "pose_lengths" in row.worst:
+                    bad = []   # only OpenSim's assembly tolerance: explained by pose_q, checked by pose_lengths
+                    row.category = "ok-assembly"
                 if "ours_error" in ref:
                     row.category = "output-rejected"
                     row.message = f"OpenSim cannot load osimlite's scaled file: {ref['ours_error']}"
                 else:
-                    row.category = "mismatch" if bad else "ok"
+                    row.category = "mismatch" if bad else (row.category or "ok")
                     row.message = "; ".join(f"{k} {row.worst[k]:.1e} at {row.where[k]}" for k in bad)[:400]
             except Exception as exc:
                 row.category, row.message = "crash", f"compare: {type(exc).__name__}: {exc}"[:300]
@@ -418,7 +465,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=float, default=300, help="seconds allowed for OpenSim per file")
     p.add_argument("--tol", type=float, default=1e-9)
-    p.add_argument("--legacy-tol", type=float, default=1e-6, help="tolerance for files of Version < 30505")
+    p.add_argument("--legacy-tol", type=float, default=5e-6, help="tolerance (m, and relative for masses) for files of "
+                   "Version < 30505 as written back (6-digit joint offsets); default 5e-6")
     p.add_argument("--markdown", help="also write the table to this file")
     p.add_argument("--json", help="also write the rows as JSON to this file")
     args = p.parse_args(argv)
@@ -437,7 +485,7 @@ def main(argv=None) -> int:
     for i, (f, root) in enumerate(files):
         row = sweep_one(f, root, i, args)
         rows.append(row)
-        w = " ".join(f"{k}={row.worst[k]:.0e}" for k in QUANTITIES if k in row.worst)
+        w = " ".join(f"{k}={row.worst[k]:.0e}" for k in QUANTITIES + ("pose_q",) if k in row.worst)
         print(f"[{i + 1}/{len(files)}] {row.category:19s} {row.file} ({row.seconds:.0f} s) {w} {row.message[:200]}",
               file=sys.stderr, flush=True)
         if args.json:   # rewritten after every file: a long run can be watched and survives a kill

@@ -170,6 +170,8 @@ def _geometry_path(fel, gel, ctx: _Context, path) -> GeometryPath:
         name = "".join(name.split()) or fel.tag.lower()
     gp = GeometryPath(name, fel.tag, fel.sourceline, [])
     pps = child(gel, "PathPointSet")
+    if pps is None:   # 1.x/2.x (Muscle::updateFromXMLNode renames it)
+        pps = child(gel, "MusclePointSet")
     objs = child(pps, "objects") if pps is not None else None
     for pel in children(objs) if objs is not None else []:
         try:
@@ -177,6 +179,8 @@ def _geometry_path(fel, gel, ctx: _Context, path) -> GeometryPath:
         except _Bad as exc:
             gp.unsupported.append(str(exc))
     pws = child(gel, "PathWrapSet")
+    if pws is None:
+        pws = child(gel, "MuscleWrapSet")
     objs = child(pws, "objects") if pws is not None else None
     for wel in children(objs) if objs is not None else []:
         try:
@@ -252,8 +256,13 @@ def read_paths(model) -> PathData:
     paths = []
     fs = child(model_el, "ForceSet")
     objs = child(fs, "objects") if fs is not None else None
-    for fel in children(objs) if objs is not None else []:
+    comps = child(model_el, "components")   # forces may also be the model's own components (4.x)
+    forces = (children(objs) if objs is not None else []) + \
+        [c for c in (children(comps) if comps is not None else []) if child(c, "GeometryPath") is not None]
+    for fel in forces:
         gel = child(fel, "GeometryPath")
+        if gel is None and ctx.version <= 20301 and child(fel, "MusclePointSet") is not None:
+            gel = fel   # 1.x/2.x: the points sit in the muscle (Muscle::updateFromXMLNode moves them)
         if gel is None:
             other = [c for c in children(fel) if c.tag in ("FunctionBasedPath", "Scholz2015GeometryPath")]
             if other:

@@ -43,7 +43,7 @@ from ..errors import ModelError
 from ..formats.osim import normpath, read_model_bytes
 from ..formats.osim_edit import SourceEditor, fmt_number, fmt_vector, reindent
 from ..model.model import TRANSLATIONAL, Model
-from ..xmlsafe import child, children
+from ..xmlsafe import child, children, text
 
 # muscles whose postScale multiplies optimal_fiber_length and tendon_slack_length by the path ratio
 FIBER_MUSCLES = frozenset({
@@ -53,6 +53,9 @@ FIBER_MUSCLES = frozenset({
     "ActivationFiberLengthMuscle"})
 RESTING_LENGTH = {"Ligament": ("resting_length",), "PathSpring": ("resting_length",),
                   "ExpressionBasedPathForce": ("resting_length",), "Blankevoort1991Ligament": ("slack_length",)}
+# OpenSim's renamed types (RegisterTypes_osimSimulation: Object::renameType) of 1.x/2.x files
+LEGACY_POINTS = {"MusclePoint": "PathPoint", "MuscleViaPoint": "ConditionalPathPoint",
+                 "MovingMusclePoint": "MovingPathPoint"}
 WRAP_TAGS = ("WrapSphere", "WrapCylinder", "WrapEllipsoid", "WrapTorus")
 _SIG = 1.8e-14   # SimTK::SignificantReal, the tolerance of isNumericallyEqual
 
@@ -142,6 +145,21 @@ class _Resolver:
 
 
 # ====================================================================== helpers
+def _socket(el, name: str) -> str | None:
+    """The connectee path of socket ``name`` in any layout OpenSim 4.6 reads: ``<socket_N>``
+    (30517+), ``<socket_N_connectee_name>`` (30510..30516), ``<connector_N_connectee_name>``
+    (30508, 30509), ``<connectors><Connector_X_ name="N"><connectee_name>`` (30500..30507)."""
+    for tag in (f"socket_{name}", f"socket_{name}_connectee_name", f"connector_{name}_connectee_name"):
+        c = child(el, tag)
+        if c is not None:
+            return (c.text or "").strip()
+    conns = child(el, "connectors")
+    for c in children(conns) if conns is not None else []:
+        if c.get("name") == name:
+            return (text(c, "connectee_name", "") or "").strip()
+    return None
+
+
 def _floats(el) -> np.ndarray:
     return np.array([float(v) for v in (el.text or "").split()], dtype=float)
 
@@ -244,30 +262,18 @@ def path_lengths_at_default(model: Model) -> dict[str, float]:
 
 def evaluable_path_lengths(model: Model, q) -> tuple[dict[str, float], dict[str, str]]:
     """(force name → path length (m) at ``q``, for every path osimlite can evaluate;
-    force name → why not, for the others). One path osimlite cannot evaluate (e.g. wrapping
-    over wrap objects) does not stop the others from being evaluated."""
+    force name → why not, for the others). One path osimlite cannot evaluate does not stop the
+    others from being evaluated."""
     names = list(model.path_names)
-    try:
-        L = np.asarray(model.path_lengths(q), float).reshape(-1)
-        return dict(zip(names, L.tolist())), {}
-    except ModelError:
-        pass
-    ps = model._path_evaluator()
-    good, bad = [], {}
-    for j, gp in enumerate(ps.paths):
+    L = np.asarray(model.path_lengths(q, errors="nan"), float).reshape(-1)
+    bad = {n: "" for n, v in zip(names, L) if not np.isfinite(v)}
+    if bad:
         try:
-            ps.check({j})
-            good.append(j)
+            model.path_lengths(q)
         except ModelError as exc:
-            bad[gp.name] = str(exc)
-    if not good:
-        return {}, bad
-    # PathSet.lengths checks every path first; evaluate the good ones without that check
-    Q2 = np.asarray(q, float).reshape(1, -1)
-    R, p = ps.kin.evaluate(Q2)
-    X, A, _ = ps._points(Q2, R, p, derivs=False)
-    L = ps._segments(X, A)[4].sum(axis=-1)[0]
-    return {ps.paths[j].name: float(L[j]) for j in good}, bad
+            why = str(exc)
+            bad = {n: why for n in bad}
+    return {n: float(v) for n, v in zip(names, L) if np.isfinite(v)}, bad
 
 
 # ====================================================================== the walk
@@ -291,8 +297,14 @@ class _Scaler:
     def fac(self, body: str) -> np.ndarray:
         return self.f.get(body, np.ones(3))
 
-    def frame_of(self, el, owner: str = "", tags=("socket_parent_frame", "body", "parent_frame")) -> str | None:
-        for t in tags:
+    def frame_of(self, el, owner: str = "", sockets=("parent_frame",), plain=("body", "parent_frame")) -> str | None:
+        """Base body of the frame a component names: a socket in any layout OpenSim 4.6 reads
+        (:func:`_socket`), else a plain element (3.x ``<body>``)."""
+        for s in sockets:
+            ref = _socket(el, s)
+            if ref:
+                return self.res.body(ref, owner)
+        for t in plain:
             c = child(el, t)
             if c is not None and (c.text or "").strip():
                 return self.res.body((c.text or "").strip(), owner)
@@ -395,6 +407,8 @@ class _Scaler:
             if coord is None or not (coord.text or "").strip():
                 continue
             holder = child(el, f"{ax}_location")
+            if holder is None and self.legacy:
+                holder = child(el, f"{ax.upper()}Attachment")   # below 30000 (MovingPathPoint's converter)
             if holder is not None and children(holder):
                 self.scale_function(holder, float(f[i]))
 
@@ -440,11 +454,12 @@ class _Scaler:
                 self._walk(c, cpath, self.model.ground_name)
                 continue
             if tag == "PhysicalOffsetFrame":
-                b = self.frame_of(c, cpath, ("socket_parent",))
+                b = self.frame_of(c, cpath, ("parent",), ())
                 self.scale_leaf(c, "translation", self.fac(b))
                 self.geometry(c, b)
                 self._walk(c, cpath, b)
                 continue
+            tag = LEGACY_POINTS.get(tag, tag)
             if tag in ("Marker", "Station", "PathPoint", "ConditionalPathPoint"):
                 b = self.frame_of(c, cpath)
                 if b is not None:
@@ -456,7 +471,7 @@ class _Scaler:
                     self.moving_point(c, b)
                 continue
             if tag in WRAP_TAGS:
-                b = self.frame_of(c, cpath, ("socket_frame",)) if child(c, "socket_frame") is not None else owner_body
+                b = self.frame_of(c, cpath, ("frame",), ()) if _socket(c, "frame") else owner_body
                 if b is not None:
                     self.wrap(c, b)
                 continue
@@ -476,10 +491,22 @@ class _Scaler:
             self.scale_leaf(jel, "location_in_parent", self.fac(parent))
             if child_body is not None:
                 self.scale_leaf(jel, "location", self.fac(child_body))
+        elif child(jel, "location_in_parent") is not None or child(jel, "location_in_child") is not None:
+            # 30500..30504: <connectors> name the bodies, the offsets are still properties of the
+            # joint (Joint::updateFromXMLNode turns them into offset frames of these bodies)
+            pref = _socket(jel, "parent_body") or _socket(jel, "parent_frame")
+            cref = _socket(jel, "child_body") or _socket(jel, "child_frame")
+            parent = self.res.body(pref, jpath) if pref else None
+            child_body = self.res.body(cref, jpath) if cref else owner_body
+            if parent is not None:
+                self.scale_leaf(jel, "location_in_parent", self.fac(parent))
+            if child_body is not None:
+                loc = "location_in_child" if child(jel, "location_in_child") is not None else "location"
+                self.scale_leaf(jel, loc, self.fac(child_body))
         else:
-            ps, cs = child(jel, "socket_parent_frame"), child(jel, "socket_child_frame")
-            parent = self.res.body((ps.text or "").strip(), jpath) if ps is not None else None
-            child_body = self.res.body((cs.text or "").strip(), jpath) if cs is not None else None
+            ps, cs = _socket(jel, "parent_frame"), _socket(jel, "child_frame")
+            parent = self.res.body(ps, jpath) if ps else None
+            child_body = self.res.body(cs, jpath) if cs else None
             fr = child(jel, "frames")
             if fr is not None:
                 self._walk(fr, jpath, owner_body)
@@ -577,7 +604,8 @@ def _rescale_lengths(sc: "_Scaler", before: dict[str, float], after: dict[str, f
     model_el = child(sc.root, "Model") if sc.root.tag == "OpenSimDocument" else sc.root
     fset = child(model_el, "ForceSet")
     objs = child(fset, "objects") if fset is not None else None
-    for fel in children(objs) if objs is not None else []:
+    comps = child(model_el, "components")   # OpenSim post-scales every ModelComponent, not only the ForceSet's
+    for fel in (children(objs) if objs is not None else []) + (children(comps) if comps is not None else []):
         name = fel.get("name")
         if name not in before or name not in after or not before[name] > 0.0:
             continue
@@ -616,12 +644,34 @@ def scale_model(model: Model, scale_set, preserve_mass_distribution: bool = Fals
         sc.ed.set_attribute(child(sc.root, "Model") if sc.root.tag == "OpenSimDocument" else sc.root, "name", name)
     scaled = read_model_bytes(sc.result(), path)
     n_edits = len(sc.ed.edits)
-    ratios = _rescale_lengths(sc, before, path_lengths_at_default(scaled)) if before else {}
+    ratios = _rescale_lengths(sc, before, path_lengths_at_default(_as_opensim_holds(model, scaled, factors))) \
+        if before else {}
     if len(sc.ed.edits) > n_edits:
         scaled = read_model_bytes(sc.result(), path)
     applied = [(name, factors.get(base, np.ones(3)) if name == base else np.ones(3))
                for name, base in physical_frames(model)]
     return ScaledModel(scaled, applied, ratios, sc.notes)
+
+
+def _as_opensim_holds(model: Model, scaled: Model, factors: Mapping[str, np.ndarray]) -> Model:
+    """The scaled model as OpenSim holds it in memory when its post-scale step measures the
+    paths. A file below Version 30505 is written back in its own format, whose joint offsets
+    OpenSim's converter (and osimlite's reader) round to 6 significant digits on reading:
+    reading the scaled text gives round(x·f), while OpenSim scales the rounded offsets it read,
+    round(x)·f. The muscles' and ligaments' path-length ratios are taken on the latter, as
+    OpenSim takes them (up to 3e-6 relative apart otherwise: sweep_scale.py)."""
+    if model.version >= 30505 or not model.frames:
+        return scaled
+    base = frame_bases(model)
+    ev = scaled.copy()
+    for p, fr in model.frames.items():
+        g = ev.frames.get(p)
+        if g is None or fr.rotation is not None or g.rotation is not None:
+            continue   # StationDefinedFrames are placed by their stations
+        g.translation = fr.translation * np.asarray(factors.get(base.get(fr.parent, ""), np.ones(3)), float)
+    ev._kin = None
+    ev._path_set = None
+    return ev
 
 
 def _factor_map(model: Model, scale_set) -> dict[str, np.ndarray]:
