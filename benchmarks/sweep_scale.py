@@ -27,13 +27,18 @@ For each ``.osim`` file (folders searched recursively), with a seed drawn from t
   ``optimal_fiber_length``, ``tendon_slack_length``, ``resting_length``, ``slack_length`` read from
   both files (relative; forces whose path osimlite cannot evaluate are skipped and counted).
 
-Categories: ``ok`` (every difference ≤ ``--tol``, 1e-9; for files of Version < 30505, which
-osimlite writes back in their own format and whose joint offsets and inertias OpenSim and
-osimlite round to 6 significant digits when reading them, ≤ ``--legacy-tol``, 1e-6),
-``mismatch`` (the quantities over the tolerance are named), ``osimlite-refuses`` (a clear
-osimlite error), ``crash`` (any other osimlite exception: a bug), ``opensim-fails`` (OpenSim
-cannot load the file), ``opensim-scale-fails`` (OpenSim's ``Model.scale`` throws; osimlite's
-verdict is in the message), ``timeout``.
+Categories: ``ok`` (every difference ≤ ``--tol``, 1e-9; OpenSim's measurements of osimlite's
+written file, ``os_fk``/``os_paths``, of a Version < 30505 document ≤ ``--legacy-tol``, 5e-6 m:
+osimlite writes such files back in their own format, whose joint offsets OpenSim and osimlite
+round to 6 significant digits when reading them — the returned model holds them as OpenSim
+holds them in memory, and is compared at 1e-9), ``ok-assembly`` (only the length properties
+differ, by OpenSim's assembly tolerance: its default pose moves independent coordinates of
+models whose coupler defaults are inconsistent, ``pose_q``; at OpenSim's own poses osimlite's
+ratios give its lengths, ``pose_lengths`` ≤ 1e-9), ``mismatch`` (the quantities over the
+tolerance are named), ``osimlite-refuses`` (a clear osimlite error), ``crash`` (any other
+osimlite exception: a bug), ``output-rejected`` (OpenSim cannot load osimlite's file),
+``opensim-fails`` (OpenSim cannot load the input), ``opensim-scale-fails`` (OpenSim's
+``Model.scale`` throws; osimlite's verdict is in the message), ``timeout``.
 """
 from __future__ import annotations
 
@@ -57,10 +62,9 @@ import osimlite
 from osimlite.errors import OsimliteError
 from osimlite.model.model import TRANSLATIONAL
 from osimlite.xmlsafe import parse_xml_bytes
-from osimlite.scale.scaler import _as_opensim_holds, evaluable_path_lengths, frame_bases
+from osimlite.scale.scaler import evaluable_path_lengths, frame_bases
 
-QUANTITIES = ("mass", "com", "inertia", "frames", "markers", "fk", "paths", "lengths", "os_fk", "os_paths", "held_fk", "held_paths",
-              "pose_lengths")
+QUANTITIES = ("mass", "com", "inertia", "frames", "markers", "fk", "paths", "lengths", "os_fk", "os_paths", "pose_lengths")
 LENGTH_TAGS = ("optimal_fiber_length", "tendon_slack_length", "resting_length", "slack_length")
 COMBOS = ((False, False), (True, True), (False, True), (True, False))   # (preserve, subject mass)
 
@@ -262,7 +266,7 @@ def kinematics(row: Row, ours, ref: dict, fk: str, paths: str) -> set[str]:
     return skip
 
 
-def pose_check(row: Row, model, held, ref: dict, src: Path, theirs_file: Path) -> None:
+def pose_check(row: Row, model, ours, ref: dict, src: Path, theirs_file: Path) -> None:
     """OpenSim's default pose is assembled (``Model::assemble``: the non-dependent coordinates'
     defaults as goals, to ``assembly_accuracy``), osimlite's is exact (``default_pose``); with
     coupler constraints whose dependent defaults do not satisfy them, OpenSim's pose moves the
@@ -279,7 +283,7 @@ def pose_check(row: Row, model, held, ref: dict, src: Path, theirs_file: Path) -
     idx = [ref["names"].index(n) for n in names]
     qa = np.array(ref["Q"][0])[idx]
     before, _ = evaluable_path_lengths(model, qb)
-    after, _ = evaluable_path_lengths(held, qa)
+    after, _ = evaluable_path_lengths(ours, qa)
     orig, theirs = length_properties(src), length_properties(theirs_file)
     for key, v in theirs.items():
         n = key[0]
@@ -400,15 +404,13 @@ def sweep_one(path: Path, root: Path, i: int, args) -> Row:
                     warnings.simplefilter("ignore")
                     theirs = osimlite.read_model(theirs_file)
                     compare(row, ours, theirs, ref, ours_file, theirs_file)
-                    held = _as_opensim_holds(model, ours, factors)
-                    if row.version < 30505:   # the scaled model as OpenSim holds it: no 6-digit re-reading
-                        kinematics(row, held, ref, "held_fk", "held_paths")
-                    pose_check(row, model, held, ref, path, theirs_file)
+                    pose_check(row, model, ours, ref, path, theirs_file)
                 if "ours" in ref:
                     compare_opensim_on_ours(row, ref)
-                tol = args.tol if row.version >= 30505 else args.legacy_tol
+                # the file as written: a 3.x/2.x document's joint offsets are re-read to 6 digits
+                tol_file = args.tol if row.version >= 30505 else args.legacy_tol
                 bad = [k for k in QUANTITIES if k in row.worst and not row.worst[k] <= (
-                    args.tol if k.startswith("held_") or k in ("lengths", "pose_lengths") else tol)]
+                    tol_file if k.startswith("os_") else args.tol)]
                 if bad == ["lengths"] and row.worst.get("pose_q", 0) > args.tol and "pose_lengths" in row.worst:
                     bad = []   # only OpenSim's assembly tolerance: explained by pose_q, checked by pose_lengths
                     row.category = "ok-assembly"
@@ -465,8 +467,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timeout", type=float, default=300, help="seconds allowed for OpenSim per file")
     p.add_argument("--tol", type=float, default=1e-9)
-    p.add_argument("--legacy-tol", type=float, default=5e-6, help="tolerance (m, and relative for masses) for files of "
-                   "Version < 30505 as written back (6-digit joint offsets); default 5e-6")
+    p.add_argument("--legacy-tol", type=float, default=5e-6, help="tolerance (m) of OpenSim's FK and path lengths of "
+                   "osimlite's written file for Version < 30505 (6-digit joint offsets); default 5e-6")
     p.add_argument("--markdown", help="also write the table to this file")
     p.add_argument("--json", help="also write the rows as JSON to this file")
     args = p.parse_args(argv)
