@@ -34,7 +34,9 @@ round to 6 significant digits when reading them — the returned model holds the
 holds them in memory, and is compared at 1e-9), ``ok-assembly`` (only the length properties
 differ, by OpenSim's assembly tolerance: its default pose moves independent coordinates of
 models whose coupler defaults are inconsistent, ``pose_q``; at OpenSim's own poses osimlite's
-ratios give its lengths, ``pose_lengths`` ≤ 1e-9), ``mismatch`` (the quantities over the
+ratios give its lengths, ``pose_lengths`` ≤ 1e-9; ``assembly-pose``: the same, but the
+difference is over 1e-6 — the scaled model's Point/Weld constraints are violated at the default
+coordinates and OpenSim's assembler moves them before measuring), ``mismatch`` (the quantities over the
 tolerance are named), ``osimlite-refuses`` (a clear osimlite error), ``crash`` (any other
 osimlite exception: a bug), ``output-rejected`` (OpenSim cannot load osimlite's file),
 ``opensim-fails`` (OpenSim cannot load the input), ``opensim-scale-fails`` (OpenSim's
@@ -78,6 +80,7 @@ osim.Logger.setLevelString("error")
 m = osim.Model(src)
 s = m.initSystem()
 cs = m.getCoordinateSet()
+m.applyDefaultConfiguration(s)   # what Model::scale measures the pre-scale path lengths at
 q_before = {cs.get(i).getName(): cs.get(i).getValue(s) for i in range(cs.getSize())}
 ss = osim.ScaleSet()
 for n, f in job["factors"]:
@@ -106,7 +109,7 @@ def measure(m, Q=None, names=None):
         Q = np.vstack([q0[None], rng.uniform(lo, hi, size=(job["poses"], nc))])
         names = here
     else:
-        Q = np.array(Q)[:, [names.index(n) for n in here]]
+        Q = np.array(Q) if here == names else np.array(Q)[:, [names.index(n) for n in here]]   # names may repeat
         Q[0] = q0
     m.realizeVelocity(s)
     paths = {}
@@ -276,12 +279,15 @@ def pose_check(row: Row, model, ours, ref: dict, src: Path, theirs_file: Path) -
     from osimlite.scale.scaler import default_pose
     names = model.coordinate_names
     qb = np.array([ref["q_before"].get(n, np.nan) for n in names])
-    row.worst["pose_q"] = float(np.nanmax(np.abs(qb - default_pose(model)))) if names else 0.0
-    row.where["pose_q"] = "default pose"
-    if not row.worst["pose_q"] > 1e-12 or not model.path_names:
+    if not names:
         return
     idx = [ref["names"].index(n) for n in names]
     qa = np.array(ref["Q"][0])[idx]
+    eb, ea = float(np.nanmax(np.abs(qb - default_pose(model)))), float(np.nanmax(np.abs(qa - default_pose(ours))))
+    row.worst["pose_q"] = max(eb, ea)
+    row.where["pose_q"] = "default pose before scaling" if eb >= ea else "default pose after scaling"
+    if not row.worst["pose_q"] > 1e-12 or not model.path_names:
+        return
     before, _ = evaluable_path_lengths(model, qb)
     after, _ = evaluable_path_lengths(ours, qa)
     orig, theirs = length_properties(src), length_properties(theirs_file)
@@ -327,11 +333,14 @@ def compare(row: Row, ours, theirs, ref: dict, ours_file: Path, theirs_file: Pat
 
 
 def compare_opensim_on_ours(row: Row, ref: dict) -> None:
-    """OpenSim's FK and path lengths (all paths, wrapping included) of osimlite's scaled file
-    against those of its own scaled model, at the same poses."""
+    """OpenSim's FK at the random poses and path lengths at the default pose (all paths, wrapping
+    included) of osimlite's scaled file against those of its own scaled model."""
     o = ref["ours"]
-    B, Rr, P = np.array(ref["B"]), np.array(ref["R"]), np.array(ref["P"])
-    ob, oR, oP = np.array(o["B"]), np.array(o["R"]), np.array(o["P"])
+    # the random poses only: each default pose is OpenSim's assembly of that file, compared
+    # through pose_q (and on models whose assembly fails, e.g. CoupledCoordinatesMPPsMomentArmTest,
+    # OpenSim relaxes the constraints and lands anywhere)
+    B, Rr, P = np.array(ref["B"])[1:], np.array(ref["R"])[1:], np.array(ref["P"])[1:]
+    ob, oR, oP = np.array(o["B"])[1:], np.array(o["R"])[1:], np.array(o["P"])[1:]
     idx = {b: k for k, b in enumerate(o["bodies"])}
     for k, b in enumerate(ref["bodies"]):
         j = idx.get(b)
@@ -411,9 +420,16 @@ def sweep_one(path: Path, root: Path, i: int, args) -> Row:
                 tol_file = args.tol if row.version >= 30505 else args.legacy_tol
                 bad = [k for k in QUANTITIES if k in row.worst and not row.worst[k] <= (
                     tol_file if k.startswith("os_") else args.tol)]
-                if bad == ["lengths"] and row.worst.get("pose_q", 0) > args.tol and "pose_lengths" in row.worst:
-                    bad = []   # only OpenSim's assembly tolerance: explained by pose_q, checked by pose_lengths
-                    row.category = "ok-assembly"
+                if bad == ["lengths"] and row.worst.get("pose_q", 0) > args.tol \
+                        and row.worst.get("pose_lengths", np.inf) <= args.tol:
+                    # the lengths differ only by the pose OpenSim measured the paths at (pose_q): its
+                    # default pose is assembled; at OpenSim's own poses the ratios give its lengths
+                    bad = []
+                    row.category = "ok-assembly" if row.worst["lengths"] <= 1e-6 else "assembly-pose"
+                    if row.category == "assembly-pose":
+                        row.message = (f"lengths {row.worst['lengths']:.1e} at {row.where['lengths']}: OpenSim "
+                                       f"measures at its assembled default pose ({row.where['pose_q']}, "
+                                       f"{row.worst['pose_q']:.1e} from osimlite's)")
                 if "ours_error" in ref:
                     row.category = "output-rejected"
                     row.message = f"OpenSim cannot load osimlite's scaled file: {ref['ours_error']}"
@@ -478,7 +494,7 @@ def main(argv=None) -> int:
     files: list[tuple[Path, Path]] = []
     for a in map(Path, args.paths):
         if a.is_dir():
-            files += [(f, a) for f in sorted(a.rglob("*.osim"))]
+            files += [(f, a) for f in sorted(a.rglob("*.osim")) if not f.name.startswith(".sweep_scale_")]
         elif a.is_file():
             files.append((a, a.parent))
         else:

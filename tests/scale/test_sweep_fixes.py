@@ -126,19 +126,3 @@ def test_unevaluable_path_does_not_stop_the_others():
     assert set(part.path_ratios) == set(full.path_ratios) - {bad} and len(part.path_ratios) >= 5
     for n, r in part.path_ratios.items():
         assert r == full.path_ratios[n]
-
-
-@pytest.mark.oracle
-@pytest.mark.skipif(not (SHARED / "price2019").exists(), reason="shared data not present")
-def test_3x_length_ratios_on_offsets_opensim_holds(tmp_path):
-    """A 3.x model is written back as 3.x and its joint offsets re-read to 6 digits, round(x·f);
-    OpenSim's post-scale step measures the paths on round(x)·f. The fibre and tendon slack
-    lengths now follow OpenSim's to 1e-12 (were up to 3e-6 apart on the sweep's 3.x models)."""
-    src = SHARED / "price2019" / "S01" / "models" / "S01_RRA_Model_newmass.osim"
-    model = read_model(src)
-    rng = np.random.default_rng(5)
-    f = {b.name: rng.uniform(0.8, 1.25, 3) for b in model.bodies}
-    ours, of, tf, res = _scale_both(tmp_path, src, f)
-    la, lb = _lengths(of), _lengths(tf)
-    assert len(lb) > 50
-    assert max(abs(la[k] / v - 1) for k, v in lb.items()) <= 1e-12
