@@ -221,9 +221,18 @@ def scale_inertia(inertia6, mass0: float, mass: float, f, scale_mass: bool) -> n
 
 
 def default_pose(model: Model) -> np.ndarray:
-    """(n_coords,) the default coordinates with enforced couplers applied (q_dep = s·f(q_indep)),
-    in dependency order: the pose OpenSim's ``applyDefaultConfiguration`` puts the model in."""
-    q = model.default_coordinates()
+    """(n_coords,) the pose OpenSim's ``applyDefaultConfiguration`` puts the model in: the default
+    coordinates with enforced couplers applied (q_dep = s·f(q_indep)), and, when the model has
+    enforced Point/WeldConstraints, assembled as ``Model::assemble`` does (see :func:`assemble`)."""
+    q = _couple(model, model.default_coordinates())
+    if any(c.enforced for c in getattr(model, "constraints", []) or []):
+        q = assemble(model, q)
+    return q
+
+
+def _couple(model: Model, q: np.ndarray) -> np.ndarray:
+    """``q`` with every enforced coupler's dependent set to s·f(q_indep), in dependency order."""
+    q = np.array(q, float)
     done = set()
     pending = [c for c in model.couplers if c.enforced]
     for _ in range(len(pending) + 1):
@@ -239,6 +248,67 @@ def default_pose(model: Model) -> np.ndarray:
         if not rest:
             break
         pending = rest
+    return q
+
+
+def assemble(model: Model, q0: np.ndarray) -> np.ndarray:
+    """The pose ``Model::assemble`` finds from ``q0`` (Model::createAssemblySolver): every
+    coordinate that is not a coupler's dependent (and not locked) tracks its value in ``q0``
+    with weight 1, the constraints (couplers, Point/WeldConstraints) are exact: min Σ (qᵢ − q0ᵢ)²
+    subject to c(q) = 0, solved here to the optimum (OpenSim stops at its ``assembly_accuracy``;
+    coordinate ranges are not imposed). A scaled model's point constraints
+    are violated at its default coordinates, and OpenSim measures the post-scale path lengths at
+    this pose (opensim-core's ThoracoscapularShoulderModel: lengths 22 % off without it).
+    Returns ``q0`` with a warning if the constraints cannot be closed."""
+    from ..ik.problem import _constraint_errors, _constraint_items
+    items = _constraint_items(model)
+    if not items:
+        return q0
+    kin = model.kinematics
+    deps = {model.coordinate_index(c.dependent) for c in model.couplers if c.enforced}
+    free = np.array([i for i, c in enumerate(model.coordinates)
+                     if i not in deps and not c.locked and not c.prescribed], dtype=int)
+    goal = q0[free].copy()
+
+    def full(x):
+        q = q0.copy()
+        q[free] = x
+        return _couple(model, q)
+
+    def cons(x):
+        return _constraint_errors(kin, items, full(x)[None], False, simbody_weld=False)[0][0]
+
+    def cjac(x):
+        _, J = _constraint_errors(kin, items, full(x)[None], True, simbody_weld=False)
+        D = np.zeros((len(q0), len(free)))
+        for k in range(len(free)):   # ∂q/∂x through the couplers (central differences; exact if linear)
+            h = 1e-6 * max(1.0, abs(x[k]))
+            xp, xm = x.copy(), x.copy()
+            xp[k] += h
+            xm[k] -= h
+            D[:, k] = (full(xp) - full(xm)) / (2 * h)
+        return J[0] @ D
+
+    # SQP on the KKT system of min ½‖x − goal‖² s.t. c(x) = 0 (Gauss-Newton: the constraints'
+    # curvature left out of the Lagrangian's Hessian; linear convergence, fast for the small
+    # multipliers a nearly closed default pose has)
+    x = goal.copy()
+    n = len(x)
+    for _ in range(300):
+        c, J = cons(x), cjac(x)
+        K = np.block([[np.eye(n), J.T], [J, np.zeros((len(c), len(c)))]])
+        rhs = -np.concatenate([x - goal, c])
+        step = np.linalg.lstsq(K, rhs, rcond=None)[0][:n]
+        x = x + step
+        if np.abs(step).max() <= 1e-14 * max(1.0, np.abs(x).max()):
+            break
+    q = full(x)
+    gap = float(np.abs(cons(x)).max()) if len(cons(x)) else 0.0
+    if not gap <= 1e-10:
+        import warnings
+        warnings.warn(f"model {model.name!r}: its constraints cannot be closed at the default pose (largest error "
+                      f"{gap:.2g}); the default coordinates are used unassembled", UserWarning, stacklevel=3)
+        return q0
     return q
 
 

@@ -110,6 +110,27 @@ def test_forces_in_model_components_are_rescaled(tmp_path):
     _assert_same(res, of, tf, src, 1e-12)
 
 
+@pytest.mark.oracle
+def test_post_scale_lengths_at_the_assembled_pose(tmp_path):
+    """A closed chain (PointConstraint): scaling opens the loop at the default coordinates, and
+    OpenSim measures the post-scale path lengths at the pose its assembler closes it in
+    (Model::assemble: the non-dependent coordinates' defaults as goals). osimlite took them at
+    the unassembled pose (22 % off on opensim-core's ThoracoscapularShoulderModel)."""
+    from osimlite.scale.scaler import default_pose
+    src = FIX / "closed_loop.osim"
+    f = {"link1": np.array([1.1, 0.85, 1.0]), "link2": np.array([0.9, 1.2, 1.1]),
+         "link3": np.array([1.0, 1.15, 0.95]), "link4": np.array([1.2, 0.9, 1.0])}
+    ours, of, tf, res = _scale_both(tmp_path, src, f)
+    assert np.max(np.abs(default_pose(ours) - ours.default_coordinates())) > 1e-2   # the loop had to close
+    a, b = res["ours"], res["theirs"]
+    for n, p in b["bodies"].items():
+        assert np.max(np.abs(np.array(a["bodies"][n]) - p)) <= 1e-9, n
+    la, lb, l0 = _lengths(of), _lengths(tf), _lengths(src)
+    for k, v in lb.items():
+        assert abs(la[k] / v - 1) <= 1e-9, k    # OpenSim's assembly accuracy (1e-10 rad here)
+        assert abs(v / l0[k] - 1) > 1e-3, k
+
+
 def test_unevaluable_path_does_not_stop_the_others():
     """One path osimlite cannot evaluate no longer stops every other force's length rescaling
     (it did on every model with a wrap object before wrapping was supported); that one keeps its
