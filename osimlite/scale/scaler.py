@@ -26,7 +26,14 @@ What each component does follows OpenSim 4.6's ``extendScale``/``extendPostScale
   the wrap frame's axes in its body.
 * After scaling, at the default pose: muscles' ``optimal_fiber_length`` and ``tendon_slack_length``,
   ligaments' and path springs' ``resting_length``, Blankevoort1991Ligament's ``slack_length`` ×
-  L_after / L_before of their path.
+  L_after / L_before of their path — forces of the ForceSet and of the model's ``<components>``
+  (OpenSim post-scales every ModelComponent). The default pose is ``applyDefaultConfiguration``'s:
+  couplers applied and, with Point/WeldConstraints, assembled (:func:`assemble`). A path osimlite
+  cannot evaluate leaves its force's lengths unchanged (with a warning), not the others'.
+* Older layouts as OpenSim's converters read them: 1.x/2.x muscle points (``MusclePointSet`` in the
+  muscle; ``MusclePoint``/``MuscleViaPoint``/``MovingMusclePoint``, ``XAttachment`` functions),
+  sockets as ``<connectors>``, ``connector_*``/``socket_*_connectee_name``, and 30500..30504
+  joints whose ``location_in_parent``/``location_in_child`` are still joint properties.
 
 The scaled document is the input text with only those values changed (the project's minimal-diff
 promise); it is read back into a :class:`~osimlite.Model` whose document is the scaled text.
@@ -305,11 +312,69 @@ def assemble(model: Model, q0: np.ndarray) -> np.ndarray:
     q = full(x)
     gap = float(np.abs(cons(x)).max()) if len(cons(x)) else 0.0
     if not gap <= 1e-10:
-        import warnings
-        warnings.warn(f"model {model.name!r}: its constraints cannot be closed at the default pose (largest error "
-                      f"{gap:.2g}); the default coordinates are used unassembled", UserWarning, stacklevel=3)
-        return q0
+        return _assemble_relaxed(model, q0, items, gap)
     return q
+
+
+RELAXED_WEIGHT = 20.0
+"""Model::assemble's last resort when the constraints cannot be satisfied: the assembler again
+with the constraints as errors of weight 20 (``setConstraintWeight(20.0)``)."""
+
+
+def _assemble_relaxed(model: Model, q0: np.ndarray, items: list, gap: float) -> np.ndarray:
+    """The pose OpenSim's relaxed assembly finds when the constraints cannot be closed (e.g. a
+    non-uniformly scaled loop that no longer reaches its constraint point): min over the
+    unlocked coordinates of Σ (qᵢ − q0ᵢ)² (non-dependent ones) + w·‖qerr‖², qerr Simbody's
+    position errors of the couplers (s·f(q_indep) − q_dep) and Point/WeldConstraints, w = 20
+    (measured: at OpenSim's relaxed pose of a scaled loop that cannot close, (q − q0) + 20·Jᵀqerr
+    = 0 to 3e-11). Warns, since OpenSim logs "Model unable to assemble ... relaxing constraints"
+    there too."""
+    import warnings
+
+    from scipy.optimize import least_squares
+
+    from ..ik.problem import _constraint_errors
+    warnings.warn(f"model {model.name!r}: its constraints cannot be closed at the default pose (largest error "
+                  f"{gap:.2g} m); assembled with the constraints relaxed (weight {RELAXED_WEIGHT:g}), as OpenSim's "
+                  "Model::assemble does", UserWarning, stacklevel=4)
+    kin = model.kinematics
+    couplers = [c for c in model.couplers if c.enforced]
+    deps = {model.coordinate_index(c.dependent) for c in couplers}
+    var = np.array([i for i, c in enumerate(model.coordinates) if not c.locked and not c.prescribed], dtype=int)
+    goal = np.array([i for i in var if i not in deps], dtype=int)
+    gpos = np.searchsorted(var, goal)
+    k = math.sqrt(RELAXED_WEIGHT)
+
+    def qof(x):
+        q = q0.copy()
+        q[var] = x
+        return q
+
+    def fun(x):
+        q = qof(x)
+        r = [x[gpos] - q0[goal]]
+        for c in couplers:
+            xin = np.array([[q[model.coordinate_index(n)] for n in c.independent]])
+            r.append(k * np.array([c.scale_factor * float(np.asarray(c.function.value_n(xin)).ravel()[0])
+                                   - q[model.coordinate_index(c.dependent)]]))
+        r.append(k * _constraint_errors(kin, items, q[None], False, simbody_weld=True)[0][0])
+        return np.concatenate(r)
+
+    def jac(x):
+        q = qof(x)
+        nc = len(q)
+        rows = [np.eye(nc)[goal]]
+        for c in couplers:
+            ii = [model.coordinate_index(n) for n in c.independent]
+            row = np.zeros(nc)
+            row[ii] = c.scale_factor * np.asarray(c.function.gradient_n(q[ii][None]), float).reshape(-1)
+            row[model.coordinate_index(c.dependent)] -= 1.0
+            rows.append(k * row[None])
+        rows.append(k * _constraint_errors(kin, items, q[None], True, simbody_weld=True)[1][0])
+        return np.vstack(rows)[:, var]
+
+    res = least_squares(fun, q0[var].copy(), jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    return qof(res.x)
 
 
 def path_lengths_at_default(model: Model) -> dict[str, float]:

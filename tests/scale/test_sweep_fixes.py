@@ -28,9 +28,12 @@ def _lengths(path) -> dict[tuple[str, str], float]:
 def _scale_both(tmp_path, src: Path, factors: dict, preserve=False, mass=-1.0):
     """osimlite's and OpenSim's Model::scale of ``src``; OpenSim then measures both scaled files
     at their default poses: body origins in ground and every GeometryPath's length."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         ours = scale_model(read_model(src), factors, preserve, mass).model
+    for w in caught:
+        if "cannot be closed" in str(w.message):
+            warnings.warn(str(w.message), UserWarning)
     ours_file, theirs_file = tmp_path / "osimlite.osim", tmp_path / "opensim.osim"
     ours_file.write_bytes(ours.document.data)
     res = run_opensim(f"""
@@ -129,6 +132,20 @@ def test_post_scale_lengths_at_the_assembled_pose(tmp_path):
     for k, v in lb.items():
         assert abs(la[k] / v - 1) <= 1e-9, k    # OpenSim's assembly accuracy (1e-10 rad here)
         assert abs(v / l0[k] - 1) > 1e-3, k
+
+
+@pytest.mark.oracle
+def test_relaxed_assembly_when_the_scaled_loop_cannot_close(tmp_path):
+    """Shortened links no longer reach the constraint point: Model::assemble then relaxes the
+    constraints (weight 20) and OpenSim measures the post-scale lengths there
+    (Neck3dof_point_constraint: 8e-3 rad, 1e-3 relative apart before)."""
+    src = FIX / "closed_loop.osim"
+    f = {f"link{i}": np.array([1.0, 0.8, 1.0]) for i in range(1, 5)}
+    with pytest.warns(UserWarning, match="cannot be closed.*relaxed"):
+        ours, of, tf, res = _scale_both(tmp_path, src, f)
+    la, lb = _lengths(of), _lengths(tf)
+    for k, v in lb.items():
+        assert abs(la[k] / v - 1) <= 1e-8, k   # OpenSim's relaxed optimum: 2e-9 here
 
 
 def test_unevaluable_path_does_not_stop_the_others():
