@@ -99,9 +99,12 @@ class GeometryPath:
 
 @dataclass
 class PathData:
-    """What the reader gives a model: its paths (ForceSet order) and wrap objects by name."""
+    """What the reader gives a model: its paths (ForceSet order), wrap objects by name, and the
+    enforced ConstantDistanceConstraints (name, frame1, location1, frame2, location2; locations in
+    the sockets' frames) that the moment arms' coupling needs."""
     paths: list[GeometryPath]
     wrap_objects: dict[str, WrapObject] = field(default_factory=dict)
+    distance_constraints: list = field(default_factory=list)
 
 
 def _as2d(Q, nc: int) -> tuple[np.ndarray, bool]:
@@ -171,18 +174,24 @@ class PathSet:
         self.mask = mask
         self.moving_pos = {i: m for m, i in enumerate(self.moving)}
         self._compile_wraps(model, kin, nb)
-        # Ball and Free joints: OpenSim's speeds u of the rotations are w_FM expressed in F (Simbody's
-        # Ball/Free mobilizers), not q̇; the moment arm is taken along them (MomentArmSolver)
+        # joints whose OpenSim speeds u are not q̇ (Simbody's Ball, Free, Ellipsoid mobilizers: the
+        # angular velocity w_FM in F); the moment arm is taken along u (MomentArmSolver)
         cidx = {}
         for i, c in enumerate(model.coordinates):
             cidx.setdefault((c.joint, c.name), i)
         self.u_joints = []
         for j in model.joints:
+            if j.kind == "ScapulothoracicJoint" and len(j.coordinates) == 4:
+                cs = [cidx.get((j.name, n)) for n in j.coordinates]
+                if None not in cs:
+                    from .joints import mobility_for
+                    self.u_joints.append(("scapulothoracic", j.parent_frame, j.child_frame, cs, mobility_for(j)))
+                continue
             if j.kind in ("BallJoint", "FreeJoint", "EllipsoidJoint") and len(j.coordinates) >= 3:
                 cs = [cidx.get((j.name, n)) for n in j.coordinates[:3]]
                 if None not in cs:
                     radii = None if j.kind != "EllipsoidJoint" or j.radii is None else np.asarray(j.radii, float)
-                    self.u_joints.append((j.parent_frame, j.child_frame, cs, radii))
+                    self.u_joints.append(("rotation", j.parent_frame, j.child_frame, cs, radii))
 
     def _compile_wraps(self, model, kin, nb) -> None:
         """Per path, its PathWraps placed on their bodies; ``wrapped`` lists the paths that have an
@@ -354,7 +363,7 @@ class PathSet:
                     items = self._current_path(j, t, X, A, Rg, pg)
                     L[t, j] = _path_length(items)
                     G[t, j] = self._generalized_force(items, Xi[t], None if dX is None else dX[t])
-        MA = -self._couple(Q2, G)
+        MA = -self._couple(Q2, G, R, p, Xi)
         L[:, bad] = np.nan
         MA[:, bad] = np.nan
         return (L[0], MA[0]) if single else (L, MA)
@@ -376,7 +385,10 @@ class PathSet:
         speeds: a unit rotation about F's axis k through M's origin (ω = R_GF e_k, v0 = p_GM × ω); an
         EllipsoidJoint's origin p_FM = radii ∘ z_M also moves: v0 += R_GF (radii ∘ (e_k × z_M))."""
         Xi = Xi.copy()
-        for pf, cf, cs, radii in self.u_joints:
+        for kind, pf, cf, cs, radii in self.u_joints:
+            if kind == "scapulothoracic":
+                self._scapulothoracic_twists(Q, Xi, pf, cs, radii)   # (radii: its mobility object)
+                continue
             XF = self.kin.frame_transform(pf, Q)
             XM = self.kin.frame_transform(cf, Q)
             pM = XM[:, :3, 3]
@@ -392,6 +404,33 @@ class PathSet:
                     v = v + np.einsum("tij,tj->ti", RGF, radii * np.cross(e, zM))
                 Xi[:, 3:, c] = v
         return Xi
+
+    def _scapulothoracic_twists(self, Q, Xi, pf, cs, mob) -> None:
+        """A ScapulothoracicJoint's first three speeds are its Ellipsoid mobilizer's (the angular
+        velocity in that mobilizer's F frame, the parent frame turned by Rz(π/2); its origin moves
+        on the ellipsoid); the winging Pin's speed is q̇ (its twist is kept)."""
+        from .joints import _rot_xyz, _rodrigues
+        q = Q[:, cs]
+        XF = self.kin.frame_transform(pf, Q)
+        RGF, pGF = XF[:, :3, :3], XF[:, :3, 3]
+        Rz = mob.Rz
+        RE = _rot_xyz(q[:, :3])
+        zE = RE[:, :, 2]
+        RV = Rz @ RE @ Rz.T
+        pV = (mob.radii * zE) @ Rz.T
+        Rw = _rodrigues(mob.d, q[:, 3])
+        pw = mob.o - Rw @ mob.o
+        Rpw = np.einsum("tij,tj->ti", RV, pw)
+        pFM = pV + Rpw
+        pGM = pGF + np.einsum("tij,tj->ti", RGF, pFM)
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = 1.0
+            W = np.broadcast_to(Rz @ e, (len(Q), 3))                          # in F
+            D = (mob.radii * np.cross(e, zE)) @ Rz.T + np.cross(W, Rpw)
+            wG = np.einsum("tij,tj->ti", RGF, W)
+            Xi[:, :3, cs[k]] = wG
+            Xi[:, 3:, cs[k]] = np.einsum("tij,tj->ti", RGF, D) + np.cross(pGM, wG)
 
     def _generalized_force(self, items, Xi_t, dX_t) -> np.ndarray:
         """∂L/∂q of one frame's current path: unit forces along the straight segments between
@@ -421,13 +460,22 @@ class PathSet:
                         g[c] += dX_t[mpos] @ F[a]
         return g
 
-    def _couple(self, Q, G) -> np.ndarray:
-        """C · G per coordinate (MomentArmSolver::computeCouplingVector): the identity unless
-        enforced CoordinateCouplerConstraints tie coordinates together."""
-        cpl = coupling_vectors(self.model, Q)
-        if cpl is None:
+    def _couple(self, Q, G, R, p, Xi) -> np.ndarray:
+        """C · G per coordinate (MomentArmSolver): the identity unless enforced constraints tie
+        coordinates together (see :func:`coupling_vectors`)."""
+        known = {d[0] for d in self.model._paths().distance_constraints}
+        skipped = [u for u in self.model.unsupported
+                   if u.affects_kinematics and u.element.startswith("/constraintset") and u.name not in known]
+        if skipped and not getattr(self, "_warned", False):
+            import warnings
+            self._warned = True
+            warnings.warn(f"model {self.model.name!r}: moment arms ignore {', '.join(f'{u.kind} {u.name!r}' for u in skipped)}"
+                          " (a constraint type osimlite does not evaluate); OpenSim's computeMomentArm follows it",
+                          UserWarning, stacklevel=4)
+        rows = constraint_rows(self.model, self.kin, Q, R, p, Xi)
+        if rows is None:
             return G
-        idx, C = cpl                                       # coords idx, C (T, len(idx), nc)
+        idx, C = coupling_vectors(self.model, rows)
         out = G.copy()
         out[:, :, idx] = np.einsum("tic,tnc->tni", C, G)
         return out
@@ -438,53 +486,112 @@ def _path_length(items) -> float:
     return _length(items)
 
 
-def coupling_vectors(model, Q) -> tuple[np.ndarray, np.ndarray] | None:
-    """OpenSim's coupling vectors (MomentArmSolver::computeCouplingVector) for the coordinates
-    that enforced CoordinateCouplerConstraints involve: ``(idx, C)`` with C (T, len(idx), nc), where
-    C[:, a] are the speeds after setting u_idx[a] = 1 and projecting (least squares, unit weights)
-    onto the couplers' velocity constraints u_d = s·Σ_k ∂f/∂q_k u_k (and u = 0 of the other locked
-    coordinates they involve), divided by the resulting u_idx[a]. None when there are none."""
-    cps = [c for c in model.couplers if c.enforced]
-    if not cps:
-        return None
+def constraint_rows(model, kin, Q, R, p, Xi) -> np.ndarray | None:
+    """The velocity constraints of the enforced constraints in the speeds the twists ``Xi`` (T, 6, nc)
+    describe, (T, m, nc) (None when there are none): per CoordinateCouplerConstraint
+    u_d − s·Σ ∂f/∂q_k u_k; per PointConstraint the velocity of station 2 (``location_body_2`` in the
+    socket's base body, as OpenSim builds the Ball) as a point of body 2 minus as a point of body 1;
+    per WeldConstraint the relative angular velocity and the same for frame 2's origin."""
+    from .kinematics import GROUND
     T, nc = Q.shape
     rows = []
-    involved: list[int] = []
-    for cp in cps:
+    for cp in model.couplers:
+        if not cp.enforced:
+            continue
         d = model.coordinate_index(cp.dependent)
         ind = [model.coordinate_index(n) for n in cp.independent]
         X = Q[:, ind]
-        f = cp.function
-        if len(ind) == 1:
-            g = np.asarray(f.derivative(X[:, 0]), float).reshape(T, 1)
-        else:
-            g = _multi_gradient(f, X)
-        row = np.zeros((T, nc))
-        row[:, d] = 1.0
+        g = (np.asarray(cp.function.derivative(X[:, 0]), float).reshape(T, 1) if len(ind) == 1
+             else _multi_gradient(cp.function, X))
+        row = np.zeros((T, 1, nc))
+        row[:, 0, d] = 1.0
         for k, i in enumerate(ind):
-            row[:, i] -= cp.scale_factor * g[:, k]
+            row[:, 0, i] -= cp.scale_factor * g[:, k]
         rows.append(row)
-        involved += [d] + ind
-    idx = np.array(sorted(set(involved)), dtype=int)
-    G0 = np.stack(rows, axis=1)                           # (T, m, nc)
-    locked = [i for i in idx if model.coordinates[i].locked]
-    C = np.zeros((T, len(idx), nc))
-    for a, i in enumerate(idx):
+    for c in model.constraints:
+        if not c.enforced:
+            continue
+        sides = []
+        for frame, loc in ((c.frame1, c.location1), (c.frame2, c.location2)):
+            b, Rf, pf = kin.frame_in_base(frame)
+            loc = np.asarray(loc, float)
+            st = loc if c.kind == "PointConstraint" else pf + Rf @ loc
+            x = st if b == GROUND else p[:, b] + np.einsum("tij,j->ti", R[:, b], st)
+            sides.append((b, np.broadcast_to(x, (T, 3))))
+        # Simbody measures both errors in body 1's frame: their rates are the velocity of the point on
+        # body 2 (station 2, or frame 2's origin) minus the velocity of that same point as a point of body 1
+        pts = [sides[1][1], sides[1][1]]
+        ends = []
+        for (b, _), x in zip(sides, pts):
+            if b == GROUND:
+                ends.append((np.zeros((T, 3, nc)), np.zeros((T, 3, nc))))
+                continue
+            mask = kin.body_coord_mask[b]
+            Jw = Xi[:, :3] * mask
+            Jx = (Xi[:, 3:] + np.cross(Xi[:, :3], x[:, :, None], axis=1)) * mask
+            ends.append((Jw, Jx))
+        (Jw1, Jx1), (Jw2, Jx2) = ends
+        if c.kind == "WeldConstraint":
+            rows.append(Jw2 - Jw1)
+        rows.append(Jx2 - Jx1)
+    for _, f1, l1, f2, l2 in model._paths().distance_constraints:
+        # Simbody's Rod: perr = (|p₂ − p₁|² − d²)/2, its rate (p₂ − p₁)·(v₂ − v₁), each station on its body
+        ends = []
+        for frame, loc in ((f1, l1), (f2, l2)):
+            b, Rf, pf = kin.frame_in_base(frame)
+            st = pf + Rf @ np.asarray(loc, float)
+            if b == GROUND:
+                ends.append((np.broadcast_to(st, (T, 3)), np.zeros((T, 3, nc))))
+                continue
+            x = p[:, b] + np.einsum("tij,j->ti", R[:, b], st)
+            ends.append((x, (Xi[:, 3:] + np.cross(Xi[:, :3], x[:, :, None], axis=1)) * kin.body_coord_mask[b]))
+        (x1, J1), (x2, J2) = ends
+        rows.append(np.einsum("ti,tic->tc", x2 - x1, J2 - J1)[:, None, :])
+    return np.concatenate(rows, axis=1) if rows else None
+
+
+def coupling_vectors(model, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenSim's coupling vectors (MomentArmSolver::computeCouplingVector) from the velocity
+    constraints G (T, m, nc): ``(idx, C)`` with C (T, len(idx), nc) for the coordinates ``idx`` the
+    constraints involve. C[:, a] are the speeds after lighting u_idx[a] = 1 and projecting onto the
+    constraints (Simbody's projectU: least squares with unit weights, redundant rows dropped; here the
+    exact projection, :func:`_null_projector`), with the other locked coordinates held (u = 0),
+    divided by the new u_idx[a]."""
+    T, m, nc = G.shape
+    involved = np.nonzero(np.any(np.abs(G) > 0, axis=(0, 1)))[0]
+    locked = [int(i) for i in involved if model.coordinates[i].locked]
+    C = np.zeros((T, len(involved), nc))
+    base = None
+    for a, i in enumerate(involved):
         extra = [k for k in locked if k != i]
-        Gm = G0
-        if extra:
-            L = np.zeros((T, len(extra), nc))
-            L[:, np.arange(len(extra)), extra] = 1.0
-            Gm = np.concatenate([G0, L], axis=1)
-        u0 = np.zeros(nc)
-        u0[i] = 1.0
-        r = Gm @ u0                                        # (T, m)
-        GGt = np.einsum("tmc,tkc->tmk", Gm, Gm)
-        lam = np.linalg.solve(GGt, r[..., None])[..., 0]
-        u = u0 - np.einsum("tmc,tm->tc", Gm, lam)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            C[:, a] = u / u[:, i:i + 1]
-    return idx, C
+        if extra or base is None:
+            Gm = G
+            if extra:
+                Lk = np.zeros((T, len(extra), nc))
+                Lk[:, np.arange(len(extra)), extra] = 1.0
+                Gm = np.concatenate([G, Lk], axis=1)
+            P = _null_projector(Gm)
+            if not extra:
+                base = P
+        else:
+            P = base
+        u = P[:, :, i]
+        ui = np.where(u[:, i] > 1e-9, u[:, i], np.nan)   # the constraints hold q_i still: no moment arm (OpenSim: NaN or noise)
+        C[:, a] = u / ui[:, None]
+    return involved, C
+
+
+def _null_projector(G: np.ndarray) -> np.ndarray:
+    """(T, nc, nc) orthogonal projector onto the null space of G (T, m, nc), summed from its null
+    vectors (SVD; singular values below 1e-10·max count as zero) — not I − G⁺G, whose diagonal loses
+    every digit when a coupler's slope is tiny (the dependent coordinate's coupling vector is then
+    ~1/f' and OpenSim's own, which has that cancellation, only rounding noise)."""
+    T, m, nc = G.shape
+    _, sv, Vh = np.linalg.svd(G, full_matrices=True)
+    w = np.ones((T, nc))
+    k = sv.shape[1]
+    w[:, :k] = sv <= 1e-10 * np.maximum(sv[:, :1], np.finfo(float).tiny)
+    return np.einsum("tki,tk,tkj->tij", Vh, w, Vh)
 
 
 def _multi_gradient(f, X) -> np.ndarray:

@@ -144,12 +144,14 @@ def _muscle_states(model: Model):
     return out
 
 
-def run_scale_setup(path, write: bool = True, model: Model | str | None = None) -> ScaleToolResult:
+def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
+                    exact_pose: bool = False) -> ScaleToolResult:
     """Run a ScaleTool setup as OpenSim 4.6 does (``docs/scale.md``); returns what it produced.
 
-    ``model`` overrides GenericModelMaker's ``model_file``. Raises :class:`~osimlite.ReadError`
-    / :class:`~osimlite.ModelError` (naming the file and element) on unusable input, before any
-    output is written.
+    ``model`` overrides GenericModelMaker's ``model_file``. ``exact_pose``: MarkerPlacer's static
+    pose at the exact IK optimum instead of where OpenSim's optimizer stops (the default).
+    Raises :class:`~osimlite.ReadError` / :class:`~osimlite.ModelError` (naming the file and
+    element) on unusable input, before any output is written.
     """
     from ..formats.markers import read_markers
     from ..formats.storage import read_mot
@@ -160,7 +162,8 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
     scaler_on = ms.present and ms.apply
     placer_on = mp.present and mp.apply
     # every problem of the setup and what it names, before any work (the validator's rule table)
-    _, problems = check_scale_setup(path, setup, model)
+    loaded: dict = {}
+    _, problems = check_scale_setup(path, setup, model, loaded)
     errors = [p for p in problems if p.severity == "error"]
     if errors:
         raise ScaleError("; ".join(str(p) for p in errors) + (f" ({len(errors)} errors)" if len(errors) > 1 else ""))
@@ -173,12 +176,12 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
             raise ReadError("the setup names no GenericModelMaker <model_file>", path=path,
                             element=f"/{TOOL}/GenericModelMaker/model_file")
         model_path = setup.input(setup.model_file, "model_file")
-        generic = read_model(model_path)
+        generic = loaded.get("generic") or read_model(model_path)
     elif isinstance(model, Model):
         generic, model_path = model, model.path
     else:
         model_path = Path(model)
-        generic = read_model(model_path)
+        generic = loaded.get("generic") or read_model(model_path)
     ms_file = setup.input(setup.marker_set_file, "marker_set_file") if setup.marker_set_file else None
     s_trc_path = setup.input(ms.marker_file, "ModelScaler/marker_file") if scaler_on and ms.marker_file and \
         "measurements" in ms.scaling_order and any(m.apply for m in ms.measurements) else None
@@ -202,14 +205,14 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
     # ------------------------------------------------------------- GenericModelMaker
     work = generic
     if ms_file is not None:
-        work = update_marker_set(work, read_marker_set(ms_file, work), setup.name)
+        work = loaded.get("model") or update_marker_set(work, read_marker_set(ms_file, work), setup.name)
         result.log.append(f"Loaded marker set from '{ms_file}' ({len(work.markers)} markers in the model)")
     elif not scaler_on:
         work = rename_model(work, setup.name)
     protect = inputs
     # ------------------------------------------------------------- ModelScaler
     if scaler_on:
-        trc = read_markers(s_trc_path) if s_trc_path is not None else None
+        trc = (loaded.get("ModelScaler/marker_file") or read_markers(s_trc_path)) if s_trc_path is not None else None
         factors, meas = compute_scale_factors(work, ms, trc, where)
         result.measurements = meas
         for r in meas:
@@ -234,15 +237,16 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None) 
         warnings.warn(f"{where}: ModelScaler <apply> is false: the model is not scaled", ScaleWarning, stacklevel=2)
     # ------------------------------------------------------------- MarkerPlacer
     if placer_on:
-        trc = read_markers(p_trc_path)
+        trc = loaded.get("MarkerPlacer/marker_file") or read_markers(p_trc_path)
         cdata = read_mot(c_path) if c_path is not None else None
-        pl = place_markers(work, trc, mp, cdata, where)
+        pl = place_markers(work, trc, mp, cdata, where, exact=exact_pose)
         result.placement = pl
         if pl.deleted:
             result.log.append(f"Deleted {len(pl.deleted)} unused markers from model {work.name}: {', '.join(pl.deleted)}")
         result.log.append(f"Averaged frames from time {pl.time:g} to {min(mp.time_range[1], trc.times[-1]):g} in "
                           f"{p_trc_path} (frames {pl.frames[0] + 1} to {pl.frames[1] + 1})")
         result.log.append(pl.log_line())
+        result.log.append(pl.pose_line())
         work = pl.model
         if write:
             if outs["placed model"] is not None:
