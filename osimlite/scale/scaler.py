@@ -301,13 +301,13 @@ def assemble(model: Model, q0: np.ndarray) -> np.ndarray:
     # multipliers a nearly closed default pose has)
     x = goal.copy()
     n = len(x)
-    for _ in range(300):
+    for _ in range(100):   # a flat valley creeps on at ~1e-11 after ~50 steps (PushUpToesOnGround)
         c, J = cons(x), cjac(x)
         K = np.block([[np.eye(n), J.T], [J, np.zeros((len(c), len(c)))]])
         rhs = -np.concatenate([x - goal, c])
         step = np.linalg.lstsq(K, rhs, rcond=None)[0][:n]
         x = x + step
-        if np.abs(step).max() <= 1e-14 * max(1.0, np.abs(x).max()):
+        if np.abs(step).max() <= 1e-13 * max(1.0, np.abs(x).max()):
             break
     q = full(x)
     gap = float(np.abs(cons(x)).max()) if len(cons(x)) else 0.0
