@@ -13,34 +13,40 @@ For each ``.osim`` file (folders searched recursively), with a seed drawn from t
   uniform factor (OpenSim throws "Non-uniform scaling of CoordinateCoupler constraints not
   implemented" otherwise). ``preserve_mass_distribution`` and the subject mass (−1, or 1.1 × the
   model's total mass) cycle through the four combinations from file to file.
-* **OpenSim** (subprocess with a timeout): ``initSystem``, ``model.scale(state, scaleSet,
-  preserve, mass)``, ``printToXML`` to a temporary file; then, on the scaled model in memory:
+* **osimlite**: ``osimlite.scale_model(model, factors, preserve, mass)``, its document written to a
+  temporary file next to the model (contact meshes must sit beside the file OpenSim loads).
+* **OpenSim** (subprocess with a timeout): ``initSystem``, ``applyDefaultConfiguration`` (the
+  pre-scale pose ``Model::scale`` measures at), ``model.scale(state, scaleSet, preserve, mass)``,
+  ``printToXML``; then, on its scaled model in memory and on osimlite's written file loaded anew:
   the default pose (``initSystem``) and ``--poses`` random poses (uniform in each coordinate's
-  range clipped to ±π, constraints not enforced), every body's transform in ground and every
-  marker's location in ground, and at the default pose the length of every GeometryPath.
-* **osimlite**: ``osimlite.scale_model(model, factors, preserve, mass)`` on the same file.
-* **compared** (osimlite's scaled model against OpenSim's printed file read back, and against
-  OpenSim's in-memory numbers): body masses (relative), mass centres (m), inertias (kg m²),
-  offset-frame translations (m), marker locations in their frames (m), body transforms and markers
-  in ground at the poses (m / rotation entries), path lengths at the default pose (m; paths osimlite
-  cannot evaluate yet — wrapping over wrap objects — are skipped and counted), and every
-  ``optimal_fiber_length``, ``tendon_slack_length``, ``resting_length``, ``slack_length`` read from
-  both files (relative; forces whose path osimlite cannot evaluate are skipped and counted).
+  range clipped to ±π, constraints not enforced), every body's transform and marker in ground,
+  and at the default pose the length of every GeometryPath.
+* **compared**: body masses (relative), mass centres (m), inertias (kg m²), offset-frame
+  translations (m), marker locations in their frames (m) — osimlite's scaled model against
+  OpenSim's printed file read back; body transforms and markers in ground at the poses (``fk``;
+  m / rotation entries) and path lengths at the default pose (``paths``, m; paths osimlite cannot
+  evaluate are skipped and counted) — osimlite's model at OpenSim's poses against OpenSim's model
+  in memory; the same, computed by OpenSim on osimlite's written file (``os_fk`` at the random
+  poses, ``os_paths``: every path, wrapping included); every ``optimal_fiber_length``,
+  ``tendon_slack_length``, ``resting_length``, ``slack_length`` read from both files
+  (``lengths``, relative; forces whose path osimlite cannot evaluate are skipped); the default
+  poses (``pose_q``: OpenSim's assembled ones before and after scaling against osimlite's
+  ``default_pose``) and, when they differ, ``pose_lengths``: OpenSim's scaled length properties
+  against the original values × osimlite's path-length ratio at OpenSim's own poses.
 
 Categories: ``ok`` (every difference ≤ ``--tol``, 1e-9; OpenSim's measurements of osimlite's
 written file, ``os_fk``/``os_paths``, of a Version < 30505 document ≤ ``--legacy-tol``, 5e-6 m:
 osimlite writes such files back in their own format, whose joint offsets OpenSim and osimlite
 round to 6 significant digits when reading them — the returned model holds them as OpenSim
 holds them in memory, and is compared at 1e-9), ``ok-assembly`` (only the length properties
-differ, by OpenSim's assembly tolerance: its default pose moves independent coordinates of
-models whose coupler defaults are inconsistent, ``pose_q``; at OpenSim's own poses osimlite's
-ratios give its lengths, ``pose_lengths`` ≤ 1e-9; ``assembly-pose``: the same, but the
-difference is over 1e-6 — the scaled model's Point/Weld constraints are violated at the default
-coordinates and OpenSim's assembler moves them before measuring), ``mismatch`` (the quantities over the
-tolerance are named), ``osimlite-refuses`` (a clear osimlite error), ``crash`` (any other
-osimlite exception: a bug), ``output-rejected`` (OpenSim cannot load osimlite's file),
-``opensim-fails`` (OpenSim cannot load the input), ``opensim-scale-fails`` (OpenSim's
-``Model.scale`` throws; osimlite's verdict is in the message), ``timeout``.
+differ, by ≤ 1e-6, and only by the pose: OpenSim's assembler stops short of the optimum of its
+own problem, ``pose_q`` > 1e-9, while ``pose_lengths`` ≤ 1e-9), ``assembly-pose`` (the same with
+a difference over 1e-6: a flat assembly objective, or OpenSim's assembly failing and relaxing),
+``mismatch`` (the quantities over the tolerance are named), ``osimlite-refuses`` (a clear
+osimlite error), ``crash`` (any other osimlite exception: a bug), ``output-rejected`` (OpenSim
+cannot load osimlite's file), ``opensim-fails`` (OpenSim cannot load the input),
+``opensim-scale-fails`` (OpenSim's ``Model.scale`` throws; osimlite's verdict is in the
+message), ``timeout``.
 """
 from __future__ import annotations
 
