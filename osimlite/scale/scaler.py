@@ -26,7 +26,14 @@ What each component does follows OpenSim 4.6's ``extendScale``/``extendPostScale
   the wrap frame's axes in its body.
 * After scaling, at the default pose: muscles' ``optimal_fiber_length`` and ``tendon_slack_length``,
   ligaments' and path springs' ``resting_length``, Blankevoort1991Ligament's ``slack_length`` ×
-  L_after / L_before of their path.
+  L_after / L_before of their path — forces of the ForceSet and of the model's ``<components>``
+  (OpenSim post-scales every ModelComponent). The default pose is ``applyDefaultConfiguration``'s:
+  couplers applied and, with Point/WeldConstraints, assembled (:func:`assemble`). A path osimlite
+  cannot evaluate leaves its force's lengths unchanged (with a warning), not the others'.
+* Older layouts as OpenSim's converters read them: 1.x/2.x muscle points (``MusclePointSet`` in the
+  muscle; ``MusclePoint``/``MuscleViaPoint``/``MovingMusclePoint``, ``XAttachment`` functions),
+  sockets as ``<connectors>``, ``connector_*``/``socket_*_connectee_name``, and 30500..30504
+  joints whose ``location_in_parent``/``location_in_child`` are still joint properties.
 
 The scaled document is the input text with only those values changed (the project's minimal-diff
 promise); it is read back into a :class:`~osimlite.Model` whose document is the scaled text.
@@ -43,7 +50,7 @@ from ..errors import ModelError
 from ..formats.osim import normpath, read_model_bytes
 from ..formats.osim_edit import SourceEditor, fmt_number, fmt_vector, reindent
 from ..model.model import TRANSLATIONAL, Model
-from ..xmlsafe import child, children
+from ..xmlsafe import child, children, text
 
 # muscles whose postScale multiplies optimal_fiber_length and tendon_slack_length by the path ratio
 FIBER_MUSCLES = frozenset({
@@ -53,6 +60,9 @@ FIBER_MUSCLES = frozenset({
     "ActivationFiberLengthMuscle"})
 RESTING_LENGTH = {"Ligament": ("resting_length",), "PathSpring": ("resting_length",),
                   "ExpressionBasedPathForce": ("resting_length",), "Blankevoort1991Ligament": ("slack_length",)}
+# OpenSim's renamed types (RegisterTypes_osimSimulation: Object::renameType) of 1.x/2.x files
+LEGACY_POINTS = {"MusclePoint": "PathPoint", "MuscleViaPoint": "ConditionalPathPoint",
+                 "MovingMusclePoint": "MovingPathPoint"}
 WRAP_TAGS = ("WrapSphere", "WrapCylinder", "WrapEllipsoid", "WrapTorus")
 _SIG = 1.8e-14   # SimTK::SignificantReal, the tolerance of isNumericallyEqual
 
@@ -142,6 +152,21 @@ class _Resolver:
 
 
 # ====================================================================== helpers
+def _socket(el, name: str) -> str | None:
+    """The connectee path of socket ``name`` in any layout OpenSim 4.6 reads: ``<socket_N>``
+    (30517+), ``<socket_N_connectee_name>`` (30510..30516), ``<connector_N_connectee_name>``
+    (30508, 30509), ``<connectors><Connector_X_ name="N"><connectee_name>`` (30500..30507)."""
+    for tag in (f"socket_{name}", f"socket_{name}_connectee_name", f"connector_{name}_connectee_name"):
+        c = child(el, tag)
+        if c is not None:
+            return (c.text or "").strip()
+    conns = child(el, "connectors")
+    for c in children(conns) if conns is not None else []:
+        if c.get("name") == name:
+            return (text(c, "connectee_name", "") or "").strip()
+    return None
+
+
 def _floats(el) -> np.ndarray:
     return np.array([float(v) for v in (el.text or "").split()], dtype=float)
 
@@ -203,9 +228,18 @@ def scale_inertia(inertia6, mass0: float, mass: float, f, scale_mass: bool) -> n
 
 
 def default_pose(model: Model) -> np.ndarray:
-    """(n_coords,) the default coordinates with enforced couplers applied (q_dep = s·f(q_indep)),
-    in dependency order: the pose OpenSim's ``applyDefaultConfiguration`` puts the model in."""
-    q = model.default_coordinates()
+    """(n_coords,) the pose OpenSim's ``applyDefaultConfiguration`` puts the model in: the default
+    coordinates with enforced couplers applied (q_dep = s·f(q_indep)), and, when the model has
+    enforced Point/WeldConstraints, assembled as ``Model::assemble`` does (see :func:`assemble`)."""
+    q = _couple(model, model.default_coordinates())
+    if any(c.enforced for c in getattr(model, "constraints", []) or []):
+        q = assemble(model, q)
+    return q
+
+
+def _couple(model: Model, q: np.ndarray) -> np.ndarray:
+    """``q`` with every enforced coupler's dependent set to s·f(q_indep), in dependency order."""
+    q = np.array(q, float)
     done = set()
     pending = [c for c in model.couplers if c.enforced]
     for _ in range(len(pending) + 1):
@@ -224,19 +258,157 @@ def default_pose(model: Model) -> np.ndarray:
     return q
 
 
+def assemble(model: Model, q0: np.ndarray) -> np.ndarray:
+    """The pose ``Model::assemble`` finds from ``q0`` (Model::createAssemblySolver): every
+    coordinate that is not a coupler's dependent (and not locked) tracks its value in ``q0``
+    with weight 1, the constraints (couplers, Point/WeldConstraints) are exact: min Σ (qᵢ − q0ᵢ)²
+    subject to c(q) = 0, solved here to the optimum (OpenSim stops at its ``assembly_accuracy``;
+    coordinate ranges are not imposed). A scaled model's point constraints
+    are violated at its default coordinates, and OpenSim measures the post-scale path lengths at
+    this pose (opensim-core's ThoracoscapularShoulderModel: lengths 22 % off without it).
+    Returns ``q0`` with a warning if the constraints cannot be closed."""
+    from ..ik.problem import _constraint_errors, _constraint_items
+    items = _constraint_items(model)
+    if not items:
+        return q0
+    kin = model.kinematics
+    deps = {model.coordinate_index(c.dependent) for c in model.couplers if c.enforced}
+    free = np.array([i for i, c in enumerate(model.coordinates)
+                     if i not in deps and not c.locked and not c.prescribed], dtype=int)
+    goal = q0[free].copy()
+
+    def full(x):
+        q = q0.copy()
+        q[free] = x
+        return _couple(model, q)
+
+    def cons(x):
+        return _constraint_errors(kin, items, full(x)[None], False, simbody_weld=False)[0][0]
+
+    def cjac(x):
+        _, J = _constraint_errors(kin, items, full(x)[None], True, simbody_weld=False)
+        D = np.zeros((len(q0), len(free)))
+        for k in range(len(free)):   # ∂q/∂x through the couplers (central differences; exact if linear)
+            h = 1e-6 * max(1.0, abs(x[k]))
+            xp, xm = x.copy(), x.copy()
+            xp[k] += h
+            xm[k] -= h
+            D[:, k] = (full(xp) - full(xm)) / (2 * h)
+        return J[0] @ D
+
+    # SQP on the KKT system of min ½‖x − goal‖² s.t. c(x) = 0 (Gauss-Newton: the constraints'
+    # curvature left out of the Lagrangian's Hessian; linear convergence, fast for the small
+    # multipliers a nearly closed default pose has)
+    x = goal.copy()
+    n = len(x)
+    for _ in range(100):   # a flat valley creeps on at ~1e-11 after ~50 steps (PushUpToesOnGround)
+        c, J = cons(x), cjac(x)
+        K = np.block([[np.eye(n), J.T], [J, np.zeros((len(c), len(c)))]])
+        rhs = -np.concatenate([x - goal, c])
+        step = np.linalg.lstsq(K, rhs, rcond=None)[0][:n]
+        x = x + step
+        if np.abs(step).max() <= 1e-13 * max(1.0, np.abs(x).max()):
+            break
+    q = full(x)
+    gap = float(np.abs(cons(x)).max()) if len(cons(x)) else 0.0
+    if not gap <= 1e-10:
+        return _assemble_relaxed(model, q0, items, gap)
+    return q
+
+
+RELAXED_WEIGHT = 20.0
+"""Model::assemble's last resort when the constraints cannot be satisfied: the assembler again
+with the constraints as errors of weight 20 (``setConstraintWeight(20.0)``)."""
+
+
+def _assemble_relaxed(model: Model, q0: np.ndarray, items: list, gap: float) -> np.ndarray:
+    """The pose OpenSim's relaxed assembly finds when the constraints cannot be closed (e.g. a
+    non-uniformly scaled loop that no longer reaches its constraint point): min over the
+    unlocked coordinates of Σ (qᵢ − q0ᵢ)² (non-dependent ones) + w·‖qerr‖², qerr Simbody's
+    position errors of the couplers (s·f(q_indep) − q_dep) and Point/WeldConstraints, w = 20
+    (measured: at OpenSim's relaxed pose of a scaled loop that cannot close, (q − q0) + 20·Jᵀqerr
+    = 0 to 3e-11). Warns, since OpenSim logs "Model unable to assemble ... relaxing constraints"
+    there too."""
+    import warnings
+
+    from scipy.optimize import least_squares
+
+    from ..ik.problem import _constraint_errors
+    warnings.warn(f"model {model.name!r}: its constraints cannot be closed at the default pose (largest error "
+                  f"{gap:.2g} m); assembled with the constraints relaxed (weight {RELAXED_WEIGHT:g}), as OpenSim's "
+                  "Model::assemble does", UserWarning, stacklevel=4)
+    kin = model.kinematics
+    couplers = [c for c in model.couplers if c.enforced]
+    deps = {model.coordinate_index(c.dependent) for c in couplers}
+    var = np.array([i for i, c in enumerate(model.coordinates) if not c.locked and not c.prescribed], dtype=int)
+    goal = np.array([i for i in var if i not in deps], dtype=int)
+    gpos = np.searchsorted(var, goal)
+    k = math.sqrt(RELAXED_WEIGHT)
+
+    def qof(x):
+        q = q0.copy()
+        q[var] = x
+        return q
+
+    def fun(x):
+        q = qof(x)
+        r = [x[gpos] - q0[goal]]
+        for c in couplers:
+            xin = np.array([[q[model.coordinate_index(n)] for n in c.independent]])
+            r.append(k * np.array([c.scale_factor * float(np.asarray(c.function.value_n(xin)).ravel()[0])
+                                   - q[model.coordinate_index(c.dependent)]]))
+        r.append(k * _constraint_errors(kin, items, q[None], False, simbody_weld=True)[0][0])
+        return np.concatenate(r)
+
+    def jac(x):
+        q = qof(x)
+        nc = len(q)
+        rows = [np.eye(nc)[goal]]
+        for c in couplers:
+            ii = [model.coordinate_index(n) for n in c.independent]
+            row = np.zeros(nc)
+            row[ii] = c.scale_factor * np.asarray(c.function.gradient_n(q[ii][None]), float).reshape(-1)
+            row[model.coordinate_index(c.dependent)] -= 1.0
+            rows.append(k * row[None])
+        rows.append(k * _constraint_errors(kin, items, q[None], True, simbody_weld=True)[1][0])
+        return np.vstack(rows)[:, var]
+
+    res = least_squares(fun, q0[var].copy(), jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    return qof(res.x)
+
+
 def path_lengths_at_default(model: Model) -> dict[str, float]:
-    """Force name → its path length (m) at the default pose (empty if the model has no paths)."""
-    names = list(getattr(model, "path_names", []) or [])
-    if not names:
+    """Force name → its path length (m) at the default pose (empty if the model has no paths).
+
+    Paths osimlite cannot evaluate (see :func:`evaluable_path_lengths`) are left out with a
+    warning naming them: their forces' lengths are then not rescaled, the others' are."""
+    if not list(getattr(model, "path_names", []) or []):
         return {}
-    try:
-        L = np.asarray(model.path_lengths(default_pose(model)), float).reshape(-1)
-    except ModelError as exc:
+    lengths, skipped = evaluable_path_lengths(model, default_pose(model))
+    if skipped:
         import warnings
-        warnings.warn(f"model {model.name!r}: path lengths cannot be evaluated, so muscle and ligament lengths are "
-                      f"not rescaled by their path-length change as OpenSim does: {exc}", UserWarning, stacklevel=3)
-        return {}
-    return dict(zip(names, L.tolist()))
+        first = next(iter(skipped.values()))
+        warnings.warn(f"model {model.name!r}: {len(skipped)} path(s) cannot be evaluated, so their forces' fibre, "
+                      f"tendon and resting lengths are not rescaled by the path-length change as OpenSim does "
+                      f"({', '.join(list(skipped)[:5])}{', ...' if len(skipped) > 5 else ''}): {first}",
+                      UserWarning, stacklevel=3)
+    return lengths
+
+
+def evaluable_path_lengths(model: Model, q) -> tuple[dict[str, float], dict[str, str]]:
+    """(force name → path length (m) at ``q``, for every path osimlite can evaluate;
+    force name → why not, for the others). One path osimlite cannot evaluate does not stop the
+    others from being evaluated."""
+    names = list(model.path_names)
+    L = np.asarray(model.path_lengths(q, errors="nan"), float).reshape(-1)
+    bad = {n: "" for n, v in zip(names, L) if not np.isfinite(v)}
+    if bad:
+        try:
+            model.path_lengths(q)
+        except ModelError as exc:
+            why = str(exc)
+            bad = {n: why for n in bad}
+    return {n: float(v) for n, v in zip(names, L) if np.isfinite(v)}, bad
 
 
 # ====================================================================== the walk
@@ -260,8 +432,14 @@ class _Scaler:
     def fac(self, body: str) -> np.ndarray:
         return self.f.get(body, np.ones(3))
 
-    def frame_of(self, el, owner: str = "", tags=("socket_parent_frame", "body", "parent_frame")) -> str | None:
-        for t in tags:
+    def frame_of(self, el, owner: str = "", sockets=("parent_frame",), plain=("body", "parent_frame")) -> str | None:
+        """Base body of the frame a component names: a socket in any layout OpenSim 4.6 reads
+        (:func:`_socket`), else a plain element (3.x ``<body>``)."""
+        for s in sockets:
+            ref = _socket(el, s)
+            if ref:
+                return self.res.body(ref, owner)
+        for t in plain:
             c = child(el, t)
             if c is not None and (c.text or "").strip():
                 return self.res.body((c.text or "").strip(), owner)
@@ -364,6 +542,8 @@ class _Scaler:
             if coord is None or not (coord.text or "").strip():
                 continue
             holder = child(el, f"{ax}_location")
+            if holder is None and self.legacy:
+                holder = child(el, f"{ax.upper()}Attachment")   # below 30000 (MovingPathPoint's converter)
             if holder is not None and children(holder):
                 self.scale_function(holder, float(f[i]))
 
@@ -409,11 +589,12 @@ class _Scaler:
                 self._walk(c, cpath, self.model.ground_name)
                 continue
             if tag == "PhysicalOffsetFrame":
-                b = self.frame_of(c, cpath, ("socket_parent",))
+                b = self.frame_of(c, cpath, ("parent",), ())
                 self.scale_leaf(c, "translation", self.fac(b))
                 self.geometry(c, b)
                 self._walk(c, cpath, b)
                 continue
+            tag = LEGACY_POINTS.get(tag, tag)
             if tag in ("Marker", "Station", "PathPoint", "ConditionalPathPoint"):
                 b = self.frame_of(c, cpath)
                 if b is not None:
@@ -425,7 +606,7 @@ class _Scaler:
                     self.moving_point(c, b)
                 continue
             if tag in WRAP_TAGS:
-                b = self.frame_of(c, cpath, ("socket_frame",)) if child(c, "socket_frame") is not None else owner_body
+                b = self.frame_of(c, cpath, ("frame",), ()) if _socket(c, "frame") else owner_body
                 if b is not None:
                     self.wrap(c, b)
                 continue
@@ -445,10 +626,22 @@ class _Scaler:
             self.scale_leaf(jel, "location_in_parent", self.fac(parent))
             if child_body is not None:
                 self.scale_leaf(jel, "location", self.fac(child_body))
+        elif child(jel, "location_in_parent") is not None or child(jel, "location_in_child") is not None:
+            # 30500..30504: <connectors> name the bodies, the offsets are still properties of the
+            # joint (Joint::updateFromXMLNode turns them into offset frames of these bodies)
+            pref = _socket(jel, "parent_body") or _socket(jel, "parent_frame")
+            cref = _socket(jel, "child_body") or _socket(jel, "child_frame")
+            parent = self.res.body(pref, jpath) if pref else None
+            child_body = self.res.body(cref, jpath) if cref else owner_body
+            if parent is not None:
+                self.scale_leaf(jel, "location_in_parent", self.fac(parent))
+            if child_body is not None:
+                loc = "location_in_child" if child(jel, "location_in_child") is not None else "location"
+                self.scale_leaf(jel, loc, self.fac(child_body))
         else:
-            ps, cs = child(jel, "socket_parent_frame"), child(jel, "socket_child_frame")
-            parent = self.res.body((ps.text or "").strip(), jpath) if ps is not None else None
-            child_body = self.res.body((cs.text or "").strip(), jpath) if cs is not None else None
+            ps, cs = _socket(jel, "parent_frame"), _socket(jel, "child_frame")
+            parent = self.res.body(ps, jpath) if ps else None
+            child_body = self.res.body(cs, jpath) if cs else None
             fr = child(jel, "frames")
             if fr is not None:
                 self._walk(fr, jpath, owner_body)
@@ -546,7 +739,8 @@ def _rescale_lengths(sc: "_Scaler", before: dict[str, float], after: dict[str, f
     model_el = child(sc.root, "Model") if sc.root.tag == "OpenSimDocument" else sc.root
     fset = child(model_el, "ForceSet")
     objs = child(fset, "objects") if fset is not None else None
-    for fel in children(objs) if objs is not None else []:
+    comps = child(model_el, "components")   # OpenSim post-scales every ModelComponent, not only the ForceSet's
+    for fel in (children(objs) if objs is not None else []) + (children(comps) if comps is not None else []):
         name = fel.get("name")
         if name not in before or name not in after or not before[name] > 0.0:
             continue
