@@ -160,7 +160,24 @@ class Session:
             else:
                 self._not_kind(doc, "an OpenSim model or IK setup", explicit)
 
+    def refine_setup(self, doc) -> None:
+        """A <MarkerRefinementTool>: every error its reader finds (OSL912), and its trials' IK setups."""
+        from ..errors import ReadError
+        from ..refine.setup import read_refine_setup
+        try:
+            s = read_refine_setup(doc.path)
+        except ReadError as exc:
+            for e in getattr(exc, "errors", [exc]):
+                self.rep.add("OSL912", e.reason, doc.file, e.line, e.element)
+            return
+        for spec in (*s.trials, *s.validation_trials, *s.evaluation_trials):
+            if spec.setup.path is not None and Path(spec.setup.path).suffix.lower() == ".xml" and \
+                    Path(spec.setup.path).resolve() != Path(doc.path).resolve():
+                self.setup(Path(spec.setup.path), explicit=True)
+
     def _not_kind(self, doc, expected: str, explicit: bool) -> None:
+        if doc.kind == "tool" and doc.top.tag == "MarkerRefinementTool":
+            return self.refine_setup(doc)
         if doc.kind in ("tool", "opensim_other"):
             if not explicit:
                 return                   # found while searching a directory: not ours to check

@@ -76,7 +76,7 @@ _R = [
     Rule("OSL107", "document", "warning", "file too large; checks skipped",
          "Split the file, or validate it with a larger limit (OSIMLITE_VALIDATE_MAX_MB)."),
     Rule("OSL108", "document", "info", "document kind not checked",
-         "Only models, IK setups, .trc trials and .mot/.sto motions are checked in depth."),
+         "Only models, IK and refinement setups, .trc trials and .mot/.sto motions are checked in depth."),
     Rule("OSL109", "document", "error", "model cannot be loaded by osimlite",
          "Fix the reported problem; kinematic checks (marker distances, units) need a loadable model."),
     Rule("OSL110", "document", "warning", "absurdly long attribute value",
@@ -218,6 +218,9 @@ _R = [
          "folder or use a path relative to where you run it."),
     Rule("OSL910", "setup", "warning", "coordinate task on a locked coordinate",
          "OpenSim drops tasks on locked coordinates and keeps the default value; unlock it or remove the task."),
+    Rule("OSL912", "setup", "error", "invalid refinement setup",
+         "Fix the value or the path at the reported line (numbers, true/false, existing IK setup files); every error "
+         "of the file is listed, as osimlite refine reports them."),
     Rule("OSL911", "setup", "error", "output folder does not exist",
          "Create the folder, or point output_motion_file at an existing folder: OpenSim 4.6 runs IK but cannot "
          "write the motion, and the result is lost."),

@@ -20,11 +20,26 @@ def _where(f: Finding) -> str:
 
 
 def render_text(report: Report, strict: bool = False) -> str:
+    """One line per finding, ``file:line: element: RULE severity: message``; a finding repeated with
+    the same message in other files (15 setups naming one model) is printed once with the list of
+    the others, and each rule's hint once, after its first finding."""
     out = []
+    same: dict[tuple, list[Finding]] = defaultdict(list)
     for f in report.findings:
+        same[(f.rule, f.severity, f.element, f.message)].append(f)
+    hinted: set[str] = set()
+    for f in report.findings:
+        group = same[(f.rule, f.severity, f.element, f.message)]
+        if group[0] is not f:
+            continue
         el = f" {f.element}:" if f.element else ""      # one style: file:line: element: message
         out.append(f"{_where(f)}:{el} {f.rule} {f.severity}: {f.message}")
-        if f.hint:
+        if len(group) > 1:
+            others = [_where(g) for g in group[1:]]
+            shown = ", ".join(others[:5]) + (f", ... ({len(others)} in all)" if len(others) > 5 else "")
+            out.append(f"    (the same in {len(others)} other file(s): {shown})")
+        if f.hint and f.rule not in hinted:
+            hinted.add(f.rule)
             out.append(f"    hint: {f.hint}")
     e, w, i = report.count("error"), report.count("warning"), report.count("info")
     verdict = "FAILED" if report.failed(strict) else "passed"

@@ -85,27 +85,68 @@ def _check_units_header(lines: list[str], res: TrialResult, rep: Reporter) -> st
     return fix or "m"
 
 
-def _read_with_units(path: Path, raw: bytes, unit: str):
-    """read_trc on a copy of ``raw`` whose line-3 Units value is replaced by ``unit``."""
+def _scan_rows(lines: list[str], data_line: int | None) -> tuple[list[tuple[int, int, int]], list[int]]:
+    """Every data row with the wrong number of fields, as (line, fields found, fields expected),
+    and the lines of rows ending in more than one tab; ``lines`` the file's lines, ``data_line``
+    the 1-based line of the first data row (rows run to the first blank line, as the reader's)."""
+    if data_line is None or len(lines) < 4:
+        return [], []
+    names = _fields(lines[3])[2:]
+    n = 2 + 3 * len(names)
+    bad, tabs = [], []
+    for k in range(data_line - 1, len(lines)):
+        ln = lines[k].rstrip("\r")
+        if not ln.strip():
+            break
+        row = ln.split("\t") if "\t" in ln else ln.split()
+        if len(row) > n and not any(t.strip() for t in row[n:]):
+            if len(row) > n + 1:
+                tabs.append(k + 1)
+            row = row[:n]
+        if len(row) != n:
+            bad.append((k + 1, len(row), n))
+    return bad, tabs
+
+
+_MAX_ROWS_LISTED = 20
+
+
+def _report_bad_rows(bad, res: TrialResult, rep: Reporter) -> None:
+    """OSL801 for each data row with the wrong number of fields (every one, up to 20, then a count)."""
+    for line, got, n in bad[:_MAX_ROWS_LISTED]:
+        rep.add("OSL801", f"expected 2+3*{(n - 2) // 3} = {n} fields (Frame#, Time and X Y Z of each marker), got "
+                f"{got} in this row", res.file, line)
+    if len(bad) > _MAX_ROWS_LISTED:
+        rep.add("OSL801", f"{len(bad) - _MAX_ROWS_LISTED} more row(s) with the wrong number of fields (lines "
+                f"{bad[_MAX_ROWS_LISTED][0]}..{bad[-1][0]})", res.file, bad[_MAX_ROWS_LISTED][0])
+
+
+def _read_with_units(path: Path, raw: bytes, unit: str | None, drop: set | None = None):
+    """read_trc on a copy of ``raw`` whose line-3 Units value is replaced by ``unit`` (if given) and
+    without the 1-based lines ``drop`` (rows the checks go on without)."""
     from ..formats.trc import read_trc
     text = raw.decode("utf-8", errors="replace")
     lines = text.split("\n")
-    vals = lines[2].rstrip("\r").split("\t")
-    k = [i for i, v in enumerate(vals) if v.strip()]
-    idx = HEADER_KEYS.index("Units")
-    if len(k) > idx:
-        vals[k[idx]] = unit
-    lines[2] = "\t".join(vals)
-    fd, tmp = tempfile.mkstemp(suffix=".trc")
+    if unit is not None:
+        vals = lines[2].rstrip("\r").split("\t")
+        k = [i for i, v in enumerate(vals) if v.strip()]
+        idx = HEADER_KEYS.index("Units")
+        if len(k) > idx:
+            vals[k[idx]] = unit
+        lines[2] = "\t".join(vals)
+    if drop:
+        lines = [ln for i, ln in enumerate(lines, 1) if i not in drop]
+    folder = tempfile.mkdtemp(prefix="osimlite-validate-")
+    tmp = Path(folder) / path.name          # the same name: the reader's warnings map back to the file
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines))
+        tmp.write_text("\n".join(lines), encoding="utf-8")
         trc = read_trc(tmp)
     finally:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        for f in (tmp, Path(folder)):
+            try:
+                f.unlink() if f.is_file() else f.rmdir()
+            except OSError:
+                pass
     trc.path = path
     return trc
 
@@ -121,6 +162,10 @@ def _warning_finding(w, res: TrialResult, rep: Reporter) -> None:
         text = m.group("msg")
         line = int(m.group("line")) if m.group("line") else None
     rule, sev = _warning_rule(text, res.kind)
+    if line is None and "more than one tab" in text and res.extra.get("tab_lines"):
+        tl = res.extra["tab_lines"]
+        line = tl[0]                           # the row-count errors name their line (issue 23)
+        text += f" (first at line {tl[0]}" + (f", last at line {tl[-1]})" if len(tl) > 1 else ")")
     if rule == "OSL802" and sev == "error" and "data row(s) are space-separated" in text:
         text += " (OpenSim 4.6 rejects such rows: 'Unexpected number of columns'; expected tab-separated fields)"
     elif rule == "OSL802" and sev == "error" and "more than one tab" in text:
@@ -174,19 +219,36 @@ def check_trc(path: Path, file: str, rep: Reporter) -> TrialResult:
     text = raw[:1_000_000].decode("utf-8", errors="replace").lstrip("\ufeff")
     lines, res.data_line = _header(text)
     replace_unit = _check_units_header(lines, res, rep)
+    all_lines = text.split("\n")
+    bad_rows, tab_lines = _scan_rows(all_lines, res.data_line)
+    res.extra["tab_lines"] = tab_lines
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             trc = _read_with_units(path, raw, replace_unit) if replace_unit else read_trc(path)
         except ReadError as exc:
             msg = exc.reason
-            rep.add(_read_error_rule(msg), f"{msg} (the trial cannot be read; data checks skipped)", file, exc.line)
-            return res
+            if not bad_rows or "fields, got" not in msg:
+                rep.add(_read_error_rule(msg), f"{msg} (the trial cannot be read; data checks skipped)", file,
+                        exc.line)
+                return res
+            # every row with the wrong number of fields, then the other checks without those rows
+            _report_bad_rows(bad_rows, res, rep)
+            drop = {ln for ln, _, _ in bad_rows}
+            try:
+                trc = _read_with_units(path, raw, replace_unit, drop)
+            except ReadError as exc2:
+                rep.add(_read_error_rule(exc2.reason), f"{exc2.reason} (data checks skipped)", file, exc2.line)
+                return res
+            first = res.data_line
+            res.extra["row_lines"] = [k for k in range(first, first + trc.n_frames + len(drop)) if k not in drop]
         except Exception as exc:  # the reader should not raise anything else
             rep.add("OSL801", f"cannot read the trial: {type(exc).__name__}: {exc}", file)
             return res
     for w in caught:
         if issubclass(w.category, TRCWarning):
+            if res.extra.get("row_lines") and "NumFrames is" in str(w.message):
+                continue                    # the rows left out above, not the file's count
             _warning_finding(w, res, rep)
     res.trc = trc
     res.factor = TRC_UNITS.get(trc.units, 1.0)
@@ -222,7 +284,10 @@ def check_c3d(path: Path, file: str, rep: Reporter) -> TrialResult:
 
 def _check_time(times: np.ndarray, res: TrialResult, rep: Reporter) -> None:
     """OSL803 through the tools' own check (:func:`osimlite.formats.checks.time_issues`)."""
-    if res.data_line is not None and res.kind == "trc":
+    if res.extra.get("row_lines"):
+        rl = res.extra["row_lines"]
+        row_line = lambda r: rl[r] if r < len(rl) else None  # noqa: E731
+    elif res.data_line is not None and res.kind == "trc":
         row_line = lambda r: res.data_line + r  # noqa: E731
     elif res.kind == "motion":
         row_line = lambda r: _motion_row_line(res.path, r)  # noqa: E731

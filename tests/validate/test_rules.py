@@ -57,6 +57,23 @@ def setup(text: str = SETUP, model_text: str = MODEL, trial: str | None = None, 
                 ["ik_setup.xml"], **kw)
 
 
+REFINE = """<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40000">
+	<MarkerRefinementTool name="r">
+		<model_file>minimal.osim</model_file>
+		<trials><ik_setup_file>ik_setup.xml</ik_setup_file></trials>
+		{extra}
+	</MarkerRefinementTool>
+</OpenSimDocument>
+"""
+
+
+def refine_setup(extra: str, **kw) -> Case:
+    """A <MarkerRefinementTool> naming the fixture IK setup (OSL912)."""
+    return Case({"refine.xml": REFINE.format(extra=extra), "ik_setup.xml": SETUP, "minimal.osim": MODEL,
+                 "trial.trc": TRIAL}, ["refine.xml"], **kw)
+
+
 def trial(text: str, **kw) -> Case:
     return Case({"trial.trc": text}, ["trial.trc"], **kw)
 
@@ -296,6 +313,8 @@ CASES: dict[str, tuple[Case, Case]] = {
                setup()),
     "OSL911": (setup(sub(SETUP, "<output_motion_file>trial_ik.mot", "<output_motion_file>nodir/trial_ik.mot"),
                      element="/InverseKinematicsTool/output_motion_file", severity="error"), setup()),
+    "OSL912": (refine_setup("<tilt_weight>1O</tilt_weight>", element="/MarkerRefinementTool/tilt_weight"),
+               refine_setup("<tilt_weight>10</tilt_weight>")),
 }
 
 
