@@ -957,12 +957,9 @@ def read_model_bytes(data: bytes, path=None) -> Model:
 # ====================================================================== write-back
 
 def _fmt(v: float) -> str:
-    """Shortest text that reads back to exactly ``v`` (repr), without a trailing ``.0``."""
-    v = float(v)
-    if v == 0:
-        return "-0" if math.copysign(1.0, v) < 0 else "0"
-    r = repr(v)
-    return r[:-2] if r.endswith(".0") else r
+    """``v`` as OpenSim 4.6 writes a double property: C's ``%.17g`` (reads back to exactly ``v``;
+    every number of OpenSim 4.6's own scaled gait2392 model is this text, tests/formats)."""
+    return format(float(v), ".17g")
 
 
 def _fmt_vec(vals, old_text: str) -> str:

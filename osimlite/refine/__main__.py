@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from ..fileio import atomic_write
 from .tool import run_demo, run_refine_setup, run_subject
@@ -20,6 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", help="refined model to write (overrides <output_model_file>)")
     p.add_argument("--report", help="JSON report to write (overrides <report_file>)")
     p.add_argument("--log", help="search log to write (overrides <log_file>)")
+    p.add_argument("--marker-set", metavar="XML",
+                   help="also write the refined model's markers as an OpenSim <MarkerSet> file (for ScaleTool's "
+                        "marker_set_file or Model.updateMarkerSet; with several stages: the last stage's)")
     p.add_argument("--print-setup", nargs="?", const="-", metavar="NEW_FILE",
                    help="write a commented template setup to NEW_FILE (never over an existing file) or, without "
                         "NEW_FILE, to stdout, and exit")
@@ -94,17 +98,42 @@ def main(argv=None) -> int:
         return _run_stages(args)
     box = {}
     if args.setup:
-        def job():
-            return box.setdefault("res", run_refine_setup(args.setup[0], args.method, args.threshold, args.output,
-                                                          args.report, args.log, quiet=args.quiet,
-                                                          subject=args.subject))
+        def run():
+            return run_refine_setup(args.setup[0], args.method, args.threshold, args.output, args.report, args.log,
+                                    quiet=args.quiet, subject=args.subject)
     else:
-        def job():
-            return box.setdefault("res", run_subject(args.subject, args.model, args.output, args.report, args.log,
-                                                     n_fit=args.n_fit, method=args.method or "gradient",
-                                                     locked=_locks(args.lock), quiet=args.quiet))
-    rc = run_reporting(job, quiet=args.quiet, summary=lambda r: r.summary())
+        def run():
+            return run_subject(args.subject, args.model, args.output, args.report, args.log, n_fit=args.n_fit,
+                               method=args.method or "gradient", locked=_locks(args.lock), quiet=args.quiet)
+
+    def job():
+        if args.marker_set:
+            from ..errors import WriteError
+            from ..fileio import exists
+            if exists(args.marker_set) and any(Path(args.marker_set).resolve() == Path(x).resolve()
+                                               for x in (*args.setup, args.model) if x):
+                raise WriteError(f"{args.marker_set}: refusing to overwrite an input file with the marker set")
+        res = box.setdefault("res", run())
+        if args.marker_set:
+            _write_marker_set(res, args)
+        return res
+    rc = run_reporting(job, quiet=args.quiet, summary=lambda r: _summary(r, args))
     return rc or _strict_exit(box["res"], args.strict)
+
+
+def _summary(res, args) -> str:
+    """The result's summary, then the files written."""
+    text = res.summary()
+    files = [f for r in res for f in getattr(r, "written", [])] if isinstance(res, list) else getattr(res, "written", [])
+    return text + (f"\nwrote {', '.join(str(f) for f in files)}" if files else "")
+
+
+def _write_marker_set(res, args) -> None:
+    """--marker-set: the refined (last stage's) model's markers as a <MarkerSet> document."""
+    from ..formats.markerset import write_marker_set
+    last = res[-1] if isinstance(res, list) else res
+    write_marker_set(args.marker_set, last.model, protect=tuple(args.setup) + ((args.model,) if args.model else ()))
+    last.written = [*getattr(last, "written", []), Path(args.marker_set)]
 
 
 def _run_stages(args) -> int:
@@ -116,9 +145,12 @@ def _run_stages(args) -> int:
               "stage's setup file", file=sys.stderr)
         return 2
     box = {}
-    rc = run_reporting(lambda: box.setdefault("res", run_refine_stages(args.setup, args.method, args.threshold,
-                                                                       quiet=args.quiet)),
-                       quiet=args.quiet, summary=lambda r: r.summary())
+    def job():
+        res = box.setdefault("res", run_refine_stages(args.setup, args.method, args.threshold, quiet=args.quiet))
+        if args.marker_set:
+            _write_marker_set(res, args)
+        return res
+    rc = run_reporting(job, quiet=args.quiet, summary=lambda r: _summary(r, args))
     return rc or _strict_exit(box["res"], args.strict)
 
 

@@ -158,7 +158,9 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
 
 def write_refine_outputs(res, out_model, report, log, lines, protect=(), extra=None) -> None:
     """The refined model, the JSON report with its .txt summary, and the search log (each
-    written atomically, never over an input)."""
+    written atomically, never over an input); ``res.written`` lists them."""
+    res.written = [Path(p) for p in (out_model, report, Path(report).with_suffix(".txt") if report else None, log)
+                   if p is not None]
     if out_model is not None:
         if any(Path(p).resolve() == Path(out_model).resolve() for p in protect if p is not None):
             raise WriteError(f"{out_model}: refusing to overwrite an input file; choose another output")

@@ -757,7 +757,8 @@ def test_saved_models_load_in_opensim_where_we_said(tmp_path):
 
 def _rewrite_everything(path: Path, workdir: Path, tag: str) -> Path:
     """Read, move every marker and joint frame away, save A; read A, put everything back, save B.
-    B's numbers are re-printed by our writer (repr) wherever we could edit; OpenSim must see the original."""
+    B's numbers are re-printed by our writer (OpenSim 4.6's %.17g) wherever we could edit; OpenSim must see the
+    original (and a file OpenSim 4.x wrote comes back byte for byte)."""
     orig = read_model(path)
     a = read_model(path)
     for mk in a.markers:
@@ -781,7 +782,7 @@ def _rewrite_everything(path: Path, workdir: Path, tag: str) -> Path:
     assert summary(read_model(pb))["markers"] == summary(orig)["markers"]
     assert summary(read_model(pb))["frames"] == summary(orig)["frames"]
     if orig.markers or picks:
-        assert pb.read_bytes() != path.read_bytes()
+        assert pa.read_bytes() != path.read_bytes()      # the edits were written
     return pb
 
 
@@ -821,3 +822,29 @@ def test_components_outside_the_sets_are_read_at_their_paths():
     assert m.coordinate_names[0] == "patella_angle"       # OpenSim: the model's components come first
     assert "TIBIA_EXTRA" not in m.marker_names and m.marker("ANKLE").parent_frame == "/tibia"
     assert [(u.kind, u.name, u.affects_kinematics) for u in m.unsupported] == [("Marker", "TIBIA_EXTRA", False)]
+
+
+@requires_shared
+def test_numbers_are_written_as_opensim_4_6_writes_them(tmp_path):
+    """Issue 23: a changed number is written as OpenSim 4.6 writes doubles (%.17g): every number of
+    OpenSim 4.6's own scaled gait2392 (1311 of them) is that text; unchanged lines stay byte-identical,
+    and a model OpenSim 4.6 wrote comes back byte for byte after moving a marker there and back."""
+    import re
+    ref = SHARED / "opensim-scale/gait2392_subject01/reference/opensim-4.6/scaled_placed.osim"
+    text = ref.read_text()
+    nums = [t for _, v in re.findall(r"<(location|orientation|translation|inertia|mass_center)>([^<]*)</", text)
+            for t in v.split()]
+    assert len(nums) > 1000
+    from osimlite.formats.osim import _fmt
+    assert [_fmt(float(t)) for t in nums] == nums
+    m = read_model(ref)
+    name = m.marker_names[0]
+    loc = m.marker_location(name).copy()
+    m.set_marker_location(name, [0.140751, loc[1], loc[2]])
+    out = tmp_path / "moved.osim"
+    m.save(out)
+    changed = [(a, b) for a, b in zip(text.split("\n"), out.read_text().split("\n")) if a != b]
+    assert len(changed) == 1 and ">0.14075099999999999 " in changed[0][1]   # %.17g, as OpenSim; repr: 0.140751
+    m.set_marker_location(name, loc)
+    m.save(out)
+    assert out.read_bytes() == ref.read_bytes()
