@@ -358,3 +358,34 @@ def test_a_parent_body_typo_is_one_error_not_a_cascade(tmp_path):
     errors = [f for f in validate_paths([str(p)]) if f.severity == "error"]
     assert [f.rule for f in errors] == ["OSL201"], [(f.rule, f.message) for f in errors]
     assert "not connected to ground" in errors[0].message and "not reported again as OSL302" in errors[0].message
+
+
+def test_every_tool_applies_the_file_level_checks(ik_dir, tmp_path, capsys):
+    """convert and refine read marker files through the same checks as IK (read_markers)."""
+    from osimlite.convert.__main__ import main as convert
+    from osimlite.refine.problem import Trial
+    from osimlite.refine.validation import score_trials
+    import osimlite
+    _edit_trc(ik_dir / "trial.trc", time_row=10, time_value="0.01")
+    assert convert(["trial.trc", "out.trc"]) == 2
+    assert "[OSL803]" in capsys.readouterr().err and not (ik_dir / "out.trc").exists()
+    with pytest.raises(ReadError, match="OSL803"):
+        score_trials(osimlite.read_model(ik_dir / "minimal.osim"), [Trial.from_setup(ik_dir / "ik_setup.xml")])
+
+
+def test_never_observed_marker_is_a_warning_for_tools_and_validator(tmp_path):
+    from osimlite.formats.markers import read_markers
+    from osimlite.validate import validate_paths
+    p = tmp_path / "trial.trc"
+    lines = (FIX / "trial.trc").read_text().split("\n")
+    for k in range(6, len(lines)):
+        r = lines[k].split("\t")
+        if len(r) > 8:
+            r[5:8] = ["", "", ""]                       # SACR empty in every row
+            lines[k] = "\t".join(r)
+    p.write_text("\n".join(lines))
+    (v,) = [f for f in validate_paths([str(p)]) if f.rule == "OSL804"]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        read_markers(p)
+    assert [str(x.message) for x in w] == [f"{p}:4: SACR: {v.message} [OSL804]"]

@@ -16,6 +16,7 @@ Checks (cheap: one pass over the positions):
   (``m`` over 10 m, ``cm`` over 10 m or under 5 cm).
 * **OSL803** the time column strictly increasing (error: IK would pair frames with wrong times
   and write a motion that goes back in time).
+* **OSL804** a marker with no data in any frame (warning: it takes no part in IK).
 """
 from __future__ import annotations
 
@@ -45,6 +46,8 @@ FILE_RULES = (
          "Fix the Units value in line 3 of the .trc (mm, cm or m) to match the numbers."),
     Rule("OSL803", "trial", "error", "time column not strictly increasing",
          "Remove duplicated or out-of-order rows."),
+    Rule("OSL804", "trial", "warning", "marker never observed",
+         "The marker has no data in the frames used; remove its task or fix the labelling."),
 )
 
 M_ERROR_SPAN = 100.0
@@ -183,6 +186,18 @@ def motion_row_line(path, row: int) -> int | None:
     return None
 
 
+def never_observed(positions: np.ndarray, names, frames_text: str = "", line: int | None = None) -> list[Issue]:
+    """OSL804: each marker of ``positions`` (T, M, 3) with no data in any frame (the validator
+    passes the frames it considers and says which in ``frames_text``)."""
+    T = positions.shape[0]
+    if T == 0:
+        return []
+    empty = np.flatnonzero(np.isnan(positions[..., 0]).all(axis=0))
+    where = f" {frames_text}" if frames_text else ""
+    return [Issue("OSL804", "warning", f"marker {names[j]!r} has no data in any of the {T} frames{where}; expected "
+                  "it to be observed", line, names[j]) for j in empty]
+
+
 def marker_data_issues(trc, path=None) -> list[Issue]:
     """Every file-level issue of marker data ``trc`` (a TRCData read from ``path``)."""
     from .trc import TRC_UNITS
@@ -197,6 +212,7 @@ def marker_data_issues(trc, path=None) -> list[Issue]:
         elif suf in (".mot", ".sto"):
             row_line = lambda r: motion_row_line(path, r)  # noqa: E731
     out += time_issues(trc.times, row_line)
+    out += never_observed(trc.positions, trc.marker_names, line=4 if _suffix_is(path, ".trc") else None)
     return out
 
 

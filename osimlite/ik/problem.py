@@ -219,22 +219,23 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
     from ..formats.trc import TRCData
     trc = markers if isinstance(markers, TRCData) else read_markers(markers)
     notes: list[str] = []
+    src = f"{trc.path}: " if trc.path is not None else ""      # name the file (issue 23)
     model_names = set(model.marker_names)
     if marker_weights:
         used = [n for n in trc.marker_names if n in marker_weights and n in model_names]
         absent = [n for n in marker_weights if n not in trc.marker_names]
         if absent:
-            notes.append(f"marker tasks name markers absent from the marker file (ignored): {', '.join(absent)}")
+            notes.append(f"{src}marker tasks name markers absent from the marker file (ignored): {', '.join(absent)}")
         not_model = [n for n in marker_weights if n not in model_names]
         if not_model:
-            notes.append(f"marker tasks name markers not in the model (ignored): {', '.join(not_model)}")
+            notes.append(f"{src}marker tasks name markers not in the model (ignored): {', '.join(not_model)}")
         weights = np.array([float(marker_weights[n]) for n in used])
     else:
         used = [n for n in trc.marker_names if n in model_names]
         weights = np.ones(len(used))
     extra = [n for n in trc.marker_names if n not in model_names]
     if extra:
-        notes.append(f"marker file columns that match no model marker (ignored): {', '.join(extra)}")
+        notes.append(f"{src}marker file columns that match no model marker (ignored): {', '.join(extra)}")
     if not used:
         raise IKError(f"marker data {trc.path or ''} share no marker with model {model.name!r} "
                       f"(file markers: {', '.join(trc.marker_names[:10])}{'…' if len(trc.marker_names) > 10 else ''})")

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import ReadError
 from ..formats.checks import endheader_line as _endheader_line
-from ..formats.checks import extent, time_issues, units_issues
+from ..formats.checks import extent, never_observed, time_issues, units_issues
 from ..formats.checks import motion_row_line as _motion_row_line
 from ..formats.trc import HEADER_KEYS, TRC_UNITS, TRCWarning
 from .findings import Reporter
@@ -333,9 +333,8 @@ def check_content(res: TrialResult, rep: Reporter, names: list[str] | None = Non
         name = trc.marker_names[j]
         col = miss[:, k]
         cnt = int(col.sum())
-        if cnt == n:
-            rep.add("OSL804", f"marker {name!r} has no data in any of the {n} frames{where}; expected it to be "
-                    "observed", res.file, res.names_line, name)
+        if cnt == n:       # the tools' own check and message (formats/checks.py)
+            _add_issues(never_observed(trc.positions[np.ix_(rows, [j])], [name], context, res.names_line), res, rep)
         elif cnt > GAP_THRESHOLD * n:
             run, start = _longest_run(col)
             rep.add("OSL805", f"marker {name!r} is missing in {100 * cnt / n:.1f} % of the frames{where} ({cnt} of "
