@@ -94,14 +94,19 @@ def units_issues(positions_m: np.ndarray, unit: str, factor: float, line: int | 
     fam = _UNIT_FAMILY.get(unit)
     if fam is None or positions_m.size == 0:
         return []
-    raw = positions_m / factor
-    finite = np.isfinite(raw[..., 0])
+    finite = np.isfinite(positions_m[..., 0])
     if not finite.any():
         return []
-    absmax = float(np.nanmax(np.abs(raw)))
-    typical = float(np.median(np.linalg.norm(raw, axis=2)[finite]))
-    ext = extent(raw)
+    absmax = float(np.max(np.abs(positions_m[finite]))) / factor
+    ext = extent(positions_m)
+    ext = ext / factor if ext is not None else None
+
+    def typical_distance() -> float:      # only for a message (or when there is no extent)
+        return float(np.median(np.linalg.norm(positions_m[finite], axis=1))) / factor
+    typical = typical_distance() if ext is None else None
     size = ext if ext is not None else typical
+    if typical is None and ((fam == "m" and size > M_WARN_SPAN) or (fam == "cm" and size > 1000)):
+        typical = typical_distance()
     out = []
     if fam == "m" and size > M_WARN_SPAN:
         sev = "error" if size > M_ERROR_SPAN else "warning"
