@@ -111,8 +111,12 @@ def test_default_gradient_generalises(default_run):
     assert max(moves.values()) <= 85.0, f"largest move {max(moves, key=moves.get)} {max(moves.values()):.1f} mm"
     for n in ours:  # no trial worse than the manual model, unless the paper's model is worse there too (and more)
         assert ours[n] >= min(0.0, theirs[n]), f"{n}: {ours[n]:+.1f} % (paper {theirs[n]:+.1f} %)"
-    worse = [n for n in ours if ours[n] < 0]
-    assert sorted(res.worse_trials) == sorted(worse)  # every worse trial is flagged
+    # every worse trial is flagged: RMS up, or (issue 23) the peak error up > 5 mm and > 20 %
+    peak = {c.trial for c in res.validation.trials if c.peak_worse}
+    worse = [n for n in ours if ours[n] < 0 or n in peak]
+    assert sorted(res.worse_trials) == sorted(worse)
+    if subject == "S01":    # measured: the default's RMS-worse three, and P20_T21 by its peak (21.1 -> 30.3 mm)
+        assert sorted(worse) == ["S01_M20_T03", "S01_P20_T04", "S01_P20_T17", "S01_P20_T21"]
     rep = res.report()
     assert rep["n_worse_trials"] == len(worse) and rep["validation"]["status"] == "not validated"
     if subject in PAPER:  # our scoring of the paper's model reproduces the issue's numbers
