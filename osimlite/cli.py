@@ -88,5 +88,12 @@ def run_reporting(job: Callable[[], object], quiet: bool = False,
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     if not quiet and summary is not None:
-        print(summary(result))
+        try:
+            print(summary(result), flush=True)
+        except BrokenPipeError:        # `osimlite ik ... | head`: the reader left; no traceback
+            try:
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, sys.stdout.fileno())
+            except (OSError, ValueError):
+                pass
     return EXIT_OK

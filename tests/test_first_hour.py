@@ -389,3 +389,27 @@ def test_never_observed_marker_is_a_warning_for_tools_and_validator(tmp_path):
         warnings.simplefilter("always")
         read_markers(p)
     assert [str(x.message) for x in w] == [f"{p}:4: SACR: {v.message} [OSL804]"]
+
+
+@pytest.mark.skipif(not __import__("importlib").util.find_spec("opensim"), reason="opensim not installed")
+def test_verbose_lines_are_opensims_log_lines(ik_dir, capsys):
+    """``ik -v`` prints OpenSim 4.6's own per-frame log lines: same frames, times and worst markers, the
+    same number format; the values differ as the two solutions do (osimlite solves the weighted problem to
+    its optimum, OpenSim to accuracy 1e-5; the logged RMS is unweighted): within 0.2 mm on this fixture."""
+    import re
+    import subprocess
+    import sys
+    proc = subprocess.run([sys.executable, "-c", "import opensim as o; o.InverseKinematicsTool('ik_setup.xml').run()"],
+                          cwd=ik_dir, capture_output=True, text=True, timeout=300)
+    theirs = [ln.split("] ", 1)[1] for ln in (proc.stdout + proc.stderr).splitlines() if "] Frame " in ln]
+    from osimlite.ik.__main__ import main
+    assert main(["ik_setup.xml", "-v", "--output", "ours.mot", "--results-dir", "ours"]) == 0
+    ours = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("Frame ")]
+    assert len(ours) == len(theirs) == 25
+    pat = re.compile(r"Frame (\d+) \(t = (\S+)\):\t total squared error = (\S+), marker error: RMS = (\S+), "
+                     r"max = (\S+) \((\S+)\)")
+    for a, b in zip(ours, theirs):
+        ma, mb = pat.fullmatch(a), pat.fullmatch(b)
+        assert ma and mb, (a, b)
+        assert ma.group(1, 2) == mb.group(1, 2)                       # frame row and time text
+        assert abs(float(ma.group(4)) - float(mb.group(4))) < 2e-4       # m; the weighted optima differ

@@ -38,10 +38,17 @@ def frame_lines(r) -> list[str]:
     the marker file, its time, the total squared error (m²), the RMS and the largest marker error (m)
     and the marker that has it."""
     worst = r.worst_marker
-    return [f"Frame {int(row)} (t = {float(t)}):\t total squared error = {float(tse)}, marker error: RMS = "
-            f"{float(rms)}, max = {float(mx)} ({name})"
+    g = _fmt_double
+    return [f"Frame {int(row)} (t = {g(t)}):\t total squared error = {g(tse)}, marker error: RMS = "
+            f"{g(rms)}, max = {g(mx)} ({name})"
             for row, t, tse, rms, mx, name in zip(r.rows, r.times, r.total_squared_error, r.marker_error_rms,
                                                   r.marker_error_max, worst)]
+
+
+def _fmt_double(x) -> str:
+    """A double as OpenSim's log prints it (fmt's ``{}``): the shortest text that reads back, no ``.0``."""
+    t = repr(float(x))
+    return t[:-2] if t.endswith(".0") else t
 
 
 def _summary(r, args) -> str:
