@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from osimlite.errors import ReadError
+from tests.conftest import oracle
 
 REPO = Path(__file__).resolve().parents[1]
 FIX = REPO / "fixtures" / "validate"
@@ -391,7 +392,7 @@ def test_never_observed_marker_is_a_warning_for_tools_and_validator(tmp_path):
     assert [str(x.message) for x in w] == [f"{p}:4: SACR: {v.message} [OSL804]"]
 
 
-@pytest.mark.skipif(not __import__("importlib").util.find_spec("opensim"), reason="opensim not installed")
+@oracle
 def test_verbose_lines_are_opensims_log_lines(ik_dir, capsys):
     """``ik -v`` prints OpenSim 4.6's own per-frame log lines: same frames, times and worst markers, the
     same number format; the values differ as the two solutions do (osimlite solves the weighted problem to
