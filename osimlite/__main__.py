@@ -27,8 +27,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                "osimlite refine --subject price2019/S01/ik_setup"),
     "scale": ("osimlite.scale.__main__", "scale a generic model to a subject (ScaleTool setup)",
               "osimlite scale subject01_Setup_Scale.xml"),
-    "analyze": ("osimlite.analyze.__main__", "muscle analysis of a motion",
-                "osimlite analyze SETUP.xml"),
+    "analyze": ("osimlite.analyze.__main__", "muscle-tendon lengths and moment arms along a motion",
+                "osimlite analyze subject.osim walk_ik.mot --results-dir out"),
     "validate": ("osimlite.validate.__main__", "CI checks of models, trials and setups",
                  "osimlite validate price2019/S01/ --format github"),
     "report": ("osimlite.report.__main__", "batch IK over a study, one HTML page",
@@ -44,8 +44,7 @@ TOOLS = {
     "InverseKinematicsTool": "ik",
     "MarkerRefinementTool": "refine",
     "ScaleTool": "scale",
-    "AnalyzeTool": "analyze",
-}
+}   # (osimlite analyze takes MODEL MOTION, not an AnalyzeTool setup: not dispatched by run)
 MANIFEST_SUFFIXES = (".toml", ".json")
 
 

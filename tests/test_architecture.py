@@ -20,11 +20,12 @@ LAYERS = {
     "osimlite.xmlsafe": 1, "osimlite.fileio": 1, "osimlite.cli": 1, "osimlite.parallel": 1,
     "osimlite.model": 2,
     "osimlite.formats": 3,
-    "osimlite.ik": 4, "osimlite.demo": 4, "osimlite.convert": 4,
-    "osimlite.refine": 5,
-    "osimlite.validate": 6, "osimlite.report": 6,
-    "osimlite": 7,          # the public API (osimlite/__init__.py)
-    "osimlite.__main__": 7,  # the `osimlite` command: imports each tool lazily, by name (importlib)
+    "osimlite.ik": 4, "osimlite.demo": 4, "osimlite.convert": 4, "osimlite.analyze": 4,
+    "osimlite.scale": 5,
+    "osimlite.refine": 6, "osimlite.report": 6,
+    "osimlite.validate": 7,  # checks refinement setups with refine's own reader
+    "osimlite": 8,          # the public API (osimlite/__init__.py)
+    "osimlite.__main__": 8,  # the `osimlite` command: imports each tool lazily, by name (importlib)
 }
 ALLOWED = {("osimlite.model.model", "osimlite.formats.osim")}   # Model.save → write_model, inside the method
 

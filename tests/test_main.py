@@ -70,13 +70,15 @@ def test_a_package_that_lands_later_works_without_an_edit(tmp_path, monkeypatch,
     (pkg / "__init__.py").write_text("")
     (pkg / "__main__.py").write_text("def main(argv=None) -> int:\n    print('late', argv)\n    return 3\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setitem(COMMANDS, "analyze", ("late_pkg.__main__", "x", "osimlite analyze x"))
+    monkeypatch.setitem(COMMANDS, "late", ("late_pkg.__main__", "x", "osimlite late x"))
+    monkeypatch.setitem(TOOLS, "LateTool", "late")
     setup = tmp_path / "a.xml"
-    setup.write_text('<OpenSimDocument Version="40000"><AnalyzeTool name="a"/></OpenSimDocument>')
-    assert main(["analyze", "A", "B"]) == 3
+    setup.write_text('<OpenSimDocument Version="40000"><LateTool name="a"/></OpenSimDocument>')
+    assert main(["late", "A", "B"]) == 3
     assert main(["run", str(setup), "-q"]) == 3
     assert capsys.readouterr().out.split("\n")[:2] == ["late ['A', 'B']", f"late ['{setup}', '-q']"]
     assert COMMANDS["scale"][0] == "osimlite.scale.__main__" and TOOLS["ScaleTool"] == "scale"
+    assert COMMANDS["analyze"][0] == "osimlite.analyze.__main__"
 
 
 def test_run_dispatches_on_the_tool_element(work):
@@ -108,9 +110,19 @@ def test_run_one_setup_of_each_tool_kind(work, capsys):
     assert main(["run", "manifest.json", "-o", "r.html", "--jobs", "1", "-q"]) == 0
     assert (work / "r.html").is_file()
     import importlib.util
+    from tests.conftest import SHARED
+    case = SHARED / "opensim-scale" / "gait2392_subject01"
     if importlib.util.find_spec("osimlite.scale") is None:
         assert main(["run", str(_scale_setup(work))]) == 2            # not on this branch: one error line
         assert "no osimlite.scale package" in capsys.readouterr().err
+    elif case.is_dir():                                               # the shared ScaleTool case
+        d = work / "scale_case"
+        shutil.copytree(case, d, ignore=shutil.ignore_patterns("reference"))
+        s = d / "scale_setup.xml"
+        s.write_text(s.read_text().replace("reference/opensim-4.6/", "out/"))
+        assert tool_of(str(s))[0] == "scale"
+        assert main(["run", str(s), "-q"]) == 0
+        assert (d / "out" / "scaled_placed.osim").is_file()
 
 
 def _scale_setup(work: Path) -> Path:
@@ -119,7 +131,7 @@ def _scale_setup(work: Path) -> Path:
     return p
 
 
-@pytest.mark.parametrize("command", [c for c in COMMANDS if c not in ("run", "scale", "analyze")])
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c != "run"])
 def test_every_command_is_forwarded(command, capsys):
     assert main([command, "--help"]) == 0
     assert "usage:" in capsys.readouterr().out

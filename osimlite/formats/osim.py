@@ -680,6 +680,9 @@ class _Reader:
         for jel in joint_els:
             collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
+        if self.version < 30512:   # a <FrameSet>'s frames become the model's components (Model.cpp)
+            fs = child(model_el, "FrameSet")
+            collect(child(fs, "objects") if fs is not None else None, "")
         seen_paths = {b.path: b.line for b in bodies}
         for p, bel in extra_bodies:
             if p in seen_paths:
@@ -867,10 +870,13 @@ class _Reader:
         markers = self.markers(model_el, resolver)
         self.body_constraints = []
         couplers = self.constraints(model_el, {c.name for c in coords})
-        return Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
-                     path=self.path, document=self.doc, unsupported=self.unsupported,
-                     ground_name=self.ground_name, length_units=self.length_units,
-                     constraints=self.body_constraints)
+        model = Model(self.name, bodies, frames, joints, coords, markers, couplers, version=self.version,
+                      path=self.path, document=self.doc, unsupported=self.unsupported,
+                      ground_name=self.ground_name, length_units=self.length_units,
+                      constraints=self.body_constraints)
+        from .osim_paths import read_paths
+        model._path_loader = read_paths   # the ForceSet's paths, read on first use (formats/osim_paths.py)
+        return model
 
     def resolve(self, owner: str, ref: str, elem, where) -> str:
         """Resolve a socket path ``ref`` owned by component ``owner`` to an absolute frame path."""
@@ -975,54 +981,48 @@ class _TextMap:
         self.text = text
         self.offsets: dict[int, int] = {}
         elements = [e for e in root.iter() if isinstance(e.tag, str)]
-        starts = list(self._start_tags(text))
+        starts, ends, stack = [], {}, []
+        for m in self._TOKENS.finditer(text):   # one pass: start tags and where each element ends
+            if m.group(1) is not None:
+                if stack:
+                    ends[stack.pop()] = m.end()
+            elif m.group(2) is not None:
+                starts.append((m.start(), m.group(2)))
+                if (m.group(3) or "").endswith("/"):
+                    ends[m.start()] = m.end()
+                else:
+                    stack.append(m.start())
+        self._ends = ends
         if len(starts) != len(elements):
             raise WriteError("cannot map the model's elements onto its source text (unexpected markup)")
-        for e, (off, name) in zip(elements, starts):
-            local = e.tag.split("}")[-1]
-            if local != name.replace("::", "__").split(":")[-1]:
-                raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
-            self.offsets[id(e)] = off
+        names = [n for _, n in starts]
+        tags = [e.tag for e in elements]
+        if names != tags:   # the fast check; namespaced or odd names are compared one by one
+            for e, name in zip(elements, names):
+                local = e.tag.split("}")[-1]
+                if local != name and local != name.replace("::", "__").split(":")[-1]:
+                    raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
+        self.offsets = dict(zip(map(id, elements), (off for off, _ in starts)))
         # Keys are ids of lxml proxy objects: keep the proxies alive, so that lxml hands out the
         # same objects for these nodes later (a freed proxy's id can be reused by another one).
         self._alive = elements
 
-    @staticmethod
-    def _start_tags(t: str):
-        i, n = 0, len(t)
-        while True:
-            i = t.find("<", i)
-            if i < 0 or i >= n - 1:
-                return
-            if t.startswith("<!--", i):
-                j = t.find("-->", i + 4)
-                i = n if j < 0 else j + 3
-            elif t.startswith("<![CDATA[", i):
-                j = t.find("]]>", i)
-                i = n if j < 0 else j + 3
-            elif t.startswith("<?", i):
-                j = t.find("?>", i)
-                i = n if j < 0 else j + 2
-            elif t.startswith("<!", i):
-                depth, j = 0, i
-                while j < n:
-                    if t[j] == "[":
-                        depth += 1
-                    elif t[j] == "]":
-                        depth -= 1
-                    elif t[j] == ">" and depth <= 0:
-                        break
-                    j += 1
-                i = j + 1
-            elif t.startswith("</", i):
-                i = t.find(">", i) + 1
-            else:
-                m = re.match(r"<([^\s/>]+)", t[i:i + 200])   # any XML name (also · and other NameChars)
-                if m is None:
-                    i += 1
-                    continue
-                yield i, m.group(1)
-                i += 1
+    # comments, CDATA, processing instructions, DOCTYPE, close tags (group 1), and start tags (group 2: the
+    # name, group 3: the attributes, ending in "/" when the element is empty)
+    _TOKENS = re.compile(r"<!--.*?(?:-->|\Z)|<!\[CDATA\[.*?(?:\]\]>|\Z)|<\?.*?(?:\?>|\Z)|<!(?:[^\[>]|\[[^\]]*\])*>?"
+                         r"|(</)[^>]*>?|<([^\s/>]+)((?:[^>\"']+|\"[^\"]*\"|'[^']*')*)>?", re.S)
+
+    @classmethod
+    def _start_tags(cls, t: str):
+        """(offset, name) of every start tag, in document order (one regular-expression pass)."""
+        for m in cls._TOKENS.finditer(t):
+            if m.group(2) is not None:
+                yield m.start(), m.group(2)
+
+    @property
+    def ends(self) -> dict[int, int]:
+        """Start-tag offset -> offset just after the element's end (close tag or ``/>``)."""
+        return self._ends
 
     def tag_end(self, off: int) -> tuple[int, bool]:
         """Offset just after the start tag at ``off``, and whether it is self-closing."""
@@ -1119,6 +1119,25 @@ def _indent_after(t: str, pos: int) -> str:
     return t[nl:j]
 
 
+def _edited(model: Model, doc: Document) -> bool:
+    """Whether the model holds any value _edits_for would write (checked without mapping the text)."""
+    if set(doc.markers) != {m.name for m in model.markers}:
+        return True
+    for m in model.markers:
+        rec = doc.markers.get(m.name)
+        if rec is None or not np.array_equal(m.location, rec[1]) or m.parent_frame != rec[2]:
+            return True
+    for path, f in model.frames.items():
+        rec = doc.frames.get(path)
+        if rec is not None and (not np.array_equal(f.translation, rec[2]) or not np.array_equal(f.orientation, rec[3])):
+            return True
+    for c in model.coordinates:
+        rec = doc.coordinates.get((c.joint, c.name))
+        if rec is not None and bool(c.locked) != rec[1]:
+            return True
+    return False
+
+
 def model_to_bytes(model: Model) -> bytes:
     """The model's document with the API's edits applied (the input bytes if unedited)."""
     doc: Document = model.document
@@ -1129,6 +1148,8 @@ def model_to_bytes(model: Model) -> bytes:
         src = doc.data.decode(encoding)
     except (LookupError, UnicodeDecodeError) as exc:
         raise WriteError(f"cannot decode the source document as {encoding}: {exc}") from None
+    if not _edited(model, doc):
+        return doc.data
     tmap = _TextMap(src, doc.tree.getroot())
     edits = _edits_for(model, doc, tmap)
     if not edits:

@@ -42,6 +42,11 @@ def add_validation_arguments(p: argparse.ArgumentParser) -> None:
                    help="subject mode: all of a subject's IK setups (a folder or a glob); fits on --n-fit trials "
                         "spanning the conditions and validates on the rest (with a setup file: its settings)")
     p.add_argument("--n-fit", type=int, default=3, metavar="N", help="subject mode: trials to fit on (3)")
+    p.add_argument("--scale", metavar="SCALE_SETUP",
+                   help="subject mode: first run this ScaleTool setup (scale the generic model, place the markers on "
+                        "the static trial; its outputs as the setup names them), then refine the placed model on the "
+                        "--subject trials; one report (example: --subject subject01/ --scale subject01_Setup_Scale.xml "
+                        "--n-fit 1)")
     p.add_argument("--model", help="subject mode without a setup: the model to refine (default: the IK setups' "
                                    "model_file)")
     p.add_argument("--lock", action="append", metavar="'MARKER AXIS'",
@@ -50,6 +55,11 @@ def add_validation_arguments(p: argparse.ArgumentParser) -> None:
                         "L.ASIS x, y, z, those the model has)")
     p.add_argument("--strict", action="store_true",
                    help="exit code 1 when any trial got worse with the refined model")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a study: refine every subject matched by --subject (a glob of folders) as one task on "
+                        "this Dask scheduler (tcp://host:8786 or a scheduler .json file); outputs in --out-dir")
+    p.add_argument("--out-dir", metavar="DIR", default=".",
+                   help="a study: where each subject's model, report and log and the study summary go (.)")
 
 
 def _locks(raw):
@@ -96,11 +106,24 @@ def main(argv=None) -> int:
         return 2
     if len(args.setup) > 1:
         return _run_stages(args)
+    if args.subject and not args.setup:
+        from .study import is_study
+        if args.scheduler or is_study(args.subject):
+            return _run_study(args)
     box = {}
     if args.setup:
         def run():
             return run_refine_setup(args.setup[0], args.method, args.threshold, args.output, args.report, args.log,
                                     quiet=args.quiet, subject=args.subject)
+    elif args.scale:
+        from .scaled import run_scaled_subject, scaled_summary
+
+        def job():
+            return box.setdefault("res", run_scaled_subject(args.scale, args.subject, args.output, args.report,
+                                                            args.log, n_fit=args.n_fit, method=args.method or "gradient",
+                                                            locked=_locks(args.lock), quiet=args.quiet))
+        rc = run_reporting(job, quiet=args.quiet, summary=scaled_summary)
+        return rc or _strict_exit(box["res"], args.strict)
     else:
         def run():
             return run_subject(args.subject, args.model, args.output, args.report, args.log, n_fit=args.n_fit,
@@ -130,10 +153,40 @@ def _summary(res, args) -> str:
 
 def _write_marker_set(res, args) -> None:
     """--marker-set: the refined (last stage's) model's markers as a <MarkerSet> document."""
-    from ..formats.markerset import write_marker_set
+    from ..scale.markerset import write_marker_set_file     # as OpenSim's Model::writeMarkerFile
     last = res[-1] if isinstance(res, list) else res
-    write_marker_set(args.marker_set, last.model, protect=tuple(args.setup) + ((args.model,) if args.model else ()))
+    write_marker_set_file(last.model, args.marker_set, protect=tuple(args.setup) + tuple(
+        x for x in (args.model, last.model.path) if x))
     last.written = [*getattr(last, "written", []), Path(args.marker_set)]
+
+
+def _run_study(args) -> int:
+    """--subject matching several subject folders (or --scheduler): one task per subject."""
+    from ..cli import run_reporting
+    from .study import StudyOptions, refine_study
+    if args.output or args.report or args.log or args.model:
+        print("error: a study writes one model, report and log per subject into --out-dir; --output/--report/"
+              "--log/--model name a single subject's", file=sys.stderr)
+        return 2
+    opts = StudyOptions(n_fit=args.n_fit, method=args.method or "gradient", locked=_locks(args.lock))
+    box = {}
+
+    def done(row):
+        if not args.quiet:
+            print(f"refine study: {row.subject} {row.status}" + (f" ({row.error})" if row.error else
+                  f": all-trial RMS reduction {row.all_reduction_percent:.1f} %, {row.seconds:.1f} s"),
+                  file=sys.stderr)
+    rc = run_reporting(lambda: box.setdefault("res", refine_study(args.subject, args.out_dir, opts,
+                                                                  scheduler=args.scheduler, on_done=done)),
+                       quiet=args.quiet, summary=lambda r: r.summary())
+    if rc:
+        return rc
+    res = box["res"]
+    if res.failed:
+        print(f"error: {len(res.failed)} subject(s) failed: {', '.join(res.failed)} (see {res.summary_file})",
+              file=sys.stderr)
+        return 1
+    return _strict_exit(res, args.strict)
 
 
 def _run_stages(args) -> int:

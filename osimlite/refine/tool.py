@@ -26,7 +26,13 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     s = read_refine_setup(path)
     if s.stages:
         return run_refine_stages(s.stages, method, threshold_mm, quiet=quiet)
-    model, model_path = _stage_input(s, path, previous)
+    sres = None
+    if s.scale_setup_file:   # scale and place first (docs/refine.md, "Scale, place, refine")
+        from ..scale.tool import run_scale_setup
+        sres = run_scale_setup(s.scale_setup_file)
+        model, model_path = sres.model, None
+    else:
+        model, model_path = _stage_input(s, path, previous)
     out_model = Path(output) if output else s.output(s.output_model_file)
     if out_model is not None and out_model.exists() and model_path is not None and \
             out_model.resolve() == Path(model_path).resolve():
@@ -67,6 +73,10 @@ def run_refine_setup(path, method=None, threshold_mm=None, output=None, report=N
     if not s.save_coordinate_locks:  # the saved model keeps its own lock states
         for name, locked in own_locks.items():
             res.model.coordinate(name).locked = locked
+    if sres is not None:
+        from .scale_report import scale_report, scale_summary
+        res.settings["scale"] = scale_report(sres)
+        lines[:0] = scale_summary(res.settings["scale"])
     write_refine_outputs(res, out_model, rep_out, log_out, lines, protect=tuple(x for x in (model_path, path) if x is not None),
                          extra=dict(setup=str(path), model_file=str(model_path), joint_moves=joint_moves(res)))
     return res
@@ -112,16 +122,14 @@ def _run_subject_mode(subject, model, s, path, kw):
                           evaluation_trials=_setup_trials(s.evaluation_trials, path), **kw)
 
 
-def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: int = 3,
-                method: str = "gradient", locked=None, tilt_weight: float = 10.0, quiet: bool = True):
-    """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file: the model is
-    the IK setups' ``model_file`` (or ``model``); outputs default to ``<model>_refined.osim``,
-    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory.
-    ``locked`` None: the paper's anchors, Sternum, R.ASIS and L.ASIS x, y, z (those the model has;
-    none, with a warning, if it has none of them);
-    the tilt penalty is dropped for a model without ``pelvis_tilt``."""
+def subject_inputs(subject, model=None, locked=None, tilt_weight: float = 10.0):
+    """What ``--subject`` without a setup file refines: (IK setup paths, model path, model,
+    locks, tilt weight). The model is the IK setups' ``model_file`` (or ``model``); ``locked``
+    None: the paper's anchors, Sternum, R.ASIS and L.ASIS x, y, z (those the model has; none,
+    with a warning, if it has none of them); the tilt penalty is dropped for a model without
+    ``pelvis_tilt``."""
     from ..formats.osim import read_model
-    from .subject import find_subject_setups, refine_subject
+    from .subject import find_subject_setups
     from ..ik.setup import read_ik_setup
     from .validation import RefineWarning
     paths = find_subject_setups(subject)
@@ -131,11 +139,6 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
         if model is None:
             raise OsimliteError(f"{paths[0]}: the IK setup names no model_file; give --model")
     model_path = Path(model)
-    stem = model_path.stem
-    out_model = Path(output) if output else Path(f"{stem}_refined.osim")
-    if out_model.exists() and out_model.resolve() == model_path.resolve():
-        raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
-    lines = []
     model_obj = read_model(model_path)
     if locked is None:  # the paper's anchors (Sternum, both ASIS), those the model has
         from .subject import PAPER_LOCKS, default_locks
@@ -147,6 +150,21 @@ def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: 
                           "--lock): without anchors the marker placement is not unique", RefineWarning, stacklevel=2)
     if tilt_weight and "pelvis_tilt" not in model_obj.coordinate_names:
         tilt_weight = 0.0
+    return paths, model_path, model_obj, list(locked), tilt_weight
+
+
+def run_subject(subject, model=None, output=None, report=None, log=None, n_fit: int = 3,
+                method: str = "gradient", locked=None, tilt_weight: float = 10.0, quiet: bool = True):
+    """``python -m osimlite.refine --subject DIR_OR_GLOB`` without a setup file (inputs as
+    :func:`subject_inputs`); outputs default to ``<model>_refined.osim``,
+    ``<model>_refine_report.json/.txt`` and ``<model>_refine.log`` in the working directory."""
+    from .subject import refine_subject
+    paths, model_path, model_obj, locked, tilt_weight = subject_inputs(subject, model, locked, tilt_weight)
+    stem = model_path.stem
+    out_model = Path(output) if output else Path(f"{stem}_refined.osim")
+    if out_model.exists() and out_model.resolve() == model_path.resolve():
+        raise WriteError(f"{out_model}: refusing to overwrite the input model; choose another --output")
+    lines = []
     res = refine_subject(paths, model=model_obj, n_fit=n_fit, method=method, tilt_weight=tilt_weight,
                          locked=list(locked), log=lines.append, progress=not quiet)
     rep = Path(report) if report else Path(f"{stem}_refine_report.json")
