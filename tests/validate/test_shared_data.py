@@ -23,14 +23,16 @@ EXPECTED_WARNINGS = {
     "opensim-models/arm26": {},
     "opensim-models/double_pendulum": {},
     # OutputReference/subject01_walk1_ik.mot, OpenSim's shipped output, has the nine ground-force
-    # columns twice: a look-up by name reaches only the first, which a lab using the file must know
-    "opensim-models/gait2392_simbody": {("OSL802", "warning"): 1},
+    # columns twice: a look-up by name reaches only the first, which a lab using the file must know;
+    # subject01_Setup_Scale.xml's 'thigh' measurement scales patella_r and patella_l, bodies this model
+    # does not have (OpenSim ignores them silently): stale entries to delete (OSL957, the Scale checks)
+    "opensim-models/gait2392_simbody": {("OSL802", "warning"): 1, ("OSL957", "warning"): 2},
     "opensim-pipelines/gait10dof_walk": {},
     "opensim-pipelines/gait2354_walk": {},
     # model.osim's toes_r: a singular, rod-like inertia [0, 0, 9.0e-4] kg m^2 on a 0.19 kg body, a
     # modelling slip to fix before any dynamics (kinematics unaffected)
     "opensim-pipelines/leg39_swing": {("OSL602", "warning"): 1},
-    "opensim-scale/gait2392_subject01": {},
+    "opensim-scale/gait2392_subject01": {("OSL957", "warning"): 2},   # the same setup's patella_r/l
 }
 
 
