@@ -76,7 +76,7 @@ _R = [
     Rule("OSL107", "document", "warning", "file too large; checks skipped",
          "Split the file, or validate it with a larger limit (OSIMLITE_VALIDATE_MAX_MB)."),
     Rule("OSL108", "document", "info", "document kind not checked",
-         "Only models, IK and refinement setups, .trc trials and .mot/.sto motions are checked in depth."),
+         "Only models, IK, Scale and refinement setups, .trc trials and .mot/.sto motions are checked in depth."),
     Rule("OSL109", "document", "error", "model cannot be loaded by osimlite",
          "Fix the reported problem; kinematic checks (marker distances, units) need a loadable model."),
     Rule("OSL110", "document", "warning", "absurdly long attribute value",

@@ -161,6 +161,9 @@ def unloadable(mp):
 
 
 SCALE_TOOL = '<?xml version="1.0"?>\n<OpenSimDocument Version="40000"><ScaleTool name="s"/></OpenSimDocument>\n'
+# an OpenSim document the validator does not check in depth (ScaleTool setups are checked now: OSL95x)
+EXTERNAL_LOADS = ('<?xml version="1.0"?>\n<OpenSimDocument Version="40000"><ExternalLoads name="x"/>'
+                  '</OpenSimDocument>\n')
 MM_MODEL = MODEL
 for _a, _b in (("<translation>-0.07 -0.07 0.08</translation>", "<translation>-70 -70 80</translation>"),
                ("<translation>0 -0.4 0</translation>", "<translation>0 -400 0</translation>"),
@@ -200,7 +203,7 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL105": (model(sub(MODEL, 'Version="40000"', 'Version="40700"'), severity="warning"), model()),
     "OSL106": (model(sub(MODEL, "<mass>7</mass>", "<mass>heavy</mass>"), element="/bodyset/femur/mass"), model()),
     "OSL107": (model(patch=tiny_limit), model()),
-    "OSL108": (Case({"scale.xml": SCALE_TOOL}, ["scale.xml"]), setup()),
+    "OSL108": (Case({"loads.xml": EXTERNAL_LOADS}, ["loads.xml"]), setup()),
     "OSL109": (model(patch=unloadable), model()),
     "OSL110": (model(sub(MODEL, '<Body name="femur">', '<Body name="femur" note="' + "x" * 5000 + '">'),
                      element="/bodyset/femur"), model()),
