@@ -225,10 +225,10 @@ def build_problem(model: Model, markers, marker_weights: Mapping[str, float] | N
         used = [n for n in trc.marker_names if n in marker_weights and n in model_names]
         absent = [n for n in marker_weights if n not in trc.marker_names]
         if absent:
-            notes.append(f"{src}marker tasks name markers absent from the marker file (ignored): {', '.join(absent)}")
+            notes.append(f"marker tasks name markers absent from the marker file (ignored): {', '.join(absent)}")
         not_model = [n for n in marker_weights if n not in model_names]
         if not_model:
-            notes.append(f"{src}marker tasks name markers not in the model (ignored): {', '.join(not_model)}")
+            notes.append(f"marker tasks name markers not in the model (ignored): {', '.join(not_model)}")
         weights = np.array([float(marker_weights[n]) for n in used])
     else:
         used = [n for n in trc.marker_names if n in model_names]
