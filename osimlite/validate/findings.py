@@ -76,7 +76,7 @@ _R = [
     Rule("OSL107", "document", "warning", "file too large; checks skipped",
          "Split the file, or validate it with a larger limit (OSIMLITE_VALIDATE_MAX_MB)."),
     Rule("OSL108", "document", "info", "document kind not checked",
-         "Only models, IK setups, .trc trials and .mot/.sto motions are checked in depth."),
+         "Only models, IK, Scale and refinement setups, .trc trials and .mot/.sto motions are checked in depth."),
     Rule("OSL109", "document", "error", "model cannot be loaded by osimlite",
          "Fix the reported problem; kinematic checks (marker distances, units) need a loadable model."),
     Rule("OSL110", "document", "warning", "absurdly long attribute value",
@@ -170,8 +170,7 @@ _R = [
     Rule("OSL802", "trial", "warning", "file layout OpenSim handles differently",
          "Rewrite the file in OpenSim's layout (tab-separated, consistent header)."),
     *(r for r in FILE_RULES if r.id == "OSL803"),
-    Rule("OSL804", "trial", "warning", "marker never observed",
-         "The marker has no data in the frames used; remove its task or fix the labelling."),
+    *(r for r in FILE_RULES if r.id == "OSL804"),
     Rule("OSL805", "trial", "warning", "marker has large gaps",
          "Fill the gaps (interpolate in the capture software) or lower the marker's weight."),
     Rule("OSL806", "trial", "error", "frame with every marker missing",
@@ -218,6 +217,9 @@ _R = [
          "folder or use a path relative to where you run it."),
     Rule("OSL910", "setup", "warning", "coordinate task on a locked coordinate",
          "OpenSim drops tasks on locked coordinates and keeps the default value; unlock it or remove the task."),
+    Rule("OSL912", "setup", "error", "invalid refinement setup",
+         "Fix the value or the path at the reported line (numbers, true/false, existing IK setup files); every error "
+         "of the file is listed, as osimlite refine reports them."),
     Rule("OSL911", "setup", "error", "output folder does not exist",
          "Create the folder, or point output_motion_file at an existing folder: OpenSim 4.6 runs IK but cannot "
          "write the motion, and the result is lost."),

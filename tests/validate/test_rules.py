@@ -57,6 +57,23 @@ def setup(text: str = SETUP, model_text: str = MODEL, trial: str | None = None, 
                 ["ik_setup.xml"], **kw)
 
 
+REFINE = """<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40000">
+	<MarkerRefinementTool name="r">
+		<model_file>minimal.osim</model_file>
+		<trials><ik_setup_file>ik_setup.xml</ik_setup_file></trials>
+		{extra}
+	</MarkerRefinementTool>
+</OpenSimDocument>
+"""
+
+
+def refine_setup(extra: str, **kw) -> Case:
+    """A <MarkerRefinementTool> naming the fixture IK setup (OSL912)."""
+    return Case({"refine.xml": REFINE.format(extra=extra), "ik_setup.xml": SETUP, "minimal.osim": MODEL,
+                 "trial.trc": TRIAL}, ["refine.xml"], **kw)
+
+
 def trial(text: str, **kw) -> Case:
     return Case({"trial.trc": text}, ["trial.trc"], **kw)
 
@@ -144,6 +161,9 @@ def unloadable(mp):
 
 
 SCALE_TOOL = '<?xml version="1.0"?>\n<OpenSimDocument Version="40000"><ScaleTool name="s"/></OpenSimDocument>\n'
+# an OpenSim document the validator does not check in depth (ScaleTool setups are checked now: OSL95x)
+EXTERNAL_LOADS = ('<?xml version="1.0"?>\n<OpenSimDocument Version="40000"><ExternalLoads name="x"/>'
+                  '</OpenSimDocument>\n')
 MM_MODEL = MODEL
 for _a, _b in (("<translation>-0.07 -0.07 0.08</translation>", "<translation>-70 -70 80</translation>"),
                ("<translation>0 -0.4 0</translation>", "<translation>0 -400 0</translation>"),
@@ -183,7 +203,7 @@ CASES: dict[str, tuple[Case, Case]] = {
     "OSL105": (model(sub(MODEL, 'Version="40000"', 'Version="40700"'), severity="warning"), model()),
     "OSL106": (model(sub(MODEL, "<mass>7</mass>", "<mass>heavy</mass>"), element="/bodyset/femur/mass"), model()),
     "OSL107": (model(patch=tiny_limit), model()),
-    "OSL108": (Case({"scale.xml": SCALE_TOOL}, ["scale.xml"]), setup()),
+    "OSL108": (Case({"loads.xml": EXTERNAL_LOADS}, ["loads.xml"]), setup()),
     "OSL109": (model(patch=unloadable), model()),
     "OSL110": (model(sub(MODEL, '<Body name="femur">', '<Body name="femur" note="' + "x" * 5000 + '">'),
                      element="/bodyset/femur"), model()),
@@ -296,6 +316,8 @@ CASES: dict[str, tuple[Case, Case]] = {
                setup()),
     "OSL911": (setup(sub(SETUP, "<output_motion_file>trial_ik.mot", "<output_motion_file>nodir/trial_ik.mot"),
                      element="/InverseKinematicsTool/output_motion_file", severity="error"), setup()),
+    "OSL912": (refine_setup("<tilt_weight>1O</tilt_weight>", element="/MarkerRefinementTool/tilt_weight"),
+               refine_setup("<tilt_weight>10</tilt_weight>")),
 }
 
 
