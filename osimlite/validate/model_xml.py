@@ -90,6 +90,9 @@ class ModelXml:
         self._joint_comps: list[Comp] = []        # every joint, duplicates included
         self._joint_names = self._name_nameless_joints() if self.is3x else {}
         self._walk()
+        if "/ground" not in self.comps and not self.is3x:
+            # a 4.0-beta document (30505..30511) may have no <Ground> element: its ground is implicit
+            self._register(Comp("Ground", self.ground_name, "/ground", self.model_el, "ground"))
         self._collect_joints()
 
     # ------------------------------------------------------------------ walk
@@ -145,6 +148,10 @@ class ModelXml:
             return "/ground", "ground", None
         if tag == "Body" and name == "ground" and self.is3x and parent.tag == "objects":
             return "/ground", "ground", "BodySet"
+        if (self.doc.version or 0) < 30512 and parent.tag == "objects" and gp is not None and gp.tag == "FrameSet" \
+                and gp.getparent() is self.model_el and name is not None:
+            # a 4.0-beta <FrameSet>'s frames: OpenSim 4.6 moves them into the model's components
+            return f"/{name}", self._kind(tag, parent, "FrameSet"), "FrameSet"
         if parent is self.model_el and tag.endswith("Set"):
             return f"/{name or tag.lower()}", None, tag
         if name is not None and tag[:1].isupper():

@@ -676,6 +676,8 @@ def check_unsupported(mx: ModelXml, rep: Reporter) -> None:
                     "attached to it cannot be placed", f, c.el.sourceline, c.path)
     ignored: dict[str, dict[str, int]] = {}
     for set_tag, members in mx.members.items():
+        if set_tag == "FrameSet" and version < 30512:
+            continue   # a 4.0-beta FrameSet: its frames are read as the model's components (evaluated)
         if set_tag in ("BodySet", "JointSet", "MarkerSet"):
             for c in members:
                 if set_tag == "MarkerSet" and c.tag != "Marker":

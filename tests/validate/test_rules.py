@@ -193,6 +193,53 @@ DEFAULT_TASK = """<IKCoordinateTask name="knee_angle">
 MOT = ("Coordinates\nversion=1\nnRows=2\nnColumns=2\ninDegrees=yes\nendheader\ntime\tknee_angle\n"
        "0\t-5\n0.5\t-10\n")
 
+SCALE = """<?xml version="1.0" encoding="UTF-8" ?>
+<OpenSimDocument Version="40000">
+	<ScaleTool name="subject">
+		<mass>70</mass>
+		<GenericModelMaker><model_file>minimal.osim</model_file></GenericModelMaker>
+		<ModelScaler>
+			<apply>true</apply>
+			<scaling_order> measurements </scaling_order>
+			<MeasurementSet><objects>
+				<Measurement name="thigh"><apply>true</apply>
+					<MarkerPairSet><objects><MarkerPair><markers> THIGH KNEE </markers></MarkerPair></objects></MarkerPairSet>
+					<BodyScaleSet><objects><BodyScale name="femur"><axes> X Y Z </axes></BodyScale></objects></BodyScaleSet>
+				</Measurement>
+			</objects></MeasurementSet>
+			<marker_file>trial.trc</marker_file>
+			<time_range> 0 0.4 </time_range>
+			<output_model_file>scaled.osim</output_model_file>
+		</ModelScaler>
+		<MarkerPlacer>
+			<apply>true</apply>
+			<IKTaskSet><objects>
+				<IKMarkerTask name="ASIS"><apply>true</apply><weight>10</weight></IKMarkerTask>
+				<IKMarkerTask name="KNEE"><apply>true</apply><weight>1</weight></IKMarkerTask>
+				<IKCoordinateTask name="knee_angle"><apply>true</apply><weight>1</weight></IKCoordinateTask>
+			</objects></IKTaskSet>
+			<marker_file>trial.trc</marker_file>
+			<time_range> 0 0.4 </time_range>
+			<output_model_file>placed.osim</output_model_file>
+		</MarkerPlacer>
+	</ScaleTool>
+</OpenSimDocument>
+"""
+
+
+def scale_setup(edit=lambda t: t, trial_text: str | None = None, **kw) -> Case:
+    """A <ScaleTool> on the fixture model and trial (OSL951-OSL961)."""
+    return Case({"scale.xml": edit(SCALE), "minimal.osim": MODEL, "trial.trc": trial_text or TRIAL}, ["scale.xml"],
+                **kw)
+
+
+def _nan_trial() -> str:
+    t, names, pos = _trc_arrays()
+    pos = pos.copy()
+    pos[3, names.index("KNEE")] = np.nan
+    return make_trc(t, names, pos)
+
+
 CASES: dict[str, tuple[Case, Case]] = {
     "OSL000": (model(patch=boom), model()),
     "OSL101": (Case({}, ["missing.osim"]), model()),
@@ -318,6 +365,28 @@ CASES: dict[str, tuple[Case, Case]] = {
                      element="/InverseKinematicsTool/output_motion_file", severity="error"), setup()),
     "OSL912": (refine_setup("<tilt_weight>1O</tilt_weight>", element="/MarkerRefinementTool/tilt_weight"),
                refine_setup("<tilt_weight>10</tilt_weight>")),
+    "OSL951": (scale_setup(lambda t: t.replace("<model_file>minimal.osim", "<model_file>nope.osim"), severity="error"),
+               scale_setup()),
+    "OSL952": (scale_setup(lambda t: t.replace("<apply>true</apply>\n\t\t\t<scaling", "<apply>false</apply>\n\t\t\t<scaling")
+                           .replace("<apply>true</apply>\n\t\t\t<IKTaskSet>", "<apply>false</apply>\n\t\t\t<IKTaskSet>"),
+                           severity="error"), scale_setup()),
+    "OSL953": (scale_setup(lambda t: t.replace("<mass>70</mass>", "<mass>0</mass>"), element="/ScaleTool/mass"),
+               scale_setup()),
+    "OSL954": (scale_setup(lambda t: t.replace("THIGH KNEE", "THIGH KNE"), element="thigh"), scale_setup()),
+    "OSL955": (scale_setup(trial_text=_nan_trial(), element="thigh"), scale_setup()),
+    "OSL956": (scale_setup(lambda t: t.replace("<MarkerPair><markers> THIGH KNEE </markers></MarkerPair>", "")),
+               scale_setup()),
+    "OSL957": (scale_setup(lambda t: t.replace('<BodyScale name="femur">', '<BodyScale name="femurr">')),
+               scale_setup()),
+    "OSL958": (scale_setup(lambda t: t.replace("<time_range> 0 0.4 </time_range>\n\t\t\t<output_model_file>placed",
+                                               "<time_range> 7 8 </time_range>\n\t\t\t<output_model_file>placed"),
+                           element="/ScaleTool/MarkerPlacer/time_range", severity="error"), scale_setup()),
+    "OSL959": (scale_setup(lambda t: t.replace('<IKCoordinateTask name="knee_angle">', '<IKCoordinateTask name="knee">'),
+                           element="knee", severity="error"), scale_setup()),
+    "OSL960": (scale_setup(lambda t: t.replace('<IKMarkerTask name="KNEE">', '<IKMarkerTask name="KNE">')),
+               scale_setup()),
+    "OSL961": (scale_setup(lambda t: t.replace("<output_model_file>scaled.osim", "<output_model_file>minimal.osim"),
+                           severity="error"), scale_setup()),
 }
 
 
