@@ -454,3 +454,40 @@ def test_placement_only_setup(tmp_path):
     P = placed.marker_positions(res.placement.pose)
     for n in res.placement.moved:
         assert np.allclose(P[placed.marker_index(n)], avg[trc.marker_names.index(n)], atol=1e-12)
+
+
+@oracle
+def test_arm26_whole_tool_equals_opensims_scaletool(tmp_path):
+    """Another model family end to end: arm26 (muscles over wrap cylinders and ellipsoids), a
+    Y-only measurement, a non-uniform manual scale, a subject mass, MarkerPlacer; every output of
+    osimlite's tool against OpenSim's ScaleTool on the same setup (fixtures/scale/arm26_scale_setup.xml)."""
+    from tests.conftest import FIXTURES
+    for f in ("arm26.osim", "arm26_elbow_flex.trc"):
+        shutil.copy(SHARED / "opensim-models" / "arm26" / f, tmp_path / f)
+    text = (FIXTURES / "scale" / "arm26_scale_setup.xml").read_text()
+    (tmp_path / "scale.xml").write_text(text)
+    (tmp_path / "scale_os.xml").write_text(text.replace("out/", "os/"))
+    (tmp_path / "os").mkdir()
+    run_opensim(f"""
+        import os
+        os.chdir({str(tmp_path)!r})
+        print(json.dumps([osim.ScaleTool("scale_os.xml").run()]))
+    """)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_scale_setup(tmp_path / "scale.xml")
+    assert (tmp_path / "out" / "scales.xml").read_text() == (tmp_path / "os" / "scales.xml").read_text()
+    for f in ("scaled.osim", "placed.osim"):
+        ours, theirs = read_model(tmp_path / "out" / f), read_model(tmp_path / "os" / f)
+        _compare_models(ours, theirs)
+        mb = {m.name: m for m in theirs.markers}
+        assert max(np.max(np.abs(m.location - mb[m.name].location)) for m in ours.markers) <= 1e-9
+        Q = np.random.default_rng(0).uniform(-0.5, 0.5, (5, theirs.n_coordinates))
+        assert np.max(np.abs(ours.path_lengths(Q) - theirs.path_lengths(Q))) <= 1e-9
+        a, b = _scaled_props((tmp_path / "out" / f).read_bytes()), _scaled_props((tmp_path / "os" / f).read_bytes())
+        assert set(a) == set(b) and any(k[0].startswith("Wrap") for k in b)
+        for k in b:
+            assert np.allclose(a[k], b[k], rtol=1e-9, atol=1e-12), k
+    ours, theirs = read_mot(tmp_path / "out" / "static.mot"), read_mot(tmp_path / "os" / "static.mot")
+    assert list(ours.columns) == list(theirs.columns)
+    assert np.max(np.abs(ours.to_numpy() - theirs.to_numpy())) <= 1e-8
