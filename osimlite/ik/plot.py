@@ -13,7 +13,6 @@ import argparse
 import re
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import OsimliteError
 

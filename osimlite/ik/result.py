@@ -4,7 +4,6 @@ optimum, every frame at once, by :class:`osimlite.ik.solver.BatchSolver`) and
 from __future__ import annotations
 
 import math
-import sys
 import time
 import warnings
 from dataclasses import dataclass, field

@@ -25,7 +25,6 @@ derivative along the constraint) and r_d = −(∂L/∂q_d + ∂L/∂q_a / (s f'
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 

@@ -168,7 +168,7 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
             return f"the step is {np.abs(x).max():.3g} mm long"
         return None
 
-    def reject(why: str):
+    def reject(why: str, x):
         """A step L-BFGS-B must not take: a large finite objective (it shrinks the step) with
         the gradient of the best point; stop after MAX_REJECTED_STEPS in a row."""
         guard["rejected"] += 1
@@ -193,26 +193,26 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
     def fg(x):  # x in mm (and mrad): L-BFGS's first step has unit length in these units
         why = out_of_range(x)
         if why is not None:
-            return reject(why)
+            return reject(why, x)
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             d, fac = squash(x)
         if not np.isfinite(d).all():
-            return reject("the displacement is not finite")
+            return reject("the displacement is not finite", x)
         u = u0 + d / 1000.0
         try:
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
                 solve_at(u)
                 if not all(np.isfinite(t.Z).all() for t in ref.terms):
-                    return reject("the IK solution at the step is not finite")
+                    return reject("the IK solution at the step is not finite", x)
                 f, g = 0.0, np.zeros(len(u))
                 for t in ref.terms:
                     ft, gt = t.gradient(mparams)
                     f += ft
                     g[marker_cols] += gt
         except (np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
-            return reject(f"the IK or its gradient failed at the step ({exc})")
+            return reject(f"the IK or its gradient failed at the step ({exc})", x)
         if not (np.isfinite(f) and np.isfinite(g).all()):
-            return reject("the objective or its gradient is not finite at the step")
+            return reject("the objective or its gradient is not finite at the step", x)
         if f_start[0] is None:
             f_start[0] = f
         if joint_cols:  # joint-frame parameters: central differences of F with warm re-solves
@@ -237,7 +237,7 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
         with np.errstate(over="ignore", invalid="ignore"):
             gx = unsquash_grad(x, gd, fac)
         if not (np.isfinite(f_total) and np.isfinite(gx).all()):
-            return reject("the gradient in the search variables overflows (a squashed marker far past its bound)")
+            return reject("the gradient in the search variables overflows (a squashed marker far past its bound)", x)
         guard["rejected"] = 0
         history.append(f_total)
         if f_total < best["f"]:

@@ -17,7 +17,6 @@ Entry point for labs: ``python -m osimlite.refine setup.xml`` (see ``docs/refine
 """
 from __future__ import annotations
 
-import sys
 import time
 import warnings
 from pathlib import Path

@@ -8,7 +8,6 @@ an input, only those the setup names. The model takes the ScaleTool's name, as i
 """
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from dataclasses import dataclass, field

@@ -7,7 +7,6 @@ marker and frame.
 """
 from __future__ import annotations
 
-import os
 import re
 import tempfile
 import warnings
