@@ -23,6 +23,7 @@ from ..errors import ModelError, ReadError, WriteError
 from ..fileio import atomic_write
 from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, BodyConstraint, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
 from ..xmlsafe import child, children, read_xml, text
+from .components import normpath
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
                "GimbalJoint", "FreeJoint", "PlanarJoint", "EllipsoidJoint", "ScapulothoracicJoint",
@@ -911,20 +912,6 @@ def _cross_norm(a, b) -> float:
     a0, a1, a2 = (float(x) for x in a)
     b0, b1, b2 = (float(x) for x in b)
     return math.sqrt((a1 * b2 - a2 * b1) ** 2 + (a2 * b0 - a0 * b2) ** 2 + (a0 * b1 - a1 * b0) ** 2)
-
-
-def normpath(p: str) -> str:
-    """Absolute component path with ``.``/``..``/empty parts resolved (``/a/b/../c`` → ``/a/c``)."""
-    out = []
-    for part in p.split("/"):
-        if part in ("", "."):
-            continue
-        if part == "..":
-            if out:
-                out.pop()
-            continue
-        out.append(part)
-    return "/" + "/".join(out)
 
 
 def read_model(path) -> Model:

@@ -24,24 +24,14 @@ import numpy as np
 
 from ..model.paths import POINT_KINDS, GeometryPath, PathData, PathPoint, PathWrap, WrapObject
 from ..xmlsafe import child, children, text
+from .components import normpath
+from .components import socket_text as _socket
 
 WRAP_KINDS = ("WrapCylinder", "WrapSphere", "WrapEllipsoid", "WrapTorus")
 
 
 class _Bad(Exception):
     """A reason a path cannot be evaluated."""
-
-
-def _socket(el, name):
-    for tag in (f"socket_{name}", f"socket_{name}_connectee_name", f"connector_{name}_connectee_name"):
-        c = child(el, tag)
-        if c is not None:
-            return (c.text or "").strip()
-    conns = child(el, "connectors")
-    for c in children(conns) if conns is not None else []:
-        if c.get("name") == name:
-            return (text(c, "connectee_name", "") or "").strip()
-    return None
 
 
 def _floats(el, tag, n, default=None):
@@ -57,20 +47,6 @@ def _floats(el, tag, n, default=None):
     if v.size != n:
         raise _Bad(f"<{tag}> at line {c.sourceline} must hold {n} numbers, got {v.size}")
     return v
-
-
-def normpath(p: str) -> str:
-    """Absolute component path with ``.``/``..``/empty parts resolved (as ``osim.normpath``)."""
-    out: list[str] = []
-    for part in p.split("/"):
-        if part in ("", "."):
-            continue
-        if part == "..":
-            if out:
-                out.pop()
-            continue
-        out.append(part)
-    return "/" + "/".join(out)
 
 
 class _Context:

@@ -47,10 +47,12 @@ from typing import Mapping
 import numpy as np
 
 from ..errors import ModelError
-from ..formats.osim import normpath, read_model_bytes
+from ..formats.components import normpath
+from ..formats.components import socket_text as _socket
+from ..formats.osim import read_model_bytes
 from ..formats.osim_edit import SourceEditor, fmt_number, fmt_vector, reindent
 from ..model.model import TRANSLATIONAL, Model
-from ..xmlsafe import child, children, text
+from ..xmlsafe import child, children
 
 # muscles whose postScale multiplies optimal_fiber_length and tendon_slack_length by the path ratio
 FIBER_MUSCLES = frozenset({
@@ -152,21 +154,6 @@ class _Resolver:
 
 
 # ====================================================================== helpers
-def _socket(el, name: str) -> str | None:
-    """The connectee path of socket ``name`` in any layout OpenSim 4.6 reads: ``<socket_N>``
-    (30517+), ``<socket_N_connectee_name>`` (30510..30516), ``<connector_N_connectee_name>``
-    (30508, 30509), ``<connectors><Connector_X_ name="N"><connectee_name>`` (30500..30507)."""
-    for tag in (f"socket_{name}", f"socket_{name}_connectee_name", f"connector_{name}_connectee_name"):
-        c = child(el, tag)
-        if c is not None:
-            return (c.text or "").strip()
-    conns = child(el, "connectors")
-    for c in children(conns) if conns is not None else []:
-        if c.get("name") == name:
-            return (text(c, "connectee_name", "") or "").strip()
-    return None
-
-
 def _floats(el) -> np.ndarray:
     return np.array([float(v) for v in (el.text or "").split()], dtype=float)
 

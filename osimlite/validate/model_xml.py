@@ -65,7 +65,7 @@ def _is_3x(doc: XmlDoc) -> bool:
     return False
 
 
-from ..formats.osim import normpath as _norm  # noqa: E402  (OpenSim socket path rules, one place)
+from ..formats.components import normpath as _norm  # noqa: E402  (OpenSim socket path rules, one place)
 
 
 class ModelXml:
