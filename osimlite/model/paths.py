@@ -214,6 +214,11 @@ class PathSet:
                 if wo.active and wo.kind not in SUPPORTED:
                     bad.append(f"wrap object {wo.name!r} is a {wo.kind}, which osimlite does not evaluate "
                                f"(supported: {', '.join(SUPPORTED)})")
+                if wo.kind == "WrapTorus":
+                    a, b = wo.params.get("inner_radius", 0.01), wo.params.get("outer_radius", 0.05)
+                    if not 0.0 < a < b:
+                        bad.append(f"WrapTorus {wo.name!r} (line {wo.line}): expected 0 < inner_radius < outer_radius, "
+                                   f"got {a} and {b} (OpenSim refuses the model)")
                 try:
                     cw.append(_CompiledWrap(pw, wo, kin, nb))
                 except (ModelError, KeyError) as exc:

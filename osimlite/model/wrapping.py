@@ -21,7 +21,7 @@ import numpy as np
 from .kinematics import rotation_xyz
 from .wrap import INSIDE, MANDATORY, NO_WRAP, WRAPPED, wrap_cylinder, wrap_sphere
 
-SUPPORTED = ("WrapCylinder", "WrapSphere", "WrapEllipsoid")
+SUPPORTED = ("WrapCylinder", "WrapSphere", "WrapEllipsoid", "WrapTorus")
 _QUADRANTS = {"-x": (0, -1), "x": (0, 1), "+x": (0, 1), "-y": (1, -1), "y": (1, 1), "+y": (1, 1),
               "-z": (2, -1), "z": (2, 1), "+z": (2, 1)}
 
@@ -60,6 +60,10 @@ class _CompiledWrap:
                                  self.axis, single)
         if self.kind == "WrapSphere":
             return wrap_sphere(p1, p2, self.params.get("radius", 0.05), self.sign, self.axis)
+        if self.kind == "WrapTorus":
+            from .wrap_torus import wrap_torus
+            return wrap_torus(p1, p2, self.params.get("inner_radius", 0.01), self.params.get("outer_radius", 0.05),
+                              self.sign, self.axis, single)
         from .wrap_ellipsoid import wrap_ellipsoid
         return wrap_ellipsoid(p1, p2, self.params.get("dimensions", (-1.0, -1.0, -1.0)), self.sign, self.axis, self.method)
 

@@ -65,6 +65,62 @@ def opensim_paths(model_file, Q, moment_arms: bool = True, timeout: float = 900)
     return res["names"], res["coords"], L, MA
 
 
+WRAPS_SCRIPT = """
+import numpy as np
+Q = np.load({q!r})
+model = osim.Model({model!r})
+s = model.initSystem()
+cs = model.getCoordinateSet()
+coords = [cs.get(i) for i in range(cs.getSize())]
+fs = model.getForceSet()
+paths = []
+for i in range(fs.getSize()):
+    for cls in (osim.PathActuator, osim.Ligament, osim.PathSpring):
+        o = cls.safeDownCast(fs.get(i))
+        if o is not None:
+            paths.append(o.getGeometryPath())
+            break
+out = []
+for q in Q:
+    for c, v in zip(coords, q):
+        if c.getLocked(s):
+            c.setLocked(s, False)
+        c.setValue(s, float(v), False)
+    model.realizePosition(s)
+    row = []
+    for p in paths:
+        cp = p.getCurrentPath(s)
+        names = []
+        for k in range(cp.getSize()):
+            w = osim.PathWrapPoint.safeDownCast(cp.get(k))
+            if w is not None:
+                names.append(w.getWrapObject().getName())
+        row.append(names)
+    out.append(row)
+print(json.dumps(out))
+"""
+
+
+def opensim_wrap_points(model_file, Q, timeout: float = 900) -> list:
+    """Per pose, per path (OpenSim's ForceSet order): the wrap objects of OpenSim's current path,
+    one name per wrap point in path order (``GeometryPath.getCurrentPath``)."""
+    with tempfile.TemporaryDirectory() as d:
+        np.save(Path(d) / "q.npy", np.atleast_2d(np.asarray(Q, float)))
+        return run_opensim(WRAPS_SCRIPT.format(q=str(Path(d) / "q.npy"), model=str(model_file)), timeout=timeout)
+
+
+def osimlite_wrap_points(model, Q) -> list:
+    """As :func:`opensim_wrap_points`, from osimlite's current paths."""
+    ps = model._path_evaluator()
+    Q = np.atleast_2d(np.asarray(Q, float))
+    R, p = ps.kin.evaluate(Q)
+    X, A, _ = ps._points(Q, R, p, derivs=False)
+    Rg, pg = ps._ground_ext(R, p)
+    wrapped = set(ps.wrapped)
+    return [[[ps.wraps[j][it.wrap].wo.name for it in ps._current_path(j, t, X, A, Rg, pg) if it.wrap >= 0]
+             if j in wrapped else [] for j in range(len(ps.paths))] for t in range(len(Q))]
+
+
 def random_poses(model, n: int, seed: int = 0) -> np.ndarray:
     """(n + 1, n_coords): the default pose, then ``n`` uniform draws inside every coordinate's range
     (ranges wider than ±π are drawn in ±π)."""

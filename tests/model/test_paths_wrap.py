@@ -12,6 +12,7 @@ from tests.conftest import CORPUS, SHARED, oracle, requires_shared
 EDGE = CORPUS / "paths" / "wrap_edge_cases.osim"
 ARM26 = SHARED / "opensim-models" / "arm26" / "arm26.osim"
 NEVER = {"cyl_short", "ranged_out", "inactive"}   # their wrap never applies (too short, out of range, inactive)
+ALWAYS = {"torus"}   # its ring lies in the path's plane: wraps at every θ (switching: torus_edge_cases.osim)
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def wrap_counts(m, Q):
     Rg, pg = ps._ground_ext(R, p)
     return {ps.paths[j].name: np.array([sum(it.wrap >= 0 for it in ps._current_path(j, t, X, A, Rg, pg))
                                         for t in range(len(Q))])
-            for j in ps.wrapped if ps.paths[j].name != "torus"}
+            for j in ps.wrapped}
 
 
 def touching_theta(m, name="cyl_all"):
@@ -51,6 +52,8 @@ def test_the_corpus_switches_every_wrap_on_and_off(edge):
     for name, n in counts.items():
         if name in NEVER:
             assert not n.any(), name
+        elif name in ALWAYS:
+            assert n.all(), name
         else:
             assert n.any() and (n == 0).any(), f"{name} should wrap at some poses and not at others"
     assert counts["multi"].max() == 4          # both wrap objects at once
@@ -60,11 +63,17 @@ def test_the_corpus_switches_every_wrap_on_and_off(edge):
     assert np.all((counts["cyl_py"][free] > 0) ^ (counts["cyl_my"][free] > 0))
 
 
-def test_an_unsupported_wrap_object_loads_and_raises_only_for_its_path(edge):
-    with pytest.raises(ModelError, match=r"torus.*WrapTorus"):
-        edge.path_lengths(edge.default_coordinates())
-    L = edge.path_lengths(grid(5), errors="nan")
-    j = edge.path_names.index("torus")
+def test_an_unsupported_wrap_object_loads_and_raises_only_for_its_path(edge, tmp_path):
+    """A wrap type osimlite does not evaluate (OpenSim 3.x's obstacle-set WrapCylinderObst, gone
+    from 4.6) is read, and only its path raises (``errors='nan'``: NaN)."""
+    text = EDGE.read_text().replace("<WrapTorus ", "<WrapCylinderObst ").replace("</WrapTorus>", "</WrapCylinderObst>")
+    f = tmp_path / "obst.osim"
+    f.write_text(text)
+    m = osimlite.read_model(f)
+    with pytest.raises(ModelError, match=r"torus.*WrapCylinderObst"):
+        m.path_lengths(m.default_coordinates())
+    L = m.path_lengths(grid(5), errors="nan")
+    j = m.path_names.index("torus")
     assert np.isnan(L[:, j]).all() and np.isfinite(np.delete(L, j, axis=1)).all()
 
 
@@ -95,10 +104,9 @@ def test_edge_cases_equal_opensim(edge):
     Q = np.vstack([grid(), [[lo, 0.0], [hi, 0.0]]])
     names, coords, L0, MA0 = opensim_paths(EDGE, Q)
     assert names == edge.path_names
-    L, MA = edge.path_lengths_and_moment_arms(Q, errors="nan")
-    ok = np.array([n != "torus" for n in names])
-    np.testing.assert_allclose(L[:, ok], L0[:, ok], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(MA[:, ok], MA0[:, ok], rtol=0, atol=1e-6)
+    L, MA = edge.path_lengths_and_moment_arms(Q)
+    np.testing.assert_allclose(L, L0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(MA, MA0, rtol=0, atol=1e-6)
     j = names.index("cyl_all")
     assert abs(L0[-1, j] - L0[-2, j]) < 1e-9     # the length is continuous where the wrap starts
 
