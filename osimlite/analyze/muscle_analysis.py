@@ -154,7 +154,7 @@ def muscle_analysis(model: Model, motion, time_range=None, muscles=None, coordin
     bar on stderr for motions longer than one chunk of frames."""
     df = read_mot(motion) if isinstance(motion, (str, Path)) else motion
     t, Q = poses_from_motion(model, df, time_range)
-    all_m = [j for j, p in enumerate(model.paths) if is_muscle(p.kind)]
+    all_m = [j for j, p in enumerate(model.paths) if is_muscle(p.kind) and p.in_forceset]   # MuscleAnalysis: the ForceSet's
     names = [model.paths[j].name for j in all_m]
     if muscles is not None:
         missing = [m for m in muscles if m not in names]

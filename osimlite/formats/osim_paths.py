@@ -214,6 +214,48 @@ def _wrap_objects(model_el, ctx: _Context) -> tuple[dict[str, WrapObject], list[
     return out, bad
 
 
+_PATH_TAGS = ("GeometryPath", "FunctionBasedPath", "Scholz2015GeometryPath")
+
+
+def _path_forces(model_el) -> list:
+    """(element, in ForceSet) of every force with a path, in OpenSim's component order
+    (``Model.getComponentsList``, depth first, a component's ``<components>`` before its other
+    subcomponents): the model's ``<components>`` (and theirs) first, then the model's other
+    subcomponents in document order — bodies, joints, … — with the ForceSet's objects. A path
+    (GeometryPath and the other path classes) is not searched inside."""
+    out: list = []
+
+    def has_path(el) -> bool:
+        return any(child(el, t) is not None for t in _PATH_TAGS) or (
+            el.getparent() is not None and el.getparent().getparent() is not None
+            and el.getparent().getparent().tag == "ForceSet" and child(el, "MusclePointSet") is not None)
+
+    def visit(el, in_fs: bool) -> None:
+        if el.tag in _PATH_TAGS:
+            return
+        if has_path(el):
+            out.append((el, in_fs))
+        walk(el, in_fs)
+
+    def walk(el, in_fs: bool) -> None:
+        comps = child(el, "components")
+        if comps is not None:
+            for c in children(comps):
+                visit(c, False)
+        for c in children(el):
+            if c.tag == "components" or c.tag in _PATH_TAGS:
+                continue
+            objs = child(c, "objects")
+            if objs is not None and c.tag.endswith("Set"):
+                for o in children(objs):
+                    visit(o, in_fs or c.tag == "ForceSet")
+            elif c.get("name") is not None:
+                visit(c, in_fs)
+
+    walk(model_el, False)
+    return out
+
+
 def read_paths(model) -> PathData:
     """The paths of ``model``'s ForceSet and its wrap objects, from the document it was read from
     (an empty set for a model built otherwise)."""
@@ -230,12 +272,7 @@ def read_paths(model) -> PathData:
     except Exception as exc:   # never let a path element make a model unusable
         wraps, wbad = {}, [f"wrap objects: {exc}"]
     paths = []
-    fs = child(model_el, "ForceSet")
-    objs = child(fs, "objects") if fs is not None else None
-    comps = child(model_el, "components")   # forces may also be the model's own components (4.x)
-    forces = (children(objs) if objs is not None else []) + \
-        [c for c in (children(comps) if comps is not None else []) if child(c, "GeometryPath") is not None]
-    for fel in forces:
+    for fel, in_fs in _path_forces(model_el):
         gel = child(fel, "GeometryPath")
         if gel is None and ctx.version <= 20301 and child(fel, "MusclePointSet") is not None:
             gel = fel   # 1.x/2.x: the points sit in the muscle (Muscle::updateFromXMLNode moves them)
@@ -243,12 +280,14 @@ def read_paths(model) -> PathData:
             other = [c for c in children(fel) if c.tag in ("FunctionBasedPath", "Scholz2015GeometryPath")]
             if other:
                 paths.append(GeometryPath(fel.get("name") or "", fel.tag, fel.sourceline, [],
-                                          unsupported=[f"<{other[0].tag}> paths are not supported"]))
+                                          unsupported=[f"<{other[0].tag}> paths are not supported"],
+                                          in_forceset=in_fs))
             continue
         try:
             gp = _geometry_path(fel, gel, ctx, model.path)
         except Exception as exc:
             gp = GeometryPath(fel.get("name") or "", fel.tag, fel.sourceline, [], unsupported=[str(exc)])
+        gp.in_forceset = in_fs
         for w in gp.wraps:
             if w.wrap_object not in wraps:
                 gp.unsupported.append(f"PathWrap at line {w.line} names wrap object {w.wrap_object!r}, which no "

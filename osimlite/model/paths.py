@@ -85,15 +85,18 @@ class WrapObject:
 
 @dataclass
 class GeometryPath:
-    """The path of one force of the ForceSet: ``name`` and ``kind`` (XML class, e.g.
+    """The path of one path-carrying force: ``name`` and ``kind`` (XML class, e.g.
     'Thelen2003Muscle', 'Ligament') are the force's; ``line`` its line in the file.
-    ``unsupported`` lists why osimlite cannot evaluate it (asking for its length then raises)."""
+    ``unsupported`` lists why osimlite cannot evaluate it (asking for its length then raises).
+    ``in_forceset`` is False for a force held elsewhere (a ``<components>`` list): OpenSim's
+    ForceSet, and so its MuscleAnalysis, does not have it."""
     name: str
     kind: str
     line: int | None
     points: list[PathPoint]
     wraps: list[PathWrap] = field(default_factory=list)
     unsupported: list[str] = field(default_factory=list)
+    in_forceset: bool = True
 
 
 @dataclass

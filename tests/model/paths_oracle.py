@@ -17,9 +17,7 @@ s = model.initSystem()
 cs = model.getCoordinateSet()
 coords = [cs.get(i) for i in range(cs.getSize())]
 paths, names = [], []
-fs = model.getForceSet()
-for i in range(fs.getSize()):
-    f = fs.get(i)
+for f in model.getComponentsList():   # depth first: <components> forces, then the ForceSet's
     for cls in (osim.PathActuator, osim.Ligament, osim.PathSpring):
         o = cls.safeDownCast(f)
         if o is not None:
@@ -52,8 +50,9 @@ print(json.dumps({{"names": names, "coords": [c.getName() for c in coords]}}))
 
 
 def opensim_paths(model_file, Q, moment_arms: bool = True, timeout: float = 900):
-    """(names, coordinate names, L (T, n_paths), MA (T, n_paths, n_coords) or None) from OpenSim:
-    each pose set with ``Coordinate.setValue`` (no assembly; locked coordinates unlocked for the
+    """(names, coordinate names, L (T, n_paths), MA (T, n_paths, n_coords) or None) from OpenSim,
+    for every PathActuator (muscles), Ligament and PathSpring in ``Model.getComponentsList`` order
+    (forces in ``<components>``, then the ForceSet's): each pose set with ``Coordinate.setValue`` (no assembly; locked coordinates unlocked for the
     call and locked again), ``GeometryPath.getLength`` and ``computeMomentArm``."""
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
@@ -72,11 +71,10 @@ model = osim.Model({model!r})
 s = model.initSystem()
 cs = model.getCoordinateSet()
 coords = [cs.get(i) for i in range(cs.getSize())]
-fs = model.getForceSet()
 paths = []
-for i in range(fs.getSize()):
+for f in model.getComponentsList():
     for cls in (osim.PathActuator, osim.Ligament, osim.PathSpring):
-        o = cls.safeDownCast(fs.get(i))
+        o = cls.safeDownCast(f)
         if o is not None:
             paths.append(o.getGeometryPath())
             break
@@ -102,7 +100,7 @@ print(json.dumps(out))
 
 
 def opensim_wrap_points(model_file, Q, timeout: float = 900) -> list:
-    """Per pose, per path (OpenSim's ForceSet order): the wrap objects of OpenSim's current path,
+    """Per pose, per path (as :func:`opensim_paths`): the wrap objects of OpenSim's current path,
     one name per wrap point in path order (``GeometryPath.getCurrentPath``)."""
     with tempfile.TemporaryDirectory() as d:
         np.save(Path(d) / "q.npy", np.atleast_2d(np.asarray(Q, float)))

@@ -27,11 +27,10 @@ for path, qfile in json.load(open(%r)):
     s = m.initSystem()
     cs = m.getCoordinateSet()
     coords = [cs.get(i) for i in range(cs.getSize())]
-    fs = m.getForceSet()
     paths = []
-    for i in range(fs.getSize()):
+    for f in m.getComponentsList():
         for cls in (osim.PathActuator, osim.Ligament, osim.PathSpring):
-            o = cls.safeDownCast(fs.get(i))
+            o = cls.safeDownCast(f)
             if o is not None:
                 paths.append(o.getGeometryPath())
                 break
