@@ -214,6 +214,40 @@ def _wrap_objects(model_el, ctx: _Context) -> tuple[dict[str, WrapObject], list[
     return out, bad
 
 
+def _function_based_path(fel, el, ctx: _Context, path, in_fs: bool) -> GeometryPath:
+    """A FunctionBasedPath (``coordinate_paths``, ``length_function``, optional
+    ``moment_arm_functions``); what OpenSim would refuse is recorded as unsupported."""
+    from ..model.paths import FunctionPath
+    gp = GeometryPath(fel.get("name") or "", fel.tag, fel.sourceline, [], in_forceset=in_fs)
+    try:
+        refs = (text(el, "coordinate_paths", "") or "").split()
+        if not refs:
+            raise _Bad(f"<FunctionBasedPath> at line {el.sourceline}: expected at least one coordinate path in "
+                       "<coordinate_paths>, got none")
+        if len(set(refs)) != len(refs):
+            raise _Bad(f"<coordinate_paths> at line {el.sourceline}: a coordinate is given more than once")
+        coords = [ctx.coordinate(r, el.sourceline) for r in refs]
+        lf = child(el, "length_function")
+        fns = children(lf) if lf is not None else []
+        if not fns:
+            raise _Bad(f"<FunctionBasedPath> at line {el.sourceline}: expected a function in <length_function>, got none")
+        length = _function(fns[0], path)
+        maf = child(el, "moment_arm_functions")
+        mas = [_function(f, path) for f in (children(maf) if maf is not None else [])]
+        for f, what in [(length, "length_function")] + [(f, "moment_arm_functions") for f in mas]:
+            n = getattr(f, "nargs", 1)
+            if n != len(coords) and not (n == 1 and len(coords) == 1):
+                raise _Bad(f"<{what}> at line {el.sourceline}: expected {len(coords)} argument(s) (one per "
+                           f"coordinate path), got a function of {n}")
+        if mas and len(mas) != len(coords):
+            raise _Bad(f"<moment_arm_functions> at line {el.sourceline}: expected {len(coords)} functions (one per "
+                       f"coordinate path), got {len(mas)}")
+        gp.function = FunctionPath(coords, length, mas)
+    except _Bad as exc:
+        gp.unsupported.append(str(exc))
+    return gp
+
+
 _PATH_TAGS = ("GeometryPath", "FunctionBasedPath", "Scholz2015GeometryPath")
 
 
@@ -277,6 +311,10 @@ def read_paths(model) -> PathData:
         if gel is None and ctx.version <= 20301 and child(fel, "MusclePointSet") is not None:
             gel = fel   # 1.x/2.x: the points sit in the muscle (Muscle::updateFromXMLNode moves them)
         if gel is None:
+            fb = child(fel, "FunctionBasedPath")
+            if fb is not None:
+                paths.append(_function_based_path(fel, fb, ctx, model.path, in_fs))
+                continue
             other = [c for c in children(fel) if c.tag in ("FunctionBasedPath", "Scholz2015GeometryPath")]
             if other:
                 paths.append(GeometryPath(fel.get("name") or "", fel.tag, fel.sourceline, [],

@@ -97,6 +97,31 @@ class GeometryPath:
     wraps: list[PathWrap] = field(default_factory=list)
     unsupported: list[str] = field(default_factory=list)
     in_forceset: bool = True
+    function: "FunctionPath | None" = None
+
+
+@dataclass
+class FunctionPath:
+    """A FunctionBasedPath (OpenSim 4.5+): length = ``length(q[coordinates])`` (m); moment arms
+    ``moment_arms[i](q[coordinates])`` when given, else −∂length/∂q_i, for the listed coordinates
+    only (0 for every other one; OpenSim couples nothing: ``FunctionBasedPath::computeMomentArm``)."""
+    coordinates: list[int]
+    length: object
+    moment_arms: list = field(default_factory=list)
+
+    def evaluate(self, Q: np.ndarray, nc: int):
+        """(L (T,), MA (T, nc)) at poses Q (T, nc)."""
+        X = Q[:, self.coordinates]
+        L = np.asarray(self.length.value_n(X), float).reshape(len(Q))
+        MA = np.zeros((len(Q), nc))
+        if self.moment_arms:
+            for i, f in zip(self.coordinates, self.moment_arms):
+                MA[:, i] = np.asarray(f.value_n(X), float).reshape(len(Q))
+        else:
+            g = np.asarray(self.length.gradient_n(X), float).reshape(len(Q), len(self.coordinates))
+            for k, i in enumerate(self.coordinates):
+                MA[:, i] = -g[:, k]
+        return L, MA
 
 
 @dataclass
@@ -316,6 +341,9 @@ class PathSet:
                     continue
                 for t in range(Q2.shape[0]):
                     L[t, j] = _path_length(self._current_path(j, t, X, A, Rg, pg))
+        for j, gp in enumerate(self.paths):
+            if gp.function is not None and j not in bad:
+                L[:, j] = gp.function.evaluate(Q2, self.nc)[0]
         L[:, bad] = np.nan
         return L[0] if single else L
 
@@ -371,6 +399,9 @@ class PathSet:
                     L[t, j] = _path_length(items)
                     G[t, j] = self._generalized_force(items, Xi[t], None if dX is None else dX[t])
         MA = -self._couple(Q2, G, R, p, Xi)
+        for j, gp in enumerate(self.paths):
+            if gp.function is not None and j not in bad:
+                L[:, j], MA[:, j] = gp.function.evaluate(Q2, self.nc)
         L[:, bad] = np.nan
         MA[:, bad] = np.nan
         return (L[0], MA[0]) if single else (L, MA)

@@ -21,7 +21,7 @@ for f in model.getComponentsList():   # depth first: <components> forces, then t
     for cls in (osim.PathActuator, osim.Ligament, osim.PathSpring):
         o = cls.safeDownCast(f)
         if o is not None:
-            paths.append(o.getGeometryPath())
+            paths.append(o.getPath() if hasattr(o, 'getPath') else o.getGeometryPath())
             names.append(f.getName())
             break
 want_ma = {moment_arms!r}
@@ -76,7 +76,7 @@ for f in model.getComponentsList():
     for cls in (osim.PathActuator, osim.Ligament, osim.PathSpring):
         o = cls.safeDownCast(f)
         if o is not None:
-            paths.append(o.getGeometryPath())
+            paths.append(o.getPath() if hasattr(o, 'getPath') else o.getGeometryPath())
             break
 out = []
 for q in Q:
@@ -87,13 +87,16 @@ for q in Q:
     model.realizePosition(s)
     row = []
     for p in paths:
-        cp = p.getCurrentPath(s)
         names = []
+        row.append(names)
+        p = osim.GeometryPath.safeDownCast(p)
+        if p is None:        # a FunctionBasedPath has no points
+            continue
+        cp = p.getCurrentPath(s)
         for k in range(cp.getSize()):
             w = osim.PathWrapPoint.safeDownCast(cp.get(k))
             if w is not None:
                 names.append(w.getWrapObject().getName())
-        row.append(names)
     out.append(row)
 print(json.dumps(out))
 """

@@ -32,7 +32,7 @@ for path, qfile in json.load(open(%r)):
         for cls in (osim.PathActuator, osim.Ligament, osim.PathSpring):
             o = cls.safeDownCast(f)
             if o is not None:
-                paths.append(o.getGeometryPath())
+                paths.append(o.getPath() if hasattr(o, 'getPath') else o.getGeometryPath())
                 break
     L = []
     for q in Q:
