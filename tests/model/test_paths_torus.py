@@ -136,3 +136,53 @@ def test_following_opensims_iteration_is_what_makes_the_lengths_equal(model, mon
     L_conv = osimlite.read_model(TORUS).path_lengths(Q)
     assert np.abs(L - L0).max() <= 1e-12
     assert np.abs(L_conv - L0).max() > 1e-7
+
+
+def random_torus_model(path, n: int = 24, seed: int = 11) -> None:
+    """A model of ``n`` PathActuators, each over its own WrapTorus of random placement, radii and
+    quadrant, from a ground point to a point of the pinned arm (written from torus_edge_cases.osim)."""
+    import re
+    rng = np.random.default_rng(seed)
+    text = TORUS.read_text()
+    tori, forces = [], []
+    for k in range(n):
+        inner = rng.uniform(0.005, 0.03)
+        outer = inner + rng.uniform(0.005, 0.06)
+        rot = " ".join(f"{v:.17g}" for v in rng.uniform(-np.pi, np.pi, 3))
+        tr = " ".join(f"{v:.17g}" for v in rng.uniform(-0.03, 0.03, 3))
+        quad = rng.choice(["all", "all", "+x", "-x", "+y", "-y", "+z", "-z"])
+        tori.append(f'<WrapTorus name="rt{k}">\n<active>true</active>\n<xyz_body_rotation>{rot}</xyz_body_rotation>\n'
+                    f'<translation>{tr}</translation>\n<quadrant>{quad}</quadrant>\n<inner_radius>{inner:.17g}</inner_radius>\n'
+                    f'<outer_radius>{outer:.17g}</outer_radius></WrapTorus>\n')
+        o = " ".join(f"{v:.17g}" for v in (-0.3, *rng.uniform(-0.06, 0.06, 2)))
+        i = " ".join(f"{v:.17g}" for v in (0.3, *rng.uniform(-0.06, 0.06, 2)))
+        forces.append(f'<PathActuator name="rt{k}">\n<GeometryPath name="path">\n<PathPointSet>\n<objects>\n'
+                      f'<PathPoint name="o">\n<socket_parent_frame>/ground</socket_parent_frame>\n<location>{o}</location></PathPoint>\n'
+                      f'<PathPoint name="i">\n<socket_parent_frame>/bodyset/arm</socket_parent_frame>\n<location>{i}</location></PathPoint>'
+                      f'</objects>\n</PathPointSet>\n<PathWrapSet>\n<objects>\n<PathWrap name="pw">\n<wrap_object>rt{k}</wrap_object>\n'
+                      f'</PathWrap>\n</objects>\n</PathWrapSet></GeometryPath>\n<optimal_force>1</optimal_force></PathActuator>\n')
+    text = re.sub(r"(<Ground name=\"ground\">\n<WrapObjectSet name=\"wrapobjectset\">\n<objects>\n)",
+                  lambda m: m.group(1) + "".join(tori), text, count=1)
+    text = re.sub(r"(<ForceSet name=\"forceset\">\n<objects>\n).*?(</objects>\n<groups /></ForceSet>)",
+                  lambda m: m.group(1) + "".join(forces) + m.group(2), text, count=1, flags=re.S)
+    path.write_text(text)
+
+
+@oracle
+def test_random_tori_equal_opensim(tmp_path):
+    """24 tori of random placement, radii and quadrant, on a 41-point θ grid: the same wrap on
+    every sample as OpenSim, lengths to 1e-9 m, moment arms to 1e-6."""
+    from tests.model.paths_oracle import opensim_paths, opensim_wrap_points, osimlite_wrap_points
+    f = tmp_path / "random_tori.osim"
+    random_torus_model(f)
+    m = osimlite.read_model(f)
+    Q = grid(41, 0.02)
+    names, _, L0, MA0 = opensim_paths(f, Q)
+    assert names == m.path_names
+    L, MA = m.path_lengths_and_moment_arms(Q)
+    W = osimlite_wrap_points(m, Q)
+    assert opensim_wrap_points(f, Q) == W
+    on = np.array([[bool(w) for w in row] for row in W])
+    assert on.any(axis=0).sum() >= 12 and (~on).any(axis=0).sum() >= 12   # most tori switch
+    np.testing.assert_allclose(L, L0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(MA, MA0, rtol=0, atol=1e-6)
