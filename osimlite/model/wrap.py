@@ -139,12 +139,24 @@ def intersect_line_seg_plane(pt1, pt2, plane, d):
 
 
 def closest_point_on_line(pt, line_pt, line):
-    """WrapMath::GetClosestPointOnLineToPoint: (closest point, t)."""
-    v1, mag = _normalize(_sub(pt, line_pt))
-    v2, mag2 = _normalize(line)
-    t = _dot(v1, v2) * mag
-    c = _add(line_pt, _mul(v2, t))
-    return c, _div(t, mag2)
+    """WrapMath::GetClosestPointOnLineToPoint: (closest point, t). (Inlined: the operations of
+    ``_normalize``, ``_dot``, ``_mul`` and ``_add`` in their order — a hot path of the cylinder.)"""
+    ax, ay, az = pt[0] - line_pt[0], pt[1] - line_pt[1], pt[2] - line_pt[2]
+    mag = math.sqrt(ax * ax + ay * ay + az * az)
+    if mag >= EPS:
+        s = 1.0 / mag
+        ax, ay, az = ax * s, ay * s, az * s
+    else:
+        ax = ay = az = 0.0
+    bx, by, bz = line
+    mag2 = math.sqrt(bx * bx + by * by + bz * bz)
+    if mag2 >= EPS:
+        s = 1.0 / mag2
+        bx, by, bz = bx * s, by * s, bz * s
+    else:
+        bx = by = bz = 0.0
+    t = (ax * bx + ay * by + az * bz) * mag
+    return (line_pt[0] + bx * t, line_pt[1] + by * t, line_pt[2] + bz * t), _div(t, mag2)
 
 
 def dist2_point_to_line(point, line_pt, line):
@@ -329,10 +341,24 @@ def _spiral(p1, p2, r1, r2, radius, far_side, single_wrap, display):
 
 
 def _adjust_tangent(pt1, r1, w1):
-    """WrapCylinder::_adjust_tangent_point."""
-    pr, _ = _normalize(_sub(r1, pt1))
-    rw, _ = _normalize(_sub(w1, r1))
-    alpha, omega = _acos(_dot(pr, _DN)), _acos(_dot(rw, _DN))
+    """WrapCylinder::_adjust_tangent_point. (The two angles inlined: ``_normalize`` and the dot
+    product with the axis (0, 0, 1) in their order of operations.)"""
+    ax, ay, az = r1[0] - pt1[0], r1[1] - pt1[1], r1[2] - pt1[2]
+    m = math.sqrt(ax * ax + ay * ay + az * az)
+    if m >= EPS:
+        s = 1.0 / m
+        ax, ay, az = ax * s, ay * s, az * s
+    else:
+        ax = ay = az = 0.0
+    bx, by, bz = w1[0] - r1[0], w1[1] - r1[1], w1[2] - r1[2]
+    m = math.sqrt(bx * bx + by * by + bz * bz)
+    if m >= EPS:
+        s = 1.0 / m
+        bx, by, bz = bx * s, by * s, bz * s
+    else:
+        bx = by = bz = 0.0
+    alpha = _acos(ax * 0.0 + ay * 0.0 + az * 1.0)
+    omega = _acos(bx * 0.0 + by * 0.0 + bz * 1.0)
     if abs(alpha - omega) > _TANGENCY:
         p1a, _ = closest_point_on_line(pt1, r1, _DN)
         w1a, _ = closest_point_on_line(w1, r1, _DN)
