@@ -23,6 +23,7 @@ from ..errors import ModelError, ReadError, WriteError
 from ..fileio import atomic_write
 from ..model.model import (COUPLED, ROTATIONAL, TRANSLATIONAL, Body, BodyConstraint, Coordinate, CoordinateCoupler, Joint, Marker, Model, OffsetFrame, TransformAxis, UnsupportedComponent)
 from ..xmlsafe import child, children, read_xml, text
+from .textmap import TextMap as _TextMap
 from .components import normpath
 
 JOINT_TYPES = ("CustomJoint", "PinJoint", "SliderJoint", "WeldJoint", "UniversalJoint", "BallJoint",
@@ -967,82 +968,6 @@ def _fmt_vec(vals, old_text: str) -> str:
     return lead + " ".join(_fmt(v) for v in vals)
 
 
-class _TextMap:
-    """Maps lxml elements to character offsets of their start tags in the source text."""
-    _TAG = re.compile(r"<")
-
-    def __init__(self, text: str, root):
-        self.text = text
-        self.offsets: dict[int, int] = {}
-        elements = [e for e in root.iter() if isinstance(e.tag, str)]
-        starts, ends, stack = [], {}, []
-        for m in self._TOKENS.finditer(text):   # one pass: start tags and where each element ends
-            if m.group(1) is not None:
-                if stack:
-                    ends[stack.pop()] = m.end()
-            elif m.group(2) is not None:
-                starts.append((m.start(), m.group(2)))
-                if (m.group(3) or "").endswith("/"):
-                    ends[m.start()] = m.end()
-                else:
-                    stack.append(m.start())
-        self._ends = ends
-        if len(starts) != len(elements):
-            raise WriteError("cannot map the model's elements onto its source text (unexpected markup)")
-        names = [n for _, n in starts]
-        tags = [e.tag for e in elements]
-        if names != tags:   # the fast check; namespaced or odd names are compared one by one
-            for e, name in zip(elements, names):
-                local = e.tag.split("}")[-1]
-                if local != name and local != name.replace("::", "__").split(":")[-1]:
-                    raise WriteError(f"cannot map element <{e.tag}> onto the source text (found <{name}>)")
-        self.offsets = dict(zip(map(id, elements), (off for off, _ in starts)))
-        # Keys are ids of lxml proxy objects: keep the proxies alive, so that lxml hands out the
-        # same objects for these nodes later (a freed proxy's id can be reused by another one).
-        self._alive = elements
-
-    # comments, CDATA, processing instructions, DOCTYPE, close tags (group 1), and start tags (group 2: the
-    # name, group 3: the attributes, ending in "/" when the element is empty)
-    _TOKENS = re.compile(r"<!--.*?(?:-->|\Z)|<!\[CDATA\[.*?(?:\]\]>|\Z)|<\?.*?(?:\?>|\Z)|<!(?:[^\[>]|\[[^\]]*\])*>?"
-                         r"|(</)[^>]*>?|<([^\s/>]+)((?:[^>\"']+|\"[^\"]*\"|'[^']*')*)>?", re.S)
-
-    @classmethod
-    def _start_tags(cls, t: str):
-        """(offset, name) of every start tag, in document order (one regular-expression pass)."""
-        for m in cls._TOKENS.finditer(t):
-            if m.group(2) is not None:
-                yield m.start(), m.group(2)
-
-    @property
-    def ends(self) -> dict[int, int]:
-        """Start-tag offset -> offset just after the element's end (close tag or ``/>``)."""
-        return self._ends
-
-    def tag_end(self, off: int) -> tuple[int, bool]:
-        """Offset just after the start tag at ``off``, and whether it is self-closing."""
-        t, i, q = self.text, off + 1, None
-        while i < len(t):
-            ch = t[i]
-            if q:
-                if ch == q:
-                    q = None
-            elif ch in "\"'":
-                q = ch
-            elif ch == ">":
-                return i + 1, t[i - 1] == "/"
-            i += 1
-        raise WriteError("unterminated start tag in the source text")
-
-    def leaf_span(self, elem) -> tuple[int, int, bool]:
-        """(start, end, self_closing) of a leaf element's text content."""
-        off = self.offsets[id(elem)]
-        end, selfclosing = self.tag_end(off)
-        if selfclosing:
-            return off, end, True
-        close = self.text.find("</", end)
-        return end, close, False
-
-
 def _edits_for(model: Model, doc: Document, tmap: _TextMap) -> list[tuple[int, int, str]]:
     edits = []
 
@@ -1144,7 +1069,7 @@ def model_to_bytes(model: Model) -> bytes:
         raise WriteError(f"cannot decode the source document as {encoding}: {exc}") from None
     if not _edited(model, doc):
         return doc.data
-    tmap = _TextMap(src, doc.tree.getroot())
+    tmap = _TextMap.of(src, doc.tree.getroot())
     edits = _edits_for(model, doc, tmap)
     if not edits:
         return doc.data

@@ -11,7 +11,8 @@ from __future__ import annotations
 import re
 
 from ..errors import WriteError
-from .osim import _fmt, _TextMap
+from .osim import _fmt
+from .textmap import TextMap as _TextMap
 
 
 def fmt_number(v: float) -> str:
@@ -28,7 +29,7 @@ class SourceEditor:
 
     def __init__(self, text: str, root):
         self.text = text
-        self.tmap = _TextMap(text, root)
+        self.tmap = _TextMap.of(text, root)
         self._ends = self.tmap.ends
         self.edits: list[tuple[int, int, str]] = []
 
