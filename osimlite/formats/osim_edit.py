@@ -124,3 +124,32 @@ def reindent(source: str, old_indent: str, new_indent: str) -> str:
     for ln in lines[1:]:
         out.append(new_indent + ln[len(old_indent):] if ln.startswith(old_indent) else new_indent + ln.lstrip())
     return "\n".join(out)
+
+
+def with_leaf_edits(model, data: bytes):
+    """``model`` with its document replaced by ``data``: the same document with only leaf texts
+    edited (values no :class:`~osimlite.Model` field holds, e.g. muscle properties), so the model's
+    contents stay as they are and only the write-back records move to the new tree (element by
+    element, in document order). Saves a full re-read; raises WriteError if ``data`` has another
+    element structure. Returns ``model`` (changed in place)."""
+    from dataclasses import replace
+
+    from lxml import etree
+
+    from ..xmlsafe import parse_xml_bytes
+    doc = model.document
+    enc = doc.text_encoding or doc.tree.docinfo.encoding or "UTF-8"
+    tree = parse_xml_bytes(data if doc.text_encoding is None else data.decode(enc).encode("utf-8"), doc.path)
+    old = [e for e in doc.tree.getroot().iter() if isinstance(e.tag, str)]
+    new = [e for e in tree.getroot().iter() if isinstance(e.tag, str)]
+    if len(old) != len(new) or any(a.tag != b.tag for a, b in zip(old, new)):
+        raise WriteError("with_leaf_edits: the new document's elements differ from the model's document")
+    where = {id(e): k for k, e in enumerate(old)}
+
+    def move(rec):
+        return tuple(new[where[id(v)]] if isinstance(v, etree._Element) and id(v) in where else v for v in rec)
+    model.document = replace(doc, data=data, tree=tree,
+                             markers={k: move(v) for k, v in doc.markers.items()},
+                             frames={k: move(v) for k, v in doc.frames.items()},
+                             coordinates={k: move(v) for k, v in doc.coordinates.items()})
+    return model

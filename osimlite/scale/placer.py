@@ -16,6 +16,7 @@ exact optimum's (up to 0.6° and 9 mm apart on gait2392 subject01). Where OpenSi
 """
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import dataclass, field
 
@@ -24,7 +25,8 @@ import numpy as np
 from ..errors import ModelError
 from ..formats.trc import TRCData
 from ..ik.problem import CoordinateTask, IKProblem, build_problem
-from ..ik.result import IKResult, solve_ik
+from ..ik.result import IKResult, _result, _warn_skipped
+from ..ik.solver import BatchSolver
 from ..model.model import Model
 from .factors import ScaleWarning, frame_range
 from .markerset import delete_unused_markers
@@ -145,19 +147,23 @@ def place_markers(model: Model, trc: TRCData, mp: MarkerPlacerSetup, coordinate_
     ctasks = [CoordinateTask(t.name, t.weight, t.value_type, t.value) for t in mp.coordinate_tasks if t.apply]
     for t in ctasks:
         model.coordinate(t.name)   # a task on an unknown coordinate: ModelError naming it
+    t_solve = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        ik = solve_ik(model, static, weights, ctasks, None, None, coordinate_data, name="static pose")
-        q_exact = np.asarray(ik.coordinates[0], float)
+        problem = build_problem(model, static, weights, ctasks, None, coordinate_data)
         emulated, note = None, "exact=True"
         if not exact:
-            warnings.simplefilter("ignore")   # solve_ik has warned about the problem already
-            problem = build_problem(model, static, weights, ctasks, None, coordinate_data)
             note = emulation_applies(problem, ctasks) or ""
             if not note:
                 emulated = assemble_like_opensim(problem, 0, MARKER_PLACER_ACCURACY, ctasks)
                 if emulated is None:
                     note = "no weighted marker observed"
+        # the exact optimum: from OpenSim's pose when there is one (the optimum of its basin, a few
+        # Gauss-Newton steps away), else from the default pose and its perturbations (solve_ik's starts)
+        solver = BatchSolver(problem)
+        Z = solver.solve(emulated.q[problem.free][None] if emulated is not None else None)
+        ik = _warn_skipped(_result(problem, solver, Z, time.perf_counter() - t_solve, "static pose"), stacklevel=3)
+        q_exact = np.asarray(ik.coordinates[0], float)
     exact_objective = float(ik.objective[0]) if len(ik.objective) else float("nan")
     if emulated is not None:
         q = emulated.q
@@ -165,7 +171,7 @@ def place_markers(model: Model, trc: TRCData, mp: MarkerPlacerSetup, coordinate_
     else:
         q = q_exact
     placed = model.copy()
-    kin = placed.kinematics
+    kin = model.kinematics   # the frames are the same: only markers move
     moved = {}
     for m in list(placed.markers):
         if m.fixed:

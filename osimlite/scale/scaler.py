@@ -50,7 +50,7 @@ from ..errors import ModelError
 from ..formats.components import normpath
 from ..formats.components import socket_text as _socket
 from ..formats.osim import read_model_bytes
-from ..formats.osim_edit import SourceEditor, fmt_number, fmt_vector, reindent
+from ..formats.osim_edit import SourceEditor, fmt_number, fmt_vector, reindent, with_leaf_edits
 from ..model.model import TRANSLATIONAL, Model
 from ..xmlsafe import child, children
 
@@ -767,8 +767,8 @@ def scale_model(model: Model, scale_set, preserve_mass_distribution: bool = Fals
     scaled = _in_memory_offsets(model, read_model_bytes(sc.result(), path), factors)
     n_edits = len(sc.ed.edits)
     ratios = _rescale_lengths(sc, before, path_lengths_at_default(scaled)) if before else {}
-    if len(sc.ed.edits) > n_edits:
-        scaled = _in_memory_offsets(model, read_model_bytes(sc.result(), path), factors)
+    if len(sc.ed.edits) > n_edits:   # only leaf texts no Model field holds: the document is swapped, not re-read
+        with_leaf_edits(scaled, sc.result())
     applied = [(name, factors.get(base, np.ones(3)) if name == base else np.ones(3))
                for name, base in physical_frames(model)]
     return ScaledModel(scaled, applied, ratios, sc.notes)
@@ -780,11 +780,16 @@ def _in_memory_offsets(model: Model, scaled: Model, factors: Mapping[str, np.nda
     significant digits whenever it is read, by OpenSim and osimlite alike, so the re-read scaled
     text alone would hold them rounded once more; for 4.x documents this changes nothing.)"""
     base = frame_bases(model)
+    changed = False
     for p, fr in model.frames.items():
         new = scaled.frames.get(p)
         if new is not None and fr.rotation is None:
-            new.translation = fr.translation * factors.get(base[fr.parent], np.ones(3))
-    scaled._kin = None
+            t = fr.translation * factors.get(base[fr.parent], np.ones(3))
+            if not np.array_equal(t, new.translation):
+                new.translation = t
+                changed = True
+    if changed:
+        scaled._kin = None
     return scaled
 
 
