@@ -23,3 +23,23 @@ def best_of(fn, repeat: int = 5) -> float:
         fn()
         best = min(best, time.perf_counter() - t)
     return best
+
+
+def fresh_wall(cmd: list[str], cwd: Path, repeat: int = 3) -> float:
+    """Median wall time (s) of ``repeat`` fresh-process runs of ``cmd`` after one untimed run;
+    raises on a failed run. Bytecode caching is on (as after ``pip install``, which compiles
+    the .pyc files), so neither tool pays for compiling its Python sources: OpenSim's SWIG
+    wrappers are several MB of Python, osimlite is ~0.1 s of compiling."""
+    import statistics
+    import subprocess
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    times = []
+    for k in range(repeat + 1):
+        t = time.perf_counter()
+        out = subprocess.run(cmd, check=False, cwd=cwd, env=env, capture_output=True, text=True)
+        if k:
+            times.append(time.perf_counter() - t)
+        if out.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed (exit {out.returncode}):\n{out.stderr[-2000:]}")
+    return statistics.median(times)

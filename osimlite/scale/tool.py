@@ -42,7 +42,9 @@ class ScaleToolResult:
     ScaleSet (frame name → (3,)), empty when ModelScaler did not run; ``measurements``: each
     measurement's pairs and factor; ``scaled``: ModelScaler's :class:`ScaledModel`;
     ``placement``: MarkerPlacer's :class:`Placement`; ``written``: the files written; ``log``: the
-    lines OpenSim would log (measurements, the static pose's error)."""
+    lines OpenSim would log (measurements, the static pose's error); ``seconds``: the run's wall
+    time; ``timings``: its steps' wall times (s): ``checks`` (reading and checking the setup and
+    its inputs), ``scale``, ``place``, ``write``."""
     setup: ScaleSetup
     model: Model
     factors: list[tuple[str, np.ndarray]] = field(default_factory=list)
@@ -52,6 +54,7 @@ class ScaleToolResult:
     written: list[Path] = field(default_factory=list)
     log: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
 
     def summary(self) -> str:
         lines = list(self.log)
@@ -162,6 +165,7 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
     placer_on = mp.present and mp.apply
     # every problem of the setup and what it names, before any work (the validator's rule table)
     loaded: dict = {}
+    clock = _Clock()
     _, problems = check_scale_setup(path, setup, model, loaded)
     errors = [p for p in problems if p.severity == "error"]
     if errors:
@@ -200,7 +204,8 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
         outs["motion"] = setup.output(mp.output_motion_file)
     if write:
         refuse_overwrite([p for p in outs.values() if p is not None], inputs)
-    result = ScaleToolResult(setup, generic)
+    result = ScaleToolResult(setup, generic, timings=clock.timings)
+    clock.lap("checks")
     # ------------------------------------------------------------- GenericModelMaker
     work = generic
     if ms_file is not None:
@@ -224,6 +229,7 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
         sc = scale_model(work, factors, ms.preserve_mass_distribution, setup.mass, path=None, name=setup.name)
         result.scaled, result.factors = sc, sc.factors
         work = sc.model
+        clock.lap("scale")
         if write:
             if outs["scaled model"] is not None:
                 _write_model(work, outs["scaled model"], protect)
@@ -232,6 +238,7 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
                 outs["scale set"].parent.mkdir(parents=True, exist_ok=True)
                 write_scale_set(outs["scale set"], sc.factors, protect)
                 result.written.append(outs["scale set"])
+            clock.lap("write")
     elif ms.present:
         warnings.warn(f"{where}: ModelScaler <apply> is false: the model is not scaled", ScaleWarning, stacklevel=2)
     # ------------------------------------------------------------- MarkerPlacer
@@ -240,6 +247,7 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
         cdata = read_mot(c_path) if c_path is not None else None
         pl = place_markers(work, trc, mp, cdata, where, exact=exact_pose)
         result.placement = pl
+        clock.lap("place")
         if pl.deleted:
             result.log.append(f"Deleted {len(pl.deleted)} unused markers from model {work.name}: {', '.join(pl.deleted)}")
         result.log.append(f"Averaged frames from time {pl.time:g} to {min(mp.time_range[1], trc.times[-1]):g} in "
@@ -259,12 +267,26 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
                 outs["motion"].parent.mkdir(parents=True, exist_ok=True)
                 write_static_pose(outs["motion"], work, pl, protect)
                 result.written.append(outs["motion"])
+            clock.lap("write")
     elif mp.present:
         warnings.warn(f"{where}: MarkerPlacer <apply> is false: no marker was moved (OpenSim's ScaleTool.run() "
                       "returns false here, after writing the ModelScaler's outputs)", ScaleWarning, stacklevel=2)
     result.model = work
     result.seconds = time.perf_counter() - t_start
     return result
+
+
+class _Clock:
+    """Wall time of a run's steps: :meth:`lap` adds the time since the last lap to a step."""
+
+    def __init__(self):
+        self.timings: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, step: str) -> None:
+        t = time.perf_counter()
+        self.timings[step] = self.timings.get(step, 0.0) + t - self._t
+        self._t = t
 
 
 def _write_model(model: Model, out: Path, protect: tuple) -> None:
