@@ -390,18 +390,23 @@ class Model:
 
     def copy(self) -> "Model":
         """A deep copy (markers and frames can then be edited independently). The source
-        document is shared: it is never modified, and both copies save against it."""
+        document is shared: it is never modified, and both copies save against it; so are the
+        paths read from it (never modified either: they name their frames, whose poses come
+        from each copy's own kinematics)."""
         import copy
         kin, self._kin = self._kin, None
         doc, self.document = self.document, None
         pset, self._path_set = self._path_set, None
+        pdata, self._path_data = self._path_data, None
         try:
             new = copy.deepcopy(self)
         finally:
             self._kin = kin
             self.document = doc
             self._path_set = pset
+            self._path_data = pdata
         new.document = doc
+        new._path_data = pdata
         return new
 
     def save(self, path, *, overwrite_input: bool = False) -> None:

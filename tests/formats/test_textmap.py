@@ -73,3 +73,27 @@ def test_shared_models_and_setups_take_the_fast_way():
         fast = _fast_tokens(text)
         assert fast is not None, f
         assert fast == _regex_tokens(text), f
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="needs ../shared/data")
+def test_document_swap_after_leaf_edits_writes_what_a_reread_writes():
+    """formats.osim_edit.with_leaf_edits: a model whose document had only leaf texts edited
+    writes, after a joint frame moves, the bytes a full re-read of the edited text writes."""
+    from osimlite.errors import WriteError
+    from osimlite.formats.osim import model_to_bytes, read_model, read_model_bytes
+    from osimlite.formats.osim_edit import SourceEditor, with_leaf_edits
+    m = read_model(SHARED / "opensim-scale" / "gait2392_subject01" / "gait2392_thelen2003muscle.osim")
+    doc = m.document
+    ed = SourceEditor(doc.data.decode("utf-8"), doc.tree.getroot())
+    for el in doc.tree.getroot().iter("tendon_slack_length"):
+        ed.set_text(el, "0.123456789")
+    data = ed.result().encode("utf-8")
+    full = read_model_bytes(data, m.path)
+    swapped = with_leaf_edits(read_model_bytes(doc.data, m.path), data)
+    for mm in (full, swapped):
+        mm.set_joint_frame(mm.joints[2].name, "parent", translation=[0.01, 0.02, 0.03])
+    assert model_to_bytes(swapped) == model_to_bytes(full)
+    ed2 = SourceEditor(doc.data.decode("utf-8"), doc.tree.getroot())
+    ed2.remove(next(doc.tree.getroot().iter("tendon_slack_length")))
+    with pytest.raises(WriteError):
+        with_leaf_edits(read_model_bytes(doc.data, m.path), ed2.result().encode("utf-8"))
