@@ -660,9 +660,11 @@ class _Reader:
                     collect(child(el, "components"), p)
                 elif el.tag == "Marker":
                     # not in the MarkerSet: OpenSim 4.6 loads it, but its IK does not use it (measured);
-                    # listed as a component that does not affect the kinematics
+                    # listed as a component that does not affect the kinematics (its own components
+                    # are read: testScale's frames owned by a marker)
                     self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path or "/",
                                                                  el.sourceline, False))
+                    collect(child(el, "components"), f"{owner_path}/{self.cname(el)}")
                 elif el.tag in JOINT_TYPES or isinstance(el.tag, str) and el.tag.endswith("Joint"):
                     # a Joint likewise (its frames and coordinates below its path: /NAME/NAME_offset)
                     p = f"{owner_path}/{self.cname(el)}"
@@ -672,6 +674,9 @@ class _Reader:
                 elif isinstance(el.tag, str) and el.tag.endswith("Frame") and el.tag != "FrameGeometry":
                     self.unsupported.append(UnsupportedComponent(el.tag, el.get("name", ""), owner_path,
                                                                  el.sourceline, True))
+                elif isinstance(el.tag, str):
+                    # any other component (a force, a controller, ...) may own frames too
+                    collect(child(el, "components"), f"{owner_path}/{self.cname(el)}")
 
         if ground_el is not None:
             collect(child(ground_el, "components"), "/ground")
@@ -681,7 +686,11 @@ class _Reader:
         self.name_joints(joint_els)
         for jel in joint_els:
             collect(child(jel, "frames"), f"/jointset/{self.jname(jel)}")
+            collect(child(jel, "components"), f"/jointset/{self.jname(jel)}")
         collect(child(model_el, "components"), "")
+        for set_tag in ("ForceSet", "MarkerSet", "ControllerSet", "ProbeSet"):   # their members' own components
+            for oel in self._set_objects(model_el, set_tag):
+                collect(child(oel, "components"), f"/{set_tag.lower()}/{self.cname(oel)}")
         if self.version < 30512:   # a <FrameSet>'s frames become the model's components (Model.cpp)
             fs = child(model_el, "FrameSet")
             collect(child(fs, "objects") if fs is not None else None, "")

@@ -586,6 +586,9 @@ class _Scaler:
                 b = self.frame_of(c, cpath)
                 if b is not None:
                     self.scale_leaf(c, "location", self.fac(b))
+                comps = child(c, "components")   # frames and markers a marker owns (testScale's case 4)
+                if comps is not None:
+                    self._walk(comps, cpath, owner_body)
                 continue
             if tag == "MovingPathPoint":
                 b = self.frame_of(c, cpath)
@@ -629,9 +632,9 @@ class _Scaler:
             ps, cs = _socket(jel, "parent_frame"), _socket(jel, "child_frame")
             parent = self.res.body(ps, jpath) if ps else None
             child_body = self.res.body(cs, jpath) if cs else None
-            fr = child(jel, "frames")
-            if fr is not None:
-                self._walk(fr, jpath, owner_body)
+            for own in (child(jel, "frames"), child(jel, "components")):
+                if own is not None:
+                    self._walk(own, jpath, owner_body)
         if parent is None:
             return
         fp = self.fac(parent)
