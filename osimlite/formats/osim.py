@@ -1071,6 +1071,9 @@ def model_to_bytes(model: Model) -> bytes:
     doc: Document = model.document
     if doc is None:
         raise WriteError("this model was not read from a file; osimlite writes models by editing their source")
+    if getattr(model, "pending_markers", None) is not None:
+        raise WriteError("this model's marker set is not written into its document yet "
+                         "(osimlite.scale.markerset.materialized writes it)")
     encoding = doc.text_encoding or doc.tree.docinfo.encoding or "UTF-8"
     try:
         src = doc.data.decode(encoding)

@@ -68,7 +68,7 @@ def check_scale_setup(path, setup: ScaleSetup | None = None, model=None,
     from ..fileio import exists
     from ..formats.markers import read_markers
     from ..formats.osim import read_model
-    from .markerset import read_marker_set, update_marker_set
+    from .markerset import marker_set_model, read_marker_set
     probs: list[ScaleProblem] = []
     file = str(path)
 
@@ -127,7 +127,7 @@ def check_scale_setup(path, setup: ScaleSetup | None = None, model=None,
         ms_path = resolve(setup.marker_set_file, "marker_set_file")
         if ms_path is not None:
             try:
-                model = update_marker_set(model, read_marker_set(ms_path, model), setup.name)
+                model = marker_set_model(model, read_marker_set(ms_path, model), setup.name)
             except OsimliteError as exc:
                 error_of(exc)
     loaded["model"] = model

@@ -93,10 +93,11 @@ def read_marker_set(path, model: Model) -> list[MarkerSpec]:
     return out
 
 
-def _marker_source(spec: MarkerSpec, model: Model, indent: str) -> str:
-    """A new <Marker> element in the model's document dialect (no leading indent on line one)."""
+def _marker_source(spec: MarkerSpec, model: Model, indent: str, loc: str | None = None) -> str:
+    """A new <Marker> element in the model's document dialect (no leading indent on line one);
+    ``loc``: the text of its <location> (default: the spec's location, ``%.17g``)."""
     i1 = indent + "\t"
-    loc = " ".join(g17(v) for v in spec.location)
+    loc = " ".join(g17(v) for v in spec.location) if loc is None else loc
     fixed = "true" if spec.fixed else "false"
     if model.version < 30000:
         body = spec.parent.rsplit("/", 1)[-1] if spec.parent != "/ground" else model.ground_name
@@ -115,9 +116,13 @@ def rewrite_markers(model: Model, markers: list[str | MarkerSpec], name: str | N
     if doc is None:
         raise ModelError("rewriting markers needs a model read from a file")
     enc = doc.text_encoding or doc.tree.docinfo.encoding or "UTF-8"
-    text = doc.data.decode(enc)
-    root = doc.tree.getroot()
-    ed = SourceEditor(text, root)
+    ed = SourceEditor(doc.data.decode(enc), doc.tree.getroot())
+    edit_marker_set(ed, doc.tree.getroot(), model, markers, name)
+    return read_model_bytes(ed.result().encode(enc), model.path)
+
+
+def own_markers(root) -> dict:
+    """Name → <Marker> element of the document's MarkerSet (the first of a name)."""
     model_el = child(root, "Model") if root.tag == "OpenSimDocument" else root
     mset = child(model_el, "MarkerSet")
     own = {}
@@ -125,16 +130,27 @@ def rewrite_markers(model: Model, markers: list[str | MarkerSpec], name: str | N
         for el in children(child(mset, "objects")):
             if el.tag == "Marker":
                 own.setdefault(el.get("name"), el)
+    return own
+
+
+def edit_marker_set(ed: SourceEditor, root, model: Model, markers: list[str | MarkerSpec], name: str | None = None,
+                    location_text=None) -> None:
+    """The edits of :func:`rewrite_markers` added to ``ed`` (an editor of ``model``'s document,
+    whose root element is ``root``). ``location_text(marker)`` (a MarkerSpec, or a document
+    <Marker> element): the new text of its <location>, or None to keep it."""
+    model_el = child(root, "Model") if root.tag == "OpenSimDocument" else root
+    mset = child(model_el, "MarkerSet")
+    own = own_markers(root)
     if mset is None:
         ind = ed.indent_of(child(model_el, "BodySet")) if child(model_el, "BodySet") is not None else "\t\t"
-        chunks = _chunks(markers, own, ed, model, ind + "\t\t")
+        chunks = _chunks(markers, own, ed, model, ind + "\t\t", location_text)
         body = "".join(f"\n{ind}\t\t{c}" for c in chunks)
         ed.insert_before_end(model_el, f"\n{ind}<MarkerSet name=\"markerset\">\n{ind}\t<objects>{body}\n{ind}\t</objects>"
                                        f"\n{ind}\t<groups />\n{ind}</MarkerSet>")
     else:
         objs = child(mset, "objects")
         ind = ed.indent_of(mset)
-        chunks = _chunks(markers, own, ed, model, ind + "\t\t")
+        chunks = _chunks(markers, own, ed, model, ind + "\t\t", location_text)
         body = "".join(f"\n{ind}\t\t{c}" for c in chunks)
         new_objs = f"<objects>{body}\n{ind}\t</objects>" if chunks else "<objects />"
         if objs is None:
@@ -143,18 +159,65 @@ def rewrite_markers(model: Model, markers: list[str | MarkerSpec], name: str | N
             ed.replace(objs, new_objs)
     if name and name != model.name:
         ed.set_attribute(model_el, "name", name)
-    return read_model_bytes(ed.result().encode(enc), model.path)
 
 
-def _chunks(markers, own, ed: SourceEditor, model: Model, indent: str) -> list[str]:
+def _chunks(markers, own, ed: SourceEditor, model: Model, indent: str, location_text=None) -> list[str]:
     out = []
     for m in markers:
         if isinstance(m, MarkerSpec):
-            out.append(_marker_source(m, model, indent))
+            out.append(_marker_source(m, model, indent, location_text(m) if location_text else None))
         else:
             el = own[m]
-            out.append(reindent(ed.source(el), ed.indent_of(el), indent))
+            src = ed.source(el)
+            new = location_text(el) if location_text else None
+            if new is not None:   # the <location> leaf's text replaced inside the element's source
+                s0 = ed.span(el)[0]
+                a, b, _ = ed.tmap.leaf_span(child(el, "location"))
+                src = src[:a - s0] + new + src[b - s0:]
+            out.append(reindent(src, ed.indent_of(el), indent))
     return out
+
+
+@dataclass
+class PendingMarkerSet:
+    """GenericModelMaker's MarkerSet not yet written into the model's document: ``markers`` in
+    order (a name: the document's own marker; a :class:`MarkerSpec`: a marker-set file's), and the
+    new ``<Model name>``. :func:`osimlite.scale.scaler.scale_model` writes it in the same pass as
+    the scaling; :func:`materialized` writes it alone."""
+    markers: list
+    name: str | None = None
+    doc_name: str | None = None   # the document's own <Model name>
+
+
+def marker_set_model(model: Model, specs: list[MarkerSpec], name: str | None = None) -> Model:
+    """``Model::updateMarkerSet`` in memory (:func:`update_marker_set` without writing and
+    re-reading the document): a copy of ``model`` with updateMarkerSet's markers, its document
+    still ``model``'s with the rewrite pending (``.pending_markers``)."""
+    from ..model.model import Marker
+    new_names = {s.name for s in specs}
+    keep = [m.name for m in model.markers if m.name not in new_names]
+    new = model.copy()
+    mine = {m.name: m for m in new.markers}
+    new.markers = [mine[n] for n in keep] + [Marker(s.name, s.parent, np.array(s.location, float), s.fixed, s.line)
+                                             for s in specs]
+    new._marker_index = {m.name: i for i, m in enumerate(new.markers)}
+    new._kin = None
+    if name:
+        new.name = name
+    new.pending_markers = PendingMarkerSet(keep + list(specs), name, model.name)
+    return new
+
+
+def materialized(model: Model) -> Model:
+    """The model with its pending MarkerSet (:func:`marker_set_model`) written and read back
+    (the model itself when nothing is pending)."""
+    pending = getattr(model, "pending_markers", None)
+    if pending is None:
+        return model
+    base = model.copy()
+    base.pending_markers = None
+    base.name = pending.doc_name
+    return rewrite_markers(base, pending.markers, pending.name)
 
 
 def update_marker_set(model: Model, specs: list[MarkerSpec], name: str | None = None) -> Model:

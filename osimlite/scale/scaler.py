@@ -51,6 +51,7 @@ from ..formats.components import normpath
 from ..formats.components import socket_text as _socket
 from ..formats.osim import read_model_bytes
 from ..formats.osim_edit import SourceEditor, fmt_number, fmt_vector, reindent, with_leaf_edits
+from .markerset import MarkerSpec, edit_marker_set, g17, materialized, own_markers
 from ..model.model import TRANSLATIONAL, Model
 from ..xmlsafe import child, children
 
@@ -415,6 +416,7 @@ class _Scaler:
         self.res = _Resolver(model)
         self.legacy = model.version < 30000
         self.notes: list[str] = []
+        self.pending = getattr(model, "pending_markers", None)
 
     def fac(self, body: str) -> np.ndarray:
         return self.f.get(body, np.ones(3))
@@ -563,8 +565,8 @@ class _Scaler:
             tag = c.tag
             name = c.get("name")
             cpath = path if tag in ("objects", "groups") or name is None else f"{path}/{name}"
-            if tag == "Model":
-                continue
+            if tag == "Model" or (tag == "MarkerSet" and self.pending is not None):
+                continue   # a pending MarkerSet is written anew, scaled (:meth:`marker_set`)
             if tag == "Body":
                 bname = name or ""
                 self.body(c, bname)
@@ -650,6 +652,33 @@ class _Scaler:
                 self.scale_leaf(jel, "scapula_winging_axis_origin", np.array([fc[0], fc[1]]))
         elif tag == "ConstantCurvatureJoint" and child_body is not None:
             self.scale_leaf(jel, "length", self.fac(child_body)[1])
+
+    def marker_set(self) -> None:
+        """GenericModelMaker's pending MarkerSet (:class:`~.markerset.PendingMarkerSet`) written in
+        place of the document's, each marker's location scaled as the walk scales a marker of the
+        document: the same text :func:`~.markerset.rewrite_markers` and a walk of its result write."""
+        if self.pending is None:
+            return
+        model_el = child(self.root, "Model") if self.root.tag == "OpenSimDocument" else self.root
+        mset = child(model_el, "MarkerSet")
+        owner = f"/{mset.get('name')}" if mset is not None and mset.get("name") else "/markerset"
+
+        def location_text(m):
+            if isinstance(m, MarkerSpec):
+                old = np.array([float(g17(v)) for v in m.location])
+                new = old * self.fac(self.res.body(m.parent))
+                return None if np.array_equal(old, new) else fmt_vector(new)
+            el = child(m, "location")
+            b = self.frame_of(m, f"{owner}/{m.get('name')}")
+            if el is None or not (el.text or "").strip() or b is None:
+                return None
+            old = _floats(el)
+            new = old * self.fac(b)
+            if np.array_equal(old, new):
+                return None
+            t = el.text or ""
+            return t[:len(t) - len(t.lstrip())] + fmt_vector(new)
+        edit_marker_set(self.ed, self.root, self.model, self.pending.markers, None, location_text)
 
     def couplers(self, model_el) -> None:
         for cel in model_el.iter("CoordinateCouplerConstraint"):
@@ -761,11 +790,18 @@ def scale_model(model: Model, scale_set, preserve_mass_distribution: bool = Fals
     factors that are not finite and positive or name no body.
     """
     factors = _factor_map(model, scale_set)
+    pending = getattr(model, "pending_markers", None)
+    if pending is not None and any(child(el, "components") is not None for el in own_markers(model.document.tree.getroot()).values()):
+        model = materialized(model)   # markers owning components: written first, then walked as any
+        pending = None
     before = path_lengths_at_default(model)
     sc = _Scaler(model, factors, preserve_mass_distribution, mass)
     sc.walk()
+    sc.marker_set()
     sc.inertial()
-    if name and name != model.name:
+    doc_name = pending.doc_name if pending is not None else model.name
+    name = name or (pending.name if pending is not None else None)
+    if name and name != doc_name:
         sc.ed.set_attribute(child(sc.root, "Model") if sc.root.tag == "OpenSimDocument" else sc.root, "name", name)
     scaled = _in_memory_offsets(model, read_model_bytes(sc.result(), path), factors)
     n_edits = len(sc.ed.edits)

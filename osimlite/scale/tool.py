@@ -21,7 +21,7 @@ from ..formats.osim import read_model, read_model_bytes
 from ..formats.osim_edit import SourceEditor
 from ..model.model import Model
 from .factors import MeasurementResult, ScaleWarning, compute_scale_factors
-from .markerset import read_marker_set, update_marker_set, write_marker_set_file
+from .markerset import marker_set_model, materialized, read_marker_set, write_marker_set_file
 from .placer import Placement, place_markers
 from .scaler import ScaledModel, physical_frames, scale_model
 from .checks import check_scale_setup
@@ -209,7 +209,9 @@ def run_scale_setup(path, write: bool = True, model: Model | str | None = None,
     # ------------------------------------------------------------- GenericModelMaker
     work = generic
     if ms_file is not None:
-        work = loaded.get("model") or update_marker_set(work, read_marker_set(ms_file, work), setup.name)
+        work = loaded.get("model") or marker_set_model(work, read_marker_set(ms_file, work), setup.name)
+        if not scaler_on:   # the marker set written into the document now (the scaler writes it with its edits)
+            work = materialized(work)
         result.log.append(f"Loaded marker set from '{ms_file}' ({len(work.markers)} markers in the model)")
     elif not scaler_on:
         work = rename_model(work, setup.name)
