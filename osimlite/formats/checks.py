@@ -20,6 +20,7 @@ Checks (cheap: one pass over the positions):
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,7 +87,22 @@ def extent(pos: np.ndarray, frames=None) -> float | None:
     ok = (n >= 2) & np.isfinite(diag)
     if not ok.any():
         return None
-    return float(np.median(diag[ok]))
+    return median(diag[ok])
+
+
+def median(values) -> float:
+    """``float(np.median(values))`` of finite values, bit for bit (for an even count the mean
+    of the two middle values, (a + b) / 2, as NumPy computes it), without ``np.median``'s NaN
+    check, which imports ``numpy.ma`` (~40 ms in a fresh ``python -m osimlite.ik``)."""
+    a = np.asarray(values, dtype=float).ravel()
+    n = a.size
+    if n == 0:
+        return math.nan
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return float((p[k - 1] + p[k]) / 2)
 
 
 def units_issues(positions_m: np.ndarray, unit: str, factor: float, line: int | None = 3) -> list[Issue]:
@@ -102,7 +118,7 @@ def units_issues(positions_m: np.ndarray, unit: str, factor: float, line: int | 
     ext = ext / factor if ext is not None else None
 
     def typical_distance() -> float:      # only for a message (or when there is no extent)
-        return float(np.median(np.linalg.norm(positions_m[finite], axis=1))) / factor
+        return median(np.linalg.norm(positions_m[finite], axis=1)) / factor
     typical = typical_distance() if ext is None else None
     size = ext if ext is not None else typical
     if typical is None and ((fam == "m" and size > M_WARN_SPAN) or (fam == "cm" and size > 1000)):

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..errors import ReadError
 from ..fileio import atomic_write
+from .fixed import format_rows
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -357,11 +358,10 @@ def write_mot(path: str | os.PathLike, df, in_degrees: bool = True,
         raise ValueError(f"name {name!r} must be one non-empty line")
     head = (f"{name}\nversion=1\nnRows={values.shape[0]}\nnColumns={len(labels)}\n"
             f"inDegrees={'yes' if in_degrees else 'no'}\n{desc}endheader\n" + "\t".join(labels) + "\n")
-    fmt = "\t".join(["%16.8f"] * len(labels)) + "\n"
-    body = (fmt * values.shape[0]) % tuple(values.ravel().tolist())   # one formatting pass, row by row
+    body = format_rows(values)   # '%16.8f' fields, tab-joined rows, in one vectorised pass (formats/fixed.py)
     source = None if isinstance(df, tuple) else df.attrs.get("path")
-    with atomic_write(path, protect=(*protect, source)) as fh:
-        fh.write(head + body)
+    with atomic_write(path, mode="wb", protect=(*protect, source)) as fh:
+        fh.write(head.encode("utf-8") + body)
 
 
 def write_sto(path: str | os.PathLike, df, name: str, in_degrees: bool = False,

@@ -2,6 +2,25 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+
+_BLAS_VARS = ("OSIMLITE_BLAS_THREADS", "OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _one_blas_thread_at_start() -> None:
+    """Run as ``python -m osimlite.ik``, before NumPy is imported: start OpenBLAS with one thread
+    (``OPENBLAS_NUM_THREADS=1``) unless the environment sets a thread count. The solve runs on one
+    BLAS thread anyway (:mod:`osimlite.ik.threads`), and starting OpenBLAS's second thread costs
+    ~0.1 s of CPU in every fresh process (measured, ``benchmarks/README.md``, "IK tool run");
+    nothing else the tool does uses BLAS on arrays large enough to be threaded, so every number
+    written is the same."""
+    if "numpy" not in sys.modules and not any(os.environ.get(v) for v in _BLAS_VARS):
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+
+if __name__ == "__main__":
+    _one_blas_thread_at_start()
 
 
 def build_parser() -> argparse.ArgumentParser:
