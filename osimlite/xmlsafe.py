@@ -82,6 +82,8 @@ def read_xml(path: str | Path) -> tuple[bytes, etree._ElementTree]:
 
 def child(elem, tag: str):
     """The first direct child element named ``tag`` (or None)."""
+    if tag and "*" not in tag and "{" not in tag and hasattr(elem, "iterchildren"):
+        return next(elem.iterchildren(tag), None)   # lxml's C-level filter: ~2x faster than the loop
     for c in elem:
         if c.tag == tag:
             return c

@@ -875,8 +875,7 @@ class _Reader:
                       path=self.path, document=self.doc, unsupported=self.unsupported,
                       ground_name=self.ground_name, length_units=self.length_units,
                       constraints=self.body_constraints)
-        from .osim_paths import read_paths
-        model._path_loader = read_paths   # the ForceSet's paths, read on first use (formats/osim_paths.py)
+        model._path_loader = _read_paths   # the ForceSet's paths, read on first use (formats/osim_paths.py)
         return model
 
     def resolve(self, owner: str, ref: str, elem, where) -> str:
@@ -905,6 +904,13 @@ class _Reader:
             return matches[0]
         raise self.err(f"socket path {ref!r} does not name a body or frame of the model "
                        f"(tried {', '.join(dict.fromkeys(candidates))})", elem, where)
+
+
+def _read_paths(model):
+    """:func:`osimlite.formats.osim_paths.read_paths`, imported on first use: a model read for IK
+    never imports the path and wrapping code (``model/paths.py``; ~3 ms per fresh process)."""
+    from .osim_paths import read_paths
+    return read_paths(model)
 
 
 def _cross_norm(a, b) -> float:
