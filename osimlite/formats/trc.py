@@ -368,6 +368,7 @@ _POW10 = 10.0 ** np.arange(23)
 _POW10_INT = 10 ** np.arange(19, dtype=np.int64)
 # the high bytes of a 64-bit word that hold the last k bytes of a field (little-endian)
 _KEEP = np.array([0] + [((1 << 64) - 1) ^ ((1 << (8 * (8 - k))) - 1) for k in range(1, 9)], dtype=np.uint64)
+_DOT_DIGITS = np.uint64(0x0706050403020100)
 _NAN_WORDS = [np.uint64(int.from_bytes(b"\0" * 5 + t, "little")) for t in (b"NaN", b"nan")]
 _SWAR = [(np.uint64(0x0F0F0F0F0F0F0F0F), np.uint64(2561), np.uint64(8)),
          (np.uint64(0x00FF00FF00FF00FF), np.uint64(6553601), np.uint64(16)),
@@ -426,27 +427,30 @@ def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, 
         words = np.ndarray((len(bx) - 7,), dtype=np.uint64, buffer=bx, strides=(1,))   # a word at every byte
         U = np.empty((n, K), dtype=np.uint64)
         for k in range(K):          # word k holds bytes [end - 8(K - k), end - 8(K - k - 1)) of the field
-            inside = np.clip(lens - 8 * (K - 1 - k), 0, 8)
-            U[:, k] = words[ends + pad - 8 * (K - k)] & _KEEP[inside]
+            inside = np.minimum(np.maximum(lens - 8 * (K - 1 - k), 0), 8)
+            U[:, k] = _KEEP.take(inside)
+            U[:, k] &= words.take(ends + (pad - 8 * (K - k)))
         G = U.view(np.uint8).reshape(n, 8 * K)
-        col = np.clip(8 * K - lens, 0, 8 * K - 1)         # the field's first byte
-        lead = G[np.arange(n), col]
+        col = np.minimum(np.maximum(8 * K - lens, 0), 8 * K - 1)         # the field's first byte
+        col += np.arange(0, 8 * K * n, 8 * K)             # ... as an index into G's bytes
+        lead = G.reshape(-1).take(col)
         neg = lead == 45
         signed = neg | (lead == 43)
         isnan = (lens == 3) & ((U[:, -1] == _NAN_WORDS[0]) | (U[:, -1] == _NAN_WORDS[1]))
-        G[np.flatnonzero(signed), col[signed]] = 48      # the sign as a leading '0'
+        G.reshape(-1)[col[signed]] = 48                  # the sign as a leading '0'
         d = G - np.uint8(48)
         isd = d < 10
         isdot = G == 46
         odd = (G != 0) & ~isd & ~isdot
-        isd[np.flatnonzero(signed), col[signed]] = False  # not a digit of the number
+        isd.reshape(-1)[col[signed]] = False             # not a digit of the number
         w_d, w_dot, w_odd = (a.view(np.uint64).reshape(n, K) for a in (isd, isdot, odd))
         if K == 1:
             w_d, w_dot, w_odd = w_d[:, 0], w_dot[:, 0], w_odd[:, 0]
             ok = fast & (w_odd == 0) & (w_d != 0) & ((w_dot & (w_dot - np.uint64(1))) == 0)
             has_dot = w_dot != 0
-            # the point's byte i from its word 2^(8i): f = 7 - i digits after it
-            f = np.where(has_dot, 7 - (np.frexp(w_dot.astype(np.float64))[1] - 1) // 8, 0)
+            # the point's byte i from its word 2^(8i): f = 7 - i digits after it, the top byte of
+            # 2^(8i) * 0x0706050403020100 (0 without a point)
+            f = ((w_dot * _DOT_DIGITS) >> np.uint64(56)).astype(np.intp)
         else:
             ok = fast & (w_odd == 0).all(axis=1) & (w_d != 0).any(axis=1) \
                 & ((w_dot & (w_dot - np.uint64(1))) == 0).all(axis=1) & ((w_dot[:, 0] == 0) | (w_dot[:, 1] == 0))
