@@ -41,13 +41,14 @@ sys.exit(0 if tool.run() else 1)
 """
 
 
-def wall(cmd: list[str], cwd: Path, repeat: int = 3) -> float:
+def wall(cmd: list[str], cwd: Path, repeat: int = 3, extra_env: dict | None = None) -> float:
     """Median wall time (s) of ``repeat`` fresh-process runs of ``cmd`` after one untimed run;
     raises on a failed run. Bytecode caching is on (as after ``pip install``, which compiles
     the .pyc files), so neither tool pays for compiling its Python sources: OpenSim's SWIG
     wrappers are several MB of Python, osimlite is ~0.1 s of compiling."""
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("PYTHONDONTWRITEBYTECODE", None)
+    env.update(extra_env or {})
     times = []
     for k in range(repeat + 1):
         t = time.perf_counter()
@@ -85,6 +86,18 @@ def objective_of(case: Case, mot: Path) -> np.ndarray:
     return BatchSolver(pr).objective(Q[:, pr.free], np.arange(len(Q)))
 
 
+def floor() -> str:
+    """What every fresh ``python -m osimlite.ik`` pays before its first line of work: the
+    interpreter, NumPy (one OpenBLAS thread, as the CLI starts it), and all of the tool's imports."""
+    env = {"OPENBLAS_NUM_THREADS": "1"}
+    parts = [(name, wall([sys.executable, "-c", code], REPO, extra_env=env)) for name, code in
+             (("python", "pass"), ("+ numpy", "import numpy"),
+              ("+ the tool's imports", "import osimlite.ik.tool, osimlite.formats.osim, osimlite.formats.markers, "
+                                       "osimlite.formats.storage, osimlite.ik.setup, osimlite.cli")))]
+    return "floor (fresh process, median of 3): " + ", ".join(f"{n} {t:.2f} s" for n, t in parts) + \
+        f"; load average {os.getloadavg()[0]:.1f}"
+
+
 def main(argv: list[str]) -> None:
     setups = [Path(a) for a in argv] or [S01 / "ik_setup" / "S01_PSF_T06_IK_Settings.xml",
                                          *sorted((SHARED / "opensim-pipelines").glob("*/ik_setup.xml"))]
@@ -92,6 +105,7 @@ def main(argv: list[str]) -> None:
     print("fresh process per run (start-up, imports, reading, solve, writing), median of 3:")
     for s in setups:
         print(" ", bench(s, out), flush=True)
+    print(" ", floor())
     if not HAVE_OPENSIM:
         print("OpenSim not installed (pip install 'osimlite[oracle]'): no ratios")
 

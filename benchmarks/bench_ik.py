@@ -107,10 +107,12 @@ class Case:
 def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
     """What ``run_ik_setup`` costs against OpenSim's ``InverseKinematicsTool.run()``, both reading
     the same setup, model and marker file and writing their outputs, run alternately in this
-    process (median of ``repeat`` each); and the parts: reading the .osim and the marker file,
-    the solve, writing the four outputs."""
+    process (median of ``repeat`` each); and its stages (median of 9 each, wall and CPU time):
+    reading the setup, the .osim and the marker file, the solve, writing the files the setup asks
+    for and all four outputs."""
     from osimlite.formats.markers import read_markers
     from osimlite.formats.osim import read_model
+    from osimlite.ik.result import solve_ik
     from osimlite.ik.tool import run_ik_setup, write_ik_outputs
     st = case.setup
     mpath, tpath = st.resolve_path(st.model_file, "model_file"), st.resolve_path(st.marker_file, "marker_file")
@@ -120,16 +122,30 @@ def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
     def ours():
         run_ik_setup(case.setup_path, output=res_dir / "ik.mot", results_dir=res_dir)
     ours()
-    t_osim = median_time(lambda: read_model(mpath), 9)
-    trc = read_markers(tpath)
-    t_trc = median_time(lambda: read_markers(tpath), 9)
+    model, trc = read_model(mpath), read_markers(tpath)
     res = case.solve()
-    t_write = median_time(lambda: write_ik_outputs(res, res_dir / "w.mot", res_dir, "w", True, True), 9)
+    stages = [("setup", lambda: read_ik_setup(case.setup_path)), (".osim", lambda: read_model(mpath)),
+              (".trc", lambda: read_markers(tpath)),
+              ("solve", lambda: solve_ik(model, trc, case.weights, case.tasks, st.time_range, st.accuracy, None,
+                                         name=st.name)),
+              ("write 3", lambda: write_ik_outputs(res, res_dir / "w.mot", res_dir, "w", True, False)),
+              ("write 4", lambda: write_ik_outputs(res, res_dir / "w.mot", res_dir, "w", True, True))]
+    wall, cpu = {}, {}
+    for name, fn in stages:
+        w, c = [], []
+        for _ in range(9):
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            w.append(time.perf_counter() - t0)
+            c.append(time.process_time() - c0)
+        wall[name], cpu[name] = statistics.median(w) * 1e3, statistics.median(c) * 1e3
     n_markers = len(trc.marker_names)
     print(f"  read .osim ({len(case.model.bodies)} bodies, {len(case.model.coordinates)} coordinates): "
-          f"{t_osim * 1e3:.1f} ms; read .trc ({len(trc.times)} frames x {n_markers} markers): {t_trc * 1e3:.1f} ms "
-          f"({t_trc * 1e3 * 300 / len(trc.times):.1f} ms per 300 frames); write the 4 outputs: {t_write * 1e3:.1f} ms "
+          f"{wall['.osim']:.1f} ms; read .trc ({len(trc.times)} frames x {n_markers} markers): {wall['.trc']:.1f} ms "
+          f"({wall['.trc'] * 300 / len(trc.times):.1f} ms per 300 frames); write the 4 outputs: {wall['write 4']:.1f} ms "
           "(median of 9)")
+    print("  run_ik_setup stages, ms wall (CPU), median of 9: " + ", ".join(
+        f"{k} {wall[k]:.1f} ({cpu[k]:.1f})" for k, _ in stages))
     if not HAVE_OPENSIM:
         print(f"  run_ik_setup {median_time(ours, repeat) * 1e3:.1f} ms (median of {repeat})")
         return
@@ -146,13 +162,16 @@ def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
         finally:
             os.chdir(cwd)
     theirs()
-    t_us, t_os = [], []
+    t_us, t_os, c_us = [], [], []
     for _ in range(repeat):   # alternately, so that both see the same load
+        c0 = time.process_time()
         t_us.append(median_time(ours, 1))
+        c_us.append(time.process_time() - c0)
         t_os.append(median_time(theirs, 1))
     a, b = statistics.median(t_us), statistics.median(t_os)
-    print(f"  run_ik_setup (read, solve, write) {a * 1e3:7.1f} ms vs OpenSim InverseKinematicsTool.run() "
-          f"{b * 1e3:7.1f} ms (alternating, median of {repeat}): ratio {b / a:.1f}x (goal >= 20x)")
+    print(f"  run_ik_setup (read, solve, write) {a * 1e3:7.1f} ms ({statistics.median(c_us) * 1e3:.1f} ms CPU) vs "
+          f"OpenSim InverseKinematicsTool.run() {b * 1e3:7.1f} ms (alternating, median of {repeat}): ratio "
+          f"{b / a:.1f}x (goal >= 20x); load average {os.getloadavg()[0]:.1f}")
 
 
 def warm_resolve(case: Case) -> None:

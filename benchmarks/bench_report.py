@@ -7,7 +7,8 @@ folder (so the IK cache is empty), then once more warm (everything from the cach
 prints one line per run. The wall time includes IK, tables, figures and writing the page.
 With OpenSim installed, also the IK time per run (the IK phase over the computed runs; a
 model's runs are solved in batches of 8 by ``solve_ik_many``) against one OpenSim
-InverseKinematicsTool run of S01_PSF_T06.
+InverseKinematicsTool run of S01_PSF_T06 (3 runs just before the report and 3 just after, so that
+both see the same load).
 """
 from __future__ import annotations
 
@@ -23,13 +24,12 @@ MANIFEST = REPO / "fixtures" / "report" / "price2019_S01_S02.toml"
 GOAL = 30.0
 
 
-def opensim_per_run() -> float | None:
-    """Wall time of OpenSim's InverseKinematicsTool on S01_PSF_T06 (its manual model), median of 3."""
+def opensim_per_run() -> list[float] | None:
+    """Wall times of 3 runs of OpenSim's InverseKinematicsTool on S01_PSF_T06 (its manual model)."""
     try:
         import opensim as osim
     except ImportError:
         return None
-    import statistics
     osim.Logger.setLevelString("Off")
     shared = Path(os.environ.get("OSIMLITE_SHARED_DATA", REPO.parent / "shared" / "data"))
     setup = shared / "price2019" / "S01" / "ik_setup" / "S01_PSF_T06_IK_Settings.xml"
@@ -49,7 +49,7 @@ def opensim_per_run() -> float | None:
                 times.append(time.perf_counter() - t)
         finally:
             os.chdir(cwd)
-    return statistics.median(times)
+    return times
 
 
 def main() -> int:
@@ -65,6 +65,7 @@ def main() -> int:
         if cache.exists() and any(cache.iterdir()):
             print(f"cache {cache} is not empty; use an empty --keep folder", file=sys.stderr)
             return 2
+        os_before = opensim_per_run()     # OpenSim just before and just after: the same machine load
         t0 = time.perf_counter()
         rep = build_report(MANIFEST, out, jobs=args.jobs)
         cold = time.perf_counter() - t0
@@ -79,11 +80,14 @@ def main() -> int:
         print(f"report S01+S02 warm: {warm_rep.n_cached} runs from the cache, {warm_rep.n_computed} computed, "
               f"in {warm:.1f} s")
         per_run = rep.runs.seconds / max(1, rep.n_computed)
-        t_os = opensim_per_run()
-        if t_os is not None:
+        os_after = opensim_per_run()
+        if os_before is not None and os_after is not None:
+            import statistics
+            t_os = statistics.median(os_before + os_after)
             print(f"IK per run: osimlite {per_run * 1e3:.0f} ms (IK phase / computed runs, batched per model) vs OpenSim "
-                  f"InverseKinematicsTool.run() {t_os * 1e3:.0f} ms on S01_PSF_T06 (median of 3): {t_os / per_run:.1f}x "
-                  "(goal >= 20x)")
+                  f"InverseKinematicsTool.run() {t_os * 1e3:.0f} ms on S01_PSF_T06 (median of 3 runs just before and 3 "
+                  f"just after: {statistics.median(os_before) * 1e3:.0f} / {statistics.median(os_after) * 1e3:.0f} ms): "
+                  f"{t_os / per_run:.1f}x (goal >= 20x); load average {os.getloadavg()[0]:.1f}")
         if rep.runs.failed:
             print(f"{len(rep.runs.failed)} run(s) failed", file=sys.stderr)
             return 1
