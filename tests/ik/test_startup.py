@@ -48,3 +48,47 @@ def test_an_ik_run_does_not_import_heavy_modules(demo_dir):
     assert out.stdout.split()[0] == "0", out.stdout + out.stderr
     assert out.stdout.strip().endswith("[]"), f"expected no heavy import, got {out.stdout!r}"
     assert (demo_dir / "out.mot").is_file()
+
+
+def _fresh(code: str, **env) -> subprocess.CompletedProcess:
+    """``code`` in a fresh interpreter that imports this checkout's osimlite."""
+    import os
+    from pathlib import Path
+    repo = str(Path(__file__).resolve().parents[2])
+    e = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
+                                                         "GOTO_NUM_THREADS", "OSIMLITE_BLAS_THREADS")}
+    e.update(PYTHONPATH=repo + os.pathsep + os.environ.get("PYTHONPATH", ""), **env)
+    return subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120, env=e)
+
+
+def test_the_ik_package_and_its_help_import_no_numpy():
+    code = ("import sys, runpy\n"
+            "import osimlite.ik\n"
+            "before = 'numpy' in sys.modules\n"
+            "sys.argv = ['osimlite.ik', '--help']\n"
+            "try:\n"
+            "    runpy.run_module('osimlite.ik', run_name='__main__')\n"
+            "except SystemExit:\n"
+            "    pass\n"
+            "print(before, 'numpy' in sys.modules)\n"
+            "from osimlite.ik import run_ik_setup, solve_ik, IKSetup, BatchSolver\n"   # the names still import
+            "import osimlite.ik.solver as s\n"
+            "print(callable(run_ik_setup), osimlite.ik.solver is s)\n")
+    out = _fresh(code)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-4:] == ["False", "False", "True", "True"], out.stdout
+
+
+def test_the_cli_starts_openblas_on_one_thread_unless_told_otherwise():
+    code = ("import os, sys, runpy\n"
+            "sys.argv = ['osimlite.ik', '--help']\n"
+            "try:\n"
+            "    runpy.run_module('osimlite.ik', run_name='__main__')\n"
+            "except SystemExit:\n"
+            "    pass\n"
+            "print('BLAS', os.environ.get('OPENBLAS_NUM_THREADS'))\n")
+    assert _fresh(code).stdout.split()[-2:] == ["BLAS", "1"]
+    assert _fresh(code, OMP_NUM_THREADS="2").stdout.split()[-2:] == ["BLAS", "None"]       # the user's choice
+    assert _fresh(code, OSIMLITE_BLAS_THREADS="2").stdout.split()[-2:] == ["BLAS", "None"]
+    imported = "import numpy\n" + code       # NumPy already loaded: too late to matter, left alone
+    assert _fresh(imported).stdout.split()[-2:] == ["BLAS", "None"]
