@@ -72,9 +72,11 @@ def refuse_overwrite(outputs, inputs) -> None:
 
 def _same_file(a: Path, b: Path) -> bool:
     try:
-        if a.exists() and b.exists():
-            return os.path.samefile(a, b)
-        return a.resolve() == b.resolve()
+        try:
+            sa, sb = os.stat(a), os.stat(b)   # both exist: the same inode (os.path.samefile, two stats not four)
+        except (OSError, ValueError):
+            return a.resolve() == b.resolve()
+        return os.path.samestat(sa, sb)
     except (OSError, RuntimeError):      # unreadable folder, symlink loop
         return False
 
