@@ -124,12 +124,19 @@ def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
     ours()
     model, trc = read_model(mpath), read_markers(tpath)
     res = case.solve()
+    fresh = iter(range(10 ** 6))
+
+    def new_dir() -> Path:   # a new folder per call: a first run's files (replacing existing files costs more
+        d = res_dir / f"new{next(fresh)}"   # on some file systems, e.g. ext4 mounted with discard: 'write 4 over')
+        d.mkdir()
+        return d
     stages = [("setup", lambda: read_ik_setup(case.setup_path)), (".osim", lambda: read_model(mpath)),
               (".trc", lambda: read_markers(tpath)),
               ("solve", lambda: solve_ik(model, trc, case.weights, case.tasks, st.time_range, st.accuracy, None,
                                          name=st.name)),
-              ("write 3", lambda: write_ik_outputs(res, res_dir / "w.mot", res_dir, "w", True, False)),
-              ("write 4", lambda: write_ik_outputs(res, res_dir / "w.mot", res_dir, "w", True, True))]
+              ("write 3", lambda d=None: write_ik_outputs(res, (d := new_dir()) / "w.mot", d, "w", True, False)),
+              ("write 4", lambda d=None: write_ik_outputs(res, (d := new_dir()) / "w.mot", d, "w", True, True)),
+              ("write 4 over", lambda: write_ik_outputs(res, res_dir / "w.mot", res_dir, "w", True, True))]
     wall, cpu = {}, {}
     for name, fn in stages:
         w, c = [], []
@@ -143,7 +150,7 @@ def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
     print(f"  read .osim ({len(case.model.bodies)} bodies, {len(case.model.coordinates)} coordinates): "
           f"{wall['.osim']:.1f} ms; read .trc ({len(trc.times)} frames x {n_markers} markers): {wall['.trc']:.1f} ms "
           f"({wall['.trc'] * 300 / len(trc.times):.1f} ms per 300 frames); write the 4 outputs: {wall['write 4']:.1f} ms "
-          "(median of 9)")
+          f"({wall['write 4 over']:.1f} ms over existing files) (median of 9)")
     print("  run_ik_setup stages, ms wall (CPU), median of 9: " + ", ".join(
         f"{k} {wall[k]:.1f} ({cpu[k]:.1f})" for k, _ in stages))
     if not HAVE_OPENSIM:

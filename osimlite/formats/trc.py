@@ -369,6 +369,9 @@ _POW10_INT = 10 ** np.arange(19, dtype=np.int64)
 # the high bytes of a 64-bit word that hold the last k bytes of a field (little-endian)
 _KEEP = np.array([0] + [((1 << 64) - 1) ^ ((1 << (8 * (8 - k))) - 1) for k in range(1, 9)], dtype=np.uint64)
 _DOT_DIGITS = np.uint64(0x0706050403020100)
+_HIGH, _LOW7 = np.uint64(0x8080808080808080), np.uint64(0x7F7F7F7F7F7F7F7F)
+_ZEROS, _NINES_HI, _DOTS = np.uint64(0x3030303030303030), np.uint64(0xB9B9B9B9B9B9B9B9), np.uint64(0x2E2E2E2E2E2E2E2E)
+_HIGH_BYTE0 = np.uint64(0x80)
 _NAN_WORDS = [np.uint64(int.from_bytes(b"\0" * 5 + t, "little")) for t in (b"NaN", b"nan")]
 _SWAR = [(np.uint64(0x0F0F0F0F0F0F0F0F), np.uint64(2561), np.uint64(8)),
          (np.uint64(0x00FF00FF00FF00FF), np.uint64(6553601), np.uint64(16)),
@@ -438,20 +441,30 @@ def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, 
         signed = neg | (lead == 43)
         isnan = (lens == 3) & ((U[:, -1] == _NAN_WORDS[0]) | (U[:, -1] == _NAN_WORDS[1]))
         G.reshape(-1)[col[signed]] = 48                  # the sign as a leading '0'
-        d = G - np.uint8(48)
-        isd = d < 10
-        isdot = G == 46
-        odd = (G != 0) & ~isd & ~isdot
-        isd.reshape(-1)[col[signed]] = False             # not a digit of the number
-        w_d, w_dot, w_odd = (a.view(np.uint64).reshape(n, K) for a in (isd, isdot, odd))
         if K == 1:
-            w_d, w_dot, w_odd = w_d[:, 0], w_dot[:, 0], w_odd[:, 0]
+            # the byte classes within each word (SWAR, exact for ASCII bytes: no carry or borrow
+            # crosses a byte): the high bit of each byte that is not 0, is a digit, is '.'
+            u = U[:, 0]
+            nonzero = (((u & _LOW7) + _LOW7) | u) & _HIGH
+            w_d = ((u | _HIGH) - _ZEROS) & (_NINES_HI - u) & _HIGH
+            x = u ^ _DOTS
+            dots = ~(((x & _LOW7) + _LOW7) | x) & _HIGH
+            w_odd = nonzero & ~w_d & ~dots
+            first = (col & 7).astype(np.uint64) * np.uint64(8)          # the sign's byte in the word
+            w_d &= ~np.where(signed, _HIGH_BYTE0 << first, np.uint64(0))   # the sign is no digit of the number
+            w_dot = dots >> np.uint64(7)
             ok = fast & (w_odd == 0) & (w_d != 0) & ((w_dot & (w_dot - np.uint64(1))) == 0)
             has_dot = w_dot != 0
             # the point's byte i from its word 2^(8i): f = 7 - i digits after it, the top byte of
             # 2^(8i) * 0x0706050403020100 (0 without a point)
             f = ((w_dot * _DOT_DIGITS) >> np.uint64(56)).astype(np.intp)
         else:
+            d = G - np.uint8(48)
+            isd = d < 10
+            isdot = G == 46
+            odd = (G != 0) & ~isd & ~isdot
+            isd.reshape(-1)[col[signed]] = False             # not a digit of the number
+            w_d, w_dot, w_odd = (a.view(np.uint64).reshape(n, K) for a in (isd, isdot, odd))
             ok = fast & (w_odd == 0).all(axis=1) & (w_d != 0).any(axis=1) \
                 & ((w_dot & (w_dot - np.uint64(1))) == 0).all(axis=1) & ((w_dot[:, 0] == 0) | (w_dot[:, 1] == 0))
             has_dot = (w_dot != 0).any(axis=1)
