@@ -91,8 +91,8 @@ def floor() -> str:
     interpreter, NumPy (one OpenBLAS thread, as the CLI starts it), and all of the tool's imports."""
     env = {"OPENBLAS_NUM_THREADS": "1"}
     codes = (("python", "pass"), ("+ numpy", "import numpy"),
-             ("+ the tool's imports", "import osimlite.ik.tool, osimlite.formats.osim, osimlite.formats.markers, "
-                                      "osimlite.formats.storage, osimlite.ik.setup, osimlite.cli"))
+             ("+ the tool's imports", ("import osimlite.ik.tool, osimlite.formats.osim, osimlite.formats.markers, "
+                                       "osimlite.formats.storage, osimlite.ik.setup, osimlite.cli")))
     parts = [(name, wall([sys.executable, "-c", code], REPO, extra_env=env)) for name, code in codes]
     return "floor (fresh process, median of 3): " + ", ".join(f"{n} {t:.2f} s" for n, t in parts) + \
         f"; load average {os.getloadavg()[0]:.1f}"

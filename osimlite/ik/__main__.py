@@ -9,7 +9,8 @@ _BLAS_VARS = ("OSIMLITE_BLAS_THREADS", "OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS
 
 
 def _one_blas_thread_at_start() -> None:
-    """Run as ``python -m osimlite.ik``, before NumPy is imported: start OpenBLAS with one thread
+    """Called first by :func:`main` (``python -m osimlite.ik``, ``osimlite ik``, ``osimlite run``):
+    when NumPy is not imported yet, start OpenBLAS with one thread
     (``OPENBLAS_NUM_THREADS=1``) unless the environment sets a thread count. The solve runs on one
     BLAS thread anyway (:mod:`osimlite.ik.threads`), and starting OpenBLAS's second thread costs
     ~0.1 s of CPU in every fresh process (measured, ``benchmarks/README.md``, "IK tool run");
@@ -17,10 +18,6 @@ def _one_blas_thread_at_start() -> None:
     written is the same."""
     if "numpy" not in sys.modules and not any(os.environ.get(v) for v in _BLAS_VARS):
         os.environ["OPENBLAS_NUM_THREADS"] = "1"
-
-
-if __name__ == "__main__":
-    _one_blas_thread_at_start()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,6 +79,7 @@ def _summary(r, args) -> str:
 
 
 def main(argv=None) -> int:
+    _one_blas_thread_at_start()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

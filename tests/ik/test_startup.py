@@ -92,3 +92,6 @@ def test_the_cli_starts_openblas_on_one_thread_unless_told_otherwise():
     assert _fresh(code, OSIMLITE_BLAS_THREADS="2").stdout.split()[-2:] == ["BLAS", "None"]
     imported = "import numpy\n" + code       # NumPy already loaded: too late to matter, left alone
     assert _fresh(imported).stdout.split()[-2:] == ["BLAS", "None"]
+    console = code.replace("['osimlite.ik', '--help']", "['osimlite', 'ik', '--help']").replace(
+        "run_module('osimlite.ik'", "run_module('osimlite'")       # the `osimlite ik` command too
+    assert _fresh(console).stdout.split()[-2:] == ["BLAS", "1"]
