@@ -461,3 +461,35 @@ def test_block_parser_equals_float_of_every_field(tokens, n_fields):
     assert same.all(), [(tokens[i], got.flat[i], want.flat[i]) for i in np.flatnonzero(~same.ravel())[:3]]
     assert bad == bad_want
     assert [toks[i] for i in range(len(tokens))] == tokens
+
+
+def test_word_parser_every_sign_point_and_length_is_float():
+    """The 8-byte word path of ``_parse_block`` (byte classes by SWAR, the point's position by one
+    multiply) against ``float`` for tokens of every length 1..16 with every point position and
+    sign, and odd spellings; empty and unparsable fields are NaN."""
+    import random
+
+    from osimlite.formats.trc import _parse_block
+    rng = random.Random(11)
+    toks = []
+    for n in range(1, 17):
+        for dot in range(-1, n):
+            for sign in ("", "-", "+"):
+                for _ in range(4):
+                    d = [rng.choice("0123456789") for _ in range(n)]
+                    if dot >= 0:
+                        d[dot] = "."
+                    toks.append(sign + "".join(d))
+        toks += ["".join(rng.choice("0123456789.-+eE x,") for _ in range(n)) for _ in range(40)]
+    toks += ["", "NaN", "nan", ".", "-.", "+", "-", "1e5", " 1.0", "1.0 ", "..1", "1..", "-0", "-0.0", ".5", "5.",
+             "+.5", "-5.", "+-1", "1-", "00000000", "-0000000", "99999999", "9007199254740993"]
+    short = [t for t in toks if len(t) <= 8]          # one word per field (K = 1), then two (K = 2)
+    for tokens in (short, toks):
+        tokens = tokens + ["1"] * (-len(tokens) % 7)
+        flat = _parse_block(("\t".join(tokens) + "\t").encode(), len(tokens) // 7, 7)[0].ravel()
+        for t, v in zip(tokens, flat.tolist()):
+            try:
+                ref = float(t)
+            except ValueError:
+                ref = float("nan")
+            assert (v == ref and np.signbit(v) == np.signbit(ref)) or (np.isnan(v) and np.isnan(ref)), (t, v, ref)
