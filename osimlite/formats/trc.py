@@ -423,8 +423,9 @@ def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, 
     # one 64-bit word per field when nearly every field fits in 8 bytes (the others one by one)
     K = 1 if np.count_nonzero(lens > 8) <= n // 64 else 2
     fast = (lens > 0) & (lens <= 8 * K)
-    flat = np.full(n, np.nan)
-    if sys.byteorder == "little" and fast.any():
+    if not (sys.byteorder == "little" and fast.any()):
+        flat = np.full(n, np.nan)
+    else:   # (temporaries are deleted as soon as they are used: a fresh process faults in every new page)
         pad = 8 * K
         bx = np.concatenate([np.zeros(pad, dtype=np.uint8), b])
         words = np.ndarray((len(bx) - 7,), dtype=np.uint64, buffer=bx, strides=(1,))   # a word at every byte
@@ -433,6 +434,7 @@ def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, 
             inside = np.minimum(np.maximum(lens - 8 * (K - 1 - k), 0), 8)
             U[:, k] = _KEEP.take(inside)
             U[:, k] &= words.take(ends + (pad - 8 * (K - k)))
+        del inside, words, bx
         G = U.view(np.uint8).reshape(n, 8 * K)
         col = np.minimum(np.maximum(8 * K - lens, 0), 8 * K - 1)         # the field's first byte
         col += np.arange(0, 8 * K * n, 8 * K)             # ... as an index into G's bytes
@@ -452,8 +454,10 @@ def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, 
             w_odd = nonzero & ~w_d & ~dots
             first = (col & 7).astype(np.uint64) * np.uint64(8)          # the sign's byte in the word
             w_d &= ~np.where(signed, _HIGH_BYTE0 << first, np.uint64(0))   # the sign is no digit of the number
-            w_dot = dots >> np.uint64(7)
+            del nonzero, x, first, u
+            w_dot = np.right_shift(dots, np.uint64(7), out=dots)
             ok = fast & (w_odd == 0) & (w_d != 0) & ((w_dot & (w_dot - np.uint64(1))) == 0)
+            del w_d, w_odd
             has_dot = w_dot != 0
             # the point's byte i from its word 2^(8i): f = 7 - i digits after it, the top byte of
             # 2^(8i) * 0x0706050403020100 (0 without a point)
@@ -469,16 +473,23 @@ def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, 
                 & ((w_dot & (w_dot - np.uint64(1))) == 0).all(axis=1) & ((w_dot[:, 0] == 0) | (w_dot[:, 1] == 0))
             has_dot = (w_dot != 0).any(axis=1)
             f = np.where(has_dot, 8 * K - 1 - np.argmax(isdot, axis=1), 0)
+        del col
         U ^= w_dot.reshape(n, K) * np.uint64(0x1E)                              # '.' -> '0'
+        del w_dot
         A = _eight_digits(U[:, 0]).astype(np.int64)
         if K == 2:
             A = A * 100_000_000 + _eight_digits(U[:, 1]).astype(np.int64)
+        del U, G
         L = A % _POW10_INT[f]
         M = np.where(has_dot, (A - L) // 10 + L, A)
+        del A, L
         ok &= M < 2 ** 53
-        val = M.astype(np.float64) / _POW10[f]
+        val = M.astype(np.float64)
+        del M
+        val /= _POW10[f]
         np.negative(val, out=val, where=neg)
-        flat = np.where(ok, val, np.nan)
+        val[~ok] = np.nan
+        flat = val
         fast = ok | isnan
     bad: list[int] = []
     for i in np.flatnonzero(~fast & (lens > 0)).tolist():
