@@ -67,18 +67,22 @@ def format_rows(values) -> bytes:
     with np.errstate(invalid="ignore"):
         p = x * 1e8
         r = np.rint(p)
-        d = np.abs(p - r)
+        d = np.subtract(p, r)
+        np.abs(d, out=d)
         ties = np.nonzero(d == 0.5)
+        del d
         if ties[0].size:
             _round_ties(x, p, r, ties)
+        del p
         a = np.abs(r, out=r)
         ok = a < _HI * 1e8            # False for NaN and inf
     fine = bool(ok.all())
     if not fine:
         a[~ok] = 0
-    q = a.astype(np.int64)
-    hi = q // 100000000
-    lo = q - hi * 100000000
+    lo = a.astype(np.int64)
+    del a, r
+    hi = lo // 100000000
+    lo -= hi * 100000000
     hi += np.signbit(x) * _HI          # '-' also for -0.0 and for negatives that round to zero, as C
     out = np.empty((n_rows, n_cols), _FIELD)
     out["head"] = head.take(hi)
