@@ -107,7 +107,8 @@ class Case:
 def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
     """What ``run_ik_setup`` costs against OpenSim's ``InverseKinematicsTool.run()``, both reading
     the same setup, model and marker file and writing their outputs, run alternately in this
-    process (median of ``repeat`` each); and its stages (median of 9 each, wall and CPU time):
+    process (median of ``repeat`` each), each run writing into a new folder; and its stages
+    (median of 9 each, wall and CPU time):
     reading the setup, the .osim and the marker file, the solve, writing the files the setup asks
     for and all four outputs."""
     from osimlite.formats.markers import read_markers
@@ -118,18 +119,19 @@ def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
     mpath, tpath = st.resolve_path(st.model_file, "model_file"), st.resolve_path(st.marker_file, "marker_file")
     res_dir = out_dir / "tool_run"
     res_dir.mkdir(exist_ok=True)
-
-    def ours():
-        run_ik_setup(case.setup_path, output=res_dir / "ik.mot", results_dir=res_dir)
-    ours()
-    model, trc = read_model(mpath), read_markers(tpath)
-    res = case.solve()
     fresh = iter(range(10 ** 6))
 
     def new_dir() -> Path:   # a new folder per call: a first run's files (replacing existing files costs more
         d = res_dir / f"new{next(fresh)}"   # on some file systems, e.g. ext4 mounted with discard: 'write 4 over')
         d.mkdir()
         return d
+
+    def ours():    # each run into a new folder, as a user's first run (both tools alike, see theirs)
+        d = new_dir()
+        run_ik_setup(case.setup_path, output=d / "ik.mot", results_dir=d)
+    ours()
+    model, trc = read_model(mpath), read_markers(tpath)
+    res = case.solve()
     stages = [("setup", lambda: read_ik_setup(case.setup_path)), (".osim", lambda: read_model(mpath)),
               (".trc", lambda: read_markers(tpath)),
               ("solve", lambda: solve_ik(model, trc, case.weights, case.tasks, st.time_range, st.accuracy, None,
@@ -160,11 +162,12 @@ def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
     cwd = os.getcwd()
 
     def theirs():
+        d = new_dir()
         os.chdir(case.setup_path.parent)
         try:
             tool = osim.InverseKinematicsTool(str(case.setup_path))
-            tool.setResultsDir(str(res_dir))
-            tool.setOutputMotionFileName(str(res_dir / "os.mot"))
+            tool.setResultsDir(str(d))
+            tool.setOutputMotionFileName(str(d / "os.mot"))
             tool.run()
         finally:
             os.chdir(cwd)
@@ -177,7 +180,7 @@ def tool_run(case: Case, out_dir: Path, repeat: int = 5) -> None:
         t_os.append(median_time(theirs, 1))
     a, b = statistics.median(t_us), statistics.median(t_os)
     print(f"  run_ik_setup (read, solve, write) {a * 1e3:7.1f} ms ({statistics.median(c_us) * 1e3:.1f} ms CPU) vs "
-          f"OpenSim InverseKinematicsTool.run() {b * 1e3:7.1f} ms (alternating, median of {repeat}): ratio "
+          f"OpenSim InverseKinematicsTool.run() {b * 1e3:7.1f} ms (alternating, new folders, median of {repeat}): ratio "
           f"{b / a:.1f}x (goal >= 20x); load average {os.getloadavg()[0]:.1f}")
 
 
