@@ -368,6 +368,10 @@ _POW10 = 10.0 ** np.arange(23)
 _POW10_INT = 10 ** np.arange(19, dtype=np.int64)
 # the high bytes of a 64-bit word that hold the last k bytes of a field (little-endian)
 _KEEP = np.array([0] + [((1 << 64) - 1) ^ ((1 << (8 * (8 - k))) - 1) for k in range(1, 9)], dtype=np.uint64)
+_DOT_DIGITS = np.uint64(0x0706050403020100)
+_HIGH, _LOW7 = np.uint64(0x8080808080808080), np.uint64(0x7F7F7F7F7F7F7F7F)
+_ZEROS, _NINES_HI, _DOTS = np.uint64(0x3030303030303030), np.uint64(0xB9B9B9B9B9B9B9B9), np.uint64(0x2E2E2E2E2E2E2E2E)
+_HIGH_BYTE0 = np.uint64(0x80)
 _NAN_WORDS = [np.uint64(int.from_bytes(b"\0" * 5 + t, "little")) for t in (b"NaN", b"nan")]
 _SWAR = [(np.uint64(0x0F0F0F0F0F0F0F0F), np.uint64(2561), np.uint64(8)),
          (np.uint64(0x00FF00FF00FF00FF), np.uint64(6553601), np.uint64(16)),
@@ -419,49 +423,73 @@ def _parse_block(block: bytes, n_rows: int, n_fields: int) -> tuple[np.ndarray, 
     # one 64-bit word per field when nearly every field fits in 8 bytes (the others one by one)
     K = 1 if np.count_nonzero(lens > 8) <= n // 64 else 2
     fast = (lens > 0) & (lens <= 8 * K)
-    flat = np.full(n, np.nan)
-    if sys.byteorder == "little" and fast.any():
+    if not (sys.byteorder == "little" and fast.any()):
+        flat = np.full(n, np.nan)
+    else:   # (temporaries are deleted as soon as they are used: a fresh process faults in every new page)
         pad = 8 * K
         bx = np.concatenate([np.zeros(pad, dtype=np.uint8), b])
         words = np.ndarray((len(bx) - 7,), dtype=np.uint64, buffer=bx, strides=(1,))   # a word at every byte
         U = np.empty((n, K), dtype=np.uint64)
         for k in range(K):          # word k holds bytes [end - 8(K - k), end - 8(K - k - 1)) of the field
-            inside = np.clip(lens - 8 * (K - 1 - k), 0, 8)
-            U[:, k] = words[ends + pad - 8 * (K - k)] & _KEEP[inside]
+            inside = np.minimum(np.maximum(lens - 8 * (K - 1 - k), 0), 8)
+            U[:, k] = _KEEP.take(inside)
+            U[:, k] &= words.take(ends + (pad - 8 * (K - k)))
+        del inside, words, bx
         G = U.view(np.uint8).reshape(n, 8 * K)
-        col = np.clip(8 * K - lens, 0, 8 * K - 1)         # the field's first byte
-        lead = G[np.arange(n), col]
+        col = np.minimum(np.maximum(8 * K - lens, 0), 8 * K - 1)         # the field's first byte
+        col += np.arange(0, 8 * K * n, 8 * K)             # ... as an index into G's bytes
+        lead = G.reshape(-1).take(col)
         neg = lead == 45
         signed = neg | (lead == 43)
         isnan = (lens == 3) & ((U[:, -1] == _NAN_WORDS[0]) | (U[:, -1] == _NAN_WORDS[1]))
-        G[np.flatnonzero(signed), col[signed]] = 48      # the sign as a leading '0'
-        d = G - np.uint8(48)
-        isd = d < 10
-        isdot = G == 46
-        odd = (G != 0) & ~isd & ~isdot
-        isd[np.flatnonzero(signed), col[signed]] = False  # not a digit of the number
-        w_d, w_dot, w_odd = (a.view(np.uint64).reshape(n, K) for a in (isd, isdot, odd))
+        G.reshape(-1)[col[signed]] = 48                  # the sign as a leading '0'
         if K == 1:
-            w_d, w_dot, w_odd = w_d[:, 0], w_dot[:, 0], w_odd[:, 0]
+            # the byte classes within each word (SWAR, exact for ASCII bytes: no carry or borrow
+            # crosses a byte): the high bit of each byte that is not 0, is a digit, is '.'
+            u = U[:, 0]
+            nonzero = (((u & _LOW7) + _LOW7) | u) & _HIGH
+            w_d = ((u | _HIGH) - _ZEROS) & (_NINES_HI - u) & _HIGH
+            x = u ^ _DOTS
+            dots = ~(((x & _LOW7) + _LOW7) | x) & _HIGH
+            w_odd = nonzero & ~w_d & ~dots
+            first = (col & 7).astype(np.uint64) * np.uint64(8)          # the sign's byte in the word
+            w_d &= ~np.where(signed, _HIGH_BYTE0 << first, np.uint64(0))   # the sign is no digit of the number
+            del nonzero, x, first, u
+            w_dot = np.right_shift(dots, np.uint64(7), out=dots)
             ok = fast & (w_odd == 0) & (w_d != 0) & ((w_dot & (w_dot - np.uint64(1))) == 0)
+            del w_d, w_odd
             has_dot = w_dot != 0
-            # the point's byte i from its word 2^(8i): f = 7 - i digits after it
-            f = np.where(has_dot, 7 - (np.frexp(w_dot.astype(np.float64))[1] - 1) // 8, 0)
+            # the point's byte i from its word 2^(8i): f = 7 - i digits after it, the top byte of
+            # 2^(8i) * 0x0706050403020100 (0 without a point)
+            f = ((w_dot * _DOT_DIGITS) >> np.uint64(56)).astype(np.intp)
         else:
+            d = G - np.uint8(48)
+            isd = d < 10
+            isdot = G == 46
+            odd = (G != 0) & ~isd & ~isdot
+            isd.reshape(-1)[col[signed]] = False             # not a digit of the number
+            w_d, w_dot, w_odd = (a.view(np.uint64).reshape(n, K) for a in (isd, isdot, odd))
             ok = fast & (w_odd == 0).all(axis=1) & (w_d != 0).any(axis=1) \
                 & ((w_dot & (w_dot - np.uint64(1))) == 0).all(axis=1) & ((w_dot[:, 0] == 0) | (w_dot[:, 1] == 0))
             has_dot = (w_dot != 0).any(axis=1)
             f = np.where(has_dot, 8 * K - 1 - np.argmax(isdot, axis=1), 0)
+        del col
         U ^= w_dot.reshape(n, K) * np.uint64(0x1E)                              # '.' -> '0'
+        del w_dot
         A = _eight_digits(U[:, 0]).astype(np.int64)
         if K == 2:
             A = A * 100_000_000 + _eight_digits(U[:, 1]).astype(np.int64)
+        del U, G
         L = A % _POW10_INT[f]
         M = np.where(has_dot, (A - L) // 10 + L, A)
+        del A, L
         ok &= M < 2 ** 53
-        val = M.astype(np.float64) / _POW10[f]
+        val = M.astype(np.float64)
+        del M
+        val /= _POW10[f]
         np.negative(val, out=val, where=neg)
-        flat = np.where(ok, val, np.nan)
+        val[~ok] = np.nan
+        flat = val
         fast = ok | isnan
     bad: list[int] = []
     for i in np.flatnonzero(~fast & (lens > 0)).tolist():

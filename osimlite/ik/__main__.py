@@ -2,6 +2,22 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+
+_BLAS_VARS = ("OSIMLITE_BLAS_THREADS", "OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS")
+
+
+def _one_blas_thread_at_start() -> None:
+    """Called first by :func:`main` (``python -m osimlite.ik``, ``osimlite ik``, ``osimlite run``):
+    when NumPy is not imported yet, start OpenBLAS with one thread
+    (``OPENBLAS_NUM_THREADS=1``) unless the environment sets a thread count. The solve runs on one
+    BLAS thread anyway (:mod:`osimlite.ik.threads`), and starting OpenBLAS's second thread costs
+    ~0.1 s of CPU in every fresh process (measured, ``benchmarks/README.md``, "IK tool run");
+    nothing else the tool does uses BLAS on arrays large enough to be threaded, so every number
+    written is the same."""
+    if "numpy" not in sys.modules and not any(os.environ.get(v) for v in _BLAS_VARS):
+        os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,6 +79,7 @@ def _summary(r, args) -> str:
 
 
 def main(argv=None) -> int:
+    _one_blas_thread_at_start()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
