@@ -20,6 +20,7 @@ Checks (cheap: one pass over the positions):
 """
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,15 +79,31 @@ def extent(pos: np.ndarray, frames=None) -> float | None:
     if pos.ndim != 3 or pos.shape[1] < 2:
         return None
     P = pos if frames is None else pos[frames]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        lo, hi = np.nanmin(P, axis=1), np.nanmax(P, axis=1)
+    # np.nanmin/np.nanmax over the markers, bit for bit (fmin/fmax skip NaN; all-NaN gives NaN): a
+    # reduction over the first axis of a contiguous (M, T, 3) copy is 8x faster than over axis 1
+    Q = np.ascontiguousarray(np.moveaxis(P, 1, 0))
+    lo, hi = np.fmin.reduce(Q, axis=0), np.fmax.reduce(Q, axis=0)
     n = np.sum(np.isfinite(P[..., 0]), axis=1)
     diag = np.linalg.norm(hi - lo, axis=1)
     ok = (n >= 2) & np.isfinite(diag)
     if not ok.any():
         return None
-    return float(np.median(diag[ok]))
+    return median(diag[ok])
+
+
+def median(values) -> float:
+    """``float(np.median(values))`` of finite values, bit for bit (for an even count the mean
+    of the two middle values, (a + b) / 2, as NumPy computes it), without ``np.median``'s NaN
+    check, which imports ``numpy.ma`` (~40 ms in a fresh ``python -m osimlite.ik``)."""
+    a = np.asarray(values, dtype=float).ravel()
+    n = a.size
+    if n == 0:
+        return math.nan
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return float((p[k - 1] + p[k]) / 2)
 
 
 def units_issues(positions_m: np.ndarray, unit: str, factor: float, line: int | None = 3) -> list[Issue]:
@@ -97,12 +114,13 @@ def units_issues(positions_m: np.ndarray, unit: str, factor: float, line: int | 
     finite = np.isfinite(positions_m[..., 0])
     if not finite.any():
         return []
-    absmax = float(np.max(np.abs(positions_m[finite]))) / factor
+    # max |value| over the markers whose x is finite (the others count as 0, which changes no maximum)
+    absmax = float(np.max(np.abs(np.where(finite[..., None], positions_m, 0.0)))) / factor
     ext = extent(positions_m)
     ext = ext / factor if ext is not None else None
 
     def typical_distance() -> float:      # only for a message (or when there is no extent)
-        return float(np.median(np.linalg.norm(positions_m[finite], axis=1))) / factor
+        return median(np.linalg.norm(positions_m[finite], axis=1)) / factor
     typical = typical_distance() if ext is None else None
     size = ext if ext is not None else typical
     if typical is None and ((fam == "m" and size > M_WARN_SPAN) or (fam == "cm" and size > 1000)):
