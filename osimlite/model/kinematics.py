@@ -482,7 +482,6 @@ class Kinematics:
         tree-depth order, each with the body it moves (ground last), so that every level is a
         slice. EllipsoidJoints and joints with their own X_FM (mobilities) are evaluated one
         by one (``_special_*``)."""
-        import itertools
         ns, nb, nr = len(self.steps), self.nb, self._nr
         steps = self.steps
         slot_step = self._slot_step
@@ -516,38 +515,39 @@ class Kinematics:
             st = steps[j]
             rs, ts = rot_of[j], tra_of[j]
             k = len(rs)
-            A = [(I3 + self._rot_K2[i], -self._rot_K2[i], self._rot_K[i]) for i in rs]
-            monos = list(itertools.product(range(3), repeat=k))
-            nm = len(monos)
+            A = [np.stack((I3 + self._rot_K2[i], -self._rot_K2[i], self._rot_K[i])) for i in rs]
+            nm = 3 ** k
+
+            def chain(lo, hi):
+                """(3^(hi−lo), 3, 3): A_lo[a_lo]·…·A_{hi−1}[a_{hi−1}] for every choice, a_lo slowest,
+                multiplied left to right from I as prod() did monomial by monomial."""
+                P = I3[None]
+                for n in range(lo, hi):
+                    P = np.matmul(P[:, None], A[n][None]).reshape(-1, 3, 3)
+                return P
+            Mfm = chain(0, k)                                    # (nm, 3, 3)
+            Rl = np.matmul(np.matmul(st.R_PF, Mfm), st.R_BM.T)
+            if st.reversed:
+                Rl = Rl.transpose(0, 2, 1)
+            g = -np.matmul(Rl, st.p_PF if st.reversed else st.p_BM)
+            g[0] = g[0] + (st.p_BM if st.reversed else st.p_PF)
+            L = np.zeros((nm, 4, 4))
+            L[:, :3, :3] = Rl.transpose(0, 2, 1)
+            L[:, 3, :3] = g
+            L[0, 3, 3] = 1.0
             pose = np.zeros((16, nm + (0 if varying[j] else len(ts))))
+            pose[:, :nm] = L.reshape(nm, 16).T
             dirs = np.zeros((3 * k, nm))
             dtr = np.zeros((3 * len(ts), nm))
-            for m, a in enumerate(monos):
-                def prod(lo, hi, a=a):
-                    P = I3
-                    for n in range(lo, hi):
-                        P = P @ A[n][a[n]]
-                    return P
-                Mfm = prod(0, k)
-                Rl = st.R_PF @ Mfm @ st.R_BM.T
-                if st.reversed:
-                    Rl = Rl.T
-                g = -(Rl @ (st.p_PF if st.reversed else st.p_BM))
-                if m == 0:
-                    g = g + (st.p_BM if st.reversed else st.p_PF)
-                L = np.zeros((4, 4))
-                L[:3, :3], L[3, :3] = Rl.T, g
-                if m == 0:
-                    L[3, 3] = 1.0
-                pose[:, m] = L.reshape(16)
-                for n in range(k):
-                    ax = self._slot_axis[rs[n]]
-                    if not st.reversed and not any(a[n:]):       # R_PF·R₁…R_{n−1}·âₙ
-                        dirs[3 * n:3 * n + 3, m] = st.R_PF @ prod(0, n) @ ax
-                    elif st.reversed and not any(a[:n]):         # R_BM·R_FMᵀ·R₁…R_{n−1}·âₙ = R_BM·(Rₙ…R_k)ᵀ·âₙ
-                        dirs[3 * n:3 * n + 3, m] = st.R_BM @ prod(n, k).T @ ax
-                for q, t in enumerate(ts):                       # R_BM·R_FMᵀ·â_t (reversed)
-                    dtr[3 * q:3 * q + 3, m] = st.R_BM @ Mfm.T @ self._slot_axis[t]
+            for n in range(k):
+                ax = self._slot_axis[rs[n]]
+                if not st.reversed:      # R_PF·R₁…R_{n−1}·âₙ, on the monomials with a[n:] = 0
+                    dirs[3 * n:3 * n + 3, ::3 ** (k - n)] = np.matmul(np.matmul(st.R_PF, chain(0, n)), ax).T
+                else:                    # R_BM·(Rₙ…R_k)ᵀ·âₙ, on the monomials with a[:n] = 0
+                    dirs[3 * n:3 * n + 3, :3 ** (k - n)] = np.matmul(
+                        np.matmul(st.R_BM, chain(n, k).transpose(0, 2, 1)), ax).T
+            for q, t in enumerate(ts):                           # R_BM·R_FMᵀ·â_t (reversed)
+                dtr[3 * q:3 * q + 3] = np.matmul(np.matmul(st.R_BM, Mfm.transpose(0, 2, 1)), self._slot_axis[t]).T
             if not varying[j]:
                 for q, t in enumerate(ts):   # constant directions: p_loc += ±d_t·f_t
                     d = (st.R_BM if st.reversed else st.R_PF) @ self._slot_axis[t]
