@@ -51,9 +51,9 @@ from ..formats.components import normpath
 from ..formats.components import socket_text as _socket
 from ..formats.osim import read_model_bytes
 from ..formats.osim_edit import SourceEditor, fmt_number, fmt_vector, reindent, with_leaf_edits
-from .markerset import MarkerSpec, edit_marker_set, g17, materialized, own_markers
 from ..model.model import TRANSLATIONAL, Model
 from ..xmlsafe import child, children
+from .markerset import MarkerSpec, edit_marker_set, g17, materialized, own_markers
 
 # muscles whose postScale multiplies optimal_fiber_length and tendon_slack_length by the path ratio
 FIBER_MUSCLES = frozenset({
@@ -791,7 +791,8 @@ def scale_model(model: Model, scale_set, preserve_mass_distribution: bool = Fals
     """
     factors = _factor_map(model, scale_set)
     pending = getattr(model, "pending_markers", None)
-    if pending is not None and any(child(el, "components") is not None for el in own_markers(model.document.tree.getroot()).values()):
+    own = own_markers(model.document.tree.getroot()) if pending is not None else {}
+    if any(child(el, "components") is not None for el in own.values()):
         model = materialized(model)   # markers owning components: written first, then walked as any
         pending = None
     before = path_lengths_at_default(model)
