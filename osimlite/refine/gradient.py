@@ -142,7 +142,7 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
     def solve_at(u):
         set_u(u)
         for t, zb in zip(ref.terms, best["Z"]):  # warm start from the best point: a wild trial
-            t.Z = t.quick_solve(zb, "gauss-newton")  # step must not leave IK in a poor basin
+            t.Z = t.newton_solve(zb)  # step must not leave IK in a poor basin
         ref.evaluations += 1
 
     def prior(d):

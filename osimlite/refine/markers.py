@@ -476,7 +476,7 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
         joint_changes[f"{jn}/{which}"] = np.concatenate([f1.translation - f0_.translation,
                                                          f1.orientation - f0_.orientation])
     t_scored = time.perf_counter()
-    after, _ = score_trials(work, everything, start=z_before)
+    after, z_after = score_trials(work, everything, start=z_before)
     timing["scoring_after_s"] = time.perf_counter() - t_scored
     timing["search_s"] = t_scored - t_start - timing["scoring_before_s"]
     roles = [FITTED if tr.name in added and role == VALIDATION else role for tr, role in zip(everything, roles)]
@@ -500,4 +500,5 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                                                      "early_stopping": bool(early_stopping),
                                                      "search_runs": runs, "regularization_path_stop": path_stop,
                                                      "timing": timing, "regularization_auto": auto_evidence,
-                                                     "validation_stride": validation_stride})
+                                                     "validation_stride": validation_stride},
+                        solutions={"trials": [tr.name for tr in everything], "before": z_before, "after": z_after})

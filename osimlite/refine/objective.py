@@ -106,6 +106,63 @@ class TrialTerm:
         :meth:`BatchSolver.warm_resolve`)."""
         return self.solver.warm_resolve(Z_base, hessian)
 
+    #: a chord-Newton re-solve that needs more iterations than this marks the Newton inverse stale
+    NEWTON_STALE_ITERATIONS = 4
+
+    def newton_solve(self, Z_base: np.ndarray) -> np.ndarray:
+        """Warm re-solve from ``Z_base`` after all markers moved a little (the gradient method's
+        evaluations): chord-Newton iterations z ← z − P⁻¹∇J(z) with P the Newton Hessian
+        H_GN + C of a nearby solution (:meth:`newton_inverse`, kept while it converges in a
+        few iterations; the same matrix preconditions the adjoint systems), then LM for any
+        frame that did not converge. Each frame stops when its step is below the solver's
+        ``xtol``, as :meth:`BatchSolver.warm_resolve`."""
+        from ..ik.threads import single_blas_thread
+        s = self.solver
+        s.refresh()
+        frames = np.arange(len(Z_base))
+        with single_blas_thread():
+            if s.H0inv is None or s.H0inv.shape[0] != len(Z_base):
+                self.newton_inverse(Z_base)
+            Z, conv, its = s.newton_resolve(s.H0inv, Z_base, frames, max_iterations=12)
+            if its > self.NEWTON_STALE_ITERATIONS or not conv.all():
+                s.H0inv = None      # stale: recomputed at the next solution
+            if not conv.all():
+                bad = np.flatnonzero(~conv)
+                Z[bad] = s._lm(Z_base[bad], bad, warm=True)
+        s.Z = Z
+        return Z
+
+    def newton_inverse(self, Z: np.ndarray) -> np.ndarray:
+        """(T, nz, nz) inverse of the Newton Hessian P = H_GN + C at ``Z`` (the solver's
+        Gauss-Newton Hessian plus the markers' residual curvature, nearly the exact Hessian of
+        J), regularised by δ_t = 1e-9·trace(H_GN) (a free IK direction, see
+        :meth:`_adjoint_preconditioner`); where some frame's P is not positive definite, every
+        frame's eigenvalues are taken by magnitude and floored at 1e-9·λ_max instead. Kept as
+        the solver's chord-Newton inverse (``H0inv``) and as the adjoint preconditioner."""
+        s = self.solver
+        frames = np.arange(len(Z))
+        _, _, H, C = s.normal_equations(Z, frames, curvature=True)
+        P = H + C
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+        nz = P.shape[-1]
+        try:   # the usual case: P positive definite in every frame (Cholesky succeeds), δ = 1e-9·trace
+            delta = self.NULL_SPACE_RTOL * np.maximum(np.trace(H, axis1=1, axis2=2), 1e-300)
+            Pd = P + delta[:, None, None] * np.eye(nz)
+            np.linalg.cholesky(Pd)
+            Pinv = np.linalg.inv(Pd)
+        except np.linalg.LinAlgError:   # some frame indefinite or singular: eigenvalues by magnitude, floored
+            w, V = np.linalg.eigh(P)
+            a = np.abs(w)
+            floor = self.NULL_SPACE_RTOL * np.maximum(a.max(axis=1), 1e-300)
+            a = np.maximum(a, floor[:, None])
+            Pinv = (V / a[:, None, :]) @ np.swapaxes(V, 1, 2)
+        if not np.isfinite(Pinv).all():  # a frame whose Hessian is not finite: the Gauss-Newton inverse there
+            bad = ~np.isfinite(Pinv).all(axis=(1, 2))
+            Pinv[bad] = np.linalg.pinv(np.nan_to_num(H[bad]))
+        s.H0inv = Pinv
+        self._newton_inv = Pinv
+        return Pinv
+
     @property
     def H0inv(self):
         return getattr(self.solver, "H0inv", None)
@@ -311,20 +368,28 @@ class TrialTerm:
         the analytic gradient."""
         s = self.solver
         T, nz, K = B.shape
-        Hinv = self._adjoint_preconditioner(Z, frames)
+        newton = getattr(self, "_newton_inv", None)
+        if newton is not None and newton is s.H0inv and newton.shape[0] == len(frames):
+            # the Newton inverse of the chord re-solve that gave Z (nearly H⁻¹): one or two
+            # refinement steps instead of five with the Gauss-Newton inverse
+            Hinv, warm = newton, None
+        else:
+            Hinv = self._adjoint_preconditioner(Z, frames)
         x = Hinv @ B
         if warm is not None and warm.shape == B.shape and np.isfinite(warm).all():
             x = warm
         bn = np.abs(B).max() + 1e-300
         last = np.inf
         g0 = s.normal_equations(Z, frames, hessian=False)[1] if forward else None
-        for _ in range(max_refine):
+        for it in range(max_refine):
             r = B - self._hvp(Z, frames, x, g0=g0)
             rn = np.abs(r).max()
             if rn <= tol * bn or rn > 0.5 * last:   # converged, or at the finite-difference noise floor
                 break
             last = rn
             x = x + Hinv @ r
+        if Hinv is newton and it > 2:  # the Newton inverse has drifted: recompute it at the next re-solve
+            s.H0inv = None
         return x
 
     # ---- IK with a null space (amputee models: knee flexion against a free socket with no

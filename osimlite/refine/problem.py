@@ -96,6 +96,9 @@ class RefineResult:
     components_final: dict = field(default_factory=dict)
     validation: object = None           # ValidationReport: per-trial before/after by role
     settings: dict = field(default_factory=dict)
+    #: {"trials": names, "before": [Z], "after": [Z]}: the scoring IK's free coordinates per
+    #: trial (fitted, validation, evaluation) with the input and the refined model
+    solutions: dict | None = field(default=None, repr=False)
 
     @property
     def worse_trials(self) -> list[str]:

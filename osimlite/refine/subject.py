@@ -189,7 +189,7 @@ def refine_subject(setups, model: Model | str | Path | None = None, n_fit: int =
                                "validation": [t.name for t in val if t.name not in added],
                                "setups": [str(p) for p in paths],
                                "locked": list(kwargs["locked"])}
-    changes = coordinate_changes(model, res.model, trials)
+    changes = coordinate_changes(model, res.model, trials, res.solutions)
     res.settings["subject"]["coordinate_changes_deg"] = {k: round(v, 4) for k, v in changes.items()}
     big = large_angle_changes(model, changes)
     if big:
@@ -220,26 +220,47 @@ def default_locks(model: Model) -> list[str]:
     return [e for e in PAPER_LOCKS if e.rsplit(" ", 1)[0] in have]
 
 
-def coordinate_changes(before: Model, after: Model, trials: Sequence[Trial]) -> dict[str, float]:
+def coordinate_changes(before: Model, after: Model, trials: Sequence[Trial],
+                       solutions: dict | None = None) -> dict[str, float]:
     """Per rotational coordinate, the mean over every frame of every trial of |q_after - q_before|
-    in degrees, from IK of each model (one batched solve per model, :func:`solve_ik_many`)."""
+    in degrees, from IK of each model (one batched solve per model, :func:`solve_ik_many`) —
+    or, with ``solutions`` (a :attr:`RefineResult.solutions` holding every trial), from the
+    refinement's own before/after scoring IK of the same trials (no IK solved again)."""
     import warnings
 
     import numpy as np
 
     from ..ik import IKTrial, IKWarning, solve_ik_many
-    ik_trials = [IKTrial(t.markers, t.marker_weights, t.coordinate_tasks, t.time_range, name=t.name) for t in trials]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", IKWarning)
-        rb = solve_ik_many(before, ik_trials)
-        ra = solve_ik_many(after, ik_trials)
-    names = rb[0].coordinate_names
+    from ..ik.problem import build_problem
     rot = [i for i, c in enumerate(before.coordinates) if c.motion_type == ROTATIONAL]
+    names = before.coordinate_names
     diffs = []
-    for b, a in zip(rb, ra):
-        common, ib, ia = np.intersect1d(b.times, a.times, return_indices=True)
-        if common.size:
-            diffs.append(np.abs(a.coordinates[ia][:, rot] - b.coordinates[ib][:, rot]))
+    have = {} if solutions is None else {n: k for k, n in enumerate(solutions["trials"])}
+    if trials and all(t.name in have for t in trials):
+        for t in trials:
+            k = have[t.name]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", IKWarning)
+                pb, pa = (build_problem(m, t.markers, t.marker_weights, t.coordinate_tasks, t.time_range)
+                          for m in (before, after))
+            zb, za = np.asarray(solutions["before"][k]), np.asarray(solutions["after"][k])
+            ok = np.isfinite(zb).all(axis=1) & np.isfinite(za).all(axis=1)
+            if ok.any():
+                qb, _ = pb.expand(zb[ok], frames=np.flatnonzero(ok))
+                qa, _ = pa.expand(za[ok], frames=np.flatnonzero(ok))
+                diffs.append(np.abs(qa[:, rot] - qb[:, rot]))
+    else:
+        ik_trials = [IKTrial(t.markers, t.marker_weights, t.coordinate_tasks, t.time_range, name=t.name)
+                     for t in trials]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IKWarning)
+            rb = solve_ik_many(before, ik_trials)
+            ra = solve_ik_many(after, ik_trials)
+        names = rb[0].coordinate_names
+        for b, a in zip(rb, ra):
+            common, ib, ia = np.intersect1d(b.times, a.times, return_indices=True)
+            if common.size:
+                diffs.append(np.abs(a.coordinates[ia][:, rot] - b.coordinates[ib][:, rot]))
     if not diffs:
         return {}
     mean = np.degrees(np.concatenate(diffs).mean(axis=0))

@@ -95,20 +95,22 @@ def _stats(problem, solver, Z):
 
 def score_trials(model: Model, trials: Sequence, start: Sequence | None = None):
     """Full IK of every trial on ``model`` (cold, or warm from ``start``, each trial's
-    solution at a nearby model): ([TrialStats], [Z]) with mean RMS / max / per-marker errors
-    in mm, the numbers :func:`osimlite.solve_ik` gives."""
-    stats, sols = [], []
-    for k, tr in enumerate(trials):
+    solution at a nearby model; all trials in one batched solve, :class:`TrialStack`):
+    ([TrialStats], [Z]) with mean RMS / max / per-marker errors in mm, the numbers
+    :func:`osimlite.solve_ik` gives."""
+    from .batch import TrialStack
+    problems = []
+    for tr in trials:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", IKWarning)
-            pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range)
-        s = BatchSolver(pr)
-        Z0 = None if start is None else start[k]
-        Z = s.solve(Z0) if Z0 is not None and Z0.shape[0] == pr.n_frames else s.solve()
-        st = _stats(pr, s, Z)
+            problems.append(build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range))
+    stack = TrialStack(problems)
+    sols = [np.array(z) for z in stack.solve(start)]
+    stats = []
+    for tr, pr, Z in zip(trials, problems, sols):
+        st = _stats(pr, BatchSolver(pr), Z)
         st.name = tr.name
         stats.append(st)
-        sols.append(Z)
     return stats, sols
 
 
@@ -116,32 +118,33 @@ class ValidationTracker:
     """The validation trials' IK kept warm on the working model during the search.
 
     ``record()`` re-solves every trial (chord-Newton from its last solution, on every
-    ``stride``-th IK frame) and stores the mean RMS per trial (mm) with the current search
-    vector, so that the search can be stopped early and rolled back to the best iterate."""
+    ``stride``-th IK frame; all trials in one batched solve, :class:`TrialStack`) and stores
+    the mean RMS per trial (mm) with the current search vector, so that the search can be
+    stopped early and rolled back to the best iterate."""
 
     def __init__(self, model: Model, trials: Sequence, stride: int = 8, start: Sequence | None = None):
         """``start``: each trial's full-frame IK solution at the current model (from
         :func:`score_trials`), subsampled here instead of a cold solve."""
+        from .batch import TrialStack
         self.names = [t.name for t in trials]
-        self.solvers: list[BatchSolver] = []
         stride = max(1, int(stride))
-        for k, tr in enumerate(trials):
+        problems = []
+        for tr in trials:
             rows = select_rows(tr.markers.times, tr.time_range)[::stride]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", IKWarning)
-                pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, rows=rows)
-            s = BatchSolver(pr)
-            Z0 = None if start is None or start[k] is None else np.asarray(start[k])[::stride]
-            s.Z = s.solve(Z0) if Z0 is not None and Z0.shape[0] == pr.n_frames else s.solve()
-            self.solvers.append(s)
+                problems.append(build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, rows=rows))
+        self.stack = TrialStack(problems)
+        starts = [None if start is None or start[k] is None else np.asarray(start[k])[::stride]
+                  for k in range(len(problems))]
+        self.stack.solve(starts)
         self.initial = self._rms()
         self.history: list[dict] = []
 
     def _rms(self) -> np.ndarray:
         out = []
-        for s in self.solvers:
-            pr = s.problem
-            Q, _ = pr.expand(s.Z)
+        for k, pr in enumerate(self.stack.problems):
+            Q, _ = pr.expand(self.stack.Z(k))
             X = pr.model.kinematics.marker_positions(Q, pr.marker_index)
             e = X - pr.observed
             e2 = np.where(np.isfinite(e).all(axis=2), (e * e).sum(axis=2), 0.0)
@@ -150,19 +153,14 @@ class ValidationTracker:
 
     def record(self, iteration: int, objective: float, u: np.ndarray | None = None) -> dict:
         """Re-solve at the model's current markers; returns and stores the entry."""
+        ok = [True] * len(self.names)
         if self.history:  # the first entry is the start: nothing to re-solve
-            for s in self.solvers:
-                with np.errstate(over="ignore", invalid="ignore"):
-                    Z = s.warm_resolve(s.Z, "gauss-newton")
-                if np.isfinite(Z).all():   # a diverged re-solve keeps the last finite solution (the
-                    s.Z = Z                # trial is then scored there, as worse, below)
-                else:
-                    s.Z_failed = True
+            # a diverged re-solve keeps the last finite solution (the trial is then scored as worse)
+            ok = self.stack.warm_resolve("gauss-newton")
         rms = self._rms()
-        for k, s in enumerate(self.solvers):  # a non-finite score counts as worse than the start
-            if getattr(s, "Z_failed", False) or not np.isfinite(rms[k]):
+        for k in range(len(rms)):  # a non-finite score counts as worse than the start
+            if not ok[k] or not np.isfinite(rms[k]):
                 rms[k] = np.inf
-                s.Z_failed = False
         entry = {"iteration": int(iteration), "objective": float(objective),
                  "rms_mm": [float(v) for v in rms], "mean_rms_mm": float(rms.mean()) if rms.size else 0.0,
                  "n_worse": int((rms > self.initial + TRACK_TOLERANCE_MM).sum())}
@@ -174,7 +172,8 @@ class ValidationTracker:
     def remove(self, k: int) -> None:
         """Stop tracking trial ``k`` (it joined the fitted trials); earlier entries are
         closed off (a new round starts)."""
-        del self.names[k], self.solvers[k]
+        del self.names[k]
+        self.stack.remove(k)
         self.initial = np.delete(self.initial, k)
         self.round_start = len(self.history)
         h = dict(self.history[-1])
