@@ -149,7 +149,7 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
         """λ·J₀·Σ‖dᵢ‖²/(n·(10 mm)²) and its gradient in d (mm)."""
         if not regularization or not marker_cols:
             return 0.0, 0.0
-        c = regularization * f_start[0] / len(ref.terms) / (n_markers * PRIOR_SCALE_MM ** 2)
+        c = regularization * f_start[0] / ref.n_trials / (n_markers * PRIOR_SCALE_MM ** 2)
         dm = np.zeros_like(d)
         dm[marker_cols] = d[marker_cols]
         return c * float(dm @ dm), 2.0 * c * dm

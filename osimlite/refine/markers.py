@@ -127,7 +127,7 @@ def _prior_function(ref: Refinement, u_start: np.ndarray, regularization: float,
     from .gradient import PRIOR_SCALE_MM
     idx = [k for k, p in enumerate(ref.params) if p.kind == "marker" and not p.locked]
     n = max(1, len({ref.params[k].name for k in idx}))
-    c = regularization * f0 / len(ref.terms) / (n * PRIOR_SCALE_MM ** 2)
+    c = regularization * f0 / ref.n_trials / (n * PRIOR_SCALE_MM ** 2)
 
     def prior() -> float:
         d = (ref.values()[idx] - u_start[idx]) * 1000.0
@@ -330,9 +330,10 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
     lam_chosen = regularization
     try:
         ref = Refinement(work, trial_list, params, objective, penalties, trim)
-        for t, z in zip(ref.terms, z_before):  # the manual model's IK, solved for the scores just above
+        ref.set_trial_solutions(z_before[:len(trial_list)])  # the manual model's IK, solved for the scores
+        for t in ref.terms:                                    # just above, polished by each term's solver
             t.solver.Z = None
-            t.Z = t.solver.solve(z)
+            t.Z = t.solver.solve(t.Z)
             t.H0inv = None
         ref.evaluations += 1
         f0 = ref.value()
@@ -401,7 +402,7 @@ def refine_markers(model: Model, trials, markers: Sequence[str] | None = None,
                                                max_displacement=max_displacement, monitor=monitor, origin=u_start,
                                                f_origin=f_origin, notes=notes, info=info,
                                                iteration0=run_start[0])
-                    run = {"stage": stage, "lambda": lam, "fitted_trials": len(ref.terms),
+                    run = {"stage": stage, "lambda": lam, "fitted_trials": ref.n_trials,
                            "first_iteration": run_start[0] + 1, "iterations": info.get("iterations", 0),
                            "evaluations": ref.evaluations - ev0, "stop": info.get("stop")}
                     if tracker is not None:

@@ -59,35 +59,70 @@ class TermValue:
 
 
 class TrialTerm:
-    """A trial's IK problem and its share of the refinement objective."""
+    """A trial's IK problem and its share of the refinement objective — or several trials of
+    one model stacked into one problem (:meth:`stacked`): their frames share the batched IK,
+    adjoint and gradient evaluations, while the objective is each trial's (its own trimmed
+    frames, its own penalty means), summed."""
 
     def __init__(self, problem: IKProblem, objective: str = "toolbox", penalties: Sequence[Penalty] = (),
-                 trim: tuple[int, int] = (3, 2), name: str = ""):
+                 trim: tuple[int, int] = (3, 2), name: str = "", segments: Sequence[tuple[int, int]] | None = None,
+                 marker_counts: Sequence[int] | None = None, frame_weights: np.ndarray | None = None,
+                 task_weights: np.ndarray | None = None):
+        """``segments``, ``marker_counts``, ``frame_weights``, ``task_weights``: for stacked trials
+        (see :meth:`stacked`): each trial's frame range, its number of markers in use, and the
+        stacked solver's per-frame weights."""
         if objective not in ("toolbox", "least_squares"):
             raise ValueError(f"objective must be 'toolbox' or 'least_squares', got {objective!r}")
         self.problem = problem
-        self.solver = BatchSolver(problem)
+        N = problem.n_frames
+        self.segments = [(0, N)] if segments is None else [(int(a), int(b)) for a, b in segments]
+        self.n_trials = len(self.segments)
+        self.solver = (BatchSolver(problem) if segments is None else
+                       BatchSolver(problem, frame_weights=frame_weights, task_weights=task_weights,
+                                   segments=self.segments))
         self.objective = objective
         self.name = name
         model = problem.model
-        N = problem.n_frames
-        if objective == "toolbox":
-            lo, hi = trim
-            self.marker_frames = np.arange(lo, max(lo, N - hi))
-        else:
-            self.marker_frames = np.arange(N)
+        counts = [len(problem.marker_names)] if marker_counts is None else list(marker_counts)
+        self._marker_count = np.empty(N)
+        self.segment_marker_frames = []
+        for (a, b), c in zip(self.segments, counts):
+            self._marker_count[a:b] = max(1, c)
+            if objective == "toolbox":
+                lo, hi = trim
+                self.segment_marker_frames.append(np.arange(a + lo, max(a + lo, b - hi)))
+            else:
+                self.segment_marker_frames.append(np.arange(a, b))
+        self.marker_frames = np.concatenate(self.segment_marker_frames)
         self.penalties = []
         for p in penalties:
             ci = model.coordinate_index(p.coordinate)
             mt = model.coordinates[ci].motion_type
             scale = 1000.0 if mt == TRANSLATIONAL else (180.0 / np.pi)
-            frames = np.arange(N) if p.frames is None else np.asarray(p.frames, dtype=int)
-            if frames.size and (frames.min() < -N or frames.max() >= N):
-                raise ValueError(f"penalty on {p.coordinate!r}: frames {frames.min()}..{frames.max()} outside the "
-                                 f"trial's {N} IK frames")
-            frames = np.mod(frames, N)
-            self.penalties.append((ci, float(p.weight), frames, float(p.target) / scale, scale))
+            for a, b in self.segments:   # one entry per trial: its own mean over its own frames
+                n = b - a
+                frames = np.arange(n) if p.frames is None else np.asarray(p.frames, dtype=int)
+                if frames.size and (frames.min() < -n or frames.max() >= n):
+                    raise ValueError(f"penalty on {p.coordinate!r}: frames {frames.min()}..{frames.max()} outside "
+                                     f"the trial's {n} IK frames")
+                self.penalties.append((ci, float(p.weight), np.mod(frames, n) + a, float(p.target) / scale, scale))
         self.Z: np.ndarray | None = None
+
+    @classmethod
+    def stacked(cls, problems: Sequence[IKProblem], objective: str = "toolbox", penalties: Sequence[Penalty] = (),
+                trim: tuple[int, int] = (3, 2), names: Sequence[str] = ()) -> "TrialTerm":
+        """One term for several trials of one model (``refine.batch.stackable``): their frames
+        stacked as :func:`osimlite.ik.solve_ik_many` stacks them. Its objective, gradient and IK
+        are the sum of the trials' own terms (to the solver's tolerance)."""
+        from ..ik.result import _stack_problems
+        stacked, w, tw, segments = _stack_problems(list(problems))
+        return cls(stacked, objective, penalties, trim, name=" + ".join(names), segments=segments,
+                   marker_counts=[len(p.marker_names) for p in problems], frame_weights=w, task_weights=tw)
+
+    def split(self, Z: np.ndarray | None = None) -> list[np.ndarray]:
+        """Each trial's rows of ``Z`` (default: the current solution)."""
+        Z = self.Z if Z is None else Z
+        return [Z[a:b] for a, b in self.segments]
 
     # ------------------------------------------------------------ IK
     def solve(self, cold: bool = False) -> np.ndarray:
@@ -106,6 +141,8 @@ class TrialTerm:
         :meth:`BatchSolver.warm_resolve`)."""
         return self.solver.warm_resolve(Z_base, hessian)
 
+    #: relative tolerance (of max |b|) of the gradient's adjoint systems
+    ADJOINT_RTOL = 1e-5
     #: a chord-Newton re-solve that needs more iterations than this marks the Newton inverse stale
     NEWTON_STALE_ITERATIONS = 4
 
@@ -120,17 +157,47 @@ class TrialTerm:
         s = self.solver
         s.refresh()
         frames = np.arange(len(Z_base))
+        self._g_at = None
         with single_blas_thread():
             if s.H0inv is None or s.H0inv.shape[0] != len(Z_base):
                 self.newton_inverse(Z_base)
-            Z, conv, its = s.newton_resolve(s.H0inv, Z_base, frames, max_iterations=12)
+            Z, conv, its, g = self._chord(s.H0inv, Z_base, frames, max_iterations=12)
             if its > self.NEWTON_STALE_ITERATIONS or not conv.all():
                 s.H0inv = None      # stale: recomputed at the next solution
             if not conv.all():
                 bad = np.flatnonzero(~conv)
                 Z[bad] = s._lm(Z_base[bad], bad, warm=True)
+            else:   # ∇J at the solution, from its last (untaken) step: the adjoint's g0
+                self._g_at = (Z, g)
         s.Z = Z
         return Z
+
+    def _chord(self, Hinv, Z0, frames, max_iterations: int = 12):
+        """:meth:`BatchSolver.newton_resolve` (z ← z − H₀⁻¹∇J(z), a frame done when its step is
+        below ``xtol``, the step then not taken; a wild step leaves the frame to the LM), that
+        also returns ∇J (T, nz) at each converged frame's returned point."""
+        s = self.solver
+        opt = s.options
+        pr = self.problem
+        Z = Z0.copy()
+        G = np.full(Z.shape, np.nan)
+        conv = np.zeros(len(Z), dtype=bool)
+        active = np.arange(len(Z))
+        it = 0
+        for it in range(1, max_iterations + 1):
+            _, g, _ = s.normal_equations(Z[active], frames[active], hessian=False)
+            step = -np.einsum("tij,tj->ti", Hinv[active], g)
+            size = np.abs(step).max(axis=1)
+            small = size <= opt.xtol
+            keep = ~small & np.isfinite(size) & (size <= opt.max_step)
+            G[active[small]] = g[small]
+            conv[active[small]] = True
+            move = active[keep]
+            Z[move] = np.minimum(np.maximum(Z[move] + step[keep], pr.lower), pr.upper)
+            active = active[keep]
+            if active.size == 0:
+                break
+        return Z, conv, it, G
 
     def newton_inverse(self, Z: np.ndarray) -> np.ndarray:
         """(T, nz, nz) inverse of the Newton Hessian P = H_GN + C at ``Z`` (the solver's
@@ -184,10 +251,17 @@ class TrialTerm:
         """The residual vector (marker term, then each penalty)."""
         return self.evaluate(Z).residuals
 
-    def evaluate(self, Z: np.ndarray | None = None) -> TermValue:
+    def evaluate(self, Z: np.ndarray | None = None, Q: np.ndarray | None = None,
+                 X: np.ndarray | None = None) -> TermValue:
+        """The trial's objective at ``Z`` (default: the current solution); ``Q``, ``X``: the full
+        coordinates and the markers' positions there, if already at hand."""
         Z = self.Z if Z is None else Z
         pr = self.problem
-        Q, _, e2 = self._errors(Z)
+        if Q is None or X is None:
+            Q, _, e2 = self._errors(Z)
+        else:
+            e = X - pr.observed
+            e2 = np.where(np.isfinite(e).all(axis=2), (e * e).sum(axis=2), 0.0)
         tse = e2.sum(axis=1)
         mf = self.marker_frames
         if self.objective == "toolbox":
@@ -203,8 +277,9 @@ class TrialTerm:
             pen += float(sig @ sig)
         r = np.concatenate(parts)
         mc = float(rho @ rho)
-        rms = np.sqrt(tse / max(1, len(pr.marker_names))) * 1000.0
-        return TermValue(mc + pen, mc, pen, float(rms[mf].mean()) if mf.size else 0.0, r)
+        rms = np.sqrt(tse / self._marker_count) * 1000.0
+        means = [float(rms[f].mean()) for f in self.segment_marker_frames if f.size]
+        return TermValue(mc + pen, mc, pen, float(np.mean(means)) if means else 0.0, r)
 
     # ------------------------------------------------------------ derivatives
     def _pieces(self, Z):
@@ -270,7 +345,7 @@ class TrialTerm:
         e = np.where(present[..., None], X - np.nan_to_num(pr.observed), 0.0)
         w = self.solver._w
         A = self._location_jacobians(R)
-        val = self.evaluate(Z)
+        val = self.evaluate(Z, Q=Q, X=X)
         r = val.residuals
         mf = self.marker_frames
         n_mf = len(mf)
@@ -292,8 +367,10 @@ class TrialTerm:
             off += len(pf)
             np.add.at(bq[:, ci], pf, 2.0 * sig * np.sqrt(wk / len(pf)) * scale)
         b = bq[:, pr.free] if D is None else np.einsum("tc,tcz->tz", bq, D)
-        lam = self._adjoint(Z, np.arange(T), b[:, :, None], 1e-5, 30, warm=getattr(self, "_lam", None),
-                            forward=True)[:, :, 0]
+        kept = getattr(self, "_g_at", None)
+        g0 = kept[1] if kept is not None and kept[0] is Z else None
+        lam = self._adjoint(Z, np.arange(T), b[:, :, None], self.ADJOINT_RTOL, 30, warm=getattr(self, "_lam", None),
+                            forward=True, g0=g0)[:, :, 0]
         self._lam = lam[:, :, None]
         if D is None:
             mu = np.zeros((T, nc))
@@ -362,7 +439,7 @@ class TrialTerm:
             rows.append(-np.einsum("tz,tzp->tp", lam[pf, :, k], dg[pf]))
         return np.concatenate(rows, axis=0)
 
-    def _adjoint(self, Z, frames, B, tol, max_refine, warm=None, forward: bool = False):
+    def _adjoint(self, Z, frames, B, tol, max_refine, warm=None, forward: bool = False, g0=None):
         """Solve H_t λ_t = B_t (T, nz, K) with the exact Hessian H_t, by iterative refinement
         x ← x + H_GN⁻¹ (B − H x) from ``warm`` (or H_GN⁻¹B); H x by central differences of
         the analytic gradient."""
@@ -380,7 +457,10 @@ class TrialTerm:
             x = warm
         bn = np.abs(B).max() + 1e-300
         last = np.inf
-        g0 = s.normal_equations(Z, frames, hessian=False)[1] if forward else None
+        if forward and g0 is None:   # ∇J at Z (forward differences), unless the caller has it
+            g0 = s.normal_equations(Z, frames, hessian=False)[1]
+        elif not forward:
+            g0 = None
         for it in range(max_refine):
             r = B - self._hvp(Z, frames, x, g0=g0)
             rn = np.abs(r).max()

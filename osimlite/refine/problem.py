@@ -279,16 +279,37 @@ class Refinement:
     """The bilevel objective over several trials, evaluated on a working copy of the model."""
 
     def __init__(self, model: Model, trials: Sequence[Trial], params: list[Param], objective: str,
-                 penalties: Sequence[Penalty], trim=(3, 2)):
+                 penalties: Sequence[Penalty], trim=(3, 2), stack: bool = True):
+        """``stack``: trials of one model share one stacked term (:meth:`TrialTerm.stacked`)
+        when their IK can be stacked (``refine.batch.stackable``); else one term per trial."""
+        from .batch import stackable
         self.model = model
         self.params = params
         self.terms: list[TrialTerm] = []
+        problems = []
         for tr in trials:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", IKWarning)
-                pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range)
-            self.terms.append(TrialTerm(pr, objective, penalties, trim, name=tr.name))
+                problems.append(build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks,
+                                              tr.time_range))
+        if stack and stackable(problems):
+            self.terms.append(TrialTerm.stacked(problems, objective, penalties, trim, [tr.name for tr in trials]))
+        else:
+            for tr, pr in zip(trials, problems):
+                self.terms.append(TrialTerm(pr, objective, penalties, trim, name=tr.name))
         self.evaluations = 0
+
+    @property
+    def n_trials(self) -> int:
+        """The number of fitted trials (a stacked term holds several)."""
+        return sum(t.n_trials for t in self.terms)
+
+    def set_trial_solutions(self, Zs: Sequence[np.ndarray]) -> None:
+        """Each term's IK solution from the trials' own (in trial order) — without solving."""
+        k = 0
+        for t in self.terms:
+            t.Z = np.vstack(Zs[k:k + t.n_trials]) if t.n_trials > 1 else np.asarray(Zs[k])
+            k += t.n_trials
 
     def values(self) -> np.ndarray:
         return np.array([get_param(self.model, p) for p in self.params])
@@ -312,7 +333,7 @@ class Refinement:
         vals = [t.evaluate() for t in self.terms]
         return {"objective": float(sum(v.total for v in vals)), "marker_cost": float(sum(v.marker_cost for v in vals)),
                 "penalty_cost": float(sum(v.penalty_cost for v in vals)),
-                "avg_rms_mm": float(np.mean([v.avg_rms_mm for v in vals]))}
+                "avg_rms_mm": float(sum(v.avg_rms_mm * t.n_trials for v, t in zip(vals, self.terms)) / self.n_trials)}
 
     def residuals(self) -> np.ndarray:
         return np.concatenate([t.evaluate().residuals for t in self.terms])
