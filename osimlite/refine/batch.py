@@ -20,6 +20,7 @@ import numpy as np
 from ..ik.problem import IKProblem
 from ..ik.result import _stack_problems
 from ..ik.solver import BatchSolver
+from .resolve import NewtonResolve
 
 
 def stackable(problems: Sequence[IKProblem]) -> bool:
@@ -56,6 +57,7 @@ class TrialStack:
         else:
             groups = [(BatchSolver(p), [k], [(0, p.n_frames)]) for k, p in enumerate(probs)]
         self.groups = groups
+        self.resolvers = [NewtonResolve(s) for s, _, _ in groups]
         self.where = {}
         for gi, (_, members, segments) in enumerate(groups):
             for k, seg in zip(members, segments):
@@ -84,15 +86,15 @@ class TrialStack:
             s.Z = s.solve(Z0) if Z0 is not None else s.solve()
         return [self.Z(k) for k in range(len(self))]
 
-    def warm_resolve(self, hessian: str = "gauss-newton") -> list[bool]:
+    def warm_resolve(self) -> list[bool]:
         """Chord-Newton re-solve of every trial from its last solution after the model's markers
-        moved (:meth:`BatchSolver.warm_resolve`). A trial whose re-solve is not finite keeps its
-        last solution; returns, per trial, whether its re-solve was finite."""
+        moved (:class:`NewtonResolve`). A trial whose re-solve is not finite keeps its last
+        solution; returns, per trial, whether its re-solve was finite."""
         ok = [True] * len(self)
-        for s, members, segments in self.groups:
+        for (s, members, segments), resolve in zip(self.groups, self.resolvers):
             Z_old = s.Z
             with np.errstate(over="ignore", invalid="ignore"):
-                Z = s.warm_resolve(Z_old, hessian)
+                Z = resolve(Z_old)
             Z = np.array(Z, copy=True)
             for k, (a, b) in zip(members, segments):
                 if not np.isfinite(Z[a:b]).all():

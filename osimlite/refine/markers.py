@@ -158,7 +158,7 @@ def _move_worst_to_fit(ref: Refinement, tracker: ValidationTracker, val_list, tr
     f_origin = term.evaluate().total
     ref.set_values(u_now)
     term.solve()
-    ref.terms.append(term)
+    ref.add_term(term)
     tracker.remove(k)
     added.append(name)
     emit(f"validation trial {name} got {100 * rel[k]:.1f} % worse: added to the fitted trials")

@@ -36,6 +36,7 @@ from ..ik.problem import IKProblem
 from ..ik.solver import BatchSolver
 from ..model.kinematics import GROUND, _cross3
 from ..model.model import TRANSLATIONAL
+from .resolve import NewtonResolve
 
 
 @dataclass
@@ -107,6 +108,10 @@ class TrialTerm:
                                      f"the trial's {n} IK frames")
                 self.penalties.append((ci, float(p.weight), np.mod(frames, n) + a, float(p.target) / scale, scale))
         self.Z: np.ndarray | None = None
+        self.newton = NewtonResolve(self.solver)
+        self.trial_problems = [problem] if segments is None else []   # stacked(): the trials' own
+        self.trial_names = [name] if segments is None else []
+        self._spec = (objective, list(penalties), tuple(trim))
 
     @classmethod
     def stacked(cls, problems: Sequence[IKProblem], objective: str = "toolbox", penalties: Sequence[Penalty] = (),
@@ -116,8 +121,10 @@ class TrialTerm:
         are the sum of the trials' own terms (to the solver's tolerance)."""
         from ..ik.result import _stack_problems
         stacked, w, tw, segments = _stack_problems(list(problems))
-        return cls(stacked, objective, penalties, trim, name=" + ".join(names), segments=segments,
+        term = cls(stacked, objective, penalties, trim, name=" + ".join(names), segments=segments,
                    marker_counts=[len(p.marker_names) for p in problems], frame_weights=w, task_weights=tw)
+        term.trial_problems, term.trial_names = list(problems), list(names)
+        return term
 
     def split(self, Z: np.ndarray | None = None) -> list[np.ndarray]:
         """Each trial's rows of ``Z`` (default: the current solution)."""
@@ -134,6 +141,7 @@ class TrialTerm:
             self.solver.refresh()
             self.Z = self.solver.solve(self.Z)
         self.H0inv = None
+        self.newton.stale = True
         return self.Z
 
     def quick_solve(self, Z_base: np.ndarray, hessian: str = "exact") -> np.ndarray:
@@ -143,92 +151,13 @@ class TrialTerm:
 
     #: relative tolerance (of max |b|) of the gradient's adjoint systems
     ADJOINT_RTOL = 1e-5
-    #: a chord-Newton re-solve that needs more iterations than this marks the Newton inverse stale
-    NEWTON_STALE_ITERATIONS = 4
 
     def newton_solve(self, Z_base: np.ndarray) -> np.ndarray:
         """Warm re-solve from ``Z_base`` after all markers moved a little (the gradient method's
-        evaluations): chord-Newton iterations z ← z − P⁻¹∇J(z) with P the Newton Hessian
-        H_GN + C of a nearby solution (:meth:`newton_inverse`, kept while it converges in a
-        few iterations; the same matrix preconditions the adjoint systems), then LM for any
-        frame that did not converge. Each frame stops when its step is below the solver's
-        ``xtol``, as :meth:`BatchSolver.warm_resolve`."""
-        from ..ik.threads import single_blas_thread
-        s = self.solver
-        s.refresh()
-        frames = np.arange(len(Z_base))
-        self._g_at = None
-        with single_blas_thread():
-            if s.H0inv is None or s.H0inv.shape[0] != len(Z_base):
-                self.newton_inverse(Z_base)
-            Z, conv, its, g = self._chord(s.H0inv, Z_base, frames, max_iterations=12)
-            if its > self.NEWTON_STALE_ITERATIONS or not conv.all():
-                s.H0inv = None      # stale: recomputed at the next solution
-            if not conv.all():
-                bad = np.flatnonzero(~conv)
-                Z[bad] = s._lm(Z_base[bad], bad, warm=True)
-            else:   # ∇J at the solution, from its last (untaken) step: the adjoint's g0
-                self._g_at = (Z, g)
-        s.Z = Z
-        return Z
-
-    def _chord(self, Hinv, Z0, frames, max_iterations: int = 12):
-        """:meth:`BatchSolver.newton_resolve` (z ← z − H₀⁻¹∇J(z), a frame done when its step is
-        below ``xtol``, the step then not taken; a wild step leaves the frame to the LM), that
-        also returns ∇J (T, nz) at each converged frame's returned point."""
-        s = self.solver
-        opt = s.options
-        pr = self.problem
-        Z = Z0.copy()
-        G = np.full(Z.shape, np.nan)
-        conv = np.zeros(len(Z), dtype=bool)
-        active = np.arange(len(Z))
-        it = 0
-        for it in range(1, max_iterations + 1):
-            _, g, _ = s.normal_equations(Z[active], frames[active], hessian=False)
-            step = -np.einsum("tij,tj->ti", Hinv[active], g)
-            size = np.abs(step).max(axis=1)
-            small = size <= opt.xtol
-            keep = ~small & np.isfinite(size) & (size <= opt.max_step)
-            G[active[small]] = g[small]
-            conv[active[small]] = True
-            move = active[keep]
-            Z[move] = np.minimum(np.maximum(Z[move] + step[keep], pr.lower), pr.upper)
-            active = active[keep]
-            if active.size == 0:
-                break
-        return Z, conv, it, G
-
-    def newton_inverse(self, Z: np.ndarray) -> np.ndarray:
-        """(T, nz, nz) inverse of the Newton Hessian P = H_GN + C at ``Z`` (the solver's
-        Gauss-Newton Hessian plus the markers' residual curvature, nearly the exact Hessian of
-        J), regularised by δ_t = 1e-9·trace(H_GN) (a free IK direction, see
-        :meth:`_adjoint_preconditioner`); where some frame's P is not positive definite, every
-        frame's eigenvalues are taken by magnitude and floored at 1e-9·λ_max instead. Kept as
-        the solver's chord-Newton inverse (``H0inv``) and as the adjoint preconditioner."""
-        s = self.solver
-        frames = np.arange(len(Z))
-        _, _, H, C = s.normal_equations(Z, frames, curvature=True)
-        P = H + C
-        P = 0.5 * (P + np.swapaxes(P, 1, 2))
-        nz = P.shape[-1]
-        try:   # the usual case: P positive definite in every frame (Cholesky succeeds), δ = 1e-9·trace
-            delta = self.NULL_SPACE_RTOL * np.maximum(np.trace(H, axis1=1, axis2=2), 1e-300)
-            Pd = P + delta[:, None, None] * np.eye(nz)
-            np.linalg.cholesky(Pd)
-            Pinv = np.linalg.inv(Pd)
-        except np.linalg.LinAlgError:   # some frame indefinite or singular: eigenvalues by magnitude, floored
-            w, V = np.linalg.eigh(P)
-            a = np.abs(w)
-            floor = self.NULL_SPACE_RTOL * np.maximum(a.max(axis=1), 1e-300)
-            a = np.maximum(a, floor[:, None])
-            Pinv = (V / a[:, None, :]) @ np.swapaxes(V, 1, 2)
-        if not np.isfinite(Pinv).all():  # a frame whose Hessian is not finite: the Gauss-Newton inverse there
-            bad = ~np.isfinite(Pinv).all(axis=(1, 2))
-            Pinv[bad] = np.linalg.pinv(np.nan_to_num(H[bad]))
-        s.H0inv = Pinv
-        self._newton_inv = Pinv
-        return Pinv
+        evaluations): chord-Newton with a kept Newton inverse (:class:`NewtonResolve`), whose
+        inverse and final gradient the adjoint systems then reuse."""
+        self.Z = self.newton(Z_base)
+        return self.Z
 
     @property
     def H0inv(self):
@@ -367,7 +296,7 @@ class TrialTerm:
             off += len(pf)
             np.add.at(bq[:, ci], pf, 2.0 * sig * np.sqrt(wk / len(pf)) * scale)
         b = bq[:, pr.free] if D is None else np.einsum("tc,tcz->tz", bq, D)
-        kept = getattr(self, "_g_at", None)
+        kept = self.newton.g_at
         g0 = kept[1] if kept is not None and kept[0] is Z else None
         lam = self._adjoint(Z, np.arange(T), b[:, :, None], self.ADJOINT_RTOL, 30, warm=getattr(self, "_lam", None),
                             forward=True, g0=g0)[:, :, 0]
@@ -445,8 +374,8 @@ class TrialTerm:
         the analytic gradient."""
         s = self.solver
         T, nz, K = B.shape
-        newton = getattr(self, "_newton_inv", None)
-        if newton is not None and newton is s.H0inv and newton.shape[0] == len(frames):
+        newton = self.newton.Pinv
+        if newton is not None and newton.shape[0] == len(frames):
             # the Newton inverse of the chord re-solve that gave Z (nearly H⁻¹): one or two
             # refinement steps instead of five with the Gauss-Newton inverse
             Hinv, warm = newton, None
@@ -469,7 +398,7 @@ class TrialTerm:
             last = rn
             x = x + Hinv @ r
         if Hinv is newton and it > 2:  # the Newton inverse has drifted: recompute it at the next re-solve
-            s.H0inv = None
+            self.newton.stale = True
         return x
 
     # ---- IK with a null space (amputee models: knee flexion against a free socket with no

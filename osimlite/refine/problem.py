@@ -304,6 +304,23 @@ class Refinement:
         """The number of fitted trials (a stacked term holds several)."""
         return sum(t.n_trials for t in self.terms)
 
+    def add_term(self, term: TrialTerm) -> None:
+        """Add a fitted trial's term (solved): restacked with the others into one term when
+        they can all be stacked (same objective settings), else appended."""
+        from .batch import stackable
+        problems = [p for t in self.terms for p in t.trial_problems] + term.trial_problems
+        if (self.terms and all(t._spec == term._spec and len(t.trial_problems) == t.n_trials for t in self.terms)
+                and stackable(problems)):
+            Zs = [z for t in self.terms for z in t.split()] + term.split()
+            names = [n for t in self.terms for n in t.trial_names] + term.trial_names
+            objective, penalties, trim = term._spec
+            new = TrialTerm.stacked(problems, objective, penalties, trim, names)
+            new.Z = np.vstack(Zs)
+            new.solver.Z = new.Z
+            self.terms = [new]
+        else:
+            self.terms.append(term)
+
     def set_trial_solutions(self, Zs: Sequence[np.ndarray]) -> None:
         """Each term's IK solution from the trials' own (in trial order) — without solving."""
         k = 0

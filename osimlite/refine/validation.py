@@ -118,7 +118,8 @@ class ValidationTracker:
     """The validation trials' IK kept warm on the working model during the search.
 
     ``record()`` re-solves every trial (chord-Newton from its last solution, on every
-    ``stride``-th IK frame; all trials in one batched solve, :class:`TrialStack`) and stores
+    ``stride``-th IK frame; all trials in one batched solve, :class:`~osimlite.refine.batch.TrialStack`,
+    with a kept Newton inverse, :class:`~osimlite.refine.resolve.NewtonResolve`) and stores
     the mean RMS per trial (mm) with the current search vector, so that the search can be
     stopped early and rolled back to the best iterate."""
 
@@ -156,7 +157,7 @@ class ValidationTracker:
         ok = [True] * len(self.names)
         if self.history:  # the first entry is the start: nothing to re-solve
             # a diverged re-solve keeps the last finite solution (the trial is then scored as worse)
-            ok = self.stack.warm_resolve("gauss-newton")
+            ok = self.stack.warm_resolve()
         rms = self._rms()
         for k in range(len(rms)):  # a non-finite score counts as worse than the start
             if not ok[k] or not np.isfinite(rms[k]):
