@@ -30,6 +30,9 @@ PRIOR_SCALE_MM = 10.0
 SEARCH_CAP_FACTOR = 50.0
 SEARCH_CAP_MM = 1.0e6
 MAX_REJECTED_STEPS = 8
+#: the IK re-solves' step tolerance (rad / m) during the search (the solver's is 1e-7; the result is
+#: polished and scored with it): S01/S02 give the same refined models with 10 % fewer IK iterations
+SEARCH_XTOL = 1e-6
 
 
 class _Diverged(Exception):
@@ -142,7 +145,7 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
     def solve_at(u):
         set_u(u)
         for t, zb in zip(ref.terms, best["Z"]):  # warm start from the best point: a wild trial
-            t.Z = t.newton_solve(zb)  # step must not leave IK in a poor basin
+            t.Z = t.newton_solve(zb, SEARCH_XTOL)  # step must not leave IK in a poor basin
         ref.evaluations += 1
 
     def prior(d):

@@ -152,11 +152,11 @@ class TrialTerm:
     #: relative tolerance (of max |b|) of the gradient's adjoint systems
     ADJOINT_RTOL = 1e-5
 
-    def newton_solve(self, Z_base: np.ndarray) -> np.ndarray:
+    def newton_solve(self, Z_base: np.ndarray, xtol: float | None = None) -> np.ndarray:
         """Warm re-solve from ``Z_base`` after all markers moved a little (the gradient method's
         evaluations): chord-Newton with a kept Newton inverse (:class:`NewtonResolve`), whose
         inverse and final gradient the adjoint systems then reuse."""
-        self.Z = self.newton(Z_base)
+        self.Z = self.newton(Z_base, xtol)
         return self.Z
 
     @property

@@ -332,9 +332,22 @@ class Refinement:
         return np.array([get_param(self.model, p) for p in self.params])
 
     def set_values(self, u: np.ndarray) -> None:
+        """Set every parameter; a marker whose x, y or z changed is moved once (one kinematics
+        update per marker, not per axis)."""
+        moved: dict[str, np.ndarray] = {}
         for p, v in zip(self.params, u):
-            if get_param(self.model, p) != v:
+            if p.kind == "marker":
+                loc = moved.get(p.name)
+                if loc is None:
+                    loc = self.model.marker(p.name).location
+                if loc[p.index] != v:
+                    if p.name not in moved:
+                        loc = moved[p.name] = loc.copy()
+                    loc[p.index] = float(v)
+            elif get_param(self.model, p) != v:
                 set_param(self.model, p, float(v))
+        for name, loc in moved.items():
+            self.model.set_marker_location(name, loc)
 
     def solve(self, cold=False) -> float:
         """Full IK on every trial (warm unless cold); returns the objective."""

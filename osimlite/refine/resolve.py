@@ -50,29 +50,34 @@ def newton_inverse(solver: BatchSolver, Z: np.ndarray) -> np.ndarray:
     return Pinv
 
 
-def chord(solver: BatchSolver, Hinv: np.ndarray, Z0: np.ndarray, frames: np.ndarray, max_iterations: int = 12):
+def chord(solver: BatchSolver, Hinv: np.ndarray, Z0: np.ndarray, frames: np.ndarray, max_iterations: int = 12,
+          xtol: float | None = None):
     """:meth:`BatchSolver.newton_resolve` (z ← z − H₀⁻¹∇J(z); a frame is done when its step is
     below ``xtol``, the step then not taken; a non-finite step or one over ``max_step`` leaves the
     frame unconverged, for the LM), that also returns ∇J at each converged frame's point.
-    Returns (Z, converged mask, iterations, ∇J (T, nz), NaN where not converged)."""
+    ``xtol``: instead of the solver's. Returns (Z, converged mask, iterations, ∇J (T, nz), NaN
+    where not converged)."""
     opt = solver.options
+    xtol = opt.xtol if xtol is None else xtol
     pr = solver.problem
     Z = Z0.copy()
     G = np.full(Z.shape, np.nan)
     conv = np.zeros(len(Z), dtype=bool)
     active = np.arange(len(Z))
     it = 0
+    solver.chord_active = []    # frames still iterating after each iteration
     for it in range(1, max_iterations + 1):
         _, g, _ = solver.normal_equations(Z[active], frames[active], hessian=False)
         step = -np.einsum("tij,tj->ti", Hinv[active], g)
         size = np.abs(step).max(axis=1)
-        small = size <= opt.xtol
+        small = size <= xtol
         keep = ~small & np.isfinite(size) & (size <= opt.max_step)
         G[active[small]] = g[small]
         conv[active[small]] = True
         move = active[keep]
         Z[move] = np.minimum(np.maximum(Z[move] + step[keep], pr.lower), pr.upper)
         active = active[keep]
+        solver.chord_active.append(active.size)
         if active.size == 0:
             break
     return Z, conv, it, G
@@ -81,9 +86,10 @@ def chord(solver: BatchSolver, Hinv: np.ndarray, Z0: np.ndarray, frames: np.ndar
 class NewtonResolve:
     """Warm re-solves of one solver's frames with a kept Newton inverse (module docstring)."""
 
-    #: a re-solve that needs more iterations than this marks the inverse stale (recomputed at its
-    #: solution)
+    #: a re-solve in which more than STALE_FRACTION of the frames need more iterations than
+    #: STALE_ITERATIONS marks the inverse stale (recomputed at its solution)
     STALE_ITERATIONS = 4
+    STALE_FRACTION = 0.05
     MAX_ITERATIONS = 12
 
     def __init__(self, solver: BatchSolver):
@@ -98,9 +104,10 @@ class NewtonResolve:
         self.stale = False
         return self.Pinv
 
-    def __call__(self, Z_base: np.ndarray) -> np.ndarray:
+    def __call__(self, Z_base: np.ndarray, xtol: float | None = None) -> np.ndarray:
         """Re-solve every frame from ``Z_base`` at the model's current markers; returns Z (also
-        the solver's ``Z``)."""
+        the solver's ``Z``). ``xtol``: the chord iterations' step tolerance instead of the
+        solver's (the LM fallback keeps the solver's)."""
         s = self.solver
         s.refresh()
         frames = np.arange(len(Z_base))
@@ -108,8 +115,9 @@ class NewtonResolve:
         with single_blas_thread():
             if self.stale or self.Pinv is None or self.Pinv.shape[0] != len(Z_base):
                 self.inverse(Z_base)
-            Z, conv, its, g = chord(s, self.Pinv, Z_base, frames, self.MAX_ITERATIONS)
-            if its > self.STALE_ITERATIONS or not conv.all():
+            Z, conv, its, g = chord(s, self.Pinv, Z_base, frames, self.MAX_ITERATIONS, xtol)
+            late = s.chord_active[self.STALE_ITERATIONS - 1] if its >= self.STALE_ITERATIONS else 0
+            if late > self.STALE_FRACTION * len(Z_base) or not conv.all():
                 self.stale = True
             if not conv.all():
                 bad = np.flatnonzero(~conv)
