@@ -151,6 +151,9 @@ class TrialTerm:
 
     #: relative tolerance (of max |b|) of the gradient's adjoint systems
     ADJOINT_RTOL = 1e-5
+    #: an adjoint refinement step is not verified when its predicted residual is below this
+    #: fraction of the tolerance (see :meth:`_adjoint`)
+    ADJOINT_PREDICT_SAFETY = 0.1
 
     def newton_solve(self, Z_base: np.ndarray, xtol: float | None = None) -> np.ndarray:
         """Warm re-solve from ``Z_base`` after all markers moved a little (the gradient method's
@@ -390,6 +393,7 @@ class TrialTerm:
             g0 = s.normal_equations(Z, frames, hessian=False)[1]
         elif not forward:
             g0 = None
+        cold = x is not warm
         for it in range(max_refine):
             r = B - self._hvp(Z, frames, x, g0=g0)
             rn = np.abs(r).max()
@@ -397,6 +401,14 @@ class TrialTerm:
                 break
             last = rn
             x = x + Hinv @ r
+            if it == 0 and cold:
+                # from x₀ = P⁻¹B the residual r₀ = (I − HP⁻¹)B shows each frame's contraction
+                # ρ_t = |r₀|/|B| of the iteration; the next residual is then about ρ·|r₀|: when
+                # that is below a tenth of the tolerance, x₁ is returned without another H·x
+                Bt = np.abs(B).max(axis=(1, 2))
+                rho = float(np.max(np.abs(r).max(axis=(1, 2)) / np.where(Bt > 0, Bt, np.inf)))
+                if rho * rn <= self.ADJOINT_PREDICT_SAFETY * tol * bn:
+                    break
         if Hinv is newton and it > 2:  # the Newton inverse has drifted: recompute it at the next re-solve
             self.newton.stale = True
         return x
