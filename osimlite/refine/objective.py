@@ -284,10 +284,14 @@ class TrialTerm:
         bq = np.zeros((T, nc))
         if self.objective == "toolbox":
             rho = r[:n_mf]
-            # ∂TSE/∂q = 2 Σ_i J_iᵀ e_i: the IK gradient with unit weights on the observed markers
-            _, g1, _, _ = kin.marker_normal_equations(Q, pr.marker_index, pr.observed, present.astype(float),
-                                                      hessian=False, evaluated=ev)
-            bq[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None] * g1[mf]
+            # ∂TSE/∂q = 2 Σ_i J_iᵀ e_i (e = 0 for a missing marker), with marker i's Jacobian column
+            # J_ic = v_c + ω_c × x_i from coordinate c's ground twist (c moving i's body):
+            # g1_c = Σ_i J_icᵀ e_i = v_c·Σ_i e_i + ω_c·Σ_i x_i × e_i over the markers c moves
+            mask_m = self._marker_coord_mask(kin)
+            se = np.einsum("tmk,mc->tkc", e[mf], mask_m)
+            sxe = np.einsum("tmk,mc->tkc", _cross3(X[mf], e[mf]), mask_m)
+            g1 = np.einsum("tkc,tkc->tc", Xi[mf, 3:, :], se) + np.einsum("tkc,tkc->tc", Xi[mf, :3, :], sxe)
+            bq[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None] * g1
             explicit = np.zeros(e.shape)
             explicit[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None, None] * np.einsum("tmi,tmij->tmj", e[mf], A[mf])
         else:  # envelope theorem: d(Σ ρ²)/du = Σ_t 2e6·∂J_t/∂u
@@ -309,10 +313,7 @@ class TrialTerm:
             mu[:, pr.free] = lam
         else:
             mu = np.einsum("tcz,tz->tc", D, lam)
-        bodies = kin.marker_body[pr.marker_index]
-        mask = np.zeros((len(bodies), nc))
-        ng = bodies != GROUND
-        mask[ng] = kin.body_coord_mask[bodies[ng]]
+        mask = self._marker_coord_mask(kin)
         tw = np.swapaxes((Xi * mu[:, None, :]) @ mask.T, 1, 2)            # (T, m, 6): Σ_c μ_c ξ_c per marker
         om, v = tw[..., :3], tw[..., 3:]
         term = w[..., None] * (v + _cross3(om, X) + _cross3(e, om))
@@ -320,6 +321,15 @@ class TrialTerm:
         cols, axes = self._param_columns(params)
         grad = np.where(cols >= 0, gm[np.maximum(cols, 0), axes], 0.0)
         return val.total, grad
+
+    def _marker_coord_mask(self, kin) -> np.ndarray:
+        """(m, nc) 1 where coordinate c moves the body of marker i (in use), else 0."""
+        pr = self.problem
+        bodies = kin.marker_body[pr.marker_index]
+        mask = np.zeros((len(bodies), pr.model.n_coordinates))
+        ng = bodies != GROUND
+        mask[ng] = kin.body_coord_mask[bodies[ng]]
+        return mask
 
     def _location_jacobians(self, R) -> np.ndarray:
         """(T, m, 3, 3) ∂x_i/∂u_i = R_b·R_f for the markers in use."""
