@@ -86,15 +86,16 @@ class TrialStack:
             s.Z = s.solve(Z0) if Z0 is not None else s.solve()
         return [self.Z(k) for k in range(len(self))]
 
-    def warm_resolve(self) -> list[bool]:
+    def warm_resolve(self, xtol: float | None = None) -> list[bool]:
         """Chord-Newton re-solve of every trial from its last solution after the model's markers
-        moved (:class:`NewtonResolve`). A trial whose re-solve is not finite keeps its last
-        solution; returns, per trial, whether its re-solve was finite."""
+        moved (:class:`NewtonResolve`; ``xtol``: its step tolerance instead of the solver's). A
+        trial whose re-solve is not finite keeps its last solution; returns, per trial, whether
+        its re-solve was finite."""
         ok = [True] * len(self)
         for (s, members, segments), resolve in zip(self.groups, self.resolvers):
             Z_old = s.Z
             with np.errstate(over="ignore", invalid="ignore"):
-                Z = resolve(Z_old)
+                Z = resolve(Z_old, xtol)
             Z = np.array(Z, copy=True)
             for k, (a, b) in zip(members, segments):
                 if not np.isfinite(Z[a:b]).all():

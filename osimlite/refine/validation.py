@@ -157,7 +157,8 @@ class ValidationTracker:
         ok = [True] * len(self.names)
         if self.history:  # the first entry is the start: nothing to re-solve
             # a diverged re-solve keeps the last finite solution (the trial is then scored as worse)
-            ok = self.stack.warm_resolve()
+            from .gradient import SEARCH_XTOL   # the search's IK tolerance: tracking is an estimate
+            ok = self.stack.warm_resolve(SEARCH_XTOL)
         rms = self._rms()
         for k in range(len(rms)):  # a non-finite score counts as worse than the start
             if not ok[k] or not np.isfinite(rms[k]):
