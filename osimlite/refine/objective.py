@@ -16,8 +16,9 @@ coordinates — degrees — and 1000 for translational — mm): k·mean(q²) for
 Derivatives (implicit differentiation): at the IK optimum ∇_z J_t = 0, so
 dz*/du = −H_t⁻¹ ∂(∇_z J_t)/∂u with H_t the exact Hessian of J_t. For a residual r_t of
 frame t, dr_t/du = ∂r_t/∂u − λ_tᵀ ∂(∇_z J_t)/∂u with the adjoint λ_t = H_t⁻¹ ∂r_t/∂z. The
-adjoint systems are solved by iterative refinement preconditioned with the Gauss-Newton
-Hessian, the exact Hessian-vector products coming from finite differences of the
+adjoint systems are solved by iterative refinement preconditioned with the Newton Hessian
+H_GN + C of the evaluation's IK re-solve (:mod:`osimlite.refine.resolve`; the Gauss-Newton
+Hessian without one), the exact Hessian-vector products coming from finite differences of the
 analytic gradient (one batched evaluation per refinement step).
 
 For a marker i at x = o_b + R_b·(p_f + R_f·u_i) (R_b, o_b its body's pose in ground,
@@ -267,7 +268,7 @@ class TrialTerm:
         Z = self.Z if Z is None else Z
         pr = self.problem
         kin = pr.model.kinematics
-        T, nz = Z.shape
+        T = Z.shape[0]
         Q, D = pr.expand(Z, derivative=True)
         nc = pr.model.n_coordinates
         ev = kin.evaluate(Q, twists=True)
@@ -383,10 +384,11 @@ class TrialTerm:
 
     def _adjoint(self, Z, frames, B, tol, max_refine, warm=None, forward: bool = False, g0=None):
         """Solve H_t λ_t = B_t (T, nz, K) with the exact Hessian H_t, by iterative refinement
-        x ← x + H_GN⁻¹ (B − H x) from ``warm`` (or H_GN⁻¹B); H x by central differences of
-        the analytic gradient."""
+        x ← x + P⁻¹ (B − H x) from P⁻¹B, P⁻¹ the Newton inverse of the term's last re-solve
+        (:class:`NewtonResolve`) — or, without one, the Gauss-Newton inverse
+        (:meth:`_adjoint_preconditioner`) from ``warm`` (or P⁻¹B); H x by central differences
+        of the analytic gradient (forward differences from ``g0`` = ∇J(Z) with ``forward``)."""
         s = self.solver
-        T, nz, K = B.shape
         newton = self.newton.Pinv
         if newton is not None and newton.shape[0] == len(frames):
             # the Newton inverse of the chord re-solve that gave Z (nearly H⁻¹): one or two

@@ -11,6 +11,7 @@ keeps is ∇J at that solution exactly. The cost test counts IK normal-equation 
 """
 from __future__ import annotations
 
+import itertools
 import warnings
 
 import numpy as np
@@ -37,7 +38,7 @@ def _parts(n=3):
     full = Trial.from_setup(SETUP)
     t0, t1 = full.time_range
     edges = np.linspace(t0, t1, n + 1) + np.r_[0.0, np.arange(1, n) * 0.013, 0.0]
-    trials = [Trial.from_setup(SETUP, time_range=(a, b)) for a, b in zip(edges[:-1], edges[1:])]
+    trials = [Trial.from_setup(SETUP, time_range=(a, b)) for a, b in itertools.pairwise(edges)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IKWarning)
         problems = [build_problem(model, t.markers, t.marker_weights, t.coordinate_tasks, t.time_range)
