@@ -88,7 +88,7 @@ class NewtonResolve:
 
     #: a re-solve in which more than STALE_FRACTION of the frames need more iterations than
     #: STALE_ITERATIONS marks the inverse stale (recomputed at its solution)
-    STALE_ITERATIONS = 4
+    STALE_ITERATIONS = 3
     STALE_FRACTION = 0.05
     MAX_ITERATIONS = 12
 
