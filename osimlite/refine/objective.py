@@ -277,7 +277,6 @@ class TrialTerm:
         present = np.all(np.isfinite(pr.observed), axis=2)
         e = np.where(present[..., None], X - np.nan_to_num(pr.observed), 0.0)
         w = self.solver._w
-        A = self._location_jacobians(R)
         val = self.evaluate(Z, Q=Q, X=X)
         r = val.residuals
         mf = self.marker_frames
@@ -293,10 +292,10 @@ class TrialTerm:
             sxe = np.einsum("tmk,mc->tkc", _cross3(X[mf], e[mf]), mask_m)
             g1 = np.einsum("tkc,tkc->tc", Xi[mf, 3:, :], se) + np.einsum("tkc,tkc->tc", Xi[mf, :3, :], sxe)
             bq[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None] * g1
-            explicit = np.zeros(e.shape)
-            explicit[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None, None] * np.einsum("tmi,tmij->tmj", e[mf], A[mf])
+            explicit = np.zeros(e.shape)       # ∂F/∂x_i at fixed z, per frame (then times ∂x_i/∂u_i)
+            explicit[mf] = (2.0 * rho * 1000.0 * 2.0)[:, None, None] * e[mf]
         else:  # envelope theorem: d(Σ ρ²)/du = Σ_t 2e6·∂J_t/∂u
-            explicit = 2e6 * w[..., None] * np.einsum("tmi,tmij->tmj", e, A)
+            explicit = 2e6 * w[..., None] * e
             explicit[np.setdiff1d(np.arange(T), mf)] = 0.0
         off = n_mf
         for ci, wk, pf, target, scale in self.penalties:
@@ -318,7 +317,7 @@ class TrialTerm:
         tw = np.swapaxes((Xi * mu[:, None, :]) @ mask.T, 1, 2)            # (T, m, 6): Σ_c μ_c ξ_c per marker
         om, v = tw[..., :3], tw[..., 3:]
         term = w[..., None] * (v + _cross3(om, X) + _cross3(e, om))
-        gm = explicit.sum(axis=0) - np.einsum("tmij,tmi->mj", A, term)    # (m, 3)
+        gm = self._through_locations(R, explicit - term)                  # (m, 3)
         cols, axes = self._param_columns(params)
         grad = np.where(cols >= 0, gm[np.maximum(cols, 0), axes], 0.0)
         return val.total, grad
@@ -332,17 +331,19 @@ class TrialTerm:
         mask[ng] = kin.body_coord_mask[bodies[ng]]
         return mask
 
-    def _location_jacobians(self, R) -> np.ndarray:
-        """(T, m, 3, 3) ∂x_i/∂u_i = R_b·R_f for the markers in use."""
+    def _through_locations(self, R, Y) -> np.ndarray:
+        """(m, 3) Σ_t Y_tiᵀ·∂x_i/∂u_i = (Σ_t R_b(t)ᵀ Y_ti)ᵀ R_f for ``Y`` (T, m, 3) (a gradient
+        with respect to the markers' ground positions, per frame), without forming the
+        (T, m, 3, 3) Jacobians ∂x_i/∂u_i = R_b·R_f."""
         pr = self.problem
         kin = pr.model.kinematics
         bodies = kin.marker_body[pr.marker_index]
         Rf = np.array([kin.frame_in_base(pr.model.markers[mi].parent_frame)[1] for mi in pr.marker_index])
-        A = np.empty((R.shape[0], len(bodies), 3, 3))
+        y = Y.sum(axis=0)                                                  # ground markers: R_b = I
         ng = bodies != GROUND
-        A[:, ng] = R[:, bodies[ng]] @ Rf[ng]
-        A[:, ~ng] = Rf[~ng]
-        return A
+        if ng.any():
+            y[ng] = np.einsum("tmji,tmj->mi", R[:, bodies[ng]], Y[:, ng])
+        return np.einsum("mj,mjk->mk", y, Rf)
 
     def jacobian(self, params: Sequence[tuple[int, int]], Z: np.ndarray | None = None,
                  tol: float = 1e-6, max_refine: int = 30) -> np.ndarray:
