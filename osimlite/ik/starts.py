@@ -140,29 +140,16 @@ class StartsMixin:
         else:
             Zs[pend["open"]] = Z_open
             open_[pend["open"][still_open]] = True
-        nf = len(frames)
-        J = self.objective(Zs, rows).reshape(nf, k)
-        Zs = Zs.reshape(nf, k, -1)
+        J = self.objective(Zs, rows).reshape(len(frames), k)
+        Zs = Zs.reshape(len(frames), k, -1)
         best = J.argmin(axis=1)
-        keep_default = J[np.arange(nf), best] >= J[:, 0] - 1e-9 * (1 + np.abs(J[:, 0]))
+        keep_default = J[np.arange(len(frames)), best] >= J[:, 0] - 1e-9 * (1 + np.abs(J[:, 0]))
         best[keep_default] = 0
-        out = Zs[np.arange(nf), best]
-        open_ = open_.reshape(nf, k)
-        unfinished = open_[np.arange(nf), best]
-        # the default start (OpenSim's) is finished too where another start led after a few
-        # iterations while it had not converged: a lead taken early must not cost its basin
-        also = open_[:, 0] & (best > 0)
-        if unfinished.any() or also.any():
-            nb = int(unfinished.sum())
-            fin = self._lm(np.vstack([out[unfinished], Zs[also, 0]]),
-                           np.concatenate([frames[unfinished], frames[also]]))
-            out[unfinished] = fin[:nb]
-            if also.any():
-                idx = np.flatnonzero(also)
-                back = ~_lower(self.objective(out[idx], frames[idx]), self.objective(fin[nb:], frames[idx]))
-                out[idx[back]] = fin[nb:][back]
-                best[idx[back]] = 0
         self.restarts += int((best > 0).sum())
+        out = Zs[np.arange(len(frames)), best]
+        unfinished = open_.reshape(len(frames), k)[np.arange(len(frames)), best]
+        if unfinished.any():
+            out[unfinished] = self._lm(out[unfinished], frames[unfinished])
         if self.options.recombine:
             out = self._recombine(frames, Zs, out)
         return out

@@ -151,24 +151,3 @@ def test_a_coordinate_held_on_its_bound_against_the_markers_is_reported(tmp_path
     assert res.bound_pulls[0]["max_fraction"] > 0.05      # measured 7 %
     write_ik_outputs(res, None, tmp_path, "m")
     assert json.loads((tmp_path / "m_ik_basins.json").read_text())["bound_pulls"][0]["frames"] == 20
-
-
-def test_a_start_leading_early_never_ends_above_the_default_starts_basin():
-    """The starts are compared after a few iterations; where another start leads while the
-    default start (OpenSim's) has not converged, the default start is finished too and kept
-    unless the other ends lower. With the pick after 2 iterations, 100 random frames: before
-    this, 20-odd ended above the optimum the default pose alone reaches (found on Rajagopal2016's
-    static trial, where the default start needs more than the 12 iterations of the pick)."""
-    model = osimlite.read_model(FIXTURE)
-    Q = _poses(model, 100, seed=3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        pr = build_problem(model, _markers(model, Q))
-    frames = np.arange(len(Q))
-    segs = [(i, i + 1) for i in frames]
-    alone = BatchSolver(pr, SolverOptions(**OFF, probe=False), segments=segs)
-    J_alone = alone.objective(alone.solve(), frames)
-    for rec in (False, True):
-        s = BatchSolver(pr, SolverOptions(start_iterations=2, recombine=rec, probe=False), segments=segs)
-        J = s.objective(s.solve(), frames)
-        assert np.all(J <= J_alone * (1 + 1e-9) + 1e-12), int((J > J_alone * (1 + 1e-9) + 1e-12).sum())
