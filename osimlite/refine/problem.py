@@ -96,6 +96,9 @@ class RefineResult:
     components_final: dict = field(default_factory=dict)
     validation: object = None           # ValidationReport: per-trial before/after by role
     settings: dict = field(default_factory=dict)
+    #: {"trials": names, "before": [Z], "after": [Z]}: the scoring IK's free coordinates per
+    #: trial (fitted, validation, evaluation) with the input and the refined model
+    solutions: dict | None = field(default=None, repr=False)
 
     @property
     def worse_trials(self) -> list[str]:
@@ -276,24 +279,75 @@ class Refinement:
     """The bilevel objective over several trials, evaluated on a working copy of the model."""
 
     def __init__(self, model: Model, trials: Sequence[Trial], params: list[Param], objective: str,
-                 penalties: Sequence[Penalty], trim=(3, 2)):
+                 penalties: Sequence[Penalty], trim=(3, 2), stack: bool = True):
+        """``stack``: trials of one model share one stacked term (:meth:`TrialTerm.stacked`)
+        when their IK can be stacked (``refine.batch.stackable``); else one term per trial."""
+        from .batch import stackable
         self.model = model
         self.params = params
         self.terms: list[TrialTerm] = []
+        problems = []
         for tr in trials:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", IKWarning)
-                pr = build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks, tr.time_range)
-            self.terms.append(TrialTerm(pr, objective, penalties, trim, name=tr.name))
+                problems.append(build_problem(model, tr.markers, tr.marker_weights, tr.coordinate_tasks,
+                                              tr.time_range))
+        if stack and stackable(problems):
+            self.terms.append(TrialTerm.stacked(problems, objective, penalties, trim, [tr.name for tr in trials]))
+        else:
+            for tr, pr in zip(trials, problems):
+                self.terms.append(TrialTerm(pr, objective, penalties, trim, name=tr.name))
         self.evaluations = 0
+
+    @property
+    def n_trials(self) -> int:
+        """The number of fitted trials (a stacked term holds several)."""
+        return sum(t.n_trials for t in self.terms)
+
+    def add_term(self, term: TrialTerm) -> None:
+        """Add a fitted trial's term (solved): restacked with the others into one term when
+        they can all be stacked (same objective settings), else appended."""
+        from .batch import stackable
+        problems = [p for t in self.terms for p in t.trial_problems] + term.trial_problems
+        if (self.terms and all(t._spec == term._spec and len(t.trial_problems) == t.n_trials for t in self.terms)
+                and stackable(problems)):
+            Zs = [z for t in self.terms for z in t.split()] + term.split()
+            names = [n for t in self.terms for n in t.trial_names] + term.trial_names
+            objective, penalties, trim = term._spec
+            new = TrialTerm.stacked(problems, objective, penalties, trim, names)
+            new.Z = np.vstack(Zs)
+            new.solver.Z = new.Z
+            self.terms = [new]
+        else:
+            self.terms.append(term)
+
+    def set_trial_solutions(self, Zs: Sequence[np.ndarray]) -> None:
+        """Each term's IK solution from the trials' own (in trial order) — without solving."""
+        k = 0
+        for t in self.terms:
+            t.Z = np.vstack(Zs[k:k + t.n_trials]) if t.n_trials > 1 else np.asarray(Zs[k])
+            k += t.n_trials
 
     def values(self) -> np.ndarray:
         return np.array([get_param(self.model, p) for p in self.params])
 
     def set_values(self, u: np.ndarray) -> None:
+        """Set every parameter; a marker whose x, y or z changed is moved once (one kinematics
+        update per marker, not per axis)."""
+        moved: dict[str, np.ndarray] = {}
         for p, v in zip(self.params, u):
-            if get_param(self.model, p) != v:
+            if p.kind == "marker":
+                loc = moved.get(p.name)
+                if loc is None:
+                    loc = self.model.marker(p.name).location
+                if loc[p.index] != v:
+                    if p.name not in moved:
+                        loc = moved[p.name] = loc.copy()
+                    loc[p.index] = float(v)
+            elif get_param(self.model, p) != v:
                 set_param(self.model, p, float(v))
+        for name, loc in moved.items():
+            self.model.set_marker_location(name, loc)
 
     def solve(self, cold=False) -> float:
         """Full IK on every trial (warm unless cold); returns the objective."""
@@ -309,7 +363,7 @@ class Refinement:
         vals = [t.evaluate() for t in self.terms]
         return {"objective": float(sum(v.total for v in vals)), "marker_cost": float(sum(v.marker_cost for v in vals)),
                 "penalty_cost": float(sum(v.penalty_cost for v in vals)),
-                "avg_rms_mm": float(np.mean([v.avg_rms_mm for v in vals]))}
+                "avg_rms_mm": float(sum(v.avg_rms_mm * t.n_trials for v, t in zip(vals, self.terms)) / self.n_trials)}
 
     def residuals(self) -> np.ndarray:
         return np.concatenate([t.evaluate().residuals for t in self.terms])
