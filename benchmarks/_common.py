@@ -25,7 +25,7 @@ def best_of(fn, repeat: int = 5) -> float:
     return best
 
 
-def fresh_wall(cmd: list[str], cwd: Path, repeat: int = 3) -> float:
+def fresh_wall(cmd: list[str], cwd: Path, repeat: int = 3, extra_env: dict | None = None) -> float:
     """Median wall time (s) of ``repeat`` fresh-process runs of ``cmd`` after one untimed run;
     raises on a failed run. Bytecode caching is on (as after ``pip install``, which compiles
     the .pyc files), so neither tool pays for compiling its Python sources: OpenSim's SWIG
@@ -34,6 +34,7 @@ def fresh_wall(cmd: list[str], cwd: Path, repeat: int = 3) -> float:
     import subprocess
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     env.pop("PYTHONDONTWRITEBYTECODE", None)
+    env.update(extra_env or {})
     times = []
     for k in range(repeat + 1):
         t = time.perf_counter()

@@ -16,14 +16,11 @@ the two motions written (max over frames of J(osimlite) − J(OpenSim), ``opensi
 from __future__ import annotations
 
 import os
-import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from _common import HAVE_OPENSIM, REPO, S01, SHARED  # first: puts this checkout on sys.path
+from _common import HAVE_OPENSIM, REPO, S01, SHARED, fresh_wall  # first: puts this checkout on sys.path
 from bench_ik import Case
 import numpy as np
 from osimlite.formats.storage import read_mot
@@ -41,23 +38,7 @@ sys.exit(0 if tool.run() else 1)
 """
 
 
-def wall(cmd: list[str], cwd: Path, repeat: int = 3, extra_env: dict | None = None) -> float:
-    """Median wall time (s) of ``repeat`` fresh-process runs of ``cmd`` after one untimed run;
-    raises on a failed run. Bytecode caching is on (as after ``pip install``, which compiles
-    the .pyc files), so neither tool pays for compiling its Python sources: OpenSim's SWIG
-    wrappers are several MB of Python, osimlite is ~0.1 s of compiling."""
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.pop("PYTHONDONTWRITEBYTECODE", None)
-    env.update(extra_env or {})
-    times = []
-    for k in range(repeat + 1):
-        t = time.perf_counter()
-        out = subprocess.run(cmd, check=False, cwd=cwd, env=env, capture_output=True, text=True)
-        if k:
-            times.append(time.perf_counter() - t)
-        if out.returncode != 0:
-            raise RuntimeError(f"{' '.join(cmd)} failed (exit {out.returncode}):\n{out.stderr[-2000:]}")
-    return statistics.median(times)
+wall = fresh_wall   # one fresh-process timer for every benchmark (benchmarks/_common.py)
 
 
 def bench(setup: Path, out: Path) -> str:

@@ -17,7 +17,7 @@ PKG = Path(__file__).resolve().parents[1] / "osimlite"
 # lowest first; a module may import only from its own package or from a lower layer
 LAYERS = {
     "osimlite.errors": 0, "osimlite.version": 0,
-    "osimlite.xmlsafe": 1, "osimlite.fileio": 1, "osimlite.cli": 1, "osimlite.parallel": 1,
+    "osimlite.xmlsafe": 1, "osimlite.fileio": 1, "osimlite.cli": 1, "osimlite.parallel": 1, "osimlite.lazy": 1,
     "osimlite.model": 2,
     "osimlite.formats": 3,
     "osimlite.ik": 4, "osimlite.demo": 4, "osimlite.convert": 4, "osimlite.analyze": 4,

@@ -13,7 +13,6 @@ orientations) are rewritten; every other byte of the input is kept.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass, field
 from typing import Any
 
