@@ -159,6 +159,13 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
 
     guard = {"rejected": 0, "total": 0, "gx": None, "reasons": []}
 
+    def say(msg: str, stacklevel: int) -> None:
+        """A numerical guard's message: in the log, as a NumericalWarning and in ``notes``."""
+        log(msg)
+        warnings.warn(msg, NumericalWarning, stacklevel=stacklevel + 1)
+        if notes is not None:
+            notes.append(msg)
+
     def out_of_range(x) -> str | None:
         if not np.isfinite(x).all():
             return "the step is not finite"
@@ -180,10 +187,7 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
             guard["reasons"].append(why)
             msg = (f"refine (gradient): step rejected: {why}; the search shrinks its step and keeps the best "
                    f"finite point")
-            log(msg)
-            warnings.warn(msg, NumericalWarning, stacklevel=3)
-            if notes is not None:
-                notes.append(msg)
+            say(msg, 3)
         if best["f"] == np.inf:
             raise NumericalError(f"refine (gradient): the objective at the start is not finite ({why}): "
                                  "a numerical failure, not an input error")
@@ -287,20 +291,14 @@ def gradient_search(ref: Refinement, max_move: float | None, log: Callable[[str]
             msg = (f"refine (gradient): stopped at the best finite point (objective {best['f']:.10g}): the "
                    f"last {guard['rejected']} step(s) were rejected ({guard['reasons'][-1]}) and L-BFGS-B "
                    f"ended ({res.message})")
-            log(msg)
-            warnings.warn(msg, NumericalWarning, stacklevel=2)
-            if notes is not None:
-                notes.append(msg)
+            say(msg, 2)
         if guard["rejected"]:
             info["stop"] = "numerical"
     except _Diverged as exc:
         info["stop"] = "numerical"
         msg = (f"refine (gradient): stopped at the best finite point after {guard['rejected']} rejected "
                f"steps in a row ({exc}); keeping it (objective {best['f']:.10g})")
-        log(msg)
-        warnings.warn(msg, NumericalWarning, stacklevel=2)
-        if notes is not None:
-            notes.append(msg)
+        say(msg, 2)
     if guard["total"]:
         log(f"numerical guard: {guard['total']} step(s) rejected")
     set_u(best["u"])
